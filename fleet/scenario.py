@@ -1,0 +1,145 @@
+"""Scenario files: typed, strict TOML, shipped by name or given by path.
+
+A scenario names the vessel type, the start pose and goal of every vessel, the run's
+timing, optional overrides of the paper's barrier parameters, the deadlock-resolution
+setting and the thresholds used to judge the run. Unknown keys are errors naming the key
+and the file (see ``vehicle_agent.config``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from vehicle_agent.config import ConfigError, from_mapping, load_toml
+from vehicle_agent.core.allocation import Algorithm
+from vehicle_agent.core.barrier import BarrierParams
+from vehicle_agent.core.deadlock import DeadlockResolution
+from vehicle_agent.models import VesselSpec, load_vessel
+
+
+@dataclass(frozen=True)
+class Pose:
+    north_m: float
+    east_m: float
+    yaw_deg: float | None = None  # goal: None keeps the start heading
+
+
+@dataclass(frozen=True)
+class VesselEntry:
+    id: int
+    start: Pose
+    goal: Pose
+    controlled: bool = True  # False: solves its allocation without barrier rows (Fig. 4)
+
+
+@dataclass(frozen=True)
+class BarrierOverride:
+    """Replace any of the vessel file's Table II barrier values for this scenario."""
+
+    d_min_m: float | None = None
+    k_v_s: float | None = None
+    gamma_per_s: float | None = None
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """How a run is judged. Distances in metres, speeds in m/s, times in seconds."""
+
+    arrival_tolerance_m: float           # a vessel has arrived within this of its goal
+    rest_speed_m_s: float                # below this speed a vessel counts as stopped
+    deadlock_time_s: float = 30.0        # stopped, away from goal, barrier active this long
+    safety_ratio: float = 0.98           # safe while min distance >= safety_ratio * d_min
+    steady_state_window_s: float = 30.0  # the end of the run used for thruster utilisation
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    description: str
+    vessel: str
+    duration_s: float
+    vessels: tuple[VesselEntry, ...]
+    evaluation: Evaluation
+    square_side_m: float | None = None
+    control_period_s: float = 0.1
+    physics_step_s: float = 0.01
+    algorithm: str = "modified"
+    barrier: BarrierOverride = field(default_factory=BarrierOverride)
+    deadlock_resolution: DeadlockResolution = field(default_factory=DeadlockResolution)
+    source: str = ""
+
+    def __post_init__(self) -> None:
+        if self.duration_s <= 0 or self.control_period_s <= 0 or self.physics_step_s <= 0:
+            raise ValueError("duration_s, control_period_s and physics_step_s must be positive")
+        ratio = self.control_period_s / self.physics_step_s
+        if abs(ratio - round(ratio)) > 1e-9:
+            raise ValueError("physics_step_s must divide control_period_s")
+        Algorithm(self.algorithm)  # raises on an unknown name
+        ids = [v.id for v in self.vessels]
+        if len(ids) < 1 or len(set(ids)) != len(ids):
+            raise ValueError(f"vessel ids must be unique and at least one vessel given, got {ids}")
+
+    @property
+    def ids(self) -> tuple[int, ...]:
+        return tuple(v.id for v in self.vessels)
+
+    def spec(self) -> VesselSpec:
+        return load_vessel(self.vessel)
+
+    def barrier_params(self, spec: VesselSpec) -> BarrierParams:
+        base = spec.barrier
+        o = self.barrier
+        return BarrierParams(
+            d_min_m=base.d_min_m if o.d_min_m is None else o.d_min_m,
+            k_v_s=base.k_v_s if o.k_v_s is None else o.k_v_s,
+            gamma_per_s=base.gamma_per_s if o.gamma_per_s is None else o.gamma_per_s,
+        )
+
+    def with_uncontrolled(self, ids: tuple[int, ...]) -> Scenario:
+        unknown = set(ids) - set(self.ids)
+        if unknown:
+            raise ConfigError(f"{self.name}: no vessel with id {sorted(unknown)}; ids are {list(self.ids)}")
+        return replace(self, vessels=tuple(replace(v, controlled=v.controlled and v.id not in ids)
+                                           for v in self.vessels))
+
+
+def start_state(entry: VesselEntry) -> np.ndarray:
+    yaw = math.radians(entry.start.yaw_deg or 0.0)
+    return np.array([entry.start.north_m, entry.start.east_m, yaw, 0.0, 0.0, 0.0])
+
+
+def goal_pose(entry: VesselEntry) -> np.ndarray:
+    yaw_deg = entry.goal.yaw_deg if entry.goal.yaw_deg is not None else (entry.start.yaw_deg or 0.0)
+    return np.array([entry.goal.north_m, entry.goal.east_m, math.radians(yaw_deg)])
+
+
+def shipped_scenarios() -> list[str]:
+    files = resources.files("fleet").joinpath("scenarios")
+    return sorted(p.name.removesuffix(".toml") for p in files.iterdir() if p.name.endswith(".toml"))
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """A shipped scenario by name (see ``fleet scenarios``) or a TOML file by path."""
+    text = str(name_or_path)
+    path = Path(text)
+    if not text.endswith(".toml") and not path.exists():
+        names = shipped_scenarios()
+        if text not in names:
+            raise ConfigError(f"unknown scenario '{text}': shipped ones are {', '.join(names)} (or give a .toml path)")
+        ref = resources.files("fleet").joinpath("scenarios", f"{text}.toml")
+        with resources.as_file(ref) as p:
+            return _parse(p)
+    return _parse(path)
+
+
+def _parse(path: Path) -> Scenario:
+    data = load_toml(path)
+    data.setdefault("source", str(path))
+    scenario = from_mapping(Scenario, data, where=str(path))
+    load_vessel(scenario.vessel)  # fail now, naming the file, if the vessel is unknown
+    return scenario

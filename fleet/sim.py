@@ -1,0 +1,156 @@
+"""In-process fleet simulator: N vessels in lockstep, calling the same core as the agents.
+
+    for every control period t_k:
+        each vessel i sees its own full state and, of every other vessel, only
+        position and velocity (NED) at t_k
+        VesselController.step  ->  u_i(t_k)                  (reference, PID, allocation)
+        each hull integrates eq. (4) with tau = b(u_i) over [t_k, t_k+1)  (RK4, physics step)
+
+No processes, no transport: this is the fast path for batch runs, sweeps and tests, and
+the reference that a lockstep run of the distributed fleet must reproduce.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from vehicle_agent.core.allocation import Algorithm, AllocationStatus
+from vehicle_agent.core.controller import ControllerConfig, VesselController
+from vehicle_agent.core.deadlock import DeadlockResolution
+from vehicle_agent.core.vessel import integrate, thrust_map
+from vehicle_agent.models import VesselSpec
+
+from .scenario import Scenario, goal_pose, start_state
+
+STATUS_CODES = {status: i for i, status in enumerate(AllocationStatus)}
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """What a run changes relative to the scenario file (the CLI's switches)."""
+
+    algorithm: Algorithm | None = None        # None: the scenario's
+    uncontrolled: tuple[int, ...] = ()        # ids that solve without barrier rows
+    cbf: bool = True                          # False: no barrier rows for anyone
+    deadlock_resolution: bool | None = None   # None: the scenario's setting
+
+
+@dataclass(frozen=True, eq=False)
+class SimResult:
+    """Time series at the control instants t_k (T = steps + 1 samples, the last has no new command)."""
+
+    scenario: Scenario
+    spec: VesselSpec
+    algorithm: Algorithm
+    cbf: bool
+    deadlock_resolution: bool
+    ids: tuple[int, ...]
+    controlled: np.ndarray     # (N,) bool
+    goals: np.ndarray          # (N, 3)
+    t: np.ndarray              # (T,)
+    x: np.ndarray              # (T, N, 6) north, east, yaw, u, v, r
+    u: np.ndarray              # (T, N, 2k) command applied from t_k
+    tau_d: np.ndarray          # (T, N, 3)
+    status: np.ndarray         # (T, N) index into AllocationStatus
+    barrier_active: np.ndarray  # (T, N) bool: some row of vessel i held with equality
+    min_row_h: np.ndarray      # (T, N) smallest h over vessel i's rows (inf without rows)
+    max_slack: np.ndarray      # (T, N) largest barrier shortfall, m/s
+    solver_time_s: np.ndarray  # (T, N)
+    iterations: np.ndarray     # (T, N)
+
+    @property
+    def d_min_m(self) -> float:
+        return self.scenario.barrier_params(self.spec).d_min_m
+
+
+def simulate(
+    scenario: Scenario,
+    options: RunOptions | None = None,
+    progress: Callable[[float], None] | None = None,
+) -> SimResult:
+    """Run ``scenario`` to its end. ``progress`` is called with the completed fraction."""
+    options = options or RunOptions()
+    if options.uncontrolled:
+        scenario = scenario.with_uncontrolled(tuple(options.uncontrolled))
+    spec = scenario.spec()
+    model = spec.model
+    algorithm = Algorithm(options.algorithm or scenario.algorithm)
+    dl = scenario.deadlock_resolution
+    dl_on = dl.enabled if options.deadlock_resolution is None else options.deadlock_resolution
+    deadlock = DeadlockResolution(enabled=dl_on, accel_m_s2=dl.accel_m_s2, range_m=dl.range_m)
+    barrier = scenario.barrier_params(spec)
+    period = scenario.control_period_s
+    N = len(scenario.vessels)
+    controllers: list[VesselController] = []
+    for entry in scenario.vessels:
+        config = ControllerConfig(
+            model=model, pid=spec.pid, weights=spec.weights, barrier=barrier, algorithm=algorithm,
+            control_period_s=period, use_barrier=options.cbf and entry.controlled, deadlock=deadlock,
+        )
+        controllers.append(VesselController(config, goal_pose(entry), max_neighbours=N - 1))
+    xs = [start_state(e) for e in scenario.vessels]
+    states = [c.initial_state(x0) for c, x0 in zip(controllers, xs, strict=True)]
+
+    steps = round(scenario.duration_s / period)
+    T, K = steps + 1, model.n_inputs
+    out_x = np.empty((T, N, 6))
+    out_u = np.zeros((T, N, K))
+    out_tau = np.zeros((T, N, 3))
+    out_status = np.zeros((T, N), dtype=np.int8)
+    out_active = np.zeros((T, N), dtype=bool)
+    out_h = np.full((T, N), np.inf)
+    out_slack = np.zeros((T, N))
+    out_time = np.zeros((T, N))
+    out_iter = np.zeros((T, N), dtype=np.int32)
+    others = [np.array([j for j in range(N) if j != i], dtype=int) for i in range(N)]
+    report_every = max(1, steps // 100)
+
+    for k in range(steps + 1):
+        X = np.array(xs)
+        out_x[k] = X
+        if k == steps:
+            out_u[k] = out_u[k - 1] if k else 0.0
+            break
+        c, s = np.cos(X[:, 2]), np.sin(X[:, 2])
+        # what each vessel publishes: position and NED velocity only
+        published = np.column_stack([X[:, 0], X[:, 1], c * X[:, 3] - s * X[:, 4], s * X[:, 3] + c * X[:, 4]])
+        for i in range(N):
+            states[i], out = controllers[i].step(states[i], X[i], published[others[i]])
+            a = out.allocation
+            out_u[k, i] = out.u
+            out_tau[k, i] = out.tau_d
+            out_status[k, i] = STATUS_CODES[a.status]
+            if a.h.size:
+                out_h[k, i] = float(np.min(a.h))
+                out_active[k, i] = a.any_active
+                out_slack[k, i] = float(np.max(a.slack))
+            out_time[k, i] = a.solver_time_s
+            out_iter[k, i] = a.iterations
+            tau = tuple(float(v) for v in thrust_map(model, out.u))
+            xs[i] = np.array(integrate(model, tuple(float(v) for v in X[i]), tau, period, scenario.physics_step_s))
+        if progress is not None and (k % report_every == 0):
+            progress(k / steps)
+    if progress is not None:
+        progress(1.0)
+    return SimResult(
+        scenario=scenario, spec=spec, algorithm=algorithm, cbf=options.cbf, deadlock_resolution=dl_on,
+        ids=scenario.ids, controlled=np.array([e.controlled for e in scenario.vessels]),
+        goals=np.array([goal_pose(e) for e in scenario.vessels]),
+        t=np.arange(T) * period, x=out_x, u=out_u, tau_d=out_tau, status=out_status,
+        barrier_active=out_active, min_row_h=out_h, max_slack=out_slack, solver_time_s=out_time,
+        iterations=out_iter,
+    )
+
+
+def ned_velocity(x: np.ndarray) -> np.ndarray:
+    """(..., 2) NED velocity from states (..., 6)."""
+    c, s = np.cos(x[..., 2]), np.sin(x[..., 2])
+    return np.stack([c * x[..., 3] - s * x[..., 4], s * x[..., 3] + c * x[..., 4]], axis=-1)
+
+
+def heading_deg(yaw_rad: float) -> float:
+    return math.degrees(yaw_rad) % 360.0

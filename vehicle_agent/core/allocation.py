@@ -1,0 +1,344 @@
+"""Thruster control allocation with barrier constraints, eq. (21)-(24), solved by OSQP (pure).
+
+One :class:`Allocator` per vessel is built once (OSQP setup with a fixed sparsity pattern)
+and called every control period; each call updates the matrices in place and warm-starts
+from the previous solution.
+
+Problem in the increment du (u = u0 + du, eq. 21):
+
+    min  |b(u0) + B(u0) du - tau_d|^2_Q + |u0 + du|^2_Rabs + |du|^2_Rrel       (24a)
+    s.t. h_dot_j(du) >= -gamma h_j            for every neighbour j             (22b)
+         u_min <= u0 + du <= u_max                                             (22c)
+         -du_max <= du <= du_max                                               (22d)
+
+The *basic* algorithm (22) is the same with Q = I and R_abs = R_rel = 0; the *modified*
+one (24) uses Q, R_abs = diag(r_abs I, 0), R_rel = diag(0, r_rel I) (eq. 29, 30).
+Thrust has absolute limits; azimuths have only rate limits (the thrusters turn freely and
+b(u) is 2 pi periodic in each azimuth, so azimuths are wrapped to [-pi, pi) after each step).
+
+Conditioning. OSQP works on scaled variables x with du = S x. Thrust increments are
+scaled by their rate limit. An azimuth's effect on tau is proportional to its thrust
+(d tau / d alpha_i = f_i [...]), so at low thrust the objective is nearly flat along the
+azimuths and ADMM crawls: with a fixed scale, cold starts took 500-4000 iterations and 8 %
+of the crossing's ticks hit the iteration limit. Azimuth i is therefore scaled by
+df_max / sqrt(f_i^2 + f_floor^2) (never below its rate limit), which gives every variable
+comparable curvature; its rate box becomes +-dalpha_max / S_i. The objective is divided by
+df_max^2, putting milliAmpere (hundreds of newtons) and the 1:90 drillship (fractions of a
+newton) on the same numerical footing, and each barrier row is normalised to unit length
+in x.
+
+Infeasibility. The barrier rows can contradict the actuator limits (a vessel cannot always
+stop in time). Each row j therefore has a slack s_j >= 0,
+
+    row_j . x + s_j >= lower_j,      cost  + w_lin sum s_j + w_quad sum s_j^2,
+
+an exact penalty: while a command that satisfies every row exists and w_lin exceeds the
+row's multiplier, the solution has s = 0 and equals the hard-constrained one (status
+``solved``). A large fixed w_lin makes ADMM slow (the slack bounds' duals must grow to
+w_lin), so w_lin is set every tick to a margin times a bound on the multipliers of
+unit-norm rows, |q| + |P| sqrt(K), with a floor. Otherwise the solver returns the command that violates the barrier rows
+least (status ``relaxed``). ``slack`` always reports the shortfall of h_dot below
+-gamma h of the command actually returned, recomputed after clipping.
+
+When OSQP stops before its tolerances (iteration limit), its iterate is still used and the
+status is ``inaccurate``: ADMM reaches primal feasibility long before optimality, and the
+hard cases here are degenerate (two neighbours giving nearly parallel rows while the
+azimuths have almost no authority at low thrust). Only a non-finite iterate holds the
+previous command u0 (status ``failed``); non-finite inputs give ``invalid_input`` and also
+hold u0. The returned command never contains NaN.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from .barrier import BarrierParams, barrier_constraint_rows, own_acceleration
+from .vessel import VesselModel, thrust_map_and_jacobian
+
+
+class Algorithm(enum.StrEnum):
+    BASIC = "basic"        # eq. (22)
+    MODIFIED = "modified"  # eq. (24)
+
+
+class AllocationStatus(enum.StrEnum):
+    SOLVED = "solved"                # every barrier row met
+    RELAXED = "relaxed"              # some barrier row could not be met; least violation
+    INACCURATE = "inaccurate"        # OSQP stopped at reduced accuracy; solution used
+    FAILED = "failed"                # OSQP failed; previous command held
+    INVALID_INPUT = "invalid_input"  # non-finite input; previous command held
+
+
+@dataclass(frozen=True)
+class AllocationWeights:
+    """Table II weights of the modified problem (24): Q = diag(q_diag), r_abs, r_rel."""
+
+    q_diag: tuple[float, float, float]
+    r_abs: float
+    r_rel: float
+
+    def __post_init__(self) -> None:
+        if len(self.q_diag) != 3 or any(q <= 0 for q in self.q_diag):
+            raise ValueError("q_diag needs three positive values")
+        if self.r_abs < 0 or self.r_rel < 0:
+            raise ValueError("r_abs and r_rel must be >= 0")
+
+
+@dataclass(frozen=True)
+class SolverSettings:
+    eps_abs: float = 1e-5
+    eps_rel: float = 1e-5
+    max_iter: int = 4000
+    polishing: bool = True
+    slack_linear_weight: float = 10.0   # floor of the exact-penalty weight (see module docs)
+    slack_weight_margin: float = 3.0    # weight = max(floor, margin * bound on the multipliers)
+    slack_quadratic_weight: float = 0.01
+    relaxed_tolerance: float = 1e-4  # slack (normalised) above which a row counts as violated
+    active_tolerance: float = 1e-4   # row residual (normalised) below which it counts as active
+
+
+@dataclass(frozen=True, eq=False)
+class AllocationResult:
+    u: np.ndarray          # (2k,) new input [f_1..f_k, alpha_1..alpha_k]
+    delta_u: np.ndarray    # (2k,) u - u0 (before azimuth wrapping)
+    status: AllocationStatus
+    h: np.ndarray          # (n,) barrier values for the neighbours given
+    active: np.ndarray     # (n,) bool: row j holds with equality
+    slack: np.ndarray      # (n,) shortfall of h_dot below -gamma h, m/s (0 when met)
+    iterations: int
+    solver_time_s: float   # OSQP's own update + solve + polish time
+
+    @property
+    def any_active(self) -> bool:
+        return bool(np.any(self.active))
+
+
+class Allocator:
+    """The allocation QP of one vessel, configured once and solved every control period."""
+
+    def __init__(
+        self,
+        model: VesselModel,
+        algorithm: Algorithm | str,
+        weights: AllocationWeights,
+        max_neighbours: int,
+        settings: SolverSettings | None = None,
+    ) -> None:
+        self.model = model
+        self.algorithm = Algorithm(algorithm)
+        self.settings = settings or SolverSettings()
+        k = model.n_thrusters
+        K = 2 * k
+        lim = model.limits
+        self._K = K
+        self._k = k
+        self._rate = np.concatenate([np.full(k, lim.delta_f_max_n), np.full(k, lim.delta_alpha_max_rad)])
+        # below this thrust an azimuth's scale stops growing (basic problem: no r_rel curvature)
+        self._thrust_floor = 0.01 * max(lim.f_max_n, -lim.f_min_n)
+        self._objective_scale = 1.0 / lim.delta_f_max_n**2
+        if self.algorithm is Algorithm.BASIC:
+            q_diag, r_abs, r_rel = (1.0, 1.0, 1.0), 0.0, 0.0
+        else:
+            q_diag, r_abs, r_rel = weights.q_diag, weights.r_abs, weights.r_rel
+        self._Q = np.asarray(q_diag, dtype=float)
+        self._R_abs = np.concatenate([np.full(k, r_abs), np.zeros(k)])
+        self._R_rel = np.concatenate([np.zeros(k), np.full(k, r_rel)])
+        self._solver: osqp.OSQP | None = None
+        self._setup(max(0, int(max_neighbours)))
+
+    @property
+    def max_neighbours(self) -> int:
+        return self._rows
+
+    # -- setup ---------------------------------------------------------------------------
+
+    def _setup(self, rows: int) -> None:
+        """Build the OSQP workspace for up to ``rows`` barrier rows (fixed sparsity)."""
+        K, s = self._K, self.settings
+        self._rows = rows
+        nv = K + rows
+        # P: dense upper triangle on du, diagonal on the slacks (CSC, column-major triangle)
+        cols, rows_idx = np.tril_indices(K)
+        self._p_rows, self._p_cols = rows_idx, cols
+        p_row = np.concatenate([rows_idx, np.arange(K, nv)])
+        p_col = np.concatenate([cols, np.arange(K, nv)])
+        p_val = np.concatenate([np.ones(len(cols)), np.full(rows, 2.0 * s.slack_quadratic_weight)])
+        P = sp.csc_matrix((p_val, (p_row, p_col)), shape=(nv, nv))
+        P.sort_indices()
+        self._Px = P.data.copy()
+        self._n_px_du = len(cols)
+        # A: identity on all variables (boxes), then the barrier rows [coefficients | I]
+        indptr = [0]
+        indices: list[int] = []
+        for c in range(K):
+            indices.append(c)
+            indices.extend(range(nv, nv + rows))
+            indptr.append(len(indices))
+        for j in range(rows):
+            indices.extend([K + j, nv + j])
+            indptr.append(len(indices))
+        self._Ax = np.ones(len(indices))
+        A = sp.csc_matrix((self._Ax.copy(), np.array(indices), np.array(indptr)), shape=(nv + rows, nv))
+        self._l = np.full(nv + rows, -np.inf)
+        self._u = np.full(nv + rows, np.inf)
+        self._l[:K], self._u[:K] = -1.0, 1.0
+        self._l[K:nv] = 0.0
+        self._q = np.zeros(nv)
+        self._solver = osqp.OSQP()
+        self._solver.setup(
+            P, self._q.copy(), A, self._l.copy(), self._u.copy(),
+            verbose=False, eps_abs=s.eps_abs, eps_rel=s.eps_rel, max_iter=s.max_iter,
+            polishing=s.polishing, warm_starting=True,
+        )
+
+    def _variable_scale(self, f0: np.ndarray) -> np.ndarray:
+        """du = S x. Forces by their rate limit; azimuth i by df_max / |f_i| so that both
+        have comparable curvature in x (d tau / d alpha_i is proportional to f_i)."""
+        k = self._k
+        S = self._rate.copy()
+        f_eff = np.sqrt(f0**2 + self._thrust_floor**2)
+        S[k:] = np.maximum(self._rate[:k] / f_eff, self._rate[k:])
+        return S
+
+    def _coefficient_view(self) -> np.ndarray:
+        """The (rows, K) block of ``_Ax`` holding the barrier coefficients."""
+        R = self._rows
+        return self._Ax[: self._K * (R + 1)].reshape(self._K, R + 1)[:, 1:].T
+
+    # -- the per-tick call ---------------------------------------------------------------
+
+    def solve(
+        self,
+        u0: np.ndarray,
+        tau_d: np.ndarray,
+        x: np.ndarray,
+        peers: np.ndarray,
+        barrier: BarrierParams | None,
+    ) -> AllocationResult:
+        """New input from the previous one, the desired force, own state and neighbours.
+
+        ``peers`` is (n, 4): north, east, v_north, v_east of each neighbour. With
+        ``barrier=None`` (an uncontrolled vessel, or CBF switched off) no row is added.
+        """
+        K, k, model = self._K, self._k, self.model
+        peers = np.asarray(peers, dtype=float).reshape(-1, 4)
+        n = peers.shape[0] if barrier is not None else 0
+        u0 = np.asarray(u0, dtype=float)
+        if not (np.all(np.isfinite(u0)) and np.all(np.isfinite(tau_d)) and np.all(np.isfinite(x))
+                and np.all(np.isfinite(peers))):
+            hold = np.where(np.isfinite(u0), u0, 0.0)
+            return _held(hold, AllocationStatus.INVALID_INPUT, n)
+        if n > self._rows:
+            self._setup(n)
+        lim = model.limits
+        f0 = np.clip(u0[:k], lim.f_min_n, lim.f_max_n)
+        u0 = np.concatenate([f0, u0[k:]])
+        b0, B0 = thrust_map_and_jacobian(model, u0)
+        S = self._variable_scale(f0)
+        c = self._objective_scale
+
+        # objective: 0.5 x'Px + q'x with du = S x
+        BQ = B0.T * self._Q
+        H = BQ @ B0
+        H[np.diag_indices(K)] += self._R_abs + self._R_rel
+        g = BQ @ (b0 - tau_d) + self._R_abs * u0
+        Hs = (2.0 * c) * (S[:, None] * H * S[None, :])
+        self._Px[: self._n_px_du] = Hs[self._p_rows, self._p_cols]
+        q_du = (2.0 * c) * S * g
+        self._q[:K] = q_du
+        # exact penalty: the weight must exceed every row multiplier, which is bounded by the
+        # cost gradient over the unit box, |q| + |P| sqrt(K) (rows have unit norm)
+        s = self.settings
+        bound = float(np.linalg.norm(q_du) + np.linalg.norm(Hs) * np.sqrt(K))
+        self._q[K:] = max(s.slack_linear_weight, s.slack_weight_margin * bound)
+
+        # boxes (22c), (22d) in scaled units
+        self._l[:k] = np.maximum(-1.0, (lim.f_min_n - f0) / S[:k])
+        self._u[:k] = np.minimum(1.0, (lim.f_max_n - f0) / S[:k])
+        alpha_box = lim.delta_alpha_max_rad / S[k:]
+        self._l[k:K] = -alpha_box
+        self._u[k:K] = alpha_box
+
+        # barrier rows (22b)
+        R = self._rows
+        coeff_view = self._coefficient_view()
+        lo = self._l[K + R:]
+        h = np.empty(0)
+        norms = np.ones(n)
+        if n:
+            x_arr = np.asarray(x, dtype=float)
+            yaw, uu, vv = x_arr[2], x_arr[3], x_arr[4]
+            cy, sy = np.cos(yaw), np.sin(yaw)
+            own_vel = np.array([cy * uu - sy * vv, sy * uu + cy * vv])
+            rows = barrier_constraint_rows(barrier, x_arr[:2], own_vel, own_acceleration(model, x_arr, b0, B0), peers)
+            cx = rows.coefficients * S[None, :]
+            norms = np.linalg.norm(cx, axis=1)
+            norms = np.where(norms > 1e-12, norms, 1.0)
+            coeff_view[:n] = cx / norms[:, None]
+            lo[:n] = rows.lower / norms
+            h = rows.h
+        coeff_view[n:] = 0.0
+        lo[n:] = -np.inf
+
+        solver = self._solver
+        solver.update(Px=self._Px, q=self._q, Ax=self._Ax, l=self._l, u=self._u)
+        res = solver.solve()
+        info = res.info
+        status_val = info.status_val
+        solver_time = float(info.update_time + info.solve_time + info.polish_time)
+        sol = res.x
+        if sol is None or not np.all(np.isfinite(sol[:K])):
+            out = _held(u0, AllocationStatus.FAILED, n, h)
+            return AllocationResult(out.u, out.delta_u, out.status, out.h, out.active, out.slack,
+                                    int(info.iter), solver_time)
+        du = np.clip(S * sol[:K], -self._rate, self._rate)
+        u = u0 + du
+        u[:k] = np.clip(u[:k], lim.f_min_n, lim.f_max_n)
+        du = u - u0
+        u[k:] = (u[k:] + np.pi) % (2.0 * np.pi) - np.pi
+        if n:
+            # judge the command actually returned (clipped), not the solver's slack variables
+            residual = coeff_view[:n] @ (du / S) - lo[:n]
+            shortfall = np.maximum(-residual, 0.0)
+            active = residual <= s.active_tolerance
+        else:
+            shortfall = np.zeros(0)
+            active = np.zeros(0, dtype=bool)
+        if status_val != 1:
+            # max_iter, time limit or reduced accuracy: ADMM's iterate is used as it stands;
+            # its primal residual is normally far smaller than its dual one (see docs/allocation.md)
+            status = AllocationStatus.INACCURATE
+        elif n and float(shortfall.max()) > s.relaxed_tolerance:
+            status = AllocationStatus.RELAXED
+        else:
+            status = AllocationStatus.SOLVED
+        return AllocationResult(u=u, delta_u=du, status=status, h=h, active=active,
+                                slack=shortfall * norms, iterations=int(info.iter), solver_time_s=solver_time)
+
+
+def _held(u0: np.ndarray, status: AllocationStatus, n: int, h: np.ndarray | None = None) -> AllocationResult:
+    return AllocationResult(
+        u=np.array(u0, dtype=float), delta_u=np.zeros_like(u0, dtype=float), status=status,
+        h=np.full(n, np.nan) if h is None else h, active=np.zeros(n, dtype=bool),
+        slack=np.zeros(n), iterations=0, solver_time_s=0.0,
+    )
+
+
+def allocation_objective(
+    model: VesselModel, algorithm: Algorithm | str, weights: AllocationWeights,
+    u0: np.ndarray, tau_d: np.ndarray, du: np.ndarray,
+) -> float:
+    """The value of (22a) or (24a) at du, with the linearised force (for tests and benchmarks)."""
+    k = model.n_thrusters
+    b0, B0 = thrust_map_and_jacobian(model, u0)
+    err = b0 + B0 @ du - tau_d
+    if Algorithm(algorithm) is Algorithm.BASIC:
+        return float(err @ err)
+    Q = np.asarray(weights.q_diag)
+    u = u0 + du
+    return float(err @ (Q * err) + weights.r_abs * u[:k] @ u[:k] + weights.r_rel * du[k:] @ du[k:])

@@ -1,0 +1,129 @@
+"""Control barrier functions for collision avoidance, eq. (13)-(20) (pure).
+
+For vessel i and neighbour j, with p = p_i - p_j (NED north/east), d = |p|, n = p / d:
+
+    h      = d - d_min + k_v d_dot                                  (14)
+    d_dot  = n . p_dot,             p_dot = v_i - v_j (NED)         (17)
+    d_ddot = (|p_dot|^2 - d_dot^2) / d + n . p_ddot                 (differentiating d_dot)
+    h_dot  = d_dot + k_v d_ddot                                     (15)
+
+The neighbour is assumed to keep its velocity, so p_ddot = p_ddot_i (eq. 18), and the own
+acceleration is affine in the input increment (eq. 19, 20):
+
+    nu_dot = M^-1 (b(u0) + B(u0) du - (C(nu) + D(nu)) nu) = a0 + G du
+    p_ddot = R2(yaw) (nu_dot[:2] + [-r v, r u]) = p_ddot_free + p_ddot_gain du
+
+Constraint (22b), h_dot >= -gamma h, is then one linear row in du:
+
+    k_v n^T p_ddot_gain du  >=  -gamma h - d_dot - k_v (|p_dot|^2 - d_dot^2) / d - k_v n^T p_ddot_free
+
+Only the neighbour's position and velocity enter. Everything here is vectorised over
+neighbours: a vessel with 15 neighbours builds its 15 rows in one pass.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .vessel import VesselModel, hydrodynamic_force
+
+# Below this separation the direction n is undefined; the row then uses n along the
+# relative velocity (or north when both are zero). Vessels are never this close in practice.
+_MIN_SEPARATION_M = 1e-9
+
+
+@dataclass(frozen=True)
+class BarrierParams:
+    """Table II: minimum safe distance, relative-speed coefficient, linear class-K slope."""
+
+    d_min_m: float
+    k_v_s: float
+    gamma_per_s: float
+
+    def __post_init__(self) -> None:
+        if self.d_min_m <= 0 or self.k_v_s < 0 or self.gamma_per_s <= 0:
+            raise ValueError("need d_min_m > 0, k_v_s >= 0, gamma_per_s > 0")
+
+
+@dataclass(frozen=True, eq=False)
+class OwnAcceleration:
+    """p_ddot_i = free + gain @ du: the own NED acceleration, affine in du (eq. 19-20)."""
+
+    free: np.ndarray  # (2,)
+    gain: np.ndarray  # (2, K)
+
+
+def own_acceleration(
+    model: VesselModel, x: np.ndarray, b0: np.ndarray, B0: np.ndarray
+) -> OwnAcceleration:
+    """Linearised NED acceleration of the own vessel around the previous input u0."""
+    yaw, u, v, r = float(x[2]), float(x[3]), float(x[4]), float(x[5])
+    c, s = math.cos(yaw), math.sin(yaw)
+    R2 = np.array([[c, -s], [s, c]])
+    a0 = model.M_inv @ (b0 - np.array(hydrodynamic_force(model, u, v, r)))
+    G = model.M_inv @ B0
+    free = R2 @ (a0[:2] + np.array([-r * v, r * u]))
+    gain = R2 @ G[:2, :]
+    return OwnAcceleration(free=free, gain=gain)
+
+
+@dataclass(frozen=True, eq=False)
+class BarrierRows:
+    """Rows of (22b) for n neighbours: ``coefficients @ du >= lower``.
+
+    h_dot(du) = h_dot_free + coefficients @ du is the predicted derivative of h.
+    """
+
+    h: np.ndarray             # (n,)
+    h_dot_free: np.ndarray    # (n,)
+    coefficients: np.ndarray  # (n, K)
+    lower: np.ndarray         # (n,)
+    distance_m: np.ndarray    # (n,)
+
+
+def barrier_values(
+    params: BarrierParams, own_pos: np.ndarray, own_vel: np.ndarray, peers: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """h, d and d_dot for each peer row [north, east, v_north, v_east] (eq. 14)."""
+    p = own_pos[None, :] - peers[:, :2]
+    p_dot = own_vel[None, :] - peers[:, 2:4]
+    d = np.hypot(p[:, 0], p[:, 1])
+    d_safe = np.maximum(d, _MIN_SEPARATION_M)
+    d_dot = np.einsum("ij,ij->i", p, p_dot) / d_safe
+    return d - params.d_min_m + params.k_v_s * d_dot, d, d_dot
+
+
+def barrier_constraint_rows(
+    params: BarrierParams,
+    own_pos: np.ndarray,
+    own_vel: np.ndarray,
+    accel: OwnAcceleration,
+    peers: np.ndarray,
+) -> BarrierRows:
+    """Constraint (22b) for every peer; ``peers`` is (n, 4): north, east, v_north, v_east."""
+    p = own_pos[None, :] - peers[:, :2]
+    p_dot = own_vel[None, :] - peers[:, 2:4]
+    d = np.hypot(p[:, 0], p[:, 1])
+    n_vec = _unit_directions(p, p_dot, d)
+    d_dot = np.einsum("ij,ij->i", n_vec, p_dot)
+    d_safe = np.maximum(d, _MIN_SEPARATION_M)
+    tangential = (np.einsum("ij,ij->i", p_dot, p_dot) - d_dot**2) / d_safe
+    k_v = params.k_v_s
+    h = d - params.d_min_m + k_v * d_dot
+    h_dot_free = d_dot + k_v * (tangential + n_vec @ accel.free)
+    coefficients = k_v * (n_vec @ accel.gain)
+    lower = -params.gamma_per_s * h - h_dot_free
+    return BarrierRows(h=h, h_dot_free=h_dot_free, coefficients=coefficients, lower=lower, distance_m=d)
+
+
+def _unit_directions(p: np.ndarray, p_dot: np.ndarray, d: np.ndarray) -> np.ndarray:
+    out = p / np.maximum(d, _MIN_SEPARATION_M)[:, None]
+    degenerate = d < _MIN_SEPARATION_M
+    if np.any(degenerate):
+        for i in np.flatnonzero(degenerate):
+            speed = math.hypot(p_dot[i, 0], p_dot[i, 1])
+            out[i] = p_dot[i] / speed if speed > 0 else np.array([1.0, 0.0])
+    return out

@@ -1,0 +1,105 @@
+"""One vessel's control stack as named blocks, the function every agent calls each tick.
+
+    goal --> reference filter --> eta_d ----+
+                                            v
+    own state x ------------------------> nonlinear PID --> tau_d --> allocation QP --> u
+    peers (position, velocity) --> starboard bias --^            peers --^  (barrier rows)
+
+The controller's memory (filtered reference, PID integral, previous input u0) lives in an
+explicit :class:`ControllerState` that :meth:`VesselController.step` takes and returns, so
+the in-process simulator and the agent process run exactly the same computation. The only
+hidden state is the OSQP workspace inside the allocator (a warm start; it changes the
+iteration count, not the problem).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .allocation import Algorithm, AllocationResult, Allocator, AllocationWeights, SolverSettings
+from .barrier import BarrierParams
+from .control import (
+    PidParams,
+    ReferenceState,
+    integral_step,
+    make_reference_filter,
+    nonlinear_pid,
+    pid_gains,
+    pose_error,
+    reference_acceleration,
+    reference_start,
+    reference_step,
+)
+from .deadlock import DeadlockResolution, starboard_bias
+from .vessel import VesselModel
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    model: VesselModel
+    pid: PidParams
+    weights: AllocationWeights
+    barrier: BarrierParams
+    algorithm: Algorithm
+    control_period_s: float
+    use_barrier: bool = True  # False: an uncontrolled vessel (Fig. 4) or the --no-cbf baseline
+    deadlock: DeadlockResolution = field(default_factory=lambda: DeadlockResolution(enabled=False))
+    solver: SolverSettings = field(default_factory=SolverSettings)
+
+
+@dataclass(frozen=True, eq=False)
+class ControllerState:
+    reference: ReferenceState
+    integral: np.ndarray  # (3,)
+    u: np.ndarray         # (2k,) the input applied during the last period (u0 of eq. 21)
+
+
+@dataclass(frozen=True, eq=False)
+class ControlOutput:
+    u: np.ndarray
+    tau_d: np.ndarray
+    allocation: AllocationResult
+    accel_bias_ned: np.ndarray
+
+
+class VesselController:
+    """Configured once per vessel; :meth:`step` is called once per control period."""
+
+    def __init__(self, config: ControllerConfig, goal_eta: np.ndarray, max_neighbours: int) -> None:
+        self.config = config
+        self.goal = np.asarray(goal_eta, dtype=float)
+        self.gains = pid_gains(config.pid)
+        self.reference_filter = make_reference_filter(self.gains, config.pid, config.control_period_s)
+        self.allocator = Allocator(
+            config.model, config.algorithm, config.weights,
+            max_neighbours if config.use_barrier else 0, config.solver,
+        )
+
+    def initial_state(self, x0: np.ndarray, u0: np.ndarray | None = None) -> ControllerState:
+        x0 = np.asarray(x0, dtype=float)
+        k = self.config.model.n_thrusters
+        u = np.zeros(2 * k) if u0 is None else np.asarray(u0, dtype=float)
+        return ControllerState(reference=reference_start(x0[:3]), integral=np.zeros(3), u=u)
+
+    def step(self, state: ControllerState, x: np.ndarray, peers: np.ndarray) -> tuple[ControllerState, ControlOutput]:
+        """One control period: own state ``x`` (6,), peers (n, 4) north/east/v_north/v_east."""
+        cfg = self.config
+        x = np.asarray(x, dtype=float)
+        peers = np.asarray(peers, dtype=float).reshape(-1, 4)
+        eta, nu = x[:3], x[3:]
+        ref = state.reference
+        eta_d_ddot = reference_acceleration(self.reference_filter, ref, self.goal)
+        bias = np.zeros(3)
+        if cfg.deadlock.enabled:
+            bias[:2] = starboard_bias(cfg.deadlock, cfg.barrier.d_min_m, eta[:2], float(eta[2]), peers)
+        tau_d = nonlinear_pid(cfg.model, self.gains, eta, nu, ref.eta_d, ref.eta_d_dot, eta_d_ddot,
+                              state.integral, bias)
+        result = self.allocator.solve(state.u, tau_d, x, peers, cfg.barrier if cfg.use_barrier else None)
+        new_state = ControllerState(
+            reference=reference_step(self.reference_filter, ref, self.goal),
+            integral=integral_step(self.gains, state.integral, pose_error(eta, ref.eta_d), cfg.control_period_s),
+            u=result.u,
+        )
+        return new_state, ControlOutput(u=result.u, tau_d=tau_d, allocation=result, accel_bias_ned=bias)

@@ -1,0 +1,63 @@
+"""Deadlock resolution: a starboard bias on the desired acceleration (pure).
+
+Why it is needed. Each vessel's barrier row assumes its neighbours keep their velocity
+(eq. 18). In the perfectly symmetric four-corner crossing all four vessels brake together
+and come to rest in a square around the centre; from rest, any tangential move would
+bring some pair closer, so the rows forbid it, and the PID keeps pushing straight at the
+centre. Nothing breaks the symmetry and nobody arrives.
+
+What it does. While some neighbour is ahead (within +-90 degrees of the bow) and within
+``range_m``, the PID's desired NED acceleration gets an extra component to the vessel's
+starboard side (body +y):
+
+    a_bias = w a_max [-sin yaw, cos yaw],   w = max_j clip((range_m - d_j) / (range_m - d_min), 0, 1)
+
+It starts well before close quarters (``range_m`` several d_min), grows as the encounter
+tightens, and vanishes once every neighbour within range is abaft the beam. The condition
+is "ahead", not "closing": in the stalled square nobody is closing (everyone is at rest),
+and a rule that waits for closing speed switches itself off exactly where it is needed. With every vessel yielding to
+starboard the encounter turns into a roundabout, the spirit of COLREGs rules 14-15
+(head-on and crossing: alter course to starboard). The bias only shapes tau_d; the
+barrier rows in the allocation still decide what is safe. It is a tuning, not a
+guarantee: ``enabled = false`` gives the paper's plain method.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class DeadlockResolution:
+    enabled: bool = True
+    accel_m_s2: float = 0.05
+    range_m: float = 60.0
+
+    def __post_init__(self) -> None:
+        if self.accel_m_s2 < 0 or self.range_m <= 0:
+            raise ValueError("accel_m_s2 must be >= 0 and range_m > 0")
+
+
+def starboard_bias(
+    params: DeadlockResolution,
+    d_min_m: float,
+    own_pos: np.ndarray,
+    yaw_rad: float,
+    peers: np.ndarray,
+) -> np.ndarray:
+    """NED acceleration bias (2,) from the neighbours' positions and velocities (n, 4)."""
+    if not params.enabled or peers.shape[0] == 0 or params.accel_m_s2 == 0.0:
+        return np.zeros(2)
+    line_of_sight = peers[:, :2] - own_pos[None, :]
+    d = np.hypot(line_of_sight[:, 0], line_of_sight[:, 1])
+    bow = np.array([math.cos(yaw_rad), math.sin(yaw_rad)])
+    ahead = line_of_sight @ bow > 0.0
+    span = max(params.range_m - d_min_m, 1e-9)
+    w = np.clip((params.range_m - d) / span, 0.0, 1.0) * ahead
+    weight = float(w.max())
+    if weight == 0.0:
+        return np.zeros(2)
+    return weight * params.accel_m_s2 * np.array([-math.sin(yaw_rad), math.cos(yaw_rad)])
