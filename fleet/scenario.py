@@ -67,7 +67,7 @@ class Scenario:
     evaluation: Evaluation
     square_side_m: float | None = None
     control_period_s: float = 0.1
-    physics_step_s: float = 0.01
+    physics_step_s: float = 0.05
     algorithm: str = "modified"
     barrier: BarrierOverride = field(default_factory=BarrierOverride)
     deadlock_resolution: DeadlockResolution = field(default_factory=DeadlockResolution)

@@ -16,16 +16,13 @@ one (24) uses Q, R_abs = diag(r_abs I, 0), R_rel = diag(0, r_rel I) (eq. 29, 30)
 Thrust has absolute limits; azimuths have only rate limits (the thrusters turn freely and
 b(u) is 2 pi periodic in each azimuth, so azimuths are wrapped to [-pi, pi) after each step).
 
-Conditioning. OSQP works on scaled variables x with du = S x. Thrust increments are
-scaled by their rate limit. An azimuth's effect on tau is proportional to its thrust
-(d tau / d alpha_i = f_i [...]), so at low thrust the objective is nearly flat along the
-azimuths and ADMM crawls: with a fixed scale, cold starts took 500-4000 iterations and 8 %
-of the crossing's ticks hit the iteration limit. Azimuth i is therefore scaled by
-df_max / sqrt(f_i^2 + f_floor^2) (never below its rate limit), which gives every variable
-comparable curvature; its rate box becomes +-dalpha_max / S_i. The objective is divided by
-df_max^2, putting milliAmpere (hundreds of newtons) and the 1:90 drillship (fractions of a
-newton) on the same numerical footing, and each barrier row is normalised to unit length
-in x.
+Conditioning. OSQP works on scaled variables x with du = S x, S_i = 1 / sqrt(2 c H_ii)
+(Jacobi scaling of the Hessian H, recomputed every tick), and the objective is divided by
+c^-1 = df_max^2. An azimuth's effect on tau is proportional to its thrust
+(d tau / d alpha_i = f_i [...]), so its curvature f_i^2 |.|_Q + r_rel swings by orders of
+magnitude during a run: with a fixed scale, cold starts took 500-4000 iterations and 8 % of
+the milliAmpere crossing's ticks hit the iteration limit (docs/allocation.md). Each
+barrier row is normalised to unit length in x.
 
 Infeasibility. The barrier rows can contradict the actuator limits (a vessel cannot always
 stop in time). Each row j therefore has a slack s_j >= 0,
@@ -51,6 +48,7 @@ hold u0. The returned command never contains NaN.
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -59,6 +57,10 @@ import scipy.sparse as sp
 
 from .barrier import BarrierParams, barrier_constraint_rows, own_acceleration
 from .vessel import VesselModel, thrust_map_and_jacobian
+
+
+_EMPTY = np.zeros(0)
+_EMPTY_BOOL = np.zeros(0, dtype=bool)
 
 
 class Algorithm(enum.StrEnum):
@@ -94,7 +96,7 @@ class SolverSettings:
     eps_abs: float = 1e-5
     eps_rel: float = 1e-5
     max_iter: int = 4000
-    polishing: bool = True
+    polishing: bool = False  # OSQP 1.x: unguarded stdout print (osqp#785), bad polish accepted (osqp#790)
     slack_linear_weight: float = 10.0   # floor of the exact-penalty weight (see module docs)
     slack_weight_margin: float = 3.0    # weight = max(floor, margin * bound on the multipliers)
     slack_quadratic_weight: float = 0.01
@@ -118,6 +120,42 @@ class AllocationResult:
         return bool(np.any(self.active))
 
 
+class _Workspace:
+    """OSQP solver with the per-tick path going straight to the compiled extension.
+
+    ``osqp.OSQP.update`` and ``.solve`` (1.1.3) cost about 4x the solve itself for a QP
+    this small: ``solve`` calls ``warnings.warn`` and copies every info field into a new
+    namespace on each call, ``update`` keeps a scipy-matrix cache for derivatives we never
+    take. Setup still goes through the public API; only update/solve are bypassed.
+    """
+
+    def __init__(self, P, q, A, l, u, **settings) -> None:
+        self.public = osqp.OSQP()
+        self.public.setup(P, q, A, l, u, **settings)
+        self.ext = self.public._solver
+        self._zero = np.zeros(P.shape[0])
+
+    def update(self, Px: np.ndarray, q: np.ndarray, Ax: np.ndarray, l: np.ndarray, u: np.ndarray) -> None:
+        self.ext.update_data_vec(q=q, l=l, u=u)
+        self.ext.update_data_mat(P_x=Px, P_i=None, A_x=Ax, A_i=None)
+
+    def solve(self) -> tuple[int, int, float, np.ndarray]:
+        """(status_val, iterations, solver seconds, x).
+
+        The primal starts from du = 0 ("no change") every tick; the duals are kept warm.
+        The basic problem (22) has a (K - 3)-dimensional set of minimisers and ADMM returns
+        the one nearest its start: started from the previous increment, it keeps repeating
+        that increment's null-space part, and milliAmpere's two thrusters climbed to 500 N
+        each against one another (98 % steady-state utilisation, docs/allocation.md).
+        """
+        ext = self.ext
+        ext.warm_start(self._zero, None)
+        ext.solve()
+        info = ext.info
+        return (info.status_val, info.iter, info.update_time + info.solve_time + info.polish_time,
+                ext.solution.x)
+
+
 class Allocator:
     """The allocation QP of one vessel, configured once and solved every control period."""
 
@@ -138,8 +176,9 @@ class Allocator:
         self._K = K
         self._k = k
         self._rate = np.concatenate([np.full(k, lim.delta_f_max_n), np.full(k, lim.delta_alpha_max_rad)])
-        # below this thrust an azimuth's scale stops growing (basic problem: no r_rel curvature)
-        self._thrust_floor = 0.01 * max(lim.f_max_n, -lim.f_min_n)
+        # curvature floor for the Jacobi scaling: an azimuth at 1 % of full thrust
+        thrust_floor = 0.01 * max(lim.f_max_n, -lim.f_min_n)
+        self._curvature_floor = np.concatenate([np.zeros(k), np.full(k, thrust_floor**2 * min(weights.q_diag + (1.0,)))])
         self._objective_scale = 1.0 / lim.delta_f_max_n**2
         if self.algorithm is Algorithm.BASIC:
             q_diag, r_abs, r_rel = (1.0, 1.0, 1.0), 0.0, 0.0
@@ -148,7 +187,7 @@ class Allocator:
         self._Q = np.asarray(q_diag, dtype=float)
         self._R_abs = np.concatenate([np.full(k, r_abs), np.zeros(k)])
         self._R_rel = np.concatenate([np.zeros(k), np.full(k, r_rel)])
-        self._solver: osqp.OSQP | None = None
+        self._solver: _Workspace | None = None
         self._setup(max(0, int(max_neighbours)))
 
     @property
@@ -184,26 +223,29 @@ class Allocator:
             indptr.append(len(indices))
         self._Ax = np.ones(len(indices))
         A = sp.csc_matrix((self._Ax.copy(), np.array(indices), np.array(indptr)), shape=(nv + rows, nv))
-        self._l = np.full(nv + rows, -np.inf)
-        self._u = np.full(nv + rows, np.inf)
+        inf = float(osqp.OSQP().constant("OSQP_INFTY"))  # OSQP's stand-in for infinity
+        self._inf = inf
+        self._l = np.full(nv + rows, -inf)
+        self._u = np.full(nv + rows, inf)
         self._l[:K], self._u[:K] = -1.0, 1.0
         self._l[K:nv] = 0.0
         self._q = np.zeros(nv)
-        self._solver = osqp.OSQP()
-        self._solver.setup(
+        self._solver = _Workspace(
             P, self._q.copy(), A, self._l.copy(), self._u.copy(),
             verbose=False, eps_abs=s.eps_abs, eps_rel=s.eps_rel, max_iter=s.max_iter,
             polishing=s.polishing, warm_starting=True,
         )
+        self._diag = np.arange(K) * (K + 1)  # flat indices of H's diagonal
 
-    def _variable_scale(self, f0: np.ndarray) -> np.ndarray:
-        """du = S x. Forces by their rate limit; azimuth i by df_max / |f_i| so that both
-        have comparable curvature in x (d tau / d alpha_i is proportional to f_i)."""
-        k = self._k
-        S = self._rate.copy()
-        f_eff = np.sqrt(f0**2 + self._thrust_floor**2)
-        S[k:] = np.maximum(self._rate[:k] / f_eff, self._rate[k:])
-        return S
+    def _variable_scale(self, H: np.ndarray) -> np.ndarray:
+        """du = S x with S_i = 1 / sqrt(2 c H_ii): Jacobi scaling of the Hessian, every tick.
+
+        An azimuth's curvature is f_i^2 |.|_Q + r_rel, which swings by orders of magnitude
+        with the thrust; a fixed scale leaves ADMM crawling along the flat or stiff
+        azimuth directions. The floor keeps the basic problem (r_rel = 0) finite at f = 0.
+        """
+        diag = np.maximum(np.diagonal(H), self._curvature_floor)
+        return 1.0 / np.sqrt(2.0 * self._objective_scale * diag)
 
     def _coefficient_view(self) -> np.ndarray:
         """The (rows, K) block of ``_Ax`` holding the barrier coefficients."""
@@ -219,34 +261,37 @@ class Allocator:
         x: np.ndarray,
         peers: np.ndarray,
         barrier: BarrierParams | None,
+        hydro: np.ndarray | None = None,
     ) -> AllocationResult:
         """New input from the previous one, the desired force, own state and neighbours.
 
         ``peers`` is (n, 4): north, east, v_north, v_east of each neighbour. With
         ``barrier=None`` (an uncontrolled vessel, or CBF switched off) no row is added.
+        ``hydro``, (C(nu) + D(nu)) nu at x, saves recomputing it if the caller has it.
         """
         K, k, model = self._K, self._k, self.model
         peers = np.asarray(peers, dtype=float).reshape(-1, 4)
         n = peers.shape[0] if barrier is not None else 0
         u0 = np.asarray(u0, dtype=float)
-        if not (np.all(np.isfinite(u0)) and np.all(np.isfinite(tau_d)) and np.all(np.isfinite(x))
-                and np.all(np.isfinite(peers))):
+        x_arr = np.asarray(x, dtype=float)
+        # one sum is finite exactly when every input is (NaN and inf propagate)
+        if not math.isfinite(float(u0.sum() + np.sum(tau_d) + x_arr.sum() + peers.sum())):
             hold = np.where(np.isfinite(u0), u0, 0.0)
             return _held(hold, AllocationStatus.INVALID_INPUT, n)
         if n > self._rows:
             self._setup(n)
         lim = model.limits
-        f0 = np.clip(u0[:k], lim.f_min_n, lim.f_max_n)
-        u0 = np.concatenate([f0, u0[k:]])
+        f0 = np.minimum(np.maximum(u0[:k], lim.f_min_n), lim.f_max_n)
+        u0 = np.concatenate((f0, u0[k:]))
         b0, B0 = thrust_map_and_jacobian(model, u0)
-        S = self._variable_scale(f0)
         c = self._objective_scale
 
         # objective: 0.5 x'Px + q'x with du = S x
         BQ = B0.T * self._Q
         H = BQ @ B0
-        H[np.diag_indices(K)] += self._R_abs + self._R_rel
+        H.flat[self._diag] += self._R_abs + self._R_rel
         g = BQ @ (b0 - tau_d) + self._R_abs * u0
+        S = self._variable_scale(H)
         Hs = (2.0 * c) * (S[:, None] * H * S[None, :])
         self._Px[: self._n_px_du] = Hs[self._p_rows, self._p_cols]
         q_du = (2.0 * c) * S * g
@@ -254,51 +299,46 @@ class Allocator:
         # exact penalty: the weight must exceed every row multiplier, which is bounded by the
         # cost gradient over the unit box, |q| + |P| sqrt(K) (rows have unit norm)
         s = self.settings
-        bound = float(np.linalg.norm(q_du) + np.linalg.norm(Hs) * np.sqrt(K))
+        bound = math.sqrt(float(q_du @ q_du)) + math.sqrt(float(np.vdot(Hs, Hs)) * K)
         self._q[K:] = max(s.slack_linear_weight, s.slack_weight_margin * bound)
 
         # boxes (22c), (22d) in scaled units
-        self._l[:k] = np.maximum(-1.0, (lim.f_min_n - f0) / S[:k])
-        self._u[:k] = np.minimum(1.0, (lim.f_max_n - f0) / S[:k])
-        alpha_box = lim.delta_alpha_max_rad / S[k:]
-        self._l[k:K] = -alpha_box
-        self._u[k:K] = alpha_box
+        rate = self._rate
+        self._l[:k] = np.maximum(-rate[:k], lim.f_min_n - f0) / S[:k]
+        self._u[:k] = np.minimum(rate[:k], lim.f_max_n - f0) / S[:k]
+        self._l[k:K] = -rate[k:] / S[k:]
+        self._u[k:K] = rate[k:] / S[k:]
 
         # barrier rows (22b)
         R = self._rows
         coeff_view = self._coefficient_view()
         lo = self._l[K + R:]
-        h = np.empty(0)
+        h = _EMPTY
         norms = np.ones(n)
         if n:
-            x_arr = np.asarray(x, dtype=float)
-            yaw, uu, vv = x_arr[2], x_arr[3], x_arr[4]
-            cy, sy = np.cos(yaw), np.sin(yaw)
-            own_vel = np.array([cy * uu - sy * vv, sy * uu + cy * vv])
-            rows = barrier_constraint_rows(barrier, x_arr[:2], own_vel, own_acceleration(model, x_arr, b0, B0), peers)
-            cx = rows.coefficients * S[None, :]
-            norms = np.linalg.norm(cx, axis=1)
-            norms = np.where(norms > 1e-12, norms, 1.0)
+            yaw, uu, vv = float(x_arr[2]), float(x_arr[3]), float(x_arr[4])
+            cy, sy = math.cos(yaw), math.sin(yaw)
+            own_vel = np.array((cy * uu - sy * vv, sy * uu + cy * vv))
+            rows = barrier_constraint_rows(barrier, x_arr[:2], own_vel, own_acceleration(model, x_arr, b0, B0, hydro), peers)
+            cx = rows.coefficients * S
+            norms = np.sqrt((cx * cx).sum(axis=1))
+            norms[norms <= 1e-12] = 1.0
             coeff_view[:n] = cx / norms[:, None]
             lo[:n] = rows.lower / norms
             h = rows.h
         coeff_view[n:] = 0.0
-        lo[n:] = -np.inf
+        lo[n:] = -self._inf
 
         solver = self._solver
-        solver.update(Px=self._Px, q=self._q, Ax=self._Ax, l=self._l, u=self._u)
-        res = solver.solve()
-        info = res.info
-        status_val = info.status_val
-        solver_time = float(info.update_time + info.solve_time + info.polish_time)
-        sol = res.x
-        if sol is None or not np.all(np.isfinite(sol[:K])):
+        solver.update(self._Px, self._q, self._Ax, self._l, self._u)
+        status_val, iterations, solver_time, sol = solver.solve()
+        if sol is None or not math.isfinite(float(sol[:K].sum())):
             out = _held(u0, AllocationStatus.FAILED, n, h)
             return AllocationResult(out.u, out.delta_u, out.status, out.h, out.active, out.slack,
-                                    int(info.iter), solver_time)
-        du = np.clip(S * sol[:K], -self._rate, self._rate)
+                                    int(iterations), float(solver_time))
+        du = np.minimum(np.maximum(S * sol[:K], -rate), rate)
         u = u0 + du
-        u[:k] = np.clip(u[:k], lim.f_min_n, lim.f_max_n)
+        u[:k] = np.minimum(np.maximum(u[:k], lim.f_min_n), lim.f_max_n)
         du = u - u0
         u[k:] = (u[k:] + np.pi) % (2.0 * np.pi) - np.pi
         if n:
@@ -307,8 +347,8 @@ class Allocator:
             shortfall = np.maximum(-residual, 0.0)
             active = residual <= s.active_tolerance
         else:
-            shortfall = np.zeros(0)
-            active = np.zeros(0, dtype=bool)
+            shortfall = _EMPTY
+            active = _EMPTY_BOOL
         if status_val != 1:
             # max_iter, time limit or reduced accuracy: ADMM's iterate is used as it stands;
             # its primal residual is normally far smaller than its dual one (see docs/allocation.md)
@@ -318,7 +358,7 @@ class Allocator:
         else:
             status = AllocationStatus.SOLVED
         return AllocationResult(u=u, delta_u=du, status=status, h=h, active=active,
-                                slack=shortfall * norms, iterations=int(info.iter), solver_time_s=solver_time)
+                                slack=shortfall * norms, iterations=int(iterations), solver_time_s=float(solver_time))
 
 
 def _held(u0: np.ndarray, status: AllocationStatus, n: int, h: np.ndarray | None = None) -> AllocationResult:

@@ -57,15 +57,20 @@ class OwnAcceleration:
 
 
 def own_acceleration(
-    model: VesselModel, x: np.ndarray, b0: np.ndarray, B0: np.ndarray
+    model: VesselModel, x: np.ndarray, b0: np.ndarray, B0: np.ndarray, hydro: np.ndarray | None = None
 ) -> OwnAcceleration:
-    """Linearised NED acceleration of the own vessel around the previous input u0."""
+    """Linearised NED acceleration of the own vessel around the previous input u0.
+
+    ``hydro`` is (C(nu) + D(nu)) nu if the caller has it already.
+    """
     yaw, u, v, r = float(x[2]), float(x[3]), float(x[4]), float(x[5])
     c, s = math.cos(yaw), math.sin(yaw)
-    R2 = np.array([[c, -s], [s, c]])
-    a0 = model.M_inv @ (b0 - np.array(hydrodynamic_force(model, u, v, r)))
+    R2 = np.array(((c, -s), (s, c)))
+    if hydro is None:
+        hydro = np.array(hydrodynamic_force(model, u, v, r))
+    a0 = model.M_inv @ (b0 - hydro)
     G = model.M_inv @ B0
-    free = R2 @ (a0[:2] + np.array([-r * v, r * u]))
+    free = R2 @ (a0[:2] + np.array((-r * v, r * u)))
     gain = R2 @ G[:2, :]
     return OwnAcceleration(free=free, gain=gain)
 
@@ -107,10 +112,12 @@ def barrier_constraint_rows(
     p = own_pos[None, :] - peers[:, :2]
     p_dot = own_vel[None, :] - peers[:, 2:4]
     d = np.hypot(p[:, 0], p[:, 1])
-    n_vec = _unit_directions(p, p_dot, d)
-    d_dot = np.einsum("ij,ij->i", n_vec, p_dot)
     d_safe = np.maximum(d, _MIN_SEPARATION_M)
-    tangential = (np.einsum("ij,ij->i", p_dot, p_dot) - d_dot**2) / d_safe
+    n_vec = p / d_safe[:, None]
+    if d.min() < _MIN_SEPARATION_M:
+        n_vec = _degenerate_directions(n_vec, p_dot, d)
+    d_dot = (n_vec * p_dot).sum(axis=1)
+    tangential = ((p_dot * p_dot).sum(axis=1) - d_dot * d_dot) / d_safe
     k_v = params.k_v_s
     h = d - params.d_min_m + k_v * d_dot
     h_dot_free = d_dot + k_v * (tangential + n_vec @ accel.free)
@@ -119,11 +126,9 @@ def barrier_constraint_rows(
     return BarrierRows(h=h, h_dot_free=h_dot_free, coefficients=coefficients, lower=lower, distance_m=d)
 
 
-def _unit_directions(p: np.ndarray, p_dot: np.ndarray, d: np.ndarray) -> np.ndarray:
-    out = p / np.maximum(d, _MIN_SEPARATION_M)[:, None]
-    degenerate = d < _MIN_SEPARATION_M
-    if np.any(degenerate):
-        for i in np.flatnonzero(degenerate):
-            speed = math.hypot(p_dot[i, 0], p_dot[i, 1])
-            out[i] = p_dot[i] / speed if speed > 0 else np.array([1.0, 0.0])
+def _degenerate_directions(n_vec: np.ndarray, p_dot: np.ndarray, d: np.ndarray) -> np.ndarray:
+    out = n_vec.copy()
+    for i in np.flatnonzero(d < _MIN_SEPARATION_M):
+        speed = math.hypot(p_dot[i, 0], p_dot[i, 1])
+        out[i] = p_dot[i] / speed if speed > 0 else np.array([1.0, 0.0])
     return out

@@ -130,22 +130,17 @@ def reference_acceleration(filt: ReferenceFilter, ref: ReferenceState, target: n
 def reference_step(filt: ReferenceFilter, ref: ReferenceState, target: np.ndarray) -> ReferenceState:
     """Advance the filter by one control period towards ``target`` (yaw taken the short way)."""
     error = _setpoint_error(target, ref.eta_d)  # r - x, yaw wrapped
-    # shift the origin to the setpoint: x' = x - r, so the input is zero
-    x0 = -error
-    eta_d = np.empty(3)
-    eta_d_dot = np.empty(3)
-    for i in range(3):
-        p = filt.Phi[i]
-        eta_d[i] = p[0, 0] * x0[i] + p[0, 1] * ref.eta_d_dot[i]
-        eta_d_dot[i] = p[1, 0] * x0[i] + p[1, 1] * ref.eta_d_dot[i]
-    eta_d = eta_d + ref.eta_d + error  # back to absolute coordinates (target = ref + error)
-    eta_d[2] = wrap_angle(eta_d[2])
+    # in coordinates relative to the setpoint (x' = x - r) the input is zero
+    Phi, x0, v0 = filt.Phi, -error, ref.eta_d_dot
+    eta_d = Phi[:, 0, 0] * x0 + Phi[:, 0, 1] * v0 + ref.eta_d + error  # back to absolute
+    eta_d_dot = Phi[:, 1, 0] * x0 + Phi[:, 1, 1] * v0
+    eta_d[2] = wrap_angle(float(eta_d[2]))
     return ReferenceState(eta_d=eta_d, eta_d_dot=eta_d_dot)
 
 
 def _setpoint_error(target: np.ndarray, eta_d: np.ndarray) -> np.ndarray:
-    err = np.asarray(target, dtype=float) - eta_d
-    err[2] = wrap_angle(err[2])
+    err = target - eta_d
+    err[2] = wrap_angle(float(err[2]))
     return err
 
 
@@ -153,8 +148,8 @@ def _setpoint_error(target: np.ndarray, eta_d: np.ndarray) -> np.ndarray:
 
 
 def pose_error(eta: np.ndarray, eta_d: np.ndarray) -> np.ndarray:
-    e = np.asarray(eta, dtype=float) - eta_d
-    e[2] = wrap_angle(e[2])
+    e = eta - eta_d
+    e[2] = wrap_angle(float(e[2]))
     return e
 
 
@@ -168,8 +163,12 @@ def nonlinear_pid(
     eta_d_ddot: np.ndarray,
     integral: np.ndarray,
     accel_bias_ned: np.ndarray | None = None,
+    hydro: np.ndarray | None = None,
 ) -> np.ndarray:
-    """tau_d of the output-linearising PID (module docstring). Returns a (3,) array."""
+    """tau_d of the output-linearising PID (module docstring). Returns a (3,) array.
+
+    ``hydro`` is (C(nu) + D(nu)) nu if the caller has it already.
+    """
     yaw = float(eta[2])
     c, s = math.cos(yaw), math.sin(yaw)
     u, v, r = float(nu[0]), float(nu[1]), float(nu[2])
@@ -180,7 +179,9 @@ def nonlinear_pid(
         a = a + accel_bias_ned
     # nu_dot_cmd = R^T a - S(r) nu, with S(r) nu = [-r v, r u, 0]
     nu_dot = np.array([c * a[0] + s * a[1] + r * v, -s * a[0] + c * a[1] - r * u, a[2]])
-    return model.M @ nu_dot + np.array(hydrodynamic_force(model, u, v, r))
+    if hydro is None:
+        hydro = np.array(hydrodynamic_force(model, u, v, r))
+    return model.M @ nu_dot + hydro
 
 
 def integral_step(gains: PidGains, integral: np.ndarray, error: np.ndarray, period_s: float) -> np.ndarray:

@@ -33,7 +33,7 @@ from .control import (
     reference_step,
 )
 from .deadlock import DeadlockResolution, starboard_bias
-from .vessel import VesselModel
+from .vessel import VesselModel, hydrodynamic_force
 
 
 @dataclass(frozen=True)
@@ -94,9 +94,11 @@ class VesselController:
         bias = np.zeros(3)
         if cfg.deadlock.enabled:
             bias[:2] = starboard_bias(cfg.deadlock, cfg.barrier.d_min_m, eta[:2], float(eta[2]), peers)
+        hydro = np.array(hydrodynamic_force(cfg.model, float(nu[0]), float(nu[1]), float(nu[2])))
         tau_d = nonlinear_pid(cfg.model, self.gains, eta, nu, ref.eta_d, ref.eta_d_dot, eta_d_ddot,
-                              state.integral, bias)
-        result = self.allocator.solve(state.u, tau_d, x, peers, cfg.barrier if cfg.use_barrier else None)
+                              state.integral, bias, hydro)
+        result = self.allocator.solve(state.u, tau_d, x, peers, cfg.barrier if cfg.use_barrier else None,
+                                      hydro=hydro)
         new_state = ControllerState(
             reference=reference_step(self.reference_filter, ref, self.goal),
             integral=integral_step(self.gains, state.integral, pose_error(eta, ref.eta_d), cfg.control_period_s),

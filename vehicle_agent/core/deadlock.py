@@ -51,13 +51,13 @@ def starboard_bias(
     """NED acceleration bias (2,) from the neighbours' positions and velocities (n, 4)."""
     if not params.enabled or peers.shape[0] == 0 or params.accel_m_s2 == 0.0:
         return np.zeros(2)
-    line_of_sight = peers[:, :2] - own_pos[None, :]
-    d = np.hypot(line_of_sight[:, 0], line_of_sight[:, 1])
-    bow = np.array([math.cos(yaw_rad), math.sin(yaw_rad)])
-    ahead = line_of_sight @ bow > 0.0
-    span = max(params.range_m - d_min_m, 1e-9)
-    w = np.clip((params.range_m - d) / span, 0.0, 1.0) * ahead
-    weight = float(w.max())
-    if weight == 0.0:
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    dn = peers[:, 0] - own_pos[0]
+    de = peers[:, 1] - own_pos[1]
+    d = np.hypot(dn, de)
+    near = (d < params.range_m) & (dn * c + de * s > 0.0)  # within range and ahead of the beam
+    if not near.any():
         return np.zeros(2)
-    return weight * params.accel_m_s2 * np.array([-math.sin(yaw_rad), math.cos(yaw_rad)])
+    span = max(params.range_m - d_min_m, 1e-9)
+    weight = min(1.0, (params.range_m - float(d[near].min())) / span)
+    return weight * params.accel_m_s2 * np.array((-s, c))

@@ -18,6 +18,7 @@ same model written as matrices; tests check both agree.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -98,7 +99,12 @@ class VesselModel:
     M_inv: np.ndarray = field(repr=False)
     thruster_x: np.ndarray = field(repr=False)
     thruster_y: np.ndarray = field(repr=False)
-    _mi: tuple[float, ...] = field(repr=False)  # M^-1 entries as floats for the scalar path
+    _derivative: Callable = field(repr=False)  # x_dot as a closure over the coefficients
+
+    def __reduce__(self):
+        # rebuilt from its data: the derivative closure itself cannot be pickled
+        return (make_vessel_model, (self.name, self.mass, self.damping, self.thrusters, self.limits,
+                                    self.length_m, self.beam_m))
 
     @property
     def n_thrusters(self) -> int:
@@ -134,7 +140,7 @@ def make_vessel_model(
         M_inv=M_inv,
         thruster_x=np.array([t.x_m for t in thrusters]),
         thruster_y=np.array([t.y_m for t in thrusters]),
-        _mi=tuple(float(v) for v in M_inv.ravel()),
+        _derivative=_make_derivative(mass, damping, tuple(float(v) for v in M_inv.ravel())),
     )
 
 
@@ -193,35 +199,59 @@ def hydrodynamic_force(model: VesselModel, u: float, v: float, r: float):
     )
 
 
+def _make_derivative(mass: MassMatrix, d: DampingCoefficients, mi: tuple[float, ...]):
+    """x_dot of eq. (4) as a closure over the model's coefficients (the integrator hot path)."""
+    m11, m22, m23 = mass.m11, mass.m22, mass.m23
+    Xu, Xuu, Xuuu = d.X_u, d.X_uu, d.X_uuu
+    Yv, Yvv, Yrv, Yvvv, Yr, Yvr, Yrr = d.Y_v, d.Y_vv, d.Y_rv, d.Y_vvv, d.Y_r, d.Y_vr, d.Y_rr
+    Nv, Nvv, Nrv, Nr, Nvr, Nrr, Nrrr = d.N_v, d.N_vv, d.N_rv, d.N_r, d.N_vr, d.N_rr, d.N_rrr
+    i0, i1, i2, i3, i4, i5, i6, i7, i8 = mi
+    cos, sin = math.cos, math.sin
+
+    def derivative(yaw, u, v, r, X, Y, N):
+        au, av, ar = abs(u), abs(v), abs(r)
+        d11 = -Xu - Xuu * au - Xuuu * u * u
+        d22 = -Yv - Yvv * av - Yrv * ar - Yvvv * v * v
+        d23 = -Yr - Yvr * av - Yrr * ar
+        d32 = -Nv - Nvv * av - Nrv * ar
+        d33 = -Nr - Nvr * av - Nrr * ar - Nrrr * r * r
+        c13 = -m22 * v - m23 * r
+        c23 = m11 * u
+        a0 = X - (c13 * r + d11 * u)
+        a1 = Y - (c23 * r + d22 * v + d23 * r)
+        a2 = N - (-c13 * u - c23 * v + d32 * v + d33 * r)
+        c, s = cos(yaw), sin(yaw)
+        return (c * u - s * v, s * u + c * v, r,
+                i0 * a0 + i1 * a1 + i2 * a2, i3 * a0 + i4 * a1 + i5 * a2, i6 * a0 + i7 * a1 + i8 * a2)
+
+    return derivative
+
+
 def state_derivative(model: VesselModel, x: State, tau: tuple[float, float, float]) -> State:
     """x_dot of eq. (4) for a constant generalised force tau."""
-    _, _, yaw, u, v, r = x
-    c, s = math.cos(yaw), math.sin(yaw)
-    fx, fy, fn = hydrodynamic_force(model, u, v, r)
-    a0, a1, a2 = tau[0] - fx, tau[1] - fy, tau[2] - fn
-    mi = model._mi
-    return (
-        c * u - s * v,
-        s * u + c * v,
-        r,
-        mi[0] * a0 + mi[1] * a1 + mi[2] * a2,
-        mi[3] * a0 + mi[4] * a1 + mi[5] * a2,
-        mi[6] * a0 + mi[7] * a1 + mi[8] * a2,
-    )
+    return model._derivative(x[2], x[3], x[4], x[5], tau[0], tau[1], tau[2])
 
 
 def rk4_step(model: VesselModel, x: State, tau: tuple[float, float, float], dt: float) -> State:
     """One classical Runge-Kutta step with tau held constant (zero-order hold)."""
-    k1 = state_derivative(model, x, tau)
-    h2 = 0.5 * dt
-    k2 = state_derivative(model, tuple(xi + h2 * ki for xi, ki in zip(x, k1, strict=True)), tau)
-    k3 = state_derivative(model, tuple(xi + h2 * ki for xi, ki in zip(x, k2, strict=True)), tau)
-    k4 = state_derivative(model, tuple(xi + dt * ki for xi, ki in zip(x, k3, strict=True)), tau)
-    h6 = dt / 6.0
-    return tuple(
-        xi + h6 * (a + 2.0 * b + 2.0 * c + d)
-        for xi, a, b, c, d in zip(x, k1, k2, k3, k4, strict=True)
-    )
+    return _rk4(model._derivative, x, tau[0], tau[1], tau[2], dt, 1)
+
+
+def _rk4(f, x: State, X: float, Y: float, N: float, dt: float, steps: int) -> State:
+    n, e, psi, u, v, r = x
+    h2, h6 = 0.5 * dt, dt / 6.0
+    for _ in range(steps):
+        a = f(psi, u, v, r, X, Y, N)
+        b = f(psi + h2 * a[2], u + h2 * a[3], v + h2 * a[4], r + h2 * a[5], X, Y, N)
+        c = f(psi + h2 * b[2], u + h2 * b[3], v + h2 * b[4], r + h2 * b[5], X, Y, N)
+        d = f(psi + dt * c[2], u + dt * c[3], v + dt * c[4], r + dt * c[5], X, Y, N)
+        n += h6 * (a[0] + 2.0 * (b[0] + c[0]) + d[0])
+        e += h6 * (a[1] + 2.0 * (b[1] + c[1]) + d[1])
+        psi += h6 * (a[2] + 2.0 * (b[2] + c[2]) + d[2])
+        u += h6 * (a[3] + 2.0 * (b[3] + c[3]) + d[3])
+        v += h6 * (a[4] + 2.0 * (b[4] + c[4]) + d[4])
+        r += h6 * (a[5] + 2.0 * (b[5] + c[5]) + d[5])
+    return (n, e, psi, u, v, r)
 
 
 def integrate(
@@ -231,9 +261,7 @@ def integrate(
     n = round(duration_s / step_s)
     if n < 1 or abs(n * step_s - duration_s) > 1e-9 * max(1.0, duration_s):
         raise ValueError(f"physics step {step_s} s does not divide {duration_s} s")
-    for _ in range(n):
-        x = rk4_step(model, x, tau, step_s)
-    return x
+    return _rk4(model._derivative, tuple(x), tau[0], tau[1], tau[2], step_s, n)
 
 
 def kinetic_energy(model: VesselModel, nu: np.ndarray) -> float:

@@ -1,0 +1,38 @@
+# make demo  - reproduce the paper: all its cases, Table I beside the paper's, Figs. 2-4 (runs/paper/)
+# make test  - lint (ruff) and the test suite
+# make bench - allocation QP against CVXPY, and the simulator's real-time factor
+# Each target creates or reuses .venv and installs the project into it from pyproject.toml.
+
+PYTHON ?= python3
+VENV   ?= .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed-dev
+BENCH_STAMP := $(VENV)/.installed-bench
+
+.PHONY: demo test lint bench clean
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+$(BENCH_STAMP): $(STAMP)
+	$(BIN)/python -m pip install --quiet -e '.[dev,bench]'
+	touch $(BENCH_STAMP)
+
+demo: $(STAMP)
+	$(BIN)/fleet paper --out runs/paper
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+
+test: lint
+	$(BIN)/python -m pytest
+
+bench: $(BENCH_STAMP)
+	$(BIN)/fleet bench allocation
+	$(BIN)/fleet bench sim
+
+clean:
+	rm -rf $(VENV) runs .pytest_cache .ruff_cache

@@ -1,0 +1,143 @@
+"""``fleet``: run, reproduce and measure the fleet harness from the command line.
+
+Exit codes: 0 the run(s) succeeded; 1 a run finished but failed its criteria (unsafe,
+deadlocked or not arrived); 2 bad usage or configuration.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from vehicle_agent.config import ConfigError
+from vehicle_agent.core.allocation import Algorithm
+
+EXIT_OK, EXIT_FAILED_RUN, EXIT_USAGE = 0, 1, 2
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="fleet",
+        description="Decentralised CBF collision avoidance inside thruster allocation: "
+        "simulate the paper's scenarios, reproduce its figures and Table I, benchmark the QP.",
+        epilog="Exit codes: 0 success, 1 a run failed its criteria (unsafe, deadlock, not arrived), 2 usage error.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    sub.add_parser("scenarios", help="list the shipped scenarios")
+
+    sim = sub.add_parser("sim", help="run one scenario in the in-process simulator",
+                         description="Run a scenario in lockstep in one process and judge it "
+                         "(smallest distance, arrival, deadlock, thruster utilisation).")
+    sim.add_argument("scenario", help="shipped scenario name (see 'fleet scenarios') or path to a .toml file")
+    sim.add_argument("--algorithm", choices=[a.value for a in Algorithm],
+                     help="basic = eq. (22), modified = eq. (24); default: the scenario's")
+    sim.add_argument("--uncontrolled", type=int, action="append", default=[], metavar="ID",
+                     help="vessel ID that allocates without barrier rows (Fig. 4); repeatable")
+    sim.add_argument("--no-cbf", action="store_true", help="no barrier rows for anyone (the baseline that collides)")
+    sim.add_argument("--deadlock-resolution", choices=["on", "off"],
+                     help="starboard bias on/off (off = the paper's plain method); default: the scenario's")
+    sim.add_argument("--out", type=Path, help="directory for summary.json, timeseries.csv, utilization.csv, run.png")
+    sim.add_argument("--json", action="store_true", help="print the summary as one JSON object on stdout")
+    sim.add_argument("--quiet", action="store_true", help="no progress output")
+
+    paper = sub.add_parser("paper", help="run all the paper's cases: Table I beside the paper's, Figs. 2-4",
+                           description="Runs both crossings with the basic and modified algorithms, with and "
+                           "without an uncontrolled vessel (8 runs that must succeed), plus the plain-method "
+                           "and no-CBF checks; writes figures and Table I.")
+    paper.add_argument("--out", type=Path, default=Path("runs/paper"), help="output directory (default: runs/paper)")
+    paper.add_argument("--jobs", type=int, help="worker processes (default: one per core)")
+
+    bench = sub.add_parser("bench", help="benchmarks (print a table; CVXPY needed for 'allocation')",
+                           description="allocation: QP step time against the same QP in CVXPY+OSQP; "
+                           "sim: in-process real-time factor of the crossing scenarios.")
+    bench.add_argument("what", choices=["allocation", "sim"])
+    bench.add_argument("--samples", type=int, default=2000, help="allocation: QP instances per case (default 2000)")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        if args.command == "scenarios":
+            return _scenarios()
+        if args.command == "sim":
+            return _sim(args)
+        if args.command == "paper":
+            from .paper import run_paper
+
+            return run_paper(args.out, jobs=args.jobs, log=lambda line: print(line, flush=True))
+        if args.command == "bench":
+            from . import bench
+
+            return bench.main(args.what, samples=args.samples)
+    except ConfigError as exc:
+        print(f"fleet: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("fleet: interrupted", file=sys.stderr)
+        return 130
+    return EXIT_USAGE
+
+
+def _scenarios() -> int:
+    from .scenario import load_scenario, shipped_scenarios
+
+    for name in shipped_scenarios():
+        sc = load_scenario(name)
+        print(f"{name:28s} {sc.vessel:12s} {len(sc.vessels)} vessels, {sc.duration_s:g} s  {sc.description}")
+    return EXIT_OK
+
+
+def _sim(args: argparse.Namespace) -> int:
+    from .metrics import summarize, verdict
+    from .output import write_run
+    from .progress import Progress
+    from .scenario import load_scenario
+    from .sim import RunOptions, simulate
+
+    scenario = load_scenario(args.scenario)
+    options = RunOptions(
+        algorithm=Algorithm(args.algorithm) if args.algorithm else None,
+        uncontrolled=tuple(args.uncontrolled),
+        cbf=not args.no_cbf,
+        deadlock_resolution=None if args.deadlock_resolution is None else args.deadlock_resolution == "on",
+    )
+    if options.uncontrolled:
+        scenario.with_uncontrolled(options.uncontrolled)  # unknown ids fail here, before running
+    progress = Progress(f"sim {scenario.name}", enabled=not args.quiet)
+    start = time.perf_counter()
+    result = simulate(scenario, options, progress=progress)
+    wall = time.perf_counter() - start
+    summary = summarize(result)
+    summary["wall_time_s"] = wall
+    summary["real_time_factor"] = scenario.duration_s / wall if wall > 0 else None
+    if args.out:
+        write_run(result, summary, args.out)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        u = summary["utilization_percent"]
+        print(f"{summary['scenario']} ({summary['algorithm']}, cbf {'on' if summary['cbf'] else 'off'}, "
+              f"deadlock resolution {'on' if summary['deadlock_resolution'] else 'off'}"
+              + (f", uncontrolled {summary['uncontrolled']}" if summary["uncontrolled"] else "") + ")")
+        print(f"  verdict: {verdict(summary)}")
+        print(f"  smallest distance {summary['min_distance_m']:.3f} m = {summary['min_distance_ratio']:.3f} d_min "
+              f"at t = {summary['min_distance_time_s']:.1f} s")
+        print(f"  largest final position error {summary['max_final_position_error_m']:.3f} m "
+              f"(tolerance {summary['arrival_tolerance_m']:g} m); deadlock {summary['deadlock']}"
+              + (f" ({summary['deadlock_reason']}, vessels {summary['deadlock_vessels']})" if summary["deadlock"] else ""))
+        print(f"  steady-state utilisation max {u['max']:.3f} %, min {u['min']:.3f} %, mean {u['mean']:.3f} %")
+        print(f"  QP status counts {summary['qp_status_counts']}; barrier active in "
+              f"{100 * summary['cbf_active_fraction']:.1f} % of steps")
+        print(f"  {scenario.duration_s:g} s simulated in {wall:.1f} s ({summary['real_time_factor']:.0f}x real time)")
+        if args.out:
+            print(f"  outputs in {args.out}/")
+    return EXIT_OK if summary["success"] else EXIT_FAILED_RUN
+
+
+if __name__ == "__main__":
+    sys.exit(main())

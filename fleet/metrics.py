@@ -1,0 +1,220 @@
+"""How a run is judged: distances, barrier values, arrival, deadlock, thruster utilisation.
+
+Everything is computed from the recorded ground truth (the hulls' states), not from what
+the controllers believed, so a run with barriers switched off is judged the same way.
+
+Deadlock. A controlled vessel is *stuck* at t_k when it is slower than ``rest_speed_m_s``,
+farther than ``arrival_tolerance_m`` from its goal, and one of its barrier rows was active
+within the last second. The run is deadlocked if some vessel stays stuck for
+``deadlock_time_s`` without a break, or if at the end some controlled vessel is at rest
+short of its goal (whatever the reason, a vessel that stopped short did not succeed).
+
+Utilisation (Table I). For each thruster, the mean over the last
+``steady_state_window_s`` of |f| as a percentage of its limit on that side (f_max forward,
+|f_min| reverse); the table gives the largest, smallest and mean over every thruster of
+every vessel.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from vehicle_agent.core.allocation import AllocationStatus
+from vehicle_agent.core.vessel import utilization_percent
+
+from .sim import SimResult, ned_velocity
+
+_ACTIVE_MEMORY_S = 1.0
+
+
+@dataclass(frozen=True)
+class Deadlock:
+    detected: bool
+    vessels: tuple[int, ...]
+    since_s: float | None
+    reason: str
+
+
+def pairwise_distances(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(T, P) distances for the P = N(N-1)/2 pairs i < j, and the (P, 2) index pairs."""
+    N = x.shape[1]
+    iu = np.triu_indices(N, 1)
+    p = x[:, :, :2]
+    d = np.linalg.norm(p[:, iu[0]] - p[:, iu[1]], axis=-1)
+    return d, np.column_stack(iu)
+
+
+def pairwise_barrier(x: np.ndarray, d_min_m: float, k_v_s: float) -> np.ndarray:
+    """(T, P) h of eq. (14) for every pair, from positions and velocities."""
+    N = x.shape[1]
+    iu = np.triu_indices(N, 1)
+    p = x[:, iu[0], :2] - x[:, iu[1], :2]
+    vel = ned_velocity(x)
+    v = vel[:, iu[0]] - vel[:, iu[1]]
+    d = np.linalg.norm(p, axis=-1)
+    d_dot = np.einsum("tpi,tpi->tp", p, v) / np.maximum(d, 1e-9)
+    return d - d_min_m + k_v_s * d_dot
+
+
+def min_distance_series(result: SimResult) -> np.ndarray:
+    d, _ = pairwise_distances(result.x)
+    return d.min(axis=1) if d.shape[1] else np.full(len(result.t), np.inf)
+
+
+def detect_deadlock(result: SimResult) -> Deadlock:
+    ev = result.scenario.evaluation
+    period = result.scenario.control_period_s
+    speed = np.linalg.norm(ned_velocity(result.x), axis=-1)            # (T, N)
+    away = np.linalg.norm(result.x[:, :, :2] - result.goals[None, :, :2], axis=-1) > ev.arrival_tolerance_m
+    stopped = speed < ev.rest_speed_m_s
+    window = max(1, round(_ACTIVE_MEMORY_S / period))
+    active = result.barrier_active.astype(np.int32)
+    cum = np.cumsum(np.vstack([np.zeros((1, active.shape[1]), dtype=np.int32), active]), axis=0)
+    recent = (cum[window:] - cum[:-window]) > 0
+    recent = np.vstack([np.repeat(recent[:1], window - 1, axis=0) if window > 1 else recent[:0], recent])
+    stuck = stopped & away & recent & result.controlled[None, :]
+    need = round(ev.deadlock_time_s / period)
+    vessels: list[int] = []
+    since: float | None = None
+    for i in range(stuck.shape[1]):
+        start = _first_run(stuck[:, i], need)
+        if start is not None:
+            vessels.append(result.ids[i])
+            t0 = float(result.t[start])
+            since = t0 if since is None else min(since, t0)
+    if vessels:
+        return Deadlock(True, tuple(vessels), since, f"stopped short with an active barrier for {ev.deadlock_time_s:g} s")
+    short = stopped[-1] & away[-1] & result.controlled
+    if np.any(short):
+        ids = tuple(result.ids[i] for i in np.flatnonzero(short))
+        return Deadlock(True, ids, float(result.t[-1]), "at rest short of the goal at the end of the run")
+    return Deadlock(False, (), None, "")
+
+
+def _first_run(mask: np.ndarray, length: int) -> int | None:
+    """Index where the first run of ``length`` consecutive True values starts."""
+    if length <= 0:
+        return int(np.argmax(mask)) if mask.any() else None
+    run = 0
+    for k, flag in enumerate(mask):
+        run = run + 1 if flag else 0
+        if run >= length:
+            return k - length + 1
+    return None
+
+
+def thruster_utilization(result: SimResult) -> np.ndarray:
+    """(N, k) steady-state utilisation per thruster in percent (module docstring)."""
+    model = result.spec.model
+    k = model.n_thrusters
+    window = max(1, round(result.scenario.evaluation.steady_state_window_s / result.scenario.control_period_s))
+    f = result.u[-window - 1:-1, :, :k]
+    return utilization_percent(model, f).mean(axis=0)
+
+
+def arrival_times(result: SimResult) -> list[float | None]:
+    """First time each vessel is within tolerance of its goal and stays there to the end."""
+    tol = result.scenario.evaluation.arrival_tolerance_m
+    err = np.linalg.norm(result.x[:, :, :2] - result.goals[None, :, :2], axis=-1)
+    out: list[float | None] = []
+    for i in range(err.shape[1]):
+        inside = err[:, i] <= tol
+        if not inside[-1]:
+            out.append(None)
+            continue
+        outside = np.flatnonzero(~inside)
+        first = 0 if outside.size == 0 else int(outside[-1]) + 1
+        out.append(float(result.t[first]))
+    return out
+
+
+def summarize(result: SimResult) -> dict[str, Any]:
+    """The run's summary, as printed by ``fleet sim --json`` (docs/outputs.md lists the keys)."""
+    sc = result.scenario
+    ev = sc.evaluation
+    barrier = sc.barrier_params(result.spec)
+    d, pairs = pairwise_distances(result.x)
+    h = pairwise_barrier(result.x, barrier.d_min_m, barrier.k_v_s)
+    dmin_t = d.min(axis=1) if d.shape[1] else np.full(len(result.t), np.inf)
+    k_min = int(np.argmin(dmin_t))
+    final_err = np.linalg.norm(result.x[-1, :, :2] - result.goals[:, :2], axis=-1)
+    arrivals = arrival_times(result)
+    deadlock = detect_deadlock(result)
+    util = thruster_utilization(result)
+    steps = result.status[:-1]
+    counts = {s.value: int(np.sum(steps == i)) for i, s in enumerate(AllocationStatus)}
+    active_any = result.barrier_active[:-1].any(axis=1)
+    below = dmin_t < barrier.d_min_m
+    controlled = result.controlled
+    arrived = bool(all(final_err[i] <= ev.arrival_tolerance_m for i in np.flatnonzero(controlled)))
+    min_distance = float(dmin_t[k_min])
+    safe = bool(min_distance >= ev.safety_ratio * barrier.d_min_m)
+    violations = []
+    for p, (i, j) in enumerate(pairs):
+        if d[:, p].min() < barrier.d_min_m:
+            k = int(np.argmin(d[:, p]))
+            violations.append({
+                "pair": [result.ids[i], result.ids[j]], "min_distance_m": float(d[k, p]),
+                "time_s": float(result.t[k]), "qp_status": [AllocationStatus(list(AllocationStatus)[result.status[k, v]]).value for v in (i, j)],
+            })
+    per_vessel = []
+    for i, vid in enumerate(result.ids):
+        others = [p for p, (a, b) in enumerate(pairs) if i in (a, b)]
+        per_vessel.append({
+            "id": vid,
+            "controlled": bool(controlled[i]),
+            "final_position_error_m": float(final_err[i]),
+            "arrival_time_s": arrivals[i],
+            "min_distance_m": float(d[:, others].min()) if others else None,
+            "utilization_percent": [float(v) for v in util[i]],
+        })
+    solver_us = result.solver_time_s[:-1] * 1e6
+    return {
+        "scenario": sc.name,
+        "vessel_type": result.spec.key,
+        "algorithm": result.algorithm.value,
+        "cbf": result.cbf,
+        "deadlock_resolution": result.deadlock_resolution,
+        "uncontrolled": [vid for vid, c in zip(result.ids, controlled, strict=True) if not c],
+        "vessels": len(result.ids),
+        "d_min_m": barrier.d_min_m,
+        "min_distance_m": min_distance,
+        "min_distance_ratio": min_distance / barrier.d_min_m,
+        "min_distance_time_s": float(result.t[k_min]),
+        "time_below_d_min_s": float(np.sum(below[:-1]) * sc.control_period_s),
+        "min_barrier_value": float(h.min()) if h.size else None,
+        "max_final_position_error_m": float(final_err[controlled].max()) if controlled.any() else 0.0,
+        "duration_s": sc.duration_s,
+        "utilization_percent": {"max": float(util.max()), "min": float(util.min()), "mean": float(util.mean())},
+        "qp_status_counts": counts,
+        "cbf_active_fraction": float(active_any.mean()) if active_any.size else 0.0,
+        "deadlock": deadlock.detected,
+        "deadlock_vessels": list(deadlock.vessels),
+        "deadlock_since_s": deadlock.since_s,
+        "deadlock_reason": deadlock.reason,
+        "violations": violations,
+        "solver_time_us": {"p50": float(np.percentile(solver_us, 50)), "p99": float(np.percentile(solver_us, 99))},
+        "safe": safe,
+        "arrived": arrived,
+        "success": bool(safe and arrived and not deadlock.detected),
+        "safety_ratio": ev.safety_ratio,
+        "arrival_tolerance_m": ev.arrival_tolerance_m,
+        "per_vessel": per_vessel,
+    }
+
+
+def verdict(summary: dict[str, Any]) -> str:
+    """One word for titles and logs: SUCCESS, or what went wrong first."""
+    if summary["success"]:
+        return "SUCCESS"
+    problems = []
+    if not summary["safe"]:
+        problems.append("UNSAFE")
+    if summary["deadlock"]:
+        problems.append("DEADLOCK")
+    elif not summary["arrived"]:
+        problems.append("NOT ARRIVED")
+    return " + ".join(problems)

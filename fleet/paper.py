@@ -1,0 +1,132 @@
+"""``fleet paper``: every case of the paper's Section VI, Table I beside the paper's, Figs. 2-4.
+
+Reproduction runs (must all succeed): both crossings x {basic (22), modified (24)} x
+{all controlled, vessel 1 uncontrolled}. Checks printed beside them: the plain method
+without deadlock resolution (the symmetric crossing deadlocks) and the barrier switched
+off (the crossing is a real conflict).
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+import os
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from vehicle_agent.core.allocation import Algorithm
+
+from .metrics import summarize, verdict
+from .output import write_run
+from .scenario import load_scenario
+from .sim import RunOptions, SimResult, simulate
+
+# Table I of the paper: steady-state thruster utilisation [%] (max, min, mean)
+PAPER_TABLE_I = {
+    ("milliampere", "basic"): (2.074, 1.550, 1.822),
+    ("milliampere", "modified"): (0.838, 0.835, 0.837),
+    ("csad", "basic"): (100.000, 1.282, 51.496),
+    ("csad", "modified"): (6.161, 0.259, 3.816),
+}
+SCENARIOS = {"milliampere": "crossing-milliampere", "csad": "crossing-drillship"}
+UNCONTROLLED_ID = 1
+
+
+@dataclass(frozen=True)
+class Case:
+    name: str
+    scenario: str
+    options: RunOptions
+    reproduction: bool  # part of the paper's results (must succeed) or a check
+
+
+def paper_cases() -> list[Case]:
+    cases = []
+    for vessel, scenario in SCENARIOS.items():
+        for algorithm in (Algorithm.BASIC, Algorithm.MODIFIED):
+            cases.append(Case(f"{vessel}-{algorithm.value}", scenario, RunOptions(algorithm=algorithm), True))
+            cases.append(Case(f"{vessel}-{algorithm.value}-uncontrolled", scenario,
+                              RunOptions(algorithm=algorithm, uncontrolled=(UNCONTROLLED_ID,)), True))
+        for algorithm in (Algorithm.BASIC, Algorithm.MODIFIED):
+            cases.append(Case(f"{vessel}-{algorithm.value}-plain", scenario,
+                              RunOptions(algorithm=algorithm, deadlock_resolution=False), False))
+        cases.append(Case(f"{vessel}-modified-no-cbf", scenario, RunOptions(algorithm=Algorithm.MODIFIED, cbf=False), False))
+    return cases
+
+
+def _run_case(case: Case) -> tuple[Case, SimResult, dict[str, Any]]:
+    result = simulate(load_scenario(case.scenario), case.options)
+    return case, result, summarize(result)
+
+
+def run_paper(out_dir: Path, jobs: int | None = None, log=print) -> int:
+    """Run every case, write figures and tables under ``out_dir``; 0 if every reproduction succeeded."""
+    from .plots import paper_figure
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    cases = paper_cases()
+    jobs = jobs or min(len(cases), os.cpu_count() or 1)
+    done: dict[str, tuple[Case, SimResult, dict[str, Any]]] = {}
+    log(f"running {len(cases)} cases on {jobs} worker processes")
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
+        futures = [pool.submit(_run_case, c) for c in cases]
+        for n, future in enumerate(as_completed(futures), start=1):
+            case, result, summary = future.result()
+            done[case.name] = (case, result, summary)
+            write_run(result, summary, out_dir / case.name)
+            log(f"[{n:2d}/{len(cases)}] {case.name:34s} {verdict(summary):22s} "
+                f"min distance {summary['min_distance_ratio']:.3f} d_min, "
+                f"max final error {summary['max_final_position_error_m']:.3f} m, deadlock {summary['deadlock']}")
+
+    def run(name: str, title: str):
+        _, result, summary = done[name]
+        return result, summary, title
+
+    for number, suffix, label in ((2, "", "Algorithm (22) basic"), (3, "", "Algorithm (24) modified")):
+        algorithm = "basic" if number == 2 else "modified"
+        paper_figure([run(f"milliampere-{algorithm}{suffix}", f"(a) {label} on four milliAmpere"),
+                      run(f"csad-{algorithm}{suffix}", f"(b) {label} on four drillships")],
+                     f"Fig. {number}: {label}", out_dir / f"figure{number}.png")
+    paper_figure([run("milliampere-modified-uncontrolled", "(a) Algorithm (24), milliAmpere, vessel 1 uncontrolled"),
+                  run("csad-modified-uncontrolled", "(b) Algorithm (24), drillships, vessel 1 uncontrolled")],
+                 "Fig. 4: modified algorithm with one uncontrolled vessel (black)", out_dir / "figure4.png")
+
+    table = table_i({key: done[f"{key[0]}-{key[1]}"][2] for key in PAPER_TABLE_I})
+    (out_dir / "table1.md").write_text(table + "\n")
+    log("")
+    log(table)
+    summaries = {name: s for name, (_, _, s) in sorted(done.items())}
+    (out_dir / "paper_summary.json").write_text(json.dumps(summaries, indent=2) + "\n")
+    failed = [name for name, (case, _, s) in done.items() if case.reproduction and not s["success"]]
+    log("")
+    log(f"figures and tables written to {out_dir}/")
+    if failed:
+        log(f"FAILED reproduction runs: {', '.join(sorted(failed))}")
+        return 1
+    log("all 8 reproduction runs succeeded")
+    return 0
+
+
+def table_i(summaries: dict[tuple[str, str], dict[str, Any]]) -> str:
+    """Markdown table: our steady-state utilisation beside Table I of the paper."""
+    lines = [
+        "Table I: steady-state thruster utilisation [%], this implementation beside the paper",
+        "",
+        "| vessel | algorithm | max (ours) | max (paper) | min (ours) | min (paper) | mean (ours) | mean (paper) |",
+        "|---|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for (vessel, algorithm), paper in PAPER_TABLE_I.items():
+        ours = summaries[(vessel, algorithm)]["utilization_percent"]
+        lines.append(
+            f"| {'MA' if vessel == 'milliampere' else 'DS'} | {algorithm} | {ours['max']:.3f} | {paper[0]:.3f} | "
+            f"{ours['min']:.3f} | {paper[1]:.3f} | {ours['mean']:.3f} | {paper[2]:.3f} |"
+        )
+    for vessel in ("milliampere", "csad"):
+        basic = summaries[(vessel, "basic")]["utilization_percent"]["mean"]
+        modified = summaries[(vessel, "modified")]["utilization_percent"]["mean"]
+        ratio = basic / modified if modified > 0 else float("inf")
+        lines.append(f"\n{'MA' if vessel == 'milliampere' else 'DS'}: basic/modified mean utilisation = {ratio:.1f}x")
+    return "\n".join(lines)
