@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -29,34 +30,71 @@ def _parser() -> argparse.ArgumentParser:
 
     sub.add_parser("scenarios", help="list the shipped scenarios")
 
-    sim = sub.add_parser("sim", help="run one scenario in the in-process simulator",
-                         description="Run a scenario in lockstep in one process and judge it "
-                         "(smallest distance, arrival, deadlock, thruster utilisation).")
+    sim = sub.add_parser(
+        "sim",
+        help="run one scenario in the in-process simulator",
+        description="Run a scenario in lockstep in one process and judge it "
+        "(smallest distance, arrival, deadlock, thruster utilisation).",
+    )
     sim.add_argument("scenario", help="shipped scenario name (see 'fleet scenarios') or path to a .toml file")
-    sim.add_argument("--algorithm", choices=[a.value for a in Algorithm],
-                     help="basic = eq. (22), modified = eq. (24); default: the scenario's")
-    sim.add_argument("--uncontrolled", type=int, action="append", default=[], metavar="ID",
-                     help="vessel ID that allocates without barrier rows (Fig. 4); repeatable")
+    sim.add_argument(
+        "--algorithm",
+        choices=[a.value for a in Algorithm],
+        help="basic = eq. (22), modified = eq. (24); default: the scenario's",
+    )
+    sim.add_argument(
+        "--uncontrolled",
+        type=int,
+        action="append",
+        default=[],
+        metavar="ID",
+        help="vessel ID that allocates without barrier rows (Fig. 4); repeatable",
+    )
     sim.add_argument("--no-cbf", action="store_true", help="no barrier rows for anyone (the baseline that collides)")
-    sim.add_argument("--deadlock-resolution", choices=["on", "off"],
-                     help="starboard bias on/off (off = the paper's plain method); default: the scenario's")
+    sim.add_argument(
+        "--deadlock-resolution",
+        choices=["on", "off"],
+        help="starboard bias on/off (off = the paper's plain method); default: the scenario's",
+    )
+    sim.add_argument(
+        "--external-force",
+        type=_force_pair,
+        metavar="NORTH_N,EAST_N",
+        help="steady force on every hull, fixed in NED (current/wind; not in the paper), e.g. 25,0",
+    )
     sim.add_argument("--out", type=Path, help="directory for summary.json, timeseries.csv, utilization.csv, run.png")
     sim.add_argument("--json", action="store_true", help="print the summary as one JSON object on stdout")
     sim.add_argument("--quiet", action="store_true", help="no progress output")
 
-    paper = sub.add_parser("paper", help="run all the paper's cases: Table I beside the paper's, Figs. 2-4",
-                           description="Runs both crossings with the basic and modified algorithms, with and "
-                           "without an uncontrolled vessel (8 runs that must succeed), plus the plain-method "
-                           "and no-CBF checks; writes figures and Table I.")
+    paper = sub.add_parser(
+        "paper",
+        help="run all the paper's cases: Table I beside the paper's, Figs. 2-4",
+        description="Runs both crossings with the basic and modified algorithms, with and "
+        "without an uncontrolled vessel (8 runs that must succeed), plus the plain-method "
+        "and no-CBF checks; writes figures and Table I.",
+    )
     paper.add_argument("--out", type=Path, default=Path("runs/paper"), help="output directory (default: runs/paper)")
     paper.add_argument("--jobs", type=int, help="worker processes (default: one per core)")
 
-    bench = sub.add_parser("bench", help="benchmarks (print a table; CVXPY needed for 'allocation')",
-                           description="allocation: QP step time against the same QP in CVXPY+OSQP; "
-                           "sim: in-process real-time factor of the crossing scenarios.")
+    bench = sub.add_parser(
+        "bench",
+        help="benchmarks (print a table; CVXPY needed for 'allocation')",
+        description="allocation: QP step time against the same QP in CVXPY+OSQP; "
+        "sim: in-process real-time factor of the crossing scenarios.",
+    )
     bench.add_argument("what", choices=["allocation", "sim"])
     bench.add_argument("--samples", type=int, default=2000, help="allocation: QP instances per case (default 2000)")
     return parser
+
+
+def _force_pair(text: str) -> tuple[float, float]:
+    try:
+        north, east = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected NORTH_N,EAST_N (two numbers), got {text!r}") from None
+    if not all(map(math.isfinite, (north, east))):
+        raise argparse.ArgumentTypeError("forces must be finite")
+    return north, east
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -105,6 +143,7 @@ def _sim(args: argparse.Namespace) -> int:
         uncontrolled=tuple(args.uncontrolled),
         cbf=not args.no_cbf,
         deadlock_resolution=None if args.deadlock_resolution is None else args.deadlock_resolution == "on",
+        external_force_ned_n=args.external_force,
     )
     if options.uncontrolled:
         scenario.with_uncontrolled(options.uncontrolled)  # unknown ids fail here, before running
@@ -121,18 +160,27 @@ def _sim(args: argparse.Namespace) -> int:
         print(json.dumps(summary))
     else:
         u = summary["utilization_percent"]
-        print(f"{summary['scenario']} ({summary['algorithm']}, cbf {'on' if summary['cbf'] else 'off'}, "
-              f"deadlock resolution {'on' if summary['deadlock_resolution'] else 'off'}"
-              + (f", uncontrolled {summary['uncontrolled']}" if summary["uncontrolled"] else "") + ")")
+        print(
+            f"{summary['scenario']} ({summary['algorithm']}, cbf {'on' if summary['cbf'] else 'off'}, "
+            f"deadlock resolution {'on' if summary['deadlock_resolution'] else 'off'}"
+            + (f", uncontrolled {summary['uncontrolled']}" if summary["uncontrolled"] else "")
+            + ")"
+        )
         print(f"  verdict: {verdict(summary)}")
-        print(f"  smallest distance {summary['min_distance_m']:.3f} m = {summary['min_distance_ratio']:.3f} d_min "
-              f"at t = {summary['min_distance_time_s']:.1f} s")
-        print(f"  largest final position error {summary['max_final_position_error_m']:.3f} m "
-              f"(tolerance {summary['arrival_tolerance_m']:g} m); deadlock {summary['deadlock']}"
-              + (f" ({summary['deadlock_reason']}, vessels {summary['deadlock_vessels']})" if summary["deadlock"] else ""))
+        print(
+            f"  smallest distance {summary['min_distance_m']:.3f} m = {summary['min_distance_ratio']:.3f} d_min "
+            f"at t = {summary['min_distance_time_s']:.1f} s"
+        )
+        print(
+            f"  largest final position error {summary['max_final_position_error_m']:.3f} m "
+            f"(tolerance {summary['arrival_tolerance_m']:g} m); deadlock {summary['deadlock']}"
+            + (f" ({summary['deadlock_reason']}, vessels {summary['deadlock_vessels']})" if summary["deadlock"] else "")
+        )
         print(f"  steady-state utilisation max {u['max']:.3f} %, min {u['min']:.3f} %, mean {u['mean']:.3f} %")
-        print(f"  QP status counts {summary['qp_status_counts']}; barrier active in "
-              f"{100 * summary['cbf_active_fraction']:.1f} % of steps")
+        print(
+            f"  QP status counts {summary['qp_status_counts']}; barrier active in "
+            f"{100 * summary['cbf_active_fraction']:.1f} % of steps"
+        )
         print(f"  {scenario.duration_s:g} s simulated in {wall:.1f} s ({summary['real_time_factor']:.0f}x real time)")
         if args.out:
             print(f"  outputs in {args.out}/")

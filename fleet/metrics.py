@@ -67,7 +67,7 @@ def min_distance_series(result: SimResult) -> np.ndarray:
 def detect_deadlock(result: SimResult) -> Deadlock:
     ev = result.scenario.evaluation
     period = result.scenario.control_period_s
-    speed = np.linalg.norm(ned_velocity(result.x), axis=-1)            # (T, N)
+    speed = np.linalg.norm(ned_velocity(result.x), axis=-1)  # (T, N)
     away = np.linalg.norm(result.x[:, :, :2] - result.goals[None, :, :2], axis=-1) > ev.arrival_tolerance_m
     stopped = speed < ev.rest_speed_m_s
     window = max(1, round(_ACTIVE_MEMORY_S / period))
@@ -86,7 +86,9 @@ def detect_deadlock(result: SimResult) -> Deadlock:
             t0 = float(result.t[start])
             since = t0 if since is None else min(since, t0)
     if vessels:
-        return Deadlock(True, tuple(vessels), since, f"stopped short with an active barrier for {ev.deadlock_time_s:g} s")
+        return Deadlock(
+            True, tuple(vessels), since, f"stopped short with an active barrier for {ev.deadlock_time_s:g} s"
+        )
     short = stopped[-1] & away[-1] & result.controlled
     if np.any(short):
         ids = tuple(result.ids[i] for i in np.flatnonzero(short))
@@ -111,7 +113,7 @@ def thruster_utilization(result: SimResult) -> np.ndarray:
     model = result.spec.model
     k = model.n_thrusters
     window = max(1, round(result.scenario.evaluation.steady_state_window_s / result.scenario.control_period_s))
-    f = result.u[-window - 1:-1, :, :k]
+    f = result.u[-window - 1 : -1, :, :k]
     return utilization_percent(model, f).mean(axis=0)
 
 
@@ -156,21 +158,27 @@ def summarize(result: SimResult) -> dict[str, Any]:
     for p, (i, j) in enumerate(pairs):
         if d[:, p].min() < barrier.d_min_m:
             k = int(np.argmin(d[:, p]))
-            violations.append({
-                "pair": [result.ids[i], result.ids[j]], "min_distance_m": float(d[k, p]),
-                "time_s": float(result.t[k]), "qp_status": [AllocationStatus(list(AllocationStatus)[result.status[k, v]]).value for v in (i, j)],
-            })
+            violations.append(
+                {
+                    "pair": [result.ids[i], result.ids[j]],
+                    "min_distance_m": float(d[k, p]),
+                    "time_s": float(result.t[k]),
+                    "qp_status": [AllocationStatus(list(AllocationStatus)[result.status[k, v]]).value for v in (i, j)],
+                }
+            )
     per_vessel = []
     for i, vid in enumerate(result.ids):
         others = [p for p, (a, b) in enumerate(pairs) if i in (a, b)]
-        per_vessel.append({
-            "id": vid,
-            "controlled": bool(controlled[i]),
-            "final_position_error_m": float(final_err[i]),
-            "arrival_time_s": arrivals[i],
-            "min_distance_m": float(d[:, others].min()) if others else None,
-            "utilization_percent": [float(v) for v in util[i]],
-        })
+        per_vessel.append(
+            {
+                "id": vid,
+                "controlled": bool(controlled[i]),
+                "final_position_error_m": float(final_err[i]),
+                "arrival_time_s": arrivals[i],
+                "min_distance_m": float(d[:, others].min()) if others else None,
+                "utilization_percent": [float(v) for v in util[i]],
+            }
+        )
     solver_us = result.solver_time_s[:-1] * 1e6
     return {
         "scenario": sc.name,
@@ -178,6 +186,7 @@ def summarize(result: SimResult) -> dict[str, Any]:
         "algorithm": result.algorithm.value,
         "cbf": result.cbf,
         "deadlock_resolution": result.deadlock_resolution,
+        "external_force_ned_n": [sc.environment.force_north_n, sc.environment.force_east_n],
         "uncontrolled": [vid for vid, c in zip(result.ids, controlled, strict=True) if not c],
         "vessels": len(result.ids),
         "d_min_m": barrier.d_min_m,

@@ -36,8 +36,20 @@ _STATUS_WORDS = [s.value for s in AllocationStatus]
 
 def timeseries_columns(k: int) -> list[str]:
     return (
-        ["t_s", "vessel_id", "controlled", "north_m", "east_m", "yaw_rad", "u_m_s", "v_m_s", "r_rad_s",
-         "tau_d_x_n", "tau_d_y_n", "tau_d_n_nm"]
+        [
+            "t_s",
+            "vessel_id",
+            "controlled",
+            "north_m",
+            "east_m",
+            "yaw_rad",
+            "u_m_s",
+            "v_m_s",
+            "r_rad_s",
+            "tau_d_x_n",
+            "tau_d_y_n",
+            "tau_d_n_nm",
+        ]
         + [f"f{i + 1}_n" for i in range(k)]
         + [f"alpha{i + 1}_rad" for i in range(k)]
         + ["qp_status", "barrier_active", "min_row_h_m", "max_slack_m_s", "solver_time_us", "iterations"]
@@ -58,9 +70,14 @@ def write_timeseries(result: SimResult, path: Path) -> None:
                     + [repr(float(v)) for v in result.x[t, i]]
                     + [repr(float(v)) for v in result.tau_d[t, i]]
                     + [repr(float(v)) for v in result.u[t, i]]
-                    + [_STATUS_WORDS[result.status[t, i]], int(result.barrier_active[t, i]),
-                       "" if math.isinf(h) else repr(float(h)), repr(float(result.max_slack[t, i])),
-                       f"{result.solver_time_s[t, i] * 1e6:.2f}", int(result.iterations[t, i])]
+                    + [
+                        _STATUS_WORDS[result.status[t, i]],
+                        int(result.barrier_active[t, i]),
+                        "" if math.isinf(h) else repr(float(h)),
+                        repr(float(result.max_slack[t, i])),
+                        f"{result.solver_time_s[t, i] * 1e6:.2f}",
+                        int(result.iterations[t, i]),
+                    ]
                 )
 
 

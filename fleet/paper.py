@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from vehicle_agent.core.allocation import Algorithm
+from vehicle_agent.models import load_vessel
 
 from .metrics import summarize, verdict
 from .output import write_run
@@ -32,6 +33,9 @@ PAPER_TABLE_I = {
 }
 SCENARIOS = {"milliampere": "crossing-milliampere", "csad": "crossing-drillship"}
 UNCONTROLLED_ID = 1
+# Steady state without disturbances asks for no force at all, so Table I is also computed
+# under a steady load towards north of this fraction of one thruster's f_max.
+CURRENT_FRACTION = 0.05
 
 
 @dataclass(frozen=True)
@@ -47,12 +51,41 @@ def paper_cases() -> list[Case]:
     for vessel, scenario in SCENARIOS.items():
         for algorithm in (Algorithm.BASIC, Algorithm.MODIFIED):
             cases.append(Case(f"{vessel}-{algorithm.value}", scenario, RunOptions(algorithm=algorithm), True))
-            cases.append(Case(f"{vessel}-{algorithm.value}-uncontrolled", scenario,
-                              RunOptions(algorithm=algorithm, uncontrolled=(UNCONTROLLED_ID,)), True))
+            cases.append(
+                Case(
+                    f"{vessel}-{algorithm.value}-uncontrolled",
+                    scenario,
+                    RunOptions(algorithm=algorithm, uncontrolled=(UNCONTROLLED_ID,)),
+                    True,
+                )
+            )
         for algorithm in (Algorithm.BASIC, Algorithm.MODIFIED):
-            cases.append(Case(f"{vessel}-{algorithm.value}-plain", scenario,
-                              RunOptions(algorithm=algorithm, deadlock_resolution=False), False))
-        cases.append(Case(f"{vessel}-modified-no-cbf", scenario, RunOptions(algorithm=Algorithm.MODIFIED, cbf=False), False))
+            cases.append(
+                Case(
+                    f"{vessel}-{algorithm.value}-plain",
+                    scenario,
+                    RunOptions(algorithm=algorithm, deadlock_resolution=False),
+                    False,
+                )
+            )
+        cases.append(
+            Case(
+                f"{vessel}-modified-no-cbf",
+                scenario,
+                RunOptions(algorithm=Algorithm.MODIFIED, cbf=False, deadlock_resolution=False),
+                False,
+            )
+        )
+        force = CURRENT_FRACTION * load_vessel(vessel).model.limits.f_max_n
+        for algorithm in (Algorithm.BASIC, Algorithm.MODIFIED):
+            cases.append(
+                Case(
+                    f"{vessel}-{algorithm.value}-current",
+                    scenario,
+                    RunOptions(algorithm=algorithm, external_force_ned_n=(force, 0.0)),
+                    False,
+                )
+            )
     return cases
 
 
@@ -77,9 +110,11 @@ def run_paper(out_dir: Path, jobs: int | None = None, log=print) -> int:
             case, result, summary = future.result()
             done[case.name] = (case, result, summary)
             write_run(result, summary, out_dir / case.name)
-            log(f"[{n:2d}/{len(cases)}] {case.name:34s} {verdict(summary):22s} "
+            log(
+                f"[{n:2d}/{len(cases)}] {case.name:34s} {verdict(summary):22s} "
                 f"min distance {summary['min_distance_ratio']:.3f} d_min, "
-                f"max final error {summary['max_final_position_error_m']:.3f} m, deadlock {summary['deadlock']}")
+                f"max final error {summary['max_final_position_error_m']:.3f} m, deadlock {summary['deadlock']}"
+            )
 
     def run(name: str, title: str):
         _, result, summary = done[name]
@@ -87,17 +122,37 @@ def run_paper(out_dir: Path, jobs: int | None = None, log=print) -> int:
 
     for number, suffix, label in ((2, "", "Algorithm (22) basic"), (3, "", "Algorithm (24) modified")):
         algorithm = "basic" if number == 2 else "modified"
-        paper_figure([run(f"milliampere-{algorithm}{suffix}", f"(a) {label} on four milliAmpere"),
-                      run(f"csad-{algorithm}{suffix}", f"(b) {label} on four drillships")],
-                     f"Fig. {number}: {label}", out_dir / f"figure{number}.png")
-    paper_figure([run("milliampere-modified-uncontrolled", "(a) Algorithm (24), milliAmpere, vessel 1 uncontrolled"),
-                  run("csad-modified-uncontrolled", "(b) Algorithm (24), drillships, vessel 1 uncontrolled")],
-                 "Fig. 4: modified algorithm with one uncontrolled vessel (black)", out_dir / "figure4.png")
+        paper_figure(
+            [
+                run(f"milliampere-{algorithm}{suffix}", f"(a) {label} on four milliAmpere"),
+                run(f"csad-{algorithm}{suffix}", f"(b) {label} on four drillships"),
+            ],
+            f"Fig. {number}: {label}",
+            out_dir / f"figure{number}.png",
+        )
+    paper_figure(
+        [
+            run("milliampere-modified-uncontrolled", "(a) Algorithm (24), milliAmpere, vessel 1 uncontrolled"),
+            run("csad-modified-uncontrolled", "(b) Algorithm (24), drillships, vessel 1 uncontrolled"),
+        ],
+        "Fig. 4: modified algorithm with one uncontrolled vessel (black)",
+        out_dir / "figure4.png",
+    )
 
-    table = table_i({key: done[f"{key[0]}-{key[1]}"][2] for key in PAPER_TABLE_I})
-    (out_dir / "table1.md").write_text(table + "\n")
+    table = table_i(
+        {key: done[f"{key[0]}-{key[1]}"][2] for key in PAPER_TABLE_I},
+        "Table I: steady-state thruster utilisation [%], as the paper ran it (no disturbance)",
+    )
+    current = table_i(
+        {key: done[f"{key[0]}-{key[1]}-current"][2] for key in PAPER_TABLE_I},
+        f"Table I under a steady load towards north of {100 * CURRENT_FRACTION:g} % of f_max "
+        "(not in the paper; gives the steady state a demand)",
+    )
+    (out_dir / "table1.md").write_text(table + "\n\n" + current + "\n")
     log("")
     log(table)
+    log("")
+    log(current)
     summaries = {name: s for name, (_, _, s) in sorted(done.items())}
     (out_dir / "paper_summary.json").write_text(json.dumps(summaries, indent=2) + "\n")
     failed = [name for name, (case, _, s) in done.items() if case.reproduction and not s["success"]]
@@ -110,10 +165,10 @@ def run_paper(out_dir: Path, jobs: int | None = None, log=print) -> int:
     return 0
 
 
-def table_i(summaries: dict[tuple[str, str], dict[str, Any]]) -> str:
+def table_i(summaries: dict[tuple[str, str], dict[str, Any]], title: str) -> str:
     """Markdown table: our steady-state utilisation beside Table I of the paper."""
     lines = [
-        "Table I: steady-state thruster utilisation [%], this implementation beside the paper",
+        title,
         "",
         "| vessel | algorithm | max (ours) | max (paper) | min (ours) | min (paper) | mean (ours) | mean (paper) |",
         "|---|---|---:|---:|---:|---:|---:|---:|",
@@ -124,9 +179,10 @@ def table_i(summaries: dict[tuple[str, str], dict[str, Any]]) -> str:
             f"| {'MA' if vessel == 'milliampere' else 'DS'} | {algorithm} | {ours['max']:.3f} | {paper[0]:.3f} | "
             f"{ours['min']:.3f} | {paper[1]:.3f} | {ours['mean']:.3f} | {paper[2]:.3f} |"
         )
+    lines.append("")
     for vessel in ("milliampere", "csad"):
         basic = summaries[(vessel, "basic")]["utilization_percent"]["mean"]
         modified = summaries[(vessel, "modified")]["utilization_percent"]["mean"]
         ratio = basic / modified if modified > 0 else float("inf")
-        lines.append(f"\n{'MA' if vessel == 'milliampere' else 'DS'}: basic/modified mean utilisation = {ratio:.1f}x")
+        lines.append(f"{'MA' if vessel == 'milliampere' else 'DS'}: basic/modified mean utilisation = {ratio:.1f}x  ")
     return "\n".join(lines)

@@ -14,11 +14,11 @@ from typing import Any
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from .metrics import min_distance_series, verdict  # noqa: E402
-from .sim import SimResult  # noqa: E402
+from .metrics import min_distance_series, verdict
+from .sim import SimResult
 
 _COLOURS = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:olive"]
 _SNAPSHOTS = 9
@@ -27,7 +27,9 @@ _SNAPSHOTS = 9
 def hull_outline(length_m: float, beam_m: float) -> np.ndarray:
     """Boat-shaped polygon in the body frame (x forward, y starboard), (5, 2)."""
     L, B = length_m, beam_m
-    return np.array([[0.5 * L, 0.0], [0.2 * L, 0.5 * B], [-0.5 * L, 0.5 * B], [-0.5 * L, -0.5 * B], [0.2 * L, -0.5 * B]])
+    return np.array(
+        [[0.5 * L, 0.0], [0.2 * L, 0.5 * B], [-0.5 * L, 0.5 * B], [-0.5 * L, -0.5 * B], [0.2 * L, -0.5 * B]]
+    )
 
 
 def _outline_ned(outline: np.ndarray, north: float, east: float, yaw: float) -> np.ndarray:
@@ -44,11 +46,17 @@ def draw_run(ax_map, ax_dist, result: SimResult, summary: dict[str, Any], title:
     arrivals = [p["arrival_time_s"] for p in summary["per_vessel"]]
     done = [a for a in arrivals if a is not None]
     horizon = min(result.t[-1], max(done) * 1.05) if done and len(done) == len(arrivals) else result.t[-1]
-    snaps = np.linspace(0, min(last, int(round(horizon / result.scenario.control_period_s))), _SNAPSHOTS).astype(int)
+    snaps = np.linspace(0, min(last, round(horizon / result.scenario.control_period_s)), _SNAPSHOTS).astype(int)
     for i, vid in enumerate(result.ids):
         colour = _COLOURS[i % len(_COLOURS)] if result.controlled[i] else "black"
         north, east = result.x[:, i, 0], result.x[:, i, 1]
-        ax_map.plot(east, north, color=colour, lw=1.2, label=f"vessel {vid}" + ("" if result.controlled[i] else " (uncontrolled)"))
+        ax_map.plot(
+            east,
+            north,
+            color=colour,
+            lw=1.2,
+            label=f"vessel {vid}" + ("" if result.controlled[i] else " (uncontrolled)"),
+        )
         for k in snaps:
             poly = _outline_ned(outline, north[k], east[k], result.x[k, i, 2])
             ax_map.fill(poly[:, 1], poly[:, 0], facecolor=colour, alpha=0.25, edgecolor=colour, lw=0.8)
@@ -68,8 +76,11 @@ def draw_run(ax_map, ax_dist, result: SimResult, summary: dict[str, Any], title:
     ax_dist.legend(fontsize=7, loc="upper right")
     word = verdict(summary)
     text = title or f"{summary['scenario']}, {summary['algorithm']}"
-    ax_map.set_title(f"{text}\n{word}: min distance {summary['min_distance_ratio']:.3f} d_min", fontsize=9,
-                     color="black" if summary["success"] else "tab:red")
+    ax_map.set_title(
+        f"{text}\n{word}: min distance {summary['min_distance_ratio']:.3f} d_min",
+        fontsize=9,
+        color="black" if summary["success"] else "tab:red",
+    )
 
 
 def run_figure(result: SimResult, summary: dict[str, Any], path: Path) -> None:
@@ -82,8 +93,9 @@ def run_figure(result: SimResult, summary: dict[str, Any], path: Path) -> None:
 
 def paper_figure(runs: list[tuple[SimResult, dict[str, Any], str]], suptitle: str, path: Path) -> None:
     """One figure of the paper: a row (map, distance) per run."""
-    fig, axes = plt.subplots(len(runs), 2, figsize=(11, 4.6 * len(runs)), gridspec_kw={"width_ratios": [1.1, 1]},
-                             squeeze=False)
+    fig, axes = plt.subplots(
+        len(runs), 2, figsize=(11, 4.6 * len(runs)), gridspec_kw={"width_ratios": [1.1, 1]}, squeeze=False
+    )
     for row, (result, summary, title) in enumerate(runs):
         draw_run(axes[row, 0], axes[row, 1], result, summary, title)
     fig.suptitle(suptitle, fontsize=11)

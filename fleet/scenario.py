@@ -47,13 +47,25 @@ class BarrierOverride:
 
 
 @dataclass(frozen=True)
+class Environment:
+    """A steady external force on every hull, fixed in NED (a current or wind load).
+
+    Not part of the paper's simulations (zero by default). The barrier rows do not know
+    about it: they predict the own acceleration from thrust and hydrodynamics only.
+    """
+
+    force_north_n: float = 0.0
+    force_east_n: float = 0.0
+
+
+@dataclass(frozen=True)
 class Evaluation:
     """How a run is judged. Distances in metres, speeds in m/s, times in seconds."""
 
-    arrival_tolerance_m: float           # a vessel has arrived within this of its goal
-    rest_speed_m_s: float                # below this speed a vessel counts as stopped
-    deadlock_time_s: float = 30.0        # stopped, away from goal, barrier active this long
-    safety_ratio: float = 0.98           # safe while min distance >= safety_ratio * d_min
+    arrival_tolerance_m: float  # a vessel has arrived within this of its goal
+    rest_speed_m_s: float  # below this speed a vessel counts as stopped
+    deadlock_time_s: float = 30.0  # stopped, away from goal, barrier active this long
+    safety_ratio: float = 0.98  # safe while min distance >= safety_ratio * d_min
     steady_state_window_s: float = 30.0  # the end of the run used for thruster utilisation
 
 
@@ -71,6 +83,7 @@ class Scenario:
     algorithm: str = "modified"
     barrier: BarrierOverride = field(default_factory=BarrierOverride)
     deadlock_resolution: DeadlockResolution = field(default_factory=DeadlockResolution)
+    environment: Environment = field(default_factory=Environment)
     source: str = ""
 
     def __post_init__(self) -> None:
@@ -104,8 +117,9 @@ class Scenario:
         unknown = set(ids) - set(self.ids)
         if unknown:
             raise ConfigError(f"{self.name}: no vessel with id {sorted(unknown)}; ids are {list(self.ids)}")
-        return replace(self, vessels=tuple(replace(v, controlled=v.controlled and v.id not in ids)
-                                           for v in self.vessels))
+        return replace(
+            self, vessels=tuple(replace(v, controlled=v.controlled and v.id not in ids) for v in self.vessels)
+        )
 
 
 def start_state(entry: VesselEntry) -> np.ndarray:

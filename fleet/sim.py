@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -24,7 +24,7 @@ from vehicle_agent.core.deadlock import DeadlockResolution
 from vehicle_agent.core.vessel import integrate, thrust_map
 from vehicle_agent.models import VesselSpec
 
-from .scenario import Scenario, goal_pose, start_state
+from .scenario import Environment, Scenario, goal_pose, start_state
 
 STATUS_CODES = {status: i for i, status in enumerate(AllocationStatus)}
 
@@ -33,10 +33,11 @@ STATUS_CODES = {status: i for i, status in enumerate(AllocationStatus)}
 class RunOptions:
     """What a run changes relative to the scenario file (the CLI's switches)."""
 
-    algorithm: Algorithm | None = None        # None: the scenario's
-    uncontrolled: tuple[int, ...] = ()        # ids that solve without barrier rows
-    cbf: bool = True                          # False: no barrier rows for anyone
-    deadlock_resolution: bool | None = None   # None: the scenario's setting
+    algorithm: Algorithm | None = None  # None: the scenario's
+    uncontrolled: tuple[int, ...] = ()  # ids that solve without barrier rows
+    cbf: bool = True  # False: no barrier rows for anyone
+    deadlock_resolution: bool | None = None  # None: the scenario's setting
+    external_force_ned_n: tuple[float, float] | None = None  # None: the scenario's environment
 
 
 @dataclass(frozen=True, eq=False)
@@ -49,18 +50,18 @@ class SimResult:
     cbf: bool
     deadlock_resolution: bool
     ids: tuple[int, ...]
-    controlled: np.ndarray     # (N,) bool
-    goals: np.ndarray          # (N, 3)
-    t: np.ndarray              # (T,)
-    x: np.ndarray              # (T, N, 6) north, east, yaw, u, v, r
-    u: np.ndarray              # (T, N, 2k) command applied from t_k
-    tau_d: np.ndarray          # (T, N, 3)
-    status: np.ndarray         # (T, N) index into AllocationStatus
+    controlled: np.ndarray  # (N,) bool
+    goals: np.ndarray  # (N, 3)
+    t: np.ndarray  # (T,)
+    x: np.ndarray  # (T, N, 6) north, east, yaw, u, v, r
+    u: np.ndarray  # (T, N, 2k) command applied from t_k
+    tau_d: np.ndarray  # (T, N, 3)
+    status: np.ndarray  # (T, N) index into AllocationStatus
     barrier_active: np.ndarray  # (T, N) bool: some row of vessel i held with equality
-    min_row_h: np.ndarray      # (T, N) smallest h over vessel i's rows (inf without rows)
-    max_slack: np.ndarray      # (T, N) largest barrier shortfall, m/s
+    min_row_h: np.ndarray  # (T, N) smallest h over vessel i's rows (inf without rows)
+    max_slack: np.ndarray  # (T, N) largest barrier shortfall, m/s
     solver_time_s: np.ndarray  # (T, N)
-    iterations: np.ndarray     # (T, N)
+    iterations: np.ndarray  # (T, N)
 
     @property
     def d_min_m(self) -> float:
@@ -76,6 +77,9 @@ def simulate(
     options = options or RunOptions()
     if options.uncontrolled:
         scenario = scenario.with_uncontrolled(tuple(options.uncontrolled))
+    if options.external_force_ned_n is not None:
+        north, east = options.external_force_ned_n
+        scenario = replace(scenario, environment=Environment(force_north_n=north, force_east_n=east))
     spec = scenario.spec()
     model = spec.model
     algorithm = Algorithm(options.algorithm or scenario.algorithm)
@@ -88,8 +92,14 @@ def simulate(
     controllers: list[VesselController] = []
     for entry in scenario.vessels:
         config = ControllerConfig(
-            model=model, pid=spec.pid, weights=spec.weights, barrier=barrier, algorithm=algorithm,
-            control_period_s=period, use_barrier=options.cbf and entry.controlled, deadlock=deadlock,
+            model=model,
+            pid=spec.pid,
+            weights=spec.weights,
+            barrier=barrier,
+            algorithm=algorithm,
+            control_period_s=period,
+            use_barrier=options.cbf and entry.controlled,
+            deadlock=deadlock,
         )
         controllers.append(VesselController(config, goal_pose(entry), max_neighbours=N - 1))
     xs = [start_state(e) for e in scenario.vessels]
@@ -107,6 +117,7 @@ def simulate(
     out_time = np.zeros((T, N))
     out_iter = np.zeros((T, N), dtype=np.int32)
     others = [np.array([j for j in range(N) if j != i], dtype=int) for i in range(N)]
+    external = (scenario.environment.force_north_n, scenario.environment.force_east_n)
     report_every = max(1, steps // 100)
 
     for k in range(steps + 1):
@@ -131,17 +142,31 @@ def simulate(
             out_time[k, i] = a.solver_time_s
             out_iter[k, i] = a.iterations
             tau = tuple(float(v) for v in thrust_map(model, out.u))
-            xs[i] = np.array(integrate(model, tuple(float(v) for v in X[i]), tau, period, scenario.physics_step_s))
+            xs[i] = np.array(
+                integrate(model, tuple(float(v) for v in X[i]), tau, period, scenario.physics_step_s, external)
+            )
         if progress is not None and (k % report_every == 0):
             progress(k / steps)
     if progress is not None:
         progress(1.0)
     return SimResult(
-        scenario=scenario, spec=spec, algorithm=algorithm, cbf=options.cbf, deadlock_resolution=dl_on,
-        ids=scenario.ids, controlled=np.array([e.controlled for e in scenario.vessels]),
+        scenario=scenario,
+        spec=spec,
+        algorithm=algorithm,
+        cbf=options.cbf,
+        deadlock_resolution=dl_on,
+        ids=scenario.ids,
+        controlled=np.array([e.controlled for e in scenario.vessels]),
         goals=np.array([goal_pose(e) for e in scenario.vessels]),
-        t=np.arange(T) * period, x=out_x, u=out_u, tau_d=out_tau, status=out_status,
-        barrier_active=out_active, min_row_h=out_h, max_slack=out_slack, solver_time_s=out_time,
+        t=np.arange(T) * period,
+        x=out_x,
+        u=out_u,
+        tau_d=out_tau,
+        status=out_status,
+        barrier_active=out_active,
+        min_row_h=out_h,
+        max_slack=out_slack,
+        solver_time_s=out_time,
         iterations=out_iter,
     )
 

@@ -51,9 +51,7 @@ def from_mapping(cls: type[T], data: Any, where: str) -> T:
         key = unknown[0]
         close = difflib.get_close_matches(key, list(fields), n=1)
         hint = f" (did you mean '{close[0]}'?)" if close else ""
-        raise ConfigError(
-            f"{where}: unknown key '{key}'{hint}; valid keys: {', '.join(sorted(fields))}"
-        )
+        raise ConfigError(f"{where}: unknown key '{key}'{hint}; valid keys: {', '.join(sorted(fields))}")
     kwargs: dict[str, Any] = {}
     for name, field in fields.items():
         if name in data:

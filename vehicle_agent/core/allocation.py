@@ -1,8 +1,7 @@
 """Thruster control allocation with barrier constraints, eq. (21)-(24), solved by OSQP (pure).
 
-One :class:`Allocator` per vessel is built once (OSQP setup with a fixed sparsity pattern)
-and called every control period; each call updates the matrices in place and warm-starts
-from the previous solution.
+One :class:`Allocator` per vessel is built once (OSQP workspaces with fixed sparsity
+patterns) and called every control period; each call overwrites the matrices in place.
 
 Problem in the increment du (u = u0 + du, eq. 21):
 
@@ -25,17 +24,25 @@ the milliAmpere crossing's ticks hit the iteration limit (docs/allocation.md). E
 barrier row is normalised to unit length in x.
 
 Infeasibility. The barrier rows can contradict the actuator limits (a vessel cannot always
-stop in time). Each row j therefore has a slack s_j >= 0,
+stop in time). The rows therefore share one slack sigma >= 0,
 
-    row_j . x + s_j >= lower_j,      cost  + w_lin sum s_j + w_quad sum s_j^2,
+    row_j . x + sigma >= lower_j,      cost  + w_lin sigma + w_quad sigma^2,
 
 an exact penalty: while a command that satisfies every row exists and w_lin exceeds the
-row's multiplier, the solution has s = 0 and equals the hard-constrained one (status
-``solved``). A large fixed w_lin makes ADMM slow (the slack bounds' duals must grow to
-w_lin), so w_lin is set every tick to a margin times a bound on the multipliers of
-unit-norm rows, |q| + |P| sqrt(K), with a floor. Otherwise the solver returns the command that violates the barrier rows
-least (status ``relaxed``). ``slack`` always reports the shortfall of h_dot below
--gamma h of the command actually returned, recomputed after clipping.
+rows' multipliers, sigma = 0 and the solution equals the hard-constrained one (status
+``solved``). Otherwise the solver returns the command whose worst barrier shortfall is
+smallest (status ``relaxed``): one shared slack is an L-infinity "least unsafe", and it
+keeps the QP at K + 1 variables whatever the number of neighbours. A large fixed w_lin
+makes ADMM slow (the slack bound's dual must grow to w_lin), so w_lin is set every tick to
+a margin times a bound on what relaxing a unit-norm row can save: the largest cost
+gradient in the box, |q| + |P| |x|_max, with a floor. ``slack`` reports, per row, the
+shortfall of h_dot below -gamma h of the command actually returned (after clipping).
+
+Presolve. A row that every command in the box already satisfies (its minimum over the box
+is above its bound) can never bind, so it is left out for the tick; this is exact. The
+remaining rows go to the smallest pre-built workspace that holds them (0, 1, 2, 4, 8, ...
+rows). With 15 neighbours only 2-3 rows survive at the median in the benchmark, so OSQP
+works on a problem the size of the 3-neighbour one.
 
 When OSQP stops before its tolerances (iteration limit), its iterate is still used and the
 status is ``inaccurate``: ADMM reaches primal feasibility long before optimality, and the
@@ -58,21 +65,21 @@ import scipy.sparse as sp
 from .barrier import BarrierParams, barrier_constraint_rows, own_acceleration
 from .vessel import VesselModel, thrust_map_and_jacobian
 
-
 _EMPTY = np.zeros(0)
 _EMPTY_BOOL = np.zeros(0, dtype=bool)
+_EMPTY_INT = np.zeros(0, dtype=np.intp)
 
 
 class Algorithm(enum.StrEnum):
-    BASIC = "basic"        # eq. (22)
+    BASIC = "basic"  # eq. (22)
     MODIFIED = "modified"  # eq. (24)
 
 
 class AllocationStatus(enum.StrEnum):
-    SOLVED = "solved"                # every barrier row met
-    RELAXED = "relaxed"              # some barrier row could not be met; least violation
-    INACCURATE = "inaccurate"        # OSQP stopped at reduced accuracy; solution used
-    FAILED = "failed"                # OSQP failed; previous command held
+    SOLVED = "solved"  # every barrier row met
+    RELAXED = "relaxed"  # some barrier row could not be met; least violation
+    INACCURATE = "inaccurate"  # OSQP stopped at reduced accuracy; solution used
+    FAILED = "failed"  # OSQP failed; previous command held
     INVALID_INPUT = "invalid_input"  # non-finite input; previous command held
 
 
@@ -93,27 +100,27 @@ class AllocationWeights:
 
 @dataclass(frozen=True)
 class SolverSettings:
-    eps_abs: float = 1e-5
-    eps_rel: float = 1e-5
+    eps_abs: float = 1e-6
+    eps_rel: float = 1e-6
     max_iter: int = 4000
     polishing: bool = False  # OSQP 1.x: unguarded stdout print (osqp#785), bad polish accepted (osqp#790)
-    slack_linear_weight: float = 10.0   # floor of the exact-penalty weight (see module docs)
-    slack_weight_margin: float = 3.0    # weight = max(floor, margin * bound on the multipliers)
+    slack_linear_weight: float = 10.0  # floor of the exact-penalty weight (see module docs)
+    slack_weight_margin: float = 3.0  # weight = max(floor, margin * bound on the multipliers)
     slack_quadratic_weight: float = 0.01
     relaxed_tolerance: float = 1e-4  # slack (normalised) above which a row counts as violated
-    active_tolerance: float = 1e-4   # row residual (normalised) below which it counts as active
+    active_tolerance: float = 1e-4  # row residual (normalised) below which it counts as active
 
 
 @dataclass(frozen=True, eq=False)
 class AllocationResult:
-    u: np.ndarray          # (2k,) new input [f_1..f_k, alpha_1..alpha_k]
-    delta_u: np.ndarray    # (2k,) u - u0 (before azimuth wrapping)
+    u: np.ndarray  # (2k,) new input [f_1..f_k, alpha_1..alpha_k]
+    delta_u: np.ndarray  # (2k,) u - u0 (before azimuth wrapping)
     status: AllocationStatus
-    h: np.ndarray          # (n,) barrier values for the neighbours given
-    active: np.ndarray     # (n,) bool: row j holds with equality
-    slack: np.ndarray      # (n,) shortfall of h_dot below -gamma h, m/s (0 when met)
+    h: np.ndarray  # (n,) barrier values for the neighbours given
+    active: np.ndarray  # (n,) bool: row j holds with equality
+    slack: np.ndarray  # (n,) shortfall of h_dot below -gamma h, m/s (0 when met)
     iterations: int
-    solver_time_s: float   # OSQP's own update + solve + polish time
+    solver_time_s: float  # OSQP's own update + solve + polish time
 
     @property
     def any_active(self) -> bool:
@@ -121,26 +128,63 @@ class AllocationResult:
 
 
 class _Workspace:
-    """OSQP solver with the per-tick path going straight to the compiled extension.
+    """One OSQP problem of fixed size: K scaled increments, one slack, ``rows`` barrier rows.
 
-    ``osqp.OSQP.update`` and ``.solve`` (1.1.3) cost about 4x the solve itself for a QP
-    this small: ``solve`` calls ``warnings.warn`` and copies every info field into a new
-    namespace on each call, ``update`` keeps a scipy-matrix cache for derivatives we never
-    take. Setup still goes through the public API; only update/solve are bypassed.
+    Variables z = [x (K), sigma]. Constraints: boxes on x, sigma >= 0, then
+    row_j . x + sigma >= lower_j. The sparsity pattern is fixed at setup; every tick
+    overwrites the values in place.
+
+    The per-tick path goes straight to the compiled extension: ``osqp.OSQP.update`` and
+    ``.solve`` (1.1.3) cost about 4x the solve itself for a QP this small (``solve`` calls
+    ``warnings.warn`` and copies every info field into a new namespace on each call,
+    ``update`` keeps a scipy-matrix cache for derivatives we never take).
     """
 
-    def __init__(self, P, q, A, l, u, **settings) -> None:
+    def __init__(self, K: int, rows: int, settings: SolverSettings) -> None:
+        self.rows = rows
+        nv = K + 1
+        # P: dense upper triangle on x (CSC, column-major), then the slack's diagonal entry
+        cols, rows_idx = np.tril_indices(K)
+        P = sp.csc_matrix(
+            (np.r_[np.ones(len(cols)), 2.0 * settings.slack_quadratic_weight], (np.r_[rows_idx, K], np.r_[cols, K])),
+            shape=(nv, nv),
+        )
+        P.sort_indices()
+        self.Px = P.data.copy()
+        # A: identity on every variable, then the rows [coefficients | 1]
+        indptr, indices = [0], []
+        for c in range(nv):
+            indices.append(c)
+            indices.extend(range(nv, nv + rows))
+            indptr.append(len(indices))
+        self.Ax = np.ones(len(indices))
+        A = sp.csc_matrix((self.Ax.copy(), np.array(indices), np.array(indptr)), shape=(nv + rows, nv))
+        self.coefficients = self.Ax[: K * (rows + 1)].reshape(K, rows + 1)[:, 1:].T  # (rows, K) view
         self.public = osqp.OSQP()
-        self.public.setup(P, q, A, l, u, **settings)
+        inf = float(self.public.constant("OSQP_INFTY"))  # OSQP's stand-in for infinity
+        self.l = np.full(nv + rows, -inf)
+        self.u = np.full(nv + rows, inf)
+        self.l[K] = 0.0
+        self.lower = self.l[nv:]  # view: the rows' lower bounds
+        self.q = np.zeros(nv)
+        self.public.setup(
+            P,
+            self.q,
+            A,
+            self.l,
+            self.u,
+            verbose=False,
+            eps_abs=settings.eps_abs,
+            eps_rel=settings.eps_rel,
+            max_iter=settings.max_iter,
+            polishing=settings.polishing,
+            warm_starting=True,
+        )
         self.ext = self.public._solver
-        self._zero = np.zeros(P.shape[0])
-
-    def update(self, Px: np.ndarray, q: np.ndarray, Ax: np.ndarray, l: np.ndarray, u: np.ndarray) -> None:
-        self.ext.update_data_vec(q=q, l=l, u=u)
-        self.ext.update_data_mat(P_x=Px, P_i=None, A_x=Ax, A_i=None)
+        self._zero = np.zeros(nv)
 
     def solve(self) -> tuple[int, int, float, np.ndarray]:
-        """(status_val, iterations, solver seconds, x).
+        """Push the current values and solve: (status_val, iterations, solver seconds, z).
 
         The primal starts from du = 0 ("no change") every tick; the duals are kept warm.
         The basic problem (22) has a (K - 3)-dimensional set of minimisers and ADMM returns
@@ -149,15 +193,26 @@ class _Workspace:
         each against one another (98 % steady-state utilisation, docs/allocation.md).
         """
         ext = self.ext
+        ext.update_data_vec(q=self.q, l=self.l, u=self.u)
+        ext.update_data_mat(P_x=self.Px, P_i=None, A_x=self.Ax, A_i=None)
         ext.warm_start(self._zero, None)
         ext.solve()
         info = ext.info
-        return (info.status_val, info.iter, info.update_time + info.solve_time + info.polish_time,
-                ext.solution.x)
+        return (info.status_val, info.iter, info.update_time + info.solve_time + info.polish_time, ext.solution.x)
+
+
+def _capacity(rows: int) -> int:
+    """Workspace sizes: 0, 1, 2, 4, 8, ... rows."""
+    return 0 if rows <= 0 else 1 << (rows - 1).bit_length()
 
 
 class Allocator:
-    """The allocation QP of one vessel, configured once and solved every control period."""
+    """The allocation QP of one vessel, configured once and solved every control period.
+
+    Any number of neighbours may be given. After the presolve only the rows that can bind
+    go to OSQP, in the smallest workspace that holds them (0, 1, 2, 4, 8, ... rows; each is
+    set up once, on first use or up front for ``max_neighbours``).
+    """
 
     def __init__(
         self,
@@ -178,7 +233,7 @@ class Allocator:
         self._rate = np.concatenate([np.full(k, lim.delta_f_max_n), np.full(k, lim.delta_alpha_max_rad)])
         # curvature floor for the Jacobi scaling: an azimuth at 1 % of full thrust
         thrust_floor = 0.01 * max(lim.f_max_n, -lim.f_min_n)
-        self._curvature_floor = np.concatenate([np.zeros(k), np.full(k, thrust_floor**2 * min(weights.q_diag + (1.0,)))])
+        self._curvature_floor = np.concatenate([np.zeros(k), np.full(k, thrust_floor**2 * min((*weights.q_diag, 1.0)))])
         self._objective_scale = 1.0 / lim.delta_f_max_n**2
         if self.algorithm is Algorithm.BASIC:
             q_diag, r_abs, r_rel = (1.0, 1.0, 1.0), 0.0, 0.0
@@ -186,56 +241,26 @@ class Allocator:
             q_diag, r_abs, r_rel = weights.q_diag, weights.r_abs, weights.r_rel
         self._Q = np.asarray(q_diag, dtype=float)
         self._R_abs = np.concatenate([np.full(k, r_abs), np.zeros(k)])
-        self._R_rel = np.concatenate([np.zeros(k), np.full(k, r_rel)])
-        self._solver: _Workspace | None = None
-        self._setup(max(0, int(max_neighbours)))
+        self._R = self._R_abs + np.concatenate([np.zeros(k), np.full(k, r_rel)])
+        cols, rows_idx = np.tril_indices(K)
+        self._p_rows, self._p_cols = rows_idx, cols  # H's upper triangle in CSC order
+        self._diag = np.arange(K) * (K + 1)  # flat indices of H's diagonal
+        self._inf = float(osqp.OSQP().constant("OSQP_INFTY"))
+        self._workspaces: dict[int, _Workspace] = {}
+        self._max_neighbours = max(0, int(max_neighbours))
+        for rows in sorted({_capacity(r) for r in range(self._max_neighbours + 1)}):
+            self._workspace(rows)
 
     @property
     def max_neighbours(self) -> int:
-        return self._rows
+        """The most neighbours seen or configured."""
+        return self._max_neighbours
 
-    # -- setup ---------------------------------------------------------------------------
-
-    def _setup(self, rows: int) -> None:
-        """Build the OSQP workspace for up to ``rows`` barrier rows (fixed sparsity)."""
-        K, s = self._K, self.settings
-        self._rows = rows
-        nv = K + rows
-        # P: dense upper triangle on du, diagonal on the slacks (CSC, column-major triangle)
-        cols, rows_idx = np.tril_indices(K)
-        self._p_rows, self._p_cols = rows_idx, cols
-        p_row = np.concatenate([rows_idx, np.arange(K, nv)])
-        p_col = np.concatenate([cols, np.arange(K, nv)])
-        p_val = np.concatenate([np.ones(len(cols)), np.full(rows, 2.0 * s.slack_quadratic_weight)])
-        P = sp.csc_matrix((p_val, (p_row, p_col)), shape=(nv, nv))
-        P.sort_indices()
-        self._Px = P.data.copy()
-        self._n_px_du = len(cols)
-        # A: identity on all variables (boxes), then the barrier rows [coefficients | I]
-        indptr = [0]
-        indices: list[int] = []
-        for c in range(K):
-            indices.append(c)
-            indices.extend(range(nv, nv + rows))
-            indptr.append(len(indices))
-        for j in range(rows):
-            indices.extend([K + j, nv + j])
-            indptr.append(len(indices))
-        self._Ax = np.ones(len(indices))
-        A = sp.csc_matrix((self._Ax.copy(), np.array(indices), np.array(indptr)), shape=(nv + rows, nv))
-        inf = float(osqp.OSQP().constant("OSQP_INFTY"))  # OSQP's stand-in for infinity
-        self._inf = inf
-        self._l = np.full(nv + rows, -inf)
-        self._u = np.full(nv + rows, inf)
-        self._l[:K], self._u[:K] = -1.0, 1.0
-        self._l[K:nv] = 0.0
-        self._q = np.zeros(nv)
-        self._solver = _Workspace(
-            P, self._q.copy(), A, self._l.copy(), self._u.copy(),
-            verbose=False, eps_abs=s.eps_abs, eps_rel=s.eps_rel, max_iter=s.max_iter,
-            polishing=s.polishing, warm_starting=True,
-        )
-        self._diag = np.arange(K) * (K + 1)  # flat indices of H's diagonal
+    def _workspace(self, rows: int) -> _Workspace:
+        ws = self._workspaces.get(rows)
+        if ws is None:
+            ws = self._workspaces[rows] = _Workspace(self._K, rows, self.settings)
+        return ws
 
     def _variable_scale(self, H: np.ndarray) -> np.ndarray:
         """du = S x with S_i = 1 / sqrt(2 c H_ii): Jacobi scaling of the Hessian, every tick.
@@ -246,11 +271,6 @@ class Allocator:
         """
         diag = np.maximum(np.diagonal(H), self._curvature_floor)
         return 1.0 / np.sqrt(2.0 * self._objective_scale * diag)
-
-    def _coefficient_view(self) -> np.ndarray:
-        """The (rows, K) block of ``_Ax`` holding the barrier coefficients."""
-        R = self._rows
-        return self._Ax[: self._K * (R + 1)].reshape(self._K, R + 1)[:, 1:].T
 
     # -- the per-tick call ---------------------------------------------------------------
 
@@ -274,80 +294,89 @@ class Allocator:
         n = peers.shape[0] if barrier is not None else 0
         u0 = np.asarray(u0, dtype=float)
         x_arr = np.asarray(x, dtype=float)
-        # one sum is finite exactly when every input is (NaN and inf propagate)
-        if not math.isfinite(float(u0.sum() + np.sum(tau_d) + x_arr.sum() + peers.sum())):
+        tau_d = np.asarray(tau_d, dtype=float)
+        flat_peers = peers.ravel()
+        # a sum of squares is finite exactly when every entry is (NaN and inf propagate;
+        # entries beyond 1e150 overflow and are rejected too, which no physical input reaches)
+        if not math.isfinite(float(u0 @ u0 + tau_d @ tau_d + x_arr @ x_arr + flat_peers @ flat_peers)):
             hold = np.where(np.isfinite(u0), u0, 0.0)
             return _held(hold, AllocationStatus.INVALID_INPUT, n)
-        if n > self._rows:
-            self._setup(n)
+        self._max_neighbours = max(self._max_neighbours, n)
         lim = model.limits
         f0 = np.minimum(np.maximum(u0[:k], lim.f_min_n), lim.f_max_n)
         u0 = np.concatenate((f0, u0[k:]))
         b0, B0 = thrust_map_and_jacobian(model, u0)
         c = self._objective_scale
+        s = self.settings
+        rate = self._rate
 
         # objective: 0.5 x'Px + q'x with du = S x
         BQ = B0.T * self._Q
         H = BQ @ B0
-        H.flat[self._diag] += self._R_abs + self._R_rel
+        H.flat[self._diag] += self._R
         g = BQ @ (b0 - tau_d) + self._R_abs * u0
         S = self._variable_scale(H)
         Hs = (2.0 * c) * (S[:, None] * H * S[None, :])
-        self._Px[: self._n_px_du] = Hs[self._p_rows, self._p_cols]
         q_du = (2.0 * c) * S * g
-        self._q[:K] = q_du
-        # exact penalty: the weight must exceed every row multiplier, which is bounded by the
-        # cost gradient over the unit box, |q| + |P| sqrt(K) (rows have unit norm)
-        s = self.settings
-        bound = math.sqrt(float(q_du @ q_du)) + math.sqrt(float(np.vdot(Hs, Hs)) * K)
-        self._q[K:] = max(s.slack_linear_weight, s.slack_weight_margin * bound)
-
         # boxes (22c), (22d) in scaled units
-        rate = self._rate
-        self._l[:k] = np.maximum(-rate[:k], lim.f_min_n - f0) / S[:k]
-        self._u[:k] = np.minimum(rate[:k], lim.f_max_n - f0) / S[:k]
-        self._l[k:K] = -rate[k:] / S[k:]
-        self._u[k:K] = rate[k:] / S[k:]
+        box_low = np.concatenate((np.maximum(-rate[:k], lim.f_min_n - f0), -rate[k:])) / S
+        box_high = np.concatenate((np.minimum(rate[:k], lim.f_max_n - f0), rate[k:])) / S
 
-        # barrier rows (22b)
-        R = self._rows
-        coeff_view = self._coefficient_view()
-        lo = self._l[K + R:]
+        # barrier rows (22b), normalised to unit length in x
         h = _EMPTY
-        norms = np.ones(n)
+        binding = _EMPTY_INT
         if n:
             yaw, uu, vv = float(x_arr[2]), float(x_arr[3]), float(x_arr[4])
             cy, sy = math.cos(yaw), math.sin(yaw)
             own_vel = np.array((cy * uu - sy * vv, sy * uu + cy * vv))
-            rows = barrier_constraint_rows(barrier, x_arr[:2], own_vel, own_acceleration(model, x_arr, b0, B0, hydro), peers)
+            rows = barrier_constraint_rows(
+                barrier, x_arr[:2], own_vel, own_acceleration(model, x_arr, b0, B0, hydro), peers
+            )
             cx = rows.coefficients * S
             norms = np.sqrt((cx * cx).sum(axis=1))
             norms[norms <= 1e-12] = 1.0
-            coeff_view[:n] = cx / norms[:, None]
-            lo[:n] = rows.lower / norms
+            cx /= norms[:, None]
+            lower = rows.lower / norms
             h = rows.h
-        coeff_view[n:] = 0.0
-        lo[n:] = -self._inf
+            # exact presolve: a row that every command in the box satisfies can never bind
+            worst = np.minimum(cx * box_low, cx * box_high).sum(axis=1)
+            binding = np.flatnonzero(worst < lower)
+        nb = len(binding)
+        ws = self._workspace(_capacity(nb))
+        ws.Px[:-1] = Hs[self._p_rows, self._p_cols]
+        ws.q[:K] = q_du
+        # exact penalty: the weight must exceed what relaxing a unit-norm row can save, which
+        # is at most the cost gradient anywhere in the box, |q| + |P| |x|_max
+        reach = np.maximum(-box_low, box_high)
+        bound = math.sqrt(float(q_du @ q_du)) + math.sqrt(float(np.vdot(Hs, Hs)) * float(reach @ reach))
+        ws.q[K] = max(s.slack_linear_weight, s.slack_weight_margin * bound)
+        ws.l[:K] = box_low
+        ws.u[:K] = box_high
+        if nb:
+            ws.coefficients[:nb] = cx[binding]
+            ws.lower[:nb] = lower[binding]
+        ws.coefficients[nb:] = 0.0
+        ws.lower[nb:] = -self._inf
 
-        solver = self._solver
-        solver.update(self._Px, self._q, self._Ax, self._l, self._u)
-        status_val, iterations, solver_time, sol = solver.solve()
+        status_val, iterations, solver_time, sol = ws.solve()
         if sol is None or not math.isfinite(float(sol[:K].sum())):
             out = _held(u0, AllocationStatus.FAILED, n, h)
-            return AllocationResult(out.u, out.delta_u, out.status, out.h, out.active, out.slack,
-                                    int(iterations), float(solver_time))
+            return AllocationResult(
+                out.u, out.delta_u, out.status, out.h, out.active, out.slack, int(iterations), float(solver_time)
+            )
         du = np.minimum(np.maximum(S * sol[:K], -rate), rate)
         u = u0 + du
         u[:k] = np.minimum(np.maximum(u[:k], lim.f_min_n), lim.f_max_n)
         du = u - u0
         u[k:] = (u[k:] + np.pi) % (2.0 * np.pi) - np.pi
         if n:
-            # judge the command actually returned (clipped), not the solver's slack variables
-            residual = coeff_view[:n] @ (du / S) - lo[:n]
+            # judge the command actually returned (clipped), not the solver's slack variable
+            residual = cx @ (du / S) - lower
             shortfall = np.maximum(-residual, 0.0)
             active = residual <= s.active_tolerance
+            slack = shortfall * norms
         else:
-            shortfall = _EMPTY
+            slack = _EMPTY
             active = _EMPTY_BOOL
         if status_val != 1:
             # max_iter, time limit or reduced accuracy: ADMM's iterate is used as it stands;
@@ -357,21 +386,38 @@ class Allocator:
             status = AllocationStatus.RELAXED
         else:
             status = AllocationStatus.SOLVED
-        return AllocationResult(u=u, delta_u=du, status=status, h=h, active=active,
-                                slack=shortfall * norms, iterations=int(iterations), solver_time_s=float(solver_time))
+        return AllocationResult(
+            u=u,
+            delta_u=du,
+            status=status,
+            h=h,
+            active=active,
+            slack=slack,
+            iterations=int(iterations),
+            solver_time_s=float(solver_time),
+        )
 
 
 def _held(u0: np.ndarray, status: AllocationStatus, n: int, h: np.ndarray | None = None) -> AllocationResult:
     return AllocationResult(
-        u=np.array(u0, dtype=float), delta_u=np.zeros_like(u0, dtype=float), status=status,
-        h=np.full(n, np.nan) if h is None else h, active=np.zeros(n, dtype=bool),
-        slack=np.zeros(n), iterations=0, solver_time_s=0.0,
+        u=np.array(u0, dtype=float),
+        delta_u=np.zeros_like(u0, dtype=float),
+        status=status,
+        h=np.full(n, np.nan) if h is None else h,
+        active=np.zeros(n, dtype=bool),
+        slack=np.zeros(n),
+        iterations=0,
+        solver_time_s=0.0,
     )
 
 
 def allocation_objective(
-    model: VesselModel, algorithm: Algorithm | str, weights: AllocationWeights,
-    u0: np.ndarray, tau_d: np.ndarray, du: np.ndarray,
+    model: VesselModel,
+    algorithm: Algorithm | str,
+    weights: AllocationWeights,
+    u0: np.ndarray,
+    tau_d: np.ndarray,
+    du: np.ndarray,
 ) -> float:
     """The value of (22a) or (24a) at du, with the linearised force (for tests and benchmarks)."""
     k = model.n_thrusters

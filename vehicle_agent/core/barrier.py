@@ -65,14 +65,12 @@ def own_acceleration(
     """
     yaw, u, v, r = float(x[2]), float(x[3]), float(x[4]), float(x[5])
     c, s = math.cos(yaw), math.sin(yaw)
-    R2 = np.array(((c, -s), (s, c)))
     if hydro is None:
         hydro = np.array(hydrodynamic_force(model, u, v, r))
-    a0 = model.M_inv @ (b0 - hydro)
-    G = model.M_inv @ B0
-    free = R2 @ (a0[:2] + np.array((-r * v, r * u)))
-    gain = R2 @ G[:2, :]
-    return OwnAcceleration(free=free, gain=gain)
+    # R2 M^-1[:2] in one 2 x 3 matrix: p_ddot = R2 (M^-1 (tau - hydro))[:2] + R2 [-r v, r u]
+    RM = np.array(((c, -s), (s, c))) @ model.M_inv[:2]
+    free = RM @ (b0 - hydro) + np.array((-c * r * v - s * r * u, -s * r * v + c * r * u))
+    return OwnAcceleration(free=free, gain=RM @ B0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -82,11 +80,11 @@ class BarrierRows:
     h_dot(du) = h_dot_free + coefficients @ du is the predicted derivative of h.
     """
 
-    h: np.ndarray             # (n,)
-    h_dot_free: np.ndarray    # (n,)
+    h: np.ndarray  # (n,)
+    h_dot_free: np.ndarray  # (n,)
     coefficients: np.ndarray  # (n, K)
-    lower: np.ndarray         # (n,)
-    distance_m: np.ndarray    # (n,)
+    lower: np.ndarray  # (n,)
+    distance_m: np.ndarray  # (n,)
 
 
 def barrier_values(

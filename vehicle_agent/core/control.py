@@ -114,7 +114,7 @@ def make_reference_filter(gains: PidGains, params: PidParams, period_s: float) -
 
 @dataclass(frozen=True, eq=False)
 class ReferenceState:
-    eta_d: np.ndarray      # (3,) filtered pose setpoint
+    eta_d: np.ndarray  # (3,) filtered pose setpoint
     eta_d_dot: np.ndarray  # (3,)
 
 

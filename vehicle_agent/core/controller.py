@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .allocation import Algorithm, AllocationResult, Allocator, AllocationWeights, SolverSettings
+from .allocation import Algorithm, AllocationResult, AllocationWeights, Allocator, SolverSettings
 from .barrier import BarrierParams
 from .control import (
     PidParams,
@@ -53,7 +53,7 @@ class ControllerConfig:
 class ControllerState:
     reference: ReferenceState
     integral: np.ndarray  # (3,)
-    u: np.ndarray         # (2k,) the input applied during the last period (u0 of eq. 21)
+    u: np.ndarray  # (2k,) the input applied during the last period (u0 of eq. 21)
 
 
 @dataclass(frozen=True, eq=False)
@@ -73,8 +73,11 @@ class VesselController:
         self.gains = pid_gains(config.pid)
         self.reference_filter = make_reference_filter(self.gains, config.pid, config.control_period_s)
         self.allocator = Allocator(
-            config.model, config.algorithm, config.weights,
-            max_neighbours if config.use_barrier else 0, config.solver,
+            config.model,
+            config.algorithm,
+            config.weights,
+            max_neighbours if config.use_barrier else 0,
+            config.solver,
         )
 
     def initial_state(self, x0: np.ndarray, u0: np.ndarray | None = None) -> ControllerState:
@@ -95,10 +98,10 @@ class VesselController:
         if cfg.deadlock.enabled:
             bias[:2] = starboard_bias(cfg.deadlock, cfg.barrier.d_min_m, eta[:2], float(eta[2]), peers)
         hydro = np.array(hydrodynamic_force(cfg.model, float(nu[0]), float(nu[1]), float(nu[2])))
-        tau_d = nonlinear_pid(cfg.model, self.gains, eta, nu, ref.eta_d, ref.eta_d_dot, eta_d_ddot,
-                              state.integral, bias, hydro)
-        result = self.allocator.solve(state.u, tau_d, x, peers, cfg.barrier if cfg.use_barrier else None,
-                                      hydro=hydro)
+        tau_d = nonlinear_pid(
+            cfg.model, self.gains, eta, nu, ref.eta_d, ref.eta_d_dot, eta_d_ddot, state.integral, bias, hydro
+        )
+        result = self.allocator.solve(state.u, tau_d, x, peers, cfg.barrier if cfg.use_barrier else None, hydro=hydro)
         new_state = ControllerState(
             reference=reference_step(self.reference_filter, ref, self.goal),
             integral=integral_step(self.gains, state.integral, pose_error(eta, ref.eta_d), cfg.control_period_s),

@@ -103,8 +103,10 @@ class VesselModel:
 
     def __reduce__(self):
         # rebuilt from its data: the derivative closure itself cannot be pickled
-        return (make_vessel_model, (self.name, self.mass, self.damping, self.thrusters, self.limits,
-                                    self.length_m, self.beam_m))
+        return (
+            make_vessel_model,
+            (self.name, self.mass, self.damping, self.thrusters, self.limits, self.length_m, self.beam_m),
+        )
 
     @property
     def n_thrusters(self) -> int:
@@ -124,9 +126,7 @@ def make_vessel_model(
     length_m: float,
     beam_m: float,
 ) -> VesselModel:
-    M = np.array(
-        [[mass.m11, 0.0, 0.0], [0.0, mass.m22, mass.m23], [0.0, mass.m32, mass.m33]]
-    )
+    M = np.array([[mass.m11, 0.0, 0.0], [0.0, mass.m22, mass.m23], [0.0, mass.m32, mass.m33]])
     M_inv = np.linalg.inv(M)
     return VesselModel(
         name=name,
@@ -208,7 +208,7 @@ def _make_derivative(mass: MassMatrix, d: DampingCoefficients, mi: tuple[float, 
     i0, i1, i2, i3, i4, i5, i6, i7, i8 = mi
     cos, sin = math.cos, math.sin
 
-    def derivative(yaw, u, v, r, X, Y, N):
+    def derivative(yaw, u, v, r, X, Y, N, Fn=0.0, Fe=0.0):
         au, av, ar = abs(u), abs(v), abs(r)
         d11 = -Xu - Xuu * au - Xuuu * u * u
         d22 = -Yv - Yvv * av - Yrv * ar - Yvvv * v * v
@@ -217,12 +217,19 @@ def _make_derivative(mass: MassMatrix, d: DampingCoefficients, mi: tuple[float, 
         d33 = -Nr - Nvr * av - Nrr * ar - Nrrr * r * r
         c13 = -m22 * v - m23 * r
         c23 = m11 * u
-        a0 = X - (c13 * r + d11 * u)
-        a1 = Y - (c23 * r + d22 * v + d23 * r)
-        a2 = N - (-c13 * u - c23 * v + d32 * v + d33 * r)
         c, s = cos(yaw), sin(yaw)
-        return (c * u - s * v, s * u + c * v, r,
-                i0 * a0 + i1 * a1 + i2 * a2, i3 * a0 + i4 * a1 + i5 * a2, i6 * a0 + i7 * a1 + i8 * a2)
+        # (Fn, Fe): a steady external force fixed in NED (current, wind), seen in the body frame
+        a0 = X + c * Fn + s * Fe - (c13 * r + d11 * u)
+        a1 = Y - s * Fn + c * Fe - (c23 * r + d22 * v + d23 * r)
+        a2 = N - (-c13 * u - c23 * v + d32 * v + d33 * r)
+        return (
+            c * u - s * v,
+            s * u + c * v,
+            r,
+            i0 * a0 + i1 * a1 + i2 * a2,
+            i3 * a0 + i4 * a1 + i5 * a2,
+            i6 * a0 + i7 * a1 + i8 * a2,
+        )
 
     return derivative
 
@@ -237,14 +244,14 @@ def rk4_step(model: VesselModel, x: State, tau: tuple[float, float, float], dt: 
     return _rk4(model._derivative, x, tau[0], tau[1], tau[2], dt, 1)
 
 
-def _rk4(f, x: State, X: float, Y: float, N: float, dt: float, steps: int) -> State:
+def _rk4(f, x: State, X: float, Y: float, N: float, dt: float, steps: int, Fn: float = 0.0, Fe: float = 0.0) -> State:
     n, e, psi, u, v, r = x
     h2, h6 = 0.5 * dt, dt / 6.0
     for _ in range(steps):
-        a = f(psi, u, v, r, X, Y, N)
-        b = f(psi + h2 * a[2], u + h2 * a[3], v + h2 * a[4], r + h2 * a[5], X, Y, N)
-        c = f(psi + h2 * b[2], u + h2 * b[3], v + h2 * b[4], r + h2 * b[5], X, Y, N)
-        d = f(psi + dt * c[2], u + dt * c[3], v + dt * c[4], r + dt * c[5], X, Y, N)
+        a = f(psi, u, v, r, X, Y, N, Fn, Fe)
+        b = f(psi + h2 * a[2], u + h2 * a[3], v + h2 * a[4], r + h2 * a[5], X, Y, N, Fn, Fe)
+        c = f(psi + h2 * b[2], u + h2 * b[3], v + h2 * b[4], r + h2 * b[5], X, Y, N, Fn, Fe)
+        d = f(psi + dt * c[2], u + dt * c[3], v + dt * c[4], r + dt * c[5], X, Y, N, Fn, Fe)
         n += h6 * (a[0] + 2.0 * (b[0] + c[0]) + d[0])
         e += h6 * (a[1] + 2.0 * (b[1] + c[1]) + d[1])
         psi += h6 * (a[2] + 2.0 * (b[2] + c[2]) + d[2])
@@ -255,13 +262,22 @@ def _rk4(f, x: State, X: float, Y: float, N: float, dt: float, steps: int) -> St
 
 
 def integrate(
-    model: VesselModel, x: State, tau: tuple[float, float, float], duration_s: float, step_s: float
+    model: VesselModel,
+    x: State,
+    tau: tuple[float, float, float],
+    duration_s: float,
+    step_s: float,
+    external_ned_n: tuple[float, float] = (0.0, 0.0),
 ) -> State:
-    """Integrate over ``duration_s`` in whole RK4 steps of ``step_s`` (must divide evenly)."""
+    """Integrate over ``duration_s`` in whole RK4 steps of ``step_s`` (must divide evenly).
+
+    ``external_ned_n`` is a steady force (north, east) in newtons on the hull, fixed in NED
+    (a current or wind load); it is not part of the paper's model and is zero by default.
+    """
     n = round(duration_s / step_s)
     if n < 1 or abs(n * step_s - duration_s) > 1e-9 * max(1.0, duration_s):
         raise ValueError(f"physics step {step_s} s does not divide {duration_s} s")
-    return _rk4(model._derivative, tuple(x), tau[0], tau[1], tau[2], step_s, n)
+    return _rk4(model._derivative, tuple(x), tau[0], tau[1], tau[2], step_s, n, external_ned_n[0], external_ned_n[1])
 
 
 def kinetic_energy(model: VesselModel, nu: np.ndarray) -> float:

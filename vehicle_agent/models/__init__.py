@@ -72,5 +72,12 @@ def _from_file(path: Path, key: str) -> VesselSpec:
     if not raw.thrusters:
         raise ConfigError(f"{path}: a vessel needs at least one [[thrusters]] entry")
     model = make_vessel_model(raw.name, raw.mass, raw.damping, raw.thrusters, raw.limits, raw.length_m, raw.beam_m)
-    return VesselSpec(key=key, model=model, weights=raw.allocation, pid=raw.pid, barrier=raw.barrier,
-                      substitutes=raw.substitutes, source=str(path))
+    return VesselSpec(
+        key=key,
+        model=model,
+        weights=raw.allocation,
+        pid=raw.pid,
+        barrier=raw.barrier,
+        substitutes=raw.substitutes,
+        source=str(path),
+    )

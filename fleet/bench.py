@@ -1,0 +1,227 @@
+"""``fleet bench``: speed of the allocation QP and of the in-process simulator.
+
+allocation  For each vessel with 3 and 15 neighbours, a stream of QP instances (a vessel
+            moving among neighbours at barrier-relevant distances, random demands) goes
+            through our allocator, timed per call (build + solve), and through the same
+            problem (24) with constraints (22b)-(22d) written in CVXPY and solved by OSQP
+            with the same tolerances. Prints p50/p99 of both, their ratio, and the largest
+            relative objective difference over the instances both solved with every
+            barrier row met (there the exact-penalty slack is zero and the problems agree).
+sim         Real-time factor of each crossing scenario (median of 3 runs).
+
+Timings on a shared machine are noisy: compare ratios within one run, not across runs.
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+import sys
+import time
+
+import numpy as np
+
+from vehicle_agent.core.allocation import Algorithm, AllocationStatus, Allocator, allocation_objective
+from vehicle_agent.core.barrier import barrier_constraint_rows, own_acceleration
+from vehicle_agent.core.vessel import thrust_map_and_jacobian
+from vehicle_agent.models import VesselSpec, load_vessel
+
+TARGET_RATIO = 10.0
+TARGET_DS3_P50_US = 150.0
+TARGET_RTF = 100.0
+OBJECTIVE_TOLERANCE = 1e-4
+
+
+def _instances(spec: VesselSpec, neighbours: int, count: int, seed: int):
+    """A vessel under way among neighbours: a slow random walk of demand, state and peers."""
+    rng = np.random.default_rng(seed)
+    m = spec.model
+    k = m.n_thrusters
+    d_min = spec.barrier.d_min_m
+    speed = 0.2 * m.length_m
+    u0 = np.concatenate([np.full(k, 0.3 * m.limits.f_max_n), np.zeros(k)])
+    angles = rng.uniform(-math.pi, math.pi, neighbours)
+    radii = d_min * rng.uniform(1.5, 5.0, neighbours) + spec.barrier.k_v_s * speed
+    for _ in range(count):
+        yaw = rng.uniform(-math.pi, math.pi)
+        x = np.array([0.0, 0.0, yaw, speed * rng.uniform(0.5, 1.5), 0.1 * speed * rng.normal(), 0.01 * rng.normal()])
+        tau_d = np.array([0.5 * k * m.limits.f_max_n, 0.0, 0.0]) * rng.uniform(
+            0.2, 1.5
+        ) + 0.2 * m.limits.f_max_n * rng.normal(0, 1, 3)
+        radii = np.clip(radii + 0.05 * d_min * rng.normal(0, 1, neighbours), 1.1 * d_min, 8.0 * d_min)
+        angles = angles + 0.05 * rng.normal(0, 1, neighbours)
+        peer_vel = speed * rng.normal(0, 0.5, (neighbours, 2))
+        peers = np.column_stack([radii * np.cos(angles), radii * np.sin(angles), peer_vel])
+        yield u0.copy(), tau_d, x, peers
+        # the next instance starts from a plausible previous command: thrust moves, azimuths wander
+        u0 = np.concatenate(
+            [
+                np.clip(
+                    u0[:k] + 0.1 * m.limits.delta_f_max_n * rng.normal(0, 1, k),
+                    0.5 * m.limits.f_min_n,
+                    0.8 * m.limits.f_max_n,
+                ),
+                u0[k:] + 0.1 * rng.normal(0, 1, k),
+            ]
+        )
+
+
+class _CvxpyAllocation:
+    """Problem (24) with (22b)-(22d) as a parametrised (DPP) CVXPY problem solved by OSQP."""
+
+    def __init__(self, spec: VesselSpec, neighbours: int, eps: float, max_iter: int) -> None:
+        import cvxpy as cp
+
+        m = spec.model
+        k = m.n_thrusters
+        K = 2 * k
+        w = spec.weights
+        self.cp, self.k = cp, k
+        self.du = cp.Variable(K)
+        self.B = cp.Parameter((3, K))
+        self.residual0 = cp.Parameter(3)  # b(u0) - tau_d
+        self.f0 = cp.Parameter(k)
+        self.lo, self.hi = cp.Parameter(K), cp.Parameter(K)
+        self.rows = cp.Parameter((neighbours, K))
+        self.lower = cp.Parameter(neighbours)
+        sqrt_q = np.sqrt(np.asarray(w.q_diag))
+        objective = (
+            cp.sum_squares(cp.multiply(sqrt_q, self.residual0 + self.B @ self.du))
+            + w.r_abs * cp.sum_squares(self.f0 + self.du[:k])
+            + w.r_rel * cp.sum_squares(self.du[k:])
+        )
+        constraints = [self.du >= self.lo, self.du <= self.hi, self.rows @ self.du >= self.lower]
+        self.problem = cp.Problem(cp.Minimize(objective), constraints)
+        self.options = {"eps_abs": eps, "eps_rel": eps, "max_iter": max_iter, "polishing": False, "warm_start": True}
+
+    def solve(self, spec: VesselSpec, u0, tau_d, x, peers) -> np.ndarray | None:
+        m = spec.model
+        k = self.k
+        lim = m.limits
+        b0, B0 = thrust_map_and_jacobian(m, u0)
+        yaw = x[2]
+        vel = np.array([math.cos(yaw) * x[3] - math.sin(yaw) * x[4], math.sin(yaw) * x[3] + math.cos(yaw) * x[4]])
+        rows = barrier_constraint_rows(spec.barrier, x[:2], vel, own_acceleration(m, x, b0, B0), peers)
+        rate = np.r_[np.full(k, lim.delta_f_max_n), np.full(k, lim.delta_alpha_max_rad)]
+        self.B.value = B0
+        self.residual0.value = b0 - tau_d
+        self.f0.value = u0[:k]
+        self.lo.value = np.r_[np.maximum(-rate[:k], lim.f_min_n - u0[:k]), -rate[k:]]
+        self.hi.value = np.r_[np.minimum(rate[:k], lim.f_max_n - u0[:k]), rate[k:]]
+        self.rows.value = rows.coefficients
+        self.lower.value = rows.lower
+        self.problem.solve(solver=self.cp.OSQP, **self.options)
+        if self.problem.status not in ("optimal",):
+            return None
+        return np.asarray(self.du.value)
+
+
+def _percentiles(samples_us: list[float]) -> tuple[float, float]:
+    a = np.asarray(samples_us)
+    return float(np.percentile(a, 50)), float(np.percentile(a, 99))
+
+
+def bench_allocation(samples: int, out=print) -> bool:
+    try:
+        import cvxpy  # noqa: F401
+    except ImportError:
+        out("fleet bench allocation needs CVXPY: pip install -e '.[bench]' (or: make bench)")
+        return False
+    out(f"allocation step (build + solve), modified problem (24), {samples} instances per case")
+    header = (
+        f"{'vessel':12s} {'nbrs':>4s} {'ours p50':>9s} {'ours p99':>9s} {'cvxpy p50':>10s} {'cvxpy p99':>10s} "
+        f"{'ratio p50':>9s} {'max rel dJ':>11s} {'compared':>8s} {'relaxed':>7s}"
+    )
+    out(header)
+    out("-" * len(header))
+    ok = True
+    results = {}
+    import warnings
+
+    warnings.filterwarnings("ignore", message="Solution may be inaccurate")  # CVXPY's; counted below
+    for vessel in ("milliampere", "csad"):
+        spec = load_vessel(vessel)
+        for neighbours in (3, 15):
+            ours = Allocator(spec.model, Algorithm.MODIFIED, spec.weights, neighbours)
+            settings = ours.settings
+            reference = _CvxpyAllocation(spec, neighbours, settings.eps_abs, settings.max_iter)
+            instances = list(_instances(spec, neighbours, samples, seed=neighbours))
+            # each implementation runs its own pass over identical inputs, as in a control loop
+            # (interleaving them would flush our caches with CVXPY's working set every call)
+            t_ours, ours_results = [], []
+            for u0, tau_d, x, peers in instances:
+                start = time.perf_counter()
+                res = ours.solve(u0, tau_d, x, peers, spec.barrier)
+                t_ours.append((time.perf_counter() - start) * 1e6)
+                ours_results.append(res)
+            t_ref, ref_results = [], []
+            for u0, tau_d, x, peers in instances:
+                start = time.perf_counter()
+                du_ref = reference.solve(spec, u0, tau_d, x, peers)
+                t_ref.append((time.perf_counter() - start) * 1e6)
+                ref_results.append(du_ref)
+            diffs = []
+            relaxed = 0
+            for (u0, tau_d, _, _), res, du_ref in zip(instances, ours_results, ref_results, strict=True):
+                if res.status is not AllocationStatus.SOLVED:
+                    relaxed += 1
+                    continue
+                if du_ref is None:
+                    continue
+                J = allocation_objective(spec.model, Algorithm.MODIFIED, spec.weights, u0, tau_d, res.delta_u)
+                J_ref = allocation_objective(spec.model, Algorithm.MODIFIED, spec.weights, u0, tau_d, du_ref)
+                diffs.append(abs(J - J_ref) / max(abs(J_ref), 1e-12))
+            p50, p99 = _percentiles(t_ours)
+            r50, r99 = _percentiles(t_ref)
+            worst = max(diffs) if diffs else float("nan")
+            results[(vessel, neighbours)] = (p50, r50 / p50, worst)
+            out(
+                f"{vessel:12s} {neighbours:4d} {p50:7.1f}us {p99:7.1f}us {r50:8.1f}us {r99:8.1f}us "
+                f"{r50 / p50:8.1f}x {worst:11.2e} {len(diffs):8d} {relaxed:7d}"
+            )
+            ok &= (r50 / p50 >= TARGET_RATIO) and (worst <= OBJECTIVE_TOLERANCE)
+    ds3 = results[("csad", 3)][0]
+    out("")
+    out(
+        f"targets: CVXPY/ours >= {TARGET_RATIO:g}x (worst {min(v[1] for v in results.values()):.1f}x); "
+        f"drillship with 3 neighbours p50 <= {TARGET_DS3_P50_US:g} us (measured {ds3:.1f} us); "
+        f"objectives agree to {OBJECTIVE_TOLERANCE:g} relative (worst {max(v[2] for v in results.values()):.1e})"
+    )
+    return ok and ds3 <= TARGET_DS3_P50_US
+
+
+def bench_sim(out=print, repeats: int = 3) -> bool:
+    from .scenario import load_scenario
+    from .sim import simulate
+
+    out(f"in-process simulator, modified algorithm, median of {repeats} runs")
+    header = f"{'scenario':24s} {'simulated':>9s} {'wall p50':>9s} {'real-time factor':>16s}"
+    out(header)
+    out("-" * len(header))
+    ok = True
+    for name in ("crossing-milliampere", "crossing-drillship"):
+        sc = load_scenario(name)
+        walls = []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            simulate(sc)
+            walls.append(time.perf_counter() - start)
+        wall = statistics.median(walls)
+        out(f"{name:24s} {sc.duration_s:7.0f} s {wall:7.2f} s {sc.duration_s / wall:14.0f}x")
+        ok &= sc.duration_s / wall >= TARGET_RTF
+    out(f"target: >= {TARGET_RTF:g}x real time")
+    return ok
+
+
+def main(what: str, samples: int = 2000) -> int:
+    out = lambda line: print(line, flush=True)  # noqa: E731
+    if what == "allocation":
+        met = bench_allocation(samples, out)
+    else:
+        met = bench_sim(out)
+    out("all targets met" if met else "some target missed (see above)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1] if len(sys.argv) > 1 else "allocation"))

@@ -1,0 +1,161 @@
+"""The paper's crossing scenarios at full length, judged as the issue's acceptance states.
+
+Each run simulates 400 s of four vessels (about 4 s of CPU); runs are cached per session.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import matplotlib
+import numpy as np
+import pytest
+
+from fleet.metrics import verdict
+from fleet.output import load_timeseries, write_run
+from fleet.scenario import load_scenario
+from fleet.sim import RunOptions
+from vehicle_agent.core.allocation import Algorithm
+
+matplotlib.use("Agg")
+
+SCENARIOS = ("crossing-milliampere", "crossing-drillship")
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+@pytest.mark.parametrize("algorithm", [Algorithm.BASIC, Algorithm.MODIFIED])
+@pytest.mark.parametrize("uncontrolled", [(), (1,)])
+def test_reproduction_runs_are_safe_and_arrive(run_case, scenario, algorithm, uncontrolled):
+    _, s = run_case(scenario, RunOptions(algorithm=algorithm, uncontrolled=uncontrolled))
+    side = load_scenario(scenario).square_side_m
+    assert s["min_distance_m"] >= 0.98 * s["d_min_m"]
+    for vessel in s["per_vessel"]:
+        if vessel["controlled"]:
+            assert vessel["final_position_error_m"] <= 0.01 * side
+    assert s["deadlock"] is False and s["success"] is True
+    assert s["qp_status_counts"]["failed"] == 0 and s["qp_status_counts"]["invalid_input"] == 0
+    assert s["uncontrolled"] == list(uncontrolled)
+    assert 0.0 < s["cbf_active_fraction"] < 1.0  # the barrier did work, and not all the time
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_plain_method_deadlocks_and_says_so(run_case, scenario):
+    """Without deadlock resolution the symmetric crossing stalls, as the independent check predicted."""
+    _, s = run_case(scenario, RunOptions(algorithm=Algorithm.MODIFIED, deadlock_resolution=False))
+    side = load_scenario(scenario).square_side_m
+    stopped_short = [v for v in s["per_vessel"] if v["final_position_error_m"] > 0.01 * side]
+    assert len(stopped_short) == 4  # all four stop in a square around the centre
+    assert s["deadlock"] is True and s["success"] is False
+    assert sorted(s["deadlock_vessels"]) == [1, 2, 3, 4]
+    assert s["min_distance_m"] >= 0.98 * s["d_min_m"]  # stuck, but safe
+    assert verdict(s) == "DEADLOCK"
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_without_barrier_the_crossing_is_a_real_conflict(run_case, scenario):
+    _, s = run_case(scenario, RunOptions(cbf=False, deadlock_resolution=False))
+    assert s["min_distance_m"] < s["d_min_m"]
+    assert s["cbf_active_fraction"] == 0.0 and s["violations"]
+    assert s["success"] is False and verdict(s).startswith("UNSAFE")
+
+
+def _utilisation(run_case, scenario, algorithm, current: bool):
+    from fleet.paper import CURRENT_FRACTION
+
+    force = CURRENT_FRACTION * load_scenario(scenario).spec().model.limits.f_max_n if current else 0.0
+    _, s = run_case(scenario, RunOptions(algorithm=algorithm, external_force_ned_n=(force, 0.0) if current else None))
+    return s["utilization_percent"]
+
+
+def test_table_i_in_kind_as_the_paper_ran_it(run_case):
+    """No disturbance: the drillship's basic allocation keeps thrusters working against each
+    other (mean >= 5x the modified one's). milliAmpere at rest needs no force at all, and
+    both algorithms settle below 0.1 % of full thrust (the paper: 1.8 % and 0.84 %)."""
+    ds_basic = _utilisation(run_case, "crossing-drillship", Algorithm.BASIC, False)
+    ds_modified = _utilisation(run_case, "crossing-drillship", Algorithm.MODIFIED, False)
+    assert ds_basic["mean"] >= 5.0 * ds_modified["mean"] and ds_modified["max"] < ds_basic["max"]
+    for algorithm in Algorithm:
+        assert _utilisation(run_case, "crossing-milliampere", algorithm, False)["max"] < 0.1
+
+
+def test_table_i_in_kind_under_a_steady_load(run_case):
+    """With a steady load the steady state has a demand: modified uses less thrust than basic
+    for both vessels, and the drillship's basic mean is >= 5x the modified one's."""
+    for scenario in SCENARIOS:
+        basic = _utilisation(run_case, scenario, Algorithm.BASIC, True)
+        modified = _utilisation(run_case, scenario, Algorithm.MODIFIED, True)
+        assert modified["mean"] < basic["mean"] and modified["max"] < basic["max"]
+    ds_basic = _utilisation(run_case, "crossing-drillship", Algorithm.BASIC, True)["mean"]
+    ds_modified = _utilisation(run_case, "crossing-drillship", Algorithm.MODIFIED, True)["mean"]
+    assert ds_basic >= 5.0 * ds_modified
+
+
+def test_outputs_round_trip(run_case, tmp_path):
+    result, s = run_case("crossing-drillship", RunOptions(algorithm=Algorithm.MODIFIED))
+    write_run(result, s, tmp_path)
+    ts = load_timeseries(tmp_path / "timeseries.csv")
+    N = len(result.ids)
+    assert len(ts["t_s"]) == len(result.t) * N  # 4001 instants x 4 vessels
+    for i, vid in enumerate(result.ids):
+        rows = ts["vessel_id"] == vid
+        np.testing.assert_array_equal(ts["north_m"][rows], result.x[:, i, 0])
+        np.testing.assert_array_equal(ts["f1_n"][rows], result.u[:, i, 0])
+    assert set(ts["qp_status"]) <= {"solved", "relaxed", "inaccurate", "failed", "invalid_input"}
+    on_disk = json.loads((tmp_path / "summary.json").read_text())
+    assert on_disk["min_distance_m"] == s["min_distance_m"]
+    assert (tmp_path / "run.png").stat().st_size > 10_000
+    util_rows = (tmp_path / "utilization.csv").read_text().strip().splitlines()
+    assert len(util_rows) == 1 + 4 * 6  # header + 4 vessels x 6 thrusters
+
+
+REQUIRED_KEYS = {
+    "scenario",
+    "algorithm",
+    "vessels",
+    "d_min_m",
+    "min_distance_m",
+    "max_final_position_error_m",
+    "duration_s",
+    "utilization_percent",
+    "qp_status_counts",
+    "deadlock",
+    "min_barrier_value",
+    "cbf_active_fraction",
+}
+
+
+def test_cli_json_exit_code_and_figure_of_a_deadlocked_run(tmp_path):
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "fleet.cli",
+            "sim",
+            "crossing-drillship",
+            "--deadlock-resolution",
+            "off",
+            "--json",
+            "--out",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 1, proc.stderr  # finished, but failed its criteria
+    summary = json.loads(proc.stdout)  # stdout is exactly one JSON object
+    assert REQUIRED_KEYS <= set(summary)
+    assert set(summary["utilization_percent"]) == {"max", "min", "mean"}
+    assert summary["deadlock"] is True and summary["success"] is False
+    assert "sim crossing-drillship" in proc.stderr  # progress went to stderr
+    # the figure title carries the verdict: build it the same way and read the title back
+    from fleet.plots import draw_run
+    from fleet.sim import simulate
+
+    result = simulate(load_scenario("crossing-drillship"), RunOptions(deadlock_resolution=False))
+    fig, (a, b) = matplotlib.pyplot.subplots(1, 2)
+    draw_run(a, b, result, summary)
+    assert "DEADLOCK" in a.get_title() and "SUCCESS" not in a.get_title()
+    matplotlib.pyplot.close(fig)
