@@ -22,10 +22,9 @@ from typing import Any
 
 import numpy as np
 
-from vehicle_agent.core.allocation import AllocationStatus
 from vehicle_agent.core.vessel import utilization_percent
 
-from .sim import SimResult, ned_velocity
+from .sim import STATUS_BY_CODE, SimResult, ned_velocity
 
 _ACTIVE_MEMORY_S = 1.0
 
@@ -71,10 +70,10 @@ def detect_deadlock(result: SimResult) -> Deadlock:
     away = np.linalg.norm(result.x[:, :, :2] - result.goals[None, :, :2], axis=-1) > ev.arrival_tolerance_m
     stopped = speed < ev.rest_speed_m_s
     window = max(1, round(_ACTIVE_MEMORY_S / period))
-    active = result.barrier_active.astype(np.int32)
-    cum = np.cumsum(np.vstack([np.zeros((1, active.shape[1]), dtype=np.int32), active]), axis=0)
-    recent = (cum[window:] - cum[:-window]) > 0
-    recent = np.vstack([np.repeat(recent[:1], window - 1, axis=0) if window > 1 else recent[:0], recent])
+    # active within the last `window` samples: a windowed sum of the active flags
+    cum = np.cumsum(result.barrier_active, axis=0)
+    before = np.vstack([np.zeros((window, cum.shape[1]), dtype=cum.dtype), cum[:-window]])
+    recent = (cum - before) > 0
     stuck = stopped & away & recent & result.controlled[None, :]
     need = round(ev.deadlock_time_s / period)
     vessels: list[int] = []
@@ -147,7 +146,7 @@ def summarize(result: SimResult) -> dict[str, Any]:
     deadlock = detect_deadlock(result)
     util = thruster_utilization(result)
     steps = result.status[:-1]
-    counts = {s.value: int(np.sum(steps == i)) for i, s in enumerate(AllocationStatus)}
+    counts = {s.value: int(np.sum(steps == i)) for i, s in enumerate(STATUS_BY_CODE)}
     active_any = result.barrier_active[:-1].any(axis=1)
     below = dmin_t < barrier.d_min_m
     controlled = result.controlled
@@ -163,7 +162,7 @@ def summarize(result: SimResult) -> dict[str, Any]:
                     "pair": [result.ids[i], result.ids[j]],
                     "min_distance_m": float(d[k, p]),
                     "time_s": float(result.t[k]),
-                    "qp_status": [AllocationStatus(list(AllocationStatus)[result.status[k, v]]).value for v in (i, j)],
+                    "qp_status": [STATUS_BY_CODE[result.status[k, v]].value for v in (i, j)],
                 }
             )
     per_vessel = []

@@ -26,12 +26,8 @@ from typing import Any
 
 import numpy as np
 
-from vehicle_agent.core.allocation import AllocationStatus
-
 from .metrics import thruster_utilization
-from .sim import SimResult
-
-_STATUS_WORDS = [s.value for s in AllocationStatus]
+from .sim import STATUS_BY_CODE, SimResult
 
 
 def timeseries_columns(k: int) -> list[str]:
@@ -71,7 +67,7 @@ def write_timeseries(result: SimResult, path: Path) -> None:
                     + [repr(float(v)) for v in result.tau_d[t, i]]
                     + [repr(float(v)) for v in result.u[t, i]]
                     + [
-                        _STATUS_WORDS[result.status[t, i]],
+                        STATUS_BY_CODE[result.status[t, i]].value,
                         int(result.barrier_active[t, i]),
                         "" if math.isinf(h) else repr(float(h)),
                         repr(float(result.max_slack[t, i])),

@@ -26,7 +26,8 @@ from vehicle_agent.models import VesselSpec
 
 from .scenario import Environment, Scenario, goal_pose, start_state
 
-STATUS_CODES = {status: i for i, status in enumerate(AllocationStatus)}
+STATUS_BY_CODE = tuple(AllocationStatus)  # SimResult.status holds indices into this
+STATUS_CODES = {status: i for i, status in enumerate(STATUS_BY_CODE)}
 
 
 @dataclass(frozen=True)
@@ -126,9 +127,8 @@ def simulate(
         if k == steps:
             out_u[k] = out_u[k - 1] if k else 0.0
             break
-        c, s = np.cos(X[:, 2]), np.sin(X[:, 2])
         # what each vessel publishes: position and NED velocity only
-        published = np.column_stack([X[:, 0], X[:, 1], c * X[:, 3] - s * X[:, 4], s * X[:, 3] + c * X[:, 4]])
+        published = np.column_stack([X[:, :2], ned_velocity(X)])
         for i in range(N):
             states[i], out = controllers[i].step(states[i], X[i], published[others[i]])
             a = out.allocation
