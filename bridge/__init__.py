@@ -1,4 +1,6 @@
-"""Wire formats and transports (MAVLink profile, Zenoh bus, link impairment).
+"""Wire formats and transports. Knows nothing of control.
 
-Knows nothing of control. Filled in by the fleet-of-processes work (issue 3).
+``mavlink_profile``  MAVLink 2 messages between a vessel's agent and its hull
+``vessel_state``     the VesselState payload vessels publish over Zenoh
+``zenoh_bus``        the Zenoh key space and session configurations
 """

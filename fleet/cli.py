@@ -62,6 +62,11 @@ def _parser() -> argparse.ArgumentParser:
         metavar="NORTH_N,EAST_N",
         help="steady force on every hull, fixed in NED (current/wind; not in the paper), e.g. 25,0",
     )
+    sim.add_argument(
+        "--wire-quantisation",
+        action="store_true",
+        help="round states and commands as the MAVLink link does (float32), as a distributed run sees them",
+    )
     sim.add_argument("--out", type=Path, help="directory for summary.json, timeseries.csv, utilization.csv, run.png")
     sim.add_argument("--json", action="store_true", help="print the summary as one JSON object on stdout")
     sim.add_argument("--quiet", action="store_true", help="no progress output")
@@ -144,6 +149,7 @@ def _sim(args: argparse.Namespace) -> int:
         cbf=not args.no_cbf,
         deadlock_resolution=None if args.deadlock_resolution is None else args.deadlock_resolution == "on",
         external_force_ned_n=args.external_force,
+        wire=args.wire_quantisation,
     )
     if options.uncontrolled:
         scenario.with_uncontrolled(options.uncontrolled)  # unknown ids fail here, before running

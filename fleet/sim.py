@@ -18,6 +18,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from bridge.mavlink_profile import HullState, ThrustLimits, quantise_command, quantise_state
 from vehicle_agent.core.allocation import Algorithm, AllocationStatus
 from vehicle_agent.core.controller import ControllerConfig, VesselController
 from vehicle_agent.core.deadlock import DeadlockResolution
@@ -39,6 +40,7 @@ class RunOptions:
     cbf: bool = True  # False: no barrier rows for anyone
     deadlock_resolution: bool | None = None  # None: the scenario's setting
     external_force_ned_n: tuple[float, float] | None = None  # None: the scenario's environment
+    wire: bool = False  # round states and commands exactly as the MAVLink wire does (float32)
 
 
 @dataclass(frozen=True, eq=False)
@@ -121,16 +123,19 @@ def simulate(
     external = (scenario.environment.force_north_n, scenario.environment.force_east_n)
     report_every = max(1, steps // 100)
 
+    limits = ThrustLimits(model.limits.f_min_n, model.limits.f_max_n)
+    k_thr = model.n_thrusters
     for k in range(steps + 1):
         X = np.array(xs)
         out_x[k] = X
         if k == steps:
             out_u[k] = out_u[k - 1] if k else 0.0
             break
-        # what each vessel publishes: position and NED velocity only
-        published = np.column_stack([X[:, :2], ned_velocity(X)])
+        # what each agent sees of its own hull (ODOMETRY) and publishes (position, NED velocity)
+        seen = np.array([quantise_state(HullState(k * period, *row)).as_array() for row in X]) if options.wire else X
+        published = np.column_stack([seen[:, :2], ned_velocity(seen)])
         for i in range(N):
-            states[i], out = controllers[i].step(states[i], X[i], published[others[i]])
+            states[i], out = controllers[i].step(states[i], seen[i], published[others[i]])
             a = out.allocation
             out_u[k, i] = out.u
             out_tau[k, i] = out.tau_d
@@ -141,7 +146,8 @@ def simulate(
                 out_slack[k, i] = float(np.max(a.slack))
             out_time[k, i] = a.solver_time_s
             out_iter[k, i] = a.iterations
-            tau = tuple(float(v) for v in thrust_map(model, out.u))
+            applied = quantise_command(out.u[:k_thr], out.u[k_thr:], limits) if options.wire else out.u
+            tau = tuple(float(v) for v in thrust_map(model, applied))
             xs[i] = np.array(
                 integrate(model, tuple(float(v) for v in X[i]), tau, period, scenario.physics_step_s, external)
             )

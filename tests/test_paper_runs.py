@@ -159,3 +159,17 @@ def test_cli_json_exit_code_and_figure_of_a_deadlocked_run(tmp_path):
     draw_run(a, b, result, summary)
     assert "DEADLOCK" in a.get_title() and "SUCCESS" not in a.get_title()
     matplotlib.pyplot.close(fig)
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_wire_quantisation_changes_nothing_that_matters(run_case, scenario):
+    """float32 states and commands (as over MAVLink): still safe and arrived, and within 0.1 % of the
+    square's side of the exact run (measured: 3.9 cm milliAmpere, 1.5 mm drillship; the encounter
+    amplifies the 1e-7 rounding). A distributed lockstep run must therefore be compared with a
+    wire-quantised simulation, not an exact one."""
+    exact, _ = run_case(scenario, RunOptions())
+    wired, s_wired = run_case(scenario, RunOptions(wire=True))
+    assert s_wired["success"] and s_wired["min_distance_m"] >= 0.98 * s_wired["d_min_m"]
+    gap = np.max(np.linalg.norm(wired.x[:, :, :2] - exact.x[:, :, :2], axis=-1))
+    side = load_scenario(scenario).square_side_m
+    assert 0.0 < gap < 1e-3 * side

@@ -1,0 +1,238 @@
+"""The MAVLink 2 profile between a vessel's agent and its hull: pure encode and decode.
+
+| direction     | message                     | content                                               |
+|---------------|-----------------------------|-------------------------------------------------------|
+| both          | HEARTBEAT (0)               | presence; the hull is MAV_TYPE_SURFACE_BOAT            |
+| agent -> hull | HIL_ACTUATOR_CONTROLS (93)  | controls[0..k-1] thrust, controls[k..2k-1] azimuth     |
+| hull -> agent | ODOMETRY (331)              | pose (NED, quaternion) and body velocities at t_k      |
+| hull -> agent | ACTUATOR_OUTPUT_STATUS (375)| the thrust and azimuths the hull actually applies      |
+
+Scaling (docs/wire.md has the full table):
+
+- thrust i: f_i / f_max when f_i >= 0, f_i / |f_min| when f_i < 0, so +-1 is the limit on
+  that side (milliAmpere: +1 = 500 N, -1 = -350 N);
+- azimuth i: alpha_i / pi with alpha wrapped to [-pi, pi);
+- ``time_usec``: simulation time in microseconds;
+- HIL_ACTUATOR_CONTROLS ``mode``: MAV_MODE_FLAG_SAFETY_ARMED when armed; ``flags`` bit 0:
+  this command belongs to a lockstep step.
+
+MAVLink floats are float32. :func:`quantise_state` and :func:`quantise_command` give exactly
+what the far end decodes, without packing a frame, so the in-process simulator can apply
+the same rounding as the wire. Decoders reject non-finite fields with :class:`WireError`
+and clip out-of-range controls (reporting that they did).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+os.environ.setdefault("MAVLINK20", "1")  # pymavlink picks MAVLink 1 otherwise; ODOMETRY needs 2
+
+from pymavlink.dialects.v20 import common as mavlink
+
+LOCKSTEP_FLAG = 1
+ARMED_FLAG = mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+MAX_THRUSTERS = 8  # 2 * 8 = 16 controls in HIL_ACTUATOR_CONTROLS
+_F32 = np.float32
+
+
+class WireError(ValueError):
+    """A message that cannot be used (non-finite field, wrong frame, too many thrusters)."""
+
+
+@dataclass(frozen=True)
+class ThrustLimits:
+    f_min_n: float
+    f_max_n: float
+
+
+@dataclass(frozen=True, eq=False)
+class ThrusterCommand:
+    sim_time_s: float
+    thrust_n: np.ndarray  # (k,)
+    azimuth_rad: np.ndarray  # (k,)
+    armed: bool
+    lockstep: bool
+    clipped: bool = False  # decoding clipped some control into [-1, 1]
+
+
+@dataclass(frozen=True)
+class HullState:
+    sim_time_s: float
+    north_m: float
+    east_m: float
+    yaw_rad: float
+    u_m_s: float
+    v_m_s: float
+    r_rad_s: float
+
+    def as_array(self) -> np.ndarray:
+        return np.array([self.north_m, self.east_m, self.yaw_rad, self.u_m_s, self.v_m_s, self.r_rad_s])
+
+
+def time_usec(sim_time_s: float) -> int:
+    return round(sim_time_s * 1e6)
+
+
+# --- commands -----------------------------------------------------------------------------
+
+
+def command_controls(thrust_n: np.ndarray, azimuth_rad: np.ndarray, limits: ThrustLimits) -> list[float]:
+    """The 16 normalised controls of HIL_ACTUATOR_CONTROLS (unused ones are 0)."""
+    k = len(thrust_n)
+    if k > MAX_THRUSTERS or len(azimuth_rad) != k:
+        raise WireError(f"need 1..{MAX_THRUSTERS} thrusters with one azimuth each, got {k} and {len(azimuth_rad)}")
+    f = np.asarray(thrust_n, dtype=float)
+    a = (np.asarray(azimuth_rad, dtype=float) + math.pi) % (2.0 * math.pi) - math.pi
+    if not (np.all(np.isfinite(f)) and np.all(np.isfinite(a))):
+        raise WireError("thrust and azimuth must be finite")
+    scaled_f = np.where(f >= 0.0, f / limits.f_max_n, f / -limits.f_min_n)
+    controls = [0.0] * 16
+    controls[:k] = [float(v) for v in np.clip(scaled_f, -1.0, 1.0)]
+    controls[k : 2 * k] = [float(v) for v in a / math.pi]
+    return controls
+
+
+def encode_command(mav: mavlink.MAVLink, cmd: ThrusterCommand, limits: ThrustLimits):
+    controls = command_controls(cmd.thrust_n, cmd.azimuth_rad, limits)
+    return mav.hil_actuator_controls_encode(
+        time_usec(cmd.sim_time_s), controls, ARMED_FLAG if cmd.armed else 0, LOCKSTEP_FLAG if cmd.lockstep else 0
+    )
+
+
+def _controls_to_command(controls, k: int, limits: ThrustLimits) -> tuple[np.ndarray, np.ndarray, bool]:
+    c = np.asarray(controls[: 2 * k], dtype=float)
+    if not np.all(np.isfinite(c)):
+        raise WireError("non-finite control value")
+    clipped = bool(np.any(np.abs(c) > 1.0))
+    c = np.clip(c, -1.0, 1.0)
+    f = np.where(c[:k] >= 0.0, c[:k] * limits.f_max_n, c[:k] * -limits.f_min_n)
+    a = c[k:] * math.pi
+    a = np.where(a >= math.pi, -math.pi, a)  # +1 and -1 are the same direction
+    return f, a, clipped
+
+
+def decode_command(msg, k: int, limits: ThrustLimits) -> ThrusterCommand:
+    """ThrusterCommand from HIL_ACTUATOR_CONTROLS for a hull with ``k`` thrusters."""
+    if k > MAX_THRUSTERS:
+        raise WireError(f"at most {MAX_THRUSTERS} thrusters fit one message")
+    f, a, clipped = _controls_to_command(msg.controls, k, limits)
+    return ThrusterCommand(
+        sim_time_s=msg.time_usec / 1e6,
+        thrust_n=f,
+        azimuth_rad=a,
+        armed=bool(msg.mode & ARMED_FLAG),
+        lockstep=bool(msg.flags & LOCKSTEP_FLAG),
+        clipped=clipped,
+    )
+
+
+def quantise_command(thrust_n: np.ndarray, azimuth_rad: np.ndarray, limits: ThrustLimits) -> np.ndarray:
+    """u = [f, alpha] exactly as the hull decodes it (float32 controls), without a frame."""
+    controls = command_controls(thrust_n, azimuth_rad, limits)
+    k = len(thrust_n)
+    wire = [float(_F32(v)) for v in controls[: 2 * k]]
+    f, a, _ = _controls_to_command(wire, k, limits)
+    return np.concatenate([f, a])
+
+
+# --- state --------------------------------------------------------------------------------
+
+
+def _odometry_fields(state: HullState) -> dict:
+    half = 0.5 * state.yaw_rad
+    return {
+        "x": state.north_m,
+        "y": state.east_m,
+        "q": [math.cos(half), 0.0, 0.0, math.sin(half)],  # w, x, y, z: a rotation about down
+        "vx": state.u_m_s,
+        "vy": state.v_m_s,
+        "yawspeed": state.r_rad_s,
+    }
+
+
+def encode_odometry(mav: mavlink.MAVLink, state: HullState):
+    f = _odometry_fields(state)
+    unknown = [math.nan] + [0.0] * 20  # covariance unknown (first element NaN, per the message spec)
+    return mav.odometry_encode(
+        time_usec(state.sim_time_s),
+        mavlink.MAV_FRAME_LOCAL_NED,
+        mavlink.MAV_FRAME_BODY_FRD,
+        f["x"],
+        f["y"],
+        0.0,
+        f["q"],
+        f["vx"],
+        f["vy"],
+        0.0,
+        0.0,
+        0.0,
+        f["yawspeed"],
+        unknown,
+        unknown,
+    )
+
+
+def _state_from_fields(t_us: int, x, y, q, vx, vy, yawspeed) -> HullState:
+    values = (x, y, q[0], q[3], vx, vy, yawspeed)
+    if not all(math.isfinite(v) for v in values):
+        raise WireError("non-finite odometry field")
+    return HullState(
+        sim_time_s=t_us / 1e6,
+        north_m=float(x),
+        east_m=float(y),
+        yaw_rad=2.0 * math.atan2(q[3], q[0]),
+        u_m_s=float(vx),
+        v_m_s=float(vy),
+        r_rad_s=float(yawspeed),
+    )
+
+
+def decode_odometry(msg) -> HullState:
+    if msg.frame_id != mavlink.MAV_FRAME_LOCAL_NED or msg.child_frame_id != mavlink.MAV_FRAME_BODY_FRD:
+        raise WireError(f"odometry frames {msg.frame_id}/{msg.child_frame_id}, expected LOCAL_NED/BODY_FRD")
+    return _state_from_fields(msg.time_usec, msg.x, msg.y, msg.q, msg.vx, msg.vy, msg.yawspeed)
+
+
+def quantise_state(state: HullState) -> HullState:
+    """The state exactly as the agent decodes it from ODOMETRY (float32 fields), without a frame."""
+    f = _odometry_fields(state)
+    q = [float(_F32(v)) for v in f["q"]]
+    return _state_from_fields(
+        time_usec(state.sim_time_s),
+        float(_F32(f["x"])),
+        float(_F32(f["y"])),
+        q,
+        float(_F32(f["vx"])),
+        float(_F32(f["vy"])),
+        float(_F32(f["yawspeed"])),
+    )
+
+
+# --- applied actuators --------------------------------------------------------------------
+
+
+def encode_actuator_status(mav: mavlink.MAVLink, sim_time_s: float, thrust_n, azimuth_rad, limits: ThrustLimits):
+    """ACTUATOR_OUTPUT_STATUS: the applied controls, same scaling as the command."""
+    controls = command_controls(thrust_n, azimuth_rad, limits)
+    k = len(thrust_n)
+    return mav.actuator_output_status_encode(time_usec(sim_time_s), (1 << (2 * k)) - 1, controls + [0.0] * 16)
+
+
+def decode_actuator_status(msg, k: int, limits: ThrustLimits) -> tuple[float, np.ndarray, np.ndarray]:
+    f, a, _ = _controls_to_command(msg.actuator, k, limits)
+    return msg.time_usec / 1e6, f, a
+
+
+def heartbeat(mav: mavlink.MAVLink, *, hull: bool, armed: bool):
+    return mav.heartbeat_encode(
+        mavlink.MAV_TYPE_SURFACE_BOAT if hull else mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+        mavlink.MAV_AUTOPILOT_GENERIC,
+        ARMED_FLAG if armed else 0,
+        0,
+        mavlink.MAV_STATE_ACTIVE,
+    )

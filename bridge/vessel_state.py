@@ -1,0 +1,99 @@
+"""VesselState: what a vessel publishes about itself over Zenoh (position and velocity only).
+
+Payload, little-endian, 48 bytes, version 1:
+
+| offset | type    | field        | unit |
+|-------:|---------|--------------|------|
+| 0      | uint8   | version (1)  |      |
+| 1      | uint8   | reserved (0) |      |
+| 2      | uint16  | vessel id    |      |
+| 4      | uint32  | seq          | restarts at 0 when the publisher restarts |
+| 8      | float64 | stamp        | simulation time, s |
+| 16     | float64 | north        | m, NED |
+| 24     | float64 | east         | m |
+| 32     | float64 | v_north      | m/s |
+| 40     | float64 | v_east       | m/s |
+
+float64 on purpose: peers see the publisher's own (already float32-quantised) state without
+a second rounding. :data:`JSON_SCHEMA` describes the decoded message for recorders.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass
+
+VERSION = 1
+_LAYOUT = struct.Struct("<BBHIddddd")
+SIZE = _LAYOUT.size  # 48
+MAX_ID = 0xFFFF
+
+JSON_SCHEMA = {
+    "$schema": "https://json-schema.org/draft/2020-12/schema",
+    "title": "VesselState",
+    "description": "Position and NED velocity a vessel publishes about itself (bridge.vessel_state, version 1)",
+    "type": "object",
+    "properties": {
+        "version": {"type": "integer", "const": VERSION},
+        "id": {"type": "integer", "minimum": 0, "maximum": MAX_ID},
+        "seq": {"type": "integer", "minimum": 0},
+        "stamp_s": {"type": "number", "description": "simulation time, s"},
+        "north_m": {"type": "number"},
+        "east_m": {"type": "number"},
+        "v_north_m_s": {"type": "number"},
+        "v_east_m_s": {"type": "number"},
+    },
+    "required": ["version", "id", "seq", "stamp_s", "north_m", "east_m", "v_north_m_s", "v_east_m_s"],
+}
+
+
+class StateDecodeError(ValueError):
+    """A payload that is not a valid VesselState (size, version, non-finite field)."""
+
+
+@dataclass(frozen=True)
+class VesselState:
+    id: int
+    seq: int
+    stamp_s: float
+    north_m: float
+    east_m: float
+    v_north_m_s: float
+    v_east_m_s: float
+
+    def as_peer_row(self) -> tuple[float, float, float, float]:
+        """The (north, east, v_north, v_east) row the barrier functions take."""
+        return (self.north_m, self.east_m, self.v_north_m_s, self.v_east_m_s)
+
+    def to_json(self) -> dict:
+        return {
+            "version": VERSION,
+            "id": self.id,
+            "seq": self.seq,
+            "stamp_s": self.stamp_s,
+            "north_m": self.north_m,
+            "east_m": self.east_m,
+            "v_north_m_s": self.v_north_m_s,
+            "v_east_m_s": self.v_east_m_s,
+        }
+
+
+def encode_state(state: VesselState) -> bytes:
+    values = (state.stamp_s, state.north_m, state.east_m, state.v_north_m_s, state.v_east_m_s)
+    if not all(math.isfinite(v) for v in values):
+        raise ValueError("a VesselState must be finite")
+    if not 0 <= state.id <= MAX_ID or not 0 <= state.seq <= 0xFFFFFFFF:
+        raise ValueError(f"id must be 0..{MAX_ID} and seq a uint32")
+    return _LAYOUT.pack(VERSION, 0, state.id, state.seq, *values)
+
+
+def decode_state(payload: bytes | bytearray | memoryview) -> VesselState:
+    if len(payload) != SIZE:
+        raise StateDecodeError(f"VesselState payload is {len(payload)} bytes, expected {SIZE}")
+    version, _, vid, seq, stamp, north, east, vn, ve = _LAYOUT.unpack(bytes(payload))
+    if version != VERSION:
+        raise StateDecodeError(f"VesselState version {version}, this build reads {VERSION}")
+    if not all(math.isfinite(v) for v in (stamp, north, east, vn, ve)):
+        raise StateDecodeError("VesselState with a non-finite field")
+    return VesselState(id=vid, seq=seq, stamp_s=stamp, north_m=north, east_m=east, v_north_m_s=vn, v_east_m_s=ve)

@@ -1,0 +1,93 @@
+"""Zenoh key space and session configuration for a fleet.
+
+Key space, one fleet per prefix:
+
+| key                                | payload |
+|------------------------------------|---------|
+| ``fleet/<fleet>/vessel/<id>/state`` | VesselState (bridge.vessel_state) |
+| ``fleet/<fleet>/clock``             | lockstep grants |
+| ``fleet/<fleet>/vessel/<id>/...``   | anything else a vessel publishes for observers |
+
+Session configurations are built here so that every process spells them the same way:
+``peer_config`` (explicit listen/connect endpoints), ``client_config`` (through a router),
+``router_config`` and ``loopback_config`` for tests (loopback only, multicast scouting off,
+an explicit port, so parallel test runs cannot see each other). Nothing here opens a
+session: callers do, as a context manager, after any process spawning (zenoh-python is
+not fork-safe).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+
+import zenoh
+
+_NAME = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+
+
+def _check_fleet(fleet: str) -> str:
+    if not _NAME.match(fleet):
+        raise ValueError(f"fleet name {fleet!r}: use 1-64 letters, digits, '-' or '_'")
+    return fleet
+
+
+def state_key(fleet: str, vessel_id: int) -> str:
+    return f"fleet/{_check_fleet(fleet)}/vessel/{int(vessel_id)}/state"
+
+
+def all_states_key(fleet: str) -> str:
+    return f"fleet/{_check_fleet(fleet)}/vessel/*/state"
+
+
+def clock_key(fleet: str) -> str:
+    return f"fleet/{_check_fleet(fleet)}/clock"
+
+
+def vessel_key(fleet: str, vessel_id: int, topic: str) -> str:
+    if not _NAME.match(topic):
+        raise ValueError(f"topic {topic!r}: use letters, digits, '-' or '_'")
+    return f"fleet/{_check_fleet(fleet)}/vessel/{int(vessel_id)}/{topic}"
+
+
+def vessel_id_from_key(key: str) -> int | None:
+    """The id in ``fleet/<fleet>/vessel/<id>/...``, or None for any other key."""
+    parts = str(key).split("/")
+    if len(parts) >= 4 and parts[0] == "fleet" and parts[2] == "vessel" and parts[3].isdigit():
+        return int(parts[3])
+    return None
+
+
+def _config(mode: str, listen: list[str], connect: list[str], multicast: bool) -> zenoh.Config:
+    config = zenoh.Config()
+    config.insert_json5("mode", json.dumps(mode))
+    if listen:
+        config.insert_json5("listen/endpoints", json.dumps(listen))
+    if connect:
+        config.insert_json5("connect/endpoints", json.dumps(connect))
+    config.insert_json5("scouting/multicast/enabled", json.dumps(multicast))
+    return config
+
+
+def peer_config(
+    listen: list[str] | None = None, connect: list[str] | None = None, multicast: bool = False
+) -> zenoh.Config:
+    """A peer with explicit endpoints, e.g. listen=["tcp/0.0.0.0:7447"], connect=["tcp/10.0.0.2:7447"]."""
+    return _config("peer", list(listen or []), list(connect or []), multicast)
+
+
+def client_config(router: list[str]) -> zenoh.Config:
+    """A client of one or more routers, e.g. ["tcp/192.168.1.10:7447"]."""
+    if not router:
+        raise ValueError("a client needs at least one router endpoint")
+    return _config("client", [], list(router), False)
+
+
+def router_config(listen: list[str]) -> zenoh.Config:
+    return _config("router", list(listen), [], False)
+
+
+def loopback_config(port: int, *, listen: bool) -> zenoh.Config:
+    """For tests: one side listens on tcp/127.0.0.1:port, the others connect to it."""
+    endpoint = [f"tcp/127.0.0.1:{int(port)}"]
+    return _config("peer", endpoint if listen else [], [] if listen else endpoint, False)

@@ -1,0 +1,238 @@
+"""Wire formats: every message round-trips through real framing; bad input is rejected cleanly."""
+
+from __future__ import annotations
+
+import math
+import socket
+import time
+
+import numpy as np
+import pytest
+
+from bridge import mavlink_profile as mp
+from bridge.vessel_state import SIZE, StateDecodeError, VesselState, decode_state, encode_state
+from bridge.zenoh_bus import all_states_key, loopback_config, state_key, vessel_id_from_key, vessel_key
+from vehicle_agent.models import load_vessel
+
+RNG = np.random.default_rng(7)
+LIMITS = {
+    name: mp.ThrustLimits(load_vessel(name).model.limits.f_min_n, load_vessel(name).model.limits.f_max_n)
+    for name in ("milliampere", "csad")
+}
+
+
+def _round_trip(msg):
+    """Pack with one MAVLink instance, parse with another: what the far end sees."""
+    sender = mp.mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    frame = msg.pack(sender)
+    assert frame[0] == 0xFD  # MAVLink 2 magic: ODOMETRY and ACTUATOR_OUTPUT_STATUS need v2
+    receiver = mp.mavlink.MAVLink(None)
+    out = receiver.parse_char(frame)
+    assert out is not None and out.get_msgId() == msg.get_msgId()
+    return out
+
+
+@pytest.mark.parametrize("vessel", ["milliampere", "csad"])
+def test_command_round_trip_equals_quantise_command(vessel):
+    limits = LIMITS[vessel]
+    k = 2 if vessel == "milliampere" else 6
+    mav = mp.mavlink.MAVLink(None)
+    for _ in range(200):
+        f = RNG.uniform(limits.f_min_n, limits.f_max_n, k)
+        a = RNG.uniform(-4.0, 4.0, k)  # also outside [-pi, pi): wrapped on the way
+        t = RNG.uniform(0, 1000)
+        cmd = mp.ThrusterCommand(sim_time_s=t, thrust_n=f, azimuth_rad=a, armed=True, lockstep=bool(RNG.integers(2)))
+        got = mp.decode_command(_round_trip(mp.encode_command(mav, cmd, limits)), k, limits)
+        expected = mp.quantise_command(f, a, limits)
+        np.testing.assert_array_equal(np.concatenate([got.thrust_n, got.azimuth_rad]), expected)  # bit for bit
+        np.testing.assert_allclose(got.thrust_n, f, rtol=1e-6, atol=1e-7 * limits.f_max_n)
+        wrapped = (a + math.pi) % (2 * math.pi) - math.pi
+        assert np.all(np.abs(np.angle(np.exp(1j * (got.azimuth_rad - wrapped)))) < 1e-6)
+        assert got.armed and got.lockstep == cmd.lockstep and got.sim_time_s == pytest.approx(t, abs=1e-6)
+        assert not got.clipped
+
+
+def test_command_scaling_is_one_at_the_limit_on_each_side():
+    limits = LIMITS["milliampere"]
+    controls = mp.command_controls(np.array([500.0, -350.0]), np.array([math.pi / 2, -math.pi]), limits)
+    assert controls[:4] == [1.0, -1.0, 0.5, -1.0] and controls[4:] == [0.0] * 12
+
+
+def test_decoder_rejects_nan_and_clips_out_of_range():
+    limits = LIMITS["milliampere"]
+    mav = mp.mavlink.MAVLink(None)
+    nan = mav.hil_actuator_controls_encode(0, [math.nan] + [0.0] * 15, mp.ARMED_FLAG, 0)
+    with pytest.raises(mp.WireError, match="non-finite"):
+        mp.decode_command(_round_trip(nan), 2, limits)
+    inf = mav.hil_actuator_controls_encode(0, [0.0, 0.0, math.inf] + [0.0] * 13, 0, 0)
+    with pytest.raises(mp.WireError):
+        mp.decode_command(_round_trip(inf), 2, limits)
+    big = mav.hil_actuator_controls_encode(0, [3.0, -7.0, 0.5, 2.0] + [0.0] * 12, 0, 0)
+    cmd = mp.decode_command(_round_trip(big), 2, limits)
+    assert cmd.clipped and not cmd.armed
+    np.testing.assert_allclose(cmd.thrust_n, [500.0, -350.0])
+    np.testing.assert_allclose(cmd.azimuth_rad, [math.pi / 2, -math.pi])
+    with pytest.raises(mp.WireError):
+        mp.command_controls(np.array([math.nan, 0.0]), np.zeros(2), limits)
+    with pytest.raises(mp.WireError, match="thrusters"):
+        mp.command_controls(np.zeros(9), np.zeros(9), limits)
+
+
+def test_odometry_round_trip_equals_quantise_state():
+    mav = mp.mavlink.MAVLink(None)
+    for _ in range(300):
+        s = mp.HullState(
+            sim_time_s=round(RNG.uniform(0, 1e4), 1),
+            north_m=RNG.normal(0, 200),
+            east_m=RNG.normal(0, 200),
+            yaw_rad=RNG.uniform(-math.pi, math.pi),
+            u_m_s=RNG.normal(0, 2),
+            v_m_s=RNG.normal(0, 0.5),
+            r_rad_s=RNG.normal(0, 0.1),
+        )
+        got = mp.decode_odometry(_round_trip(mp.encode_odometry(mav, s)))
+        assert got == mp.quantise_state(s)  # the simulator can apply exactly the wire's rounding
+        assert got.sim_time_s == s.sim_time_s
+        assert abs(got.north_m - s.north_m) <= 1e-6 * max(1.0, abs(s.north_m))  # float32
+        assert abs(math.remainder(got.yaw_rad - s.yaw_rad, 2 * math.pi)) < 1e-6
+
+
+def test_odometry_with_nan_or_wrong_frame_is_rejected():
+    mav = mp.mavlink.MAVLink(None)
+    ok = mp.HullState(1.0, 1.0, 2.0, 0.3, 0.5, 0.0, 0.0)
+    msg = _round_trip(mp.encode_odometry(mav, ok))
+    msg.x = math.nan
+    with pytest.raises(mp.WireError, match="non-finite"):
+        mp.decode_odometry(msg)
+    other = mav.odometry_encode(
+        0,
+        mp.mavlink.MAV_FRAME_GLOBAL,
+        mp.mavlink.MAV_FRAME_BODY_FRD,
+        0,
+        0,
+        0,
+        [1, 0, 0, 0],
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+        [0.0] * 21,
+        [0.0] * 21,
+    )
+    with pytest.raises(mp.WireError, match="frames"):
+        mp.decode_odometry(_round_trip(other))
+
+
+def test_actuator_status_and_heartbeat():
+    limits = LIMITS["csad"]
+    mav = mp.mavlink.MAVLink(None)
+    f = np.array([1.5, -0.8, 0.0, 0.7, -0.2, 1.0])
+    a = np.linspace(-3, 3, 6)
+    t, f2, a2 = mp.decode_actuator_status(_round_trip(mp.encode_actuator_status(mav, 12.3, f, a, limits)), 6, limits)
+    assert t == pytest.approx(12.3)
+    np.testing.assert_allclose(f2, f, atol=1e-6)
+    np.testing.assert_allclose(a2, a, atol=1e-6)
+    hb = _round_trip(mp.heartbeat(mav, hull=True, armed=True))
+    assert hb.type == mp.mavlink.MAV_TYPE_SURFACE_BOAT and hb.base_mode & mp.ARMED_FLAG
+
+
+def test_vessel_state_round_trip_is_exact():
+    for _ in range(200):
+        s = VesselState(
+            id=int(RNG.integers(0, 65536)),
+            seq=int(RNG.integers(0, 2**32)),
+            stamp_s=RNG.uniform(0, 1e5),
+            north_m=RNG.normal(0, 1e3),
+            east_m=RNG.normal(0, 1e3),
+            v_north_m_s=RNG.normal(),
+            v_east_m_s=RNG.normal(),
+        )
+        payload = encode_state(s)
+        assert len(payload) == SIZE == 48
+        assert decode_state(payload) == s
+
+
+def test_vessel_state_rejects_bad_payloads():
+    good = encode_state(VesselState(3, 1, 2.0, 1.0, 2.0, 0.1, 0.2))
+    with pytest.raises(StateDecodeError, match="48"):
+        decode_state(good[:-1])
+    with pytest.raises(StateDecodeError, match="version 2"):
+        decode_state(bytes([2]) + good[1:])
+    nan = bytearray(good)
+    nan[16:24] = np.array([math.nan]).tobytes()
+    with pytest.raises(StateDecodeError, match="non-finite"):
+        decode_state(bytes(nan))
+    with pytest.raises(ValueError):
+        encode_state(VesselState(3, 1, math.inf, 1.0, 2.0, 0.1, 0.2))
+    with pytest.raises(ValueError):
+        encode_state(VesselState(70000, 1, 0.0, 1.0, 2.0, 0.1, 0.2))
+    # garbage of every length: a VesselState or a StateDecodeError, never anything else
+    decoded = rejected = 0
+    for _ in range(5000):
+        n = int(RNG.choice([0, 1, 47, 48, 48, 48, 49, 200]))
+        raw = RNG.integers(0, 256, n, dtype=np.uint8).tobytes()
+        if n == 48 and RNG.random() < 0.5:
+            raw = b"\x01" + raw[1:]
+        try:
+            decode_state(raw)
+            decoded += 1
+        except StateDecodeError:
+            rejected += 1
+    assert decoded + rejected == 5000 and rejected > 0
+
+
+def test_key_space():
+    assert state_key("demo", 4) == "fleet/demo/vessel/4/state"
+    assert all_states_key("demo") == "fleet/demo/vessel/*/state"
+    assert vessel_key("demo", 2, "diag") == "fleet/demo/vessel/2/diag"
+    assert vessel_id_from_key("fleet/demo/vessel/12/state") == 12
+    assert vessel_id_from_key("fleet/demo/clock") is None
+    with pytest.raises(ValueError):
+        state_key("bad/name", 1)
+    with pytest.raises(ValueError):
+        vessel_key("demo", 1, "a/b")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_vessel_state_over_zenoh_loopback():
+    """Two sessions pinned to loopback with an explicit port: what one publishes, the other decodes."""
+    import zenoh
+
+    port = _free_port()
+    sent = [
+        VesselState(id=7, seq=i, stamp_s=0.1 * i, north_m=float(i), east_m=-1.0, v_north_m_s=0.5, v_east_m_s=0.0)
+        for i in range(20)
+    ]
+    with zenoh.open(loopback_config(port, listen=True)) as rx, zenoh.open(loopback_config(port, listen=False)) as tx:
+        sub = rx.declare_subscriber(all_states_key("test"), zenoh.handlers.RingChannel(64))
+        pub = tx.declare_publisher(state_key("test", 7))
+        received: list[VesselState] = []
+        deadline = time.monotonic() + 10.0
+        # the first puts may go out before the sessions have met: resend until something arrives
+        while not received and time.monotonic() < deadline:
+            pub.put(encode_state(sent[0]))
+            sample = sub.try_recv()
+            if sample is not None:
+                received.append(decode_state(sample.payload.to_bytes()))
+            time.sleep(0.02)
+        for state in sent[1:]:
+            pub.put(encode_state(state))
+        while len(received) < 20 and time.monotonic() < deadline:
+            sample = sub.try_recv()
+            if sample is None:
+                time.sleep(0.005)
+                continue
+            assert vessel_id_from_key(sample.key_expr) == 7
+            state = decode_state(sample.payload.to_bytes())
+            if state.seq > received[-1].seq:
+                received.append(state)
+        sub.undeclare()
+        pub.undeclare()
+    assert [s.seq for s in received][-1] == 19 and received[-1] == sent[-1]
