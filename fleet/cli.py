@@ -71,6 +71,50 @@ def _parser() -> argparse.ArgumentParser:
     sim.add_argument("--json", action="store_true", help="print the summary as one JSON object on stdout")
     sim.add_argument("--quiet", action="store_true", help="no progress output")
 
+    up = sub.add_parser(
+        "up",
+        help="run a scenario as a fleet of processes (agents, hulls, a Zenoh router)",
+        description="Spawns a Zenoh router, one hull-sitl and one vehicle-agent per vessel; agents share only "
+        "position and velocity over Zenoh and command their hull over MAVLink 2. Writes the same outputs and "
+        "summary as 'fleet sim'. Ctrl-C or SIGTERM stops every child.",
+    )
+    up.add_argument("scenario", help="shipped scenario name or path to a .toml file")
+    up.add_argument("--clock", default="lockstep", help="lockstep (deterministic, default) | realtime[:SPEED]")
+    up.add_argument("--algorithm", choices=[a.value for a in Algorithm], help="default: the scenario's")
+    up.add_argument(
+        "--uncontrolled",
+        type=int,
+        action="append",
+        default=[],
+        metavar="ID",
+        help="vessel ID that allocates without barrier rows; repeatable",
+    )
+    up.add_argument("--no-cbf", action="store_true", help="no barrier rows for anyone")
+    up.add_argument("--deadlock-resolution", choices=["on", "off"], help="default: the scenario's")
+    up.add_argument("--fleet", default="up", help="Zenoh key prefix fleet/<FLEET>/... (default 'up')")
+    up.add_argument("--out", type=Path, default=Path("runs/up"), help="outputs and child logs (default runs/up)")
+    up.add_argument("--json", action="store_true", help="print the summary as one JSON object on stdout")
+    up.add_argument("--quiet", action="store_true", help="no progress output")
+
+    router = sub.add_parser("router", help="run a Zenoh router (for agents on several hosts)")
+    router.add_argument(
+        "--listen",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="e.g. tcp/0.0.0.0:7447 (repeatable; default tcp/0.0.0.0:7447)",
+    )
+
+    agent_cfg = sub.add_parser(
+        "agent-config",
+        help="print the agent TOML for one vessel of a scenario",
+        description="What 'fleet up' writes for each agent; use it to start agents by hand.",
+    )
+    agent_cfg.add_argument("scenario")
+    agent_cfg.add_argument("--id", type=int, required=True)
+    agent_cfg.add_argument("--fleet", default="up")
+    agent_cfg.add_argument("--algorithm", choices=[a.value for a in Algorithm])
+
     paper = sub.add_parser(
         "paper",
         help="run all the paper's cases: Table I beside the paper's, Figs. 2-4",
@@ -109,6 +153,24 @@ def main(argv: list[str] | None = None) -> int:
             return _scenarios()
         if args.command == "sim":
             return _sim(args)
+        if args.command == "up":
+            return _up(args)
+        if args.command == "router":
+            from .router import serve_router
+
+            return serve_router(args.listen or ["tcp/0.0.0.0:7447"])
+        if args.command == "agent-config":
+            from vehicle_agent.agent_config import agent_config_toml
+
+            from .scenario import agent_config_for, load_scenario
+
+            print(
+                agent_config_toml(
+                    agent_config_for(load_scenario(args.scenario), args.id, args.fleet, algorithm=args.algorithm)
+                ),
+                end="",
+            )
+            return EXIT_OK
         if args.command == "paper":
             from .paper import run_paper
 
@@ -135,34 +197,23 @@ def _scenarios() -> int:
     return EXIT_OK
 
 
-def _sim(args: argparse.Namespace) -> int:
-    from .metrics import summarize, verdict
-    from .output import write_run
-    from .progress import Progress
-    from .scenario import load_scenario
-    from .sim import RunOptions, simulate
+def _options(args: argparse.Namespace):
+    from .sim import RunOptions
 
-    scenario = load_scenario(args.scenario)
-    options = RunOptions(
+    return RunOptions(
         algorithm=Algorithm(args.algorithm) if args.algorithm else None,
         uncontrolled=tuple(args.uncontrolled),
         cbf=not args.no_cbf,
         deadlock_resolution=None if args.deadlock_resolution is None else args.deadlock_resolution == "on",
-        external_force_ned_n=args.external_force,
-        wire=args.wire_quantisation,
     )
-    if options.uncontrolled:
-        scenario.with_uncontrolled(options.uncontrolled)  # unknown ids fail here, before running
-    progress = Progress(f"sim {scenario.name}", enabled=not args.quiet)
-    start = time.perf_counter()
-    result = simulate(scenario, options, progress=progress)
-    wall = time.perf_counter() - start
-    summary = summarize(result)
+
+
+def _report(summary: dict, scenario, wall: float, out: Path | None, as_json: bool) -> int:
+    from .metrics import verdict
+
     summary["wall_time_s"] = wall
     summary["real_time_factor"] = scenario.duration_s / wall if wall > 0 else None
-    if args.out:
-        write_run(result, summary, args.out)
-    if args.json:
+    if as_json:
         print(json.dumps(summary))
     else:
         u = summary["utilization_percent"]
@@ -188,9 +239,73 @@ def _sim(args: argparse.Namespace) -> int:
             f"{100 * summary['cbf_active_fraction']:.1f} % of steps"
         )
         print(f"  {scenario.duration_s:g} s simulated in {wall:.1f} s ({summary['real_time_factor']:.0f}x real time)")
-        if args.out:
-            print(f"  outputs in {args.out}/")
+        if out:
+            print(f"  outputs in {out}/")
     return EXIT_OK if summary["success"] else EXIT_FAILED_RUN
+
+
+def _up(args: argparse.Namespace) -> int:
+    from bridge.clock import parse_clock
+
+    from .launcher import ChildDied, run_fleet
+    from .metrics import summarize
+    from .output import write_run
+    from .progress import Progress
+    from .scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    options = _options(args)
+    if options.uncontrolled:
+        scenario.with_uncontrolled(options.uncontrolled)
+    try:
+        clock = parse_clock(args.clock)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    progress = Progress(f"up {scenario.name} ({clock})", enabled=not args.quiet)
+    start = time.perf_counter()
+    try:
+        run = run_fleet(scenario, options, clock, args.out, fleet=args.fleet, progress=progress)
+    except ChildDied as exc:
+        print(
+            f"fleet up: a process died: {exc}; every other process was stopped (logs in {args.out}/logs)",
+            file=sys.stderr,
+        )
+        return EXIT_FAILED_RUN
+    wall = time.perf_counter() - start
+    summary = summarize(run.result)
+    summary.update(
+        clock=str(clock), deadline_misses=run.deadline_misses, carried_ticks=run.carried_ticks, died=run.died
+    )
+    if run.died:
+        summary["success"] = False
+    write_run(run.result, summary, args.out)
+    code = _report(summary, scenario, wall, args.out, args.json)
+    for reason in run.died:
+        print(f"fleet up: {reason}; the run went on without it", file=sys.stderr)
+    return EXIT_FAILED_RUN if run.died else code
+
+
+def _sim(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from .metrics import summarize
+    from .output import write_run
+    from .progress import Progress
+    from .scenario import load_scenario
+    from .sim import simulate
+
+    scenario = load_scenario(args.scenario)
+    options = replace(_options(args), external_force_ned_n=args.external_force, wire=args.wire_quantisation)
+    if options.uncontrolled:
+        scenario.with_uncontrolled(options.uncontrolled)  # unknown ids fail here, before running
+    progress = Progress(f"sim {scenario.name}", enabled=not args.quiet)
+    start = time.perf_counter()
+    result = simulate(scenario, options, progress=progress)
+    wall = time.perf_counter() - start
+    summary = summarize(result)
+    if args.out:
+        write_run(result, summary, args.out)
+    return _report(summary, scenario, wall, args.out, args.json)
 
 
 if __name__ == "__main__":

@@ -22,9 +22,9 @@ from typing import Any
 
 import numpy as np
 
-from vehicle_agent.core.vessel import utilization_percent
+from vehicle_agent.core.vessel import ned_velocity, utilization_percent
 
-from .sim import STATUS_BY_CODE, SimResult, ned_velocity
+from .sim import STATUS_BY_CODE, SimResult
 
 _ACTIVE_MEMORY_S = 1.0
 

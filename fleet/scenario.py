@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from vehicle_agent.agent_config import AgentConfig, GoalPose
 from vehicle_agent.config import ConfigError, from_mapping, load_toml
 from vehicle_agent.core.allocation import Algorithm
 from vehicle_agent.core.barrier import BarrierParams
@@ -157,3 +158,38 @@ def _parse(path: Path) -> Scenario:
     scenario = from_mapping(Scenario, data, where=str(path))
     load_vessel(scenario.vessel)  # fail now, naming the file, if the vessel is unknown
     return scenario
+
+
+def agent_config_for(
+    scenario: Scenario,
+    vessel_id: int,
+    fleet: str,
+    *,
+    algorithm: str | None = None,
+    uncontrolled: tuple[int, ...] = (),
+    cbf: bool = True,
+    deadlock_resolution: bool | None = None,
+) -> AgentConfig:
+    """What the agent of ``vessel_id`` must be told to run this scenario (as ``fleet sim`` would)."""
+    entry = next((v for v in scenario.vessels if v.id == vessel_id), None)
+    if entry is None:
+        raise ConfigError(f"{scenario.name}: no vessel with id {vessel_id}")
+    spec = scenario.spec()
+    goal = goal_pose(entry)
+    # the scenario's own degrees, so the agent's radians() is bit-identical to the simulator's
+    yaw_deg = entry.goal.yaw_deg if entry.goal.yaw_deg is not None else (entry.start.yaw_deg or 0.0)
+    dl = scenario.deadlock_resolution
+    enabled = dl.enabled if deadlock_resolution is None else deadlock_resolution
+    return AgentConfig(
+        vessel=scenario.vessel,
+        id=vessel_id,
+        fleet=fleet,
+        peers=tuple(v.id for v in scenario.vessels if v.id != vessel_id),
+        goal=GoalPose(north_m=float(goal[0]), east_m=float(goal[1]), yaw_deg=yaw_deg),
+        barrier=scenario.barrier_params(spec),
+        algorithm=algorithm or scenario.algorithm,
+        use_barrier=cbf and entry.controlled and vessel_id not in uncontrolled,
+        control_period_s=scenario.control_period_s,
+        duration_s=scenario.duration_s,
+        deadlock=DeadlockResolution(enabled=enabled, accel_m_s2=dl.accel_m_s2, range_m=dl.range_m),
+    )

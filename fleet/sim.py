@@ -12,7 +12,6 @@ the reference that a lockstep run of the distributed fleet must reproduce.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
@@ -22,7 +21,7 @@ from bridge.mavlink_profile import HullState, ThrustLimits, quantise_command, qu
 from vehicle_agent.core.allocation import Algorithm, AllocationStatus
 from vehicle_agent.core.controller import ControllerConfig, VesselController
 from vehicle_agent.core.deadlock import DeadlockResolution
-from vehicle_agent.core.vessel import integrate, thrust_map
+from vehicle_agent.core.vessel import integrate, ned_velocity, thrust_map
 from vehicle_agent.models import VesselSpec
 
 from .scenario import Environment, Scenario, goal_pose, start_state
@@ -106,7 +105,9 @@ def simulate(
         )
         controllers.append(VesselController(config, goal_pose(entry), max_neighbours=N - 1))
     xs = [start_state(e) for e in scenario.vessels]
-    states = [c.initial_state(x0) for c, x0 in zip(controllers, xs, strict=True)]
+    # an agent starts its controller from the first state it receives; with the wire, quantised
+    first_seen = [quantise_state(HullState(0.0, *x0)).as_array() if options.wire else x0 for x0 in xs]
+    states = [c.initial_state(x0) for c, x0 in zip(controllers, first_seen, strict=True)]
 
     steps = round(scenario.duration_s / period)
     T, K = steps + 1, model.n_inputs
@@ -175,13 +176,3 @@ def simulate(
         solver_time_s=out_time,
         iterations=out_iter,
     )
-
-
-def ned_velocity(x: np.ndarray) -> np.ndarray:
-    """(..., 2) NED velocity from states (..., 6)."""
-    c, s = np.cos(x[..., 2]), np.sin(x[..., 2])
-    return np.stack([c * x[..., 3] - s * x[..., 4], s * x[..., 3] + c * x[..., 4]], axis=-1)
-
-
-def heading_deg(yaw_rad: float) -> float:
-    return math.degrees(yaw_rad) % 360.0

@@ -153,6 +153,12 @@ def rotation(yaw_rad: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
+def ned_velocity(x: np.ndarray) -> np.ndarray:
+    """(..., 2) NED velocity [v_north, v_east] from states (..., 6): the first two rows of R nu."""
+    c, s = np.cos(x[..., 2]), np.sin(x[..., 2])
+    return np.stack([c * x[..., 3] - s * x[..., 4], s * x[..., 3] + c * x[..., 4]], axis=-1)
+
+
 def wrap_angle(angle_rad: float) -> float:
     """Wrap to [-pi, pi)."""
     return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi

@@ -1,0 +1,240 @@
+"""``hull-sitl``: one vessel's hull as a software-in-the-loop process speaking MAVLink 2.
+
+It integrates eq. (4) of its vessel model and serves one MAVLink endpoint (any pymavlink
+connection string: ``udpin:127.0.0.1:14550``, ``tcpin:0.0.0.0:5760``, a serial device).
+
+- ``lockstep``: the hull advances exactly one control period for each lockstep command
+  stamped with its current time t_k, then reports ODOMETRY(t_k+1). Until the first command
+  it repeats ODOMETRY(t_0). A command stamped earlier than t_k (a retry after a lost
+  frame) makes it repeat its current state.
+- ``realtime[:SPEED]``: the hull holds its start state (repeating ODOMETRY(t_0)) until the
+  first armed command, then integrates on the wall clock (SPEED times faster) with the
+  latest command and reports every control period.
+
+Fail-safe: a disarmed command, or (realtime) no command for ``--command-timeout`` seconds
+of simulation time, means zero thrust; ACTUATOR_OUTPUT_STATUS shows what is applied and
+the HEARTBEAT drops the armed flag.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from bridge import mavlink_profile as mp
+from bridge.clock import Clock, parse_clock
+from vehicle_agent.core.vessel import VesselModel, integrate, thrust_map
+
+
+@dataclass
+class HullCounters:
+    commands: int = 0
+    rejected: int = 0
+    stale_commands: int = 0
+    failsafe_ticks: int = 0
+
+
+class Hull:
+    """The simulation side, without I/O: state, applied input, one-period integration."""
+
+    def __init__(
+        self,
+        model: VesselModel,
+        x0: np.ndarray,
+        period_s: float,
+        physics_step_s: float,
+        external_ned_n: tuple[float, float] = (0.0, 0.0),
+    ) -> None:
+        self.model = model
+        self.x = tuple(float(v) for v in x0)
+        self.period_s = period_s
+        self.physics_step_s = physics_step_s
+        self.external = external_ned_n
+        self.step = 0
+        k = model.n_thrusters
+        self.applied = np.zeros(2 * k)
+        self.armed = False
+
+    @property
+    def time_s(self) -> float:
+        return self.step * self.period_s
+
+    def state(self) -> mp.HullState:
+        return mp.HullState(self.time_s, *self.x)
+
+    def apply(self, cmd: mp.ThrusterCommand | None) -> None:
+        k = self.model.n_thrusters
+        if cmd is None or not cmd.armed:
+            self.applied = np.concatenate([np.zeros(k), self.applied[k:]])  # zero thrust, azimuths stay
+            self.armed = False
+        else:
+            lim = self.model.limits
+            f = np.clip(cmd.thrust_n, lim.f_min_n, lim.f_max_n)
+            self.applied = np.concatenate([f, cmd.azimuth_rad])
+            self.armed = True
+
+    def advance(self) -> None:
+        tau = tuple(float(v) for v in thrust_map(self.model, self.applied))
+        self.x = integrate(self.model, self.x, tau, self.period_s, self.physics_step_s, self.external)
+        self.step += 1
+
+
+def serve(
+    hull: Hull, endpoint: str, clock: Clock, *, command_timeout_s: float, system_id: int, stop: list[bool], log=None
+) -> HullCounters:
+    """Run the hull on ``endpoint`` until ``stop[0]`` is set."""
+    from pymavlink import mavutil
+
+    conn = mavutil.mavlink_connection(endpoint, source_system=system_id, source_component=1, dialect="common")
+    mav = conn.mav
+    k = hull.model.n_thrusters
+    limits = mp.ThrustLimits(hull.model.limits.f_min_n, hull.model.limits.f_max_n)
+    counters = HullCounters()
+    started = False  # lockstep: a first command has arrived
+    heard = False  # the peer's address is known (udpin learns it from the first packet)
+    next_beat = 0.0
+    last_command: mp.ThrusterCommand | None = None
+    last_command_sim = -math.inf
+    if log is None:
+
+        def log(line: str) -> None:
+            print(line, file=sys.stderr, flush=True)
+
+    in_failsafe = False
+    wall0 = time.monotonic()
+    next_tick = wall0 + clock.period_wall(hull.period_s)
+
+    def report() -> None:
+        mav.send(mp.encode_odometry(mav, hull.state()))
+        mav.send(mp.encode_actuator_status(mav, hull.time_s, hull.applied[:k], hull.applied[k:], limits))
+
+    try:
+        while not stop[0]:
+            timeout = 0.02 if clock.lockstep else max(0.0, min(0.02, next_tick - time.monotonic()))
+            msg = conn.recv_match(blocking=True, timeout=timeout)
+            now = time.monotonic()
+            if msg is not None:
+                kind = msg.get_type()
+                if kind == "BAD_DATA":
+                    counters.rejected += 1
+                else:
+                    heard = True
+                if kind == "HIL_ACTUATOR_CONTROLS":
+                    try:
+                        cmd = mp.decode_command(msg, k, limits)
+                    except mp.WireError:
+                        counters.rejected += 1
+                        cmd = None
+                    if cmd is not None:
+                        counters.commands += 1
+                        if clock.lockstep:
+                            stamp = mp.time_usec(cmd.sim_time_s)
+                            if cmd.lockstep and stamp == mp.time_usec(hull.time_s):
+                                started = True
+                                hull.apply(cmd)
+                                hull.advance()
+                                report()
+                            elif stamp < mp.time_usec(hull.time_s):
+                                counters.stale_commands += 1
+                                report()  # the agent missed our state: say it again
+                        else:
+                            if not started and cmd.armed:
+                                started = True  # the wall clock starts with the first armed command
+                                next_tick = time.monotonic() + clock.period_wall(hull.period_s)
+                            last_command, last_command_sim = cmd, hull.time_s
+            if heard and now >= next_beat:
+                mav.send(mp.heartbeat(mav, hull=True, armed=hull.armed))
+                if not started:
+                    report()
+                next_beat = now + (0.2 if not started else 1.0)
+            if not clock.lockstep and started and now >= next_tick:
+                fresh = last_command is not None and hull.time_s - last_command_sim <= command_timeout_s
+                if not fresh:
+                    counters.failsafe_ticks += 1
+                    if not in_failsafe:
+                        log(
+                            f"hull-sitl: fail-safe from t = {hull.time_s:.2f} s: last command at "
+                            f"t = {last_command_sim:.2f} s (timeout {command_timeout_s:g} s), zero thrust"
+                        )
+                in_failsafe = not fresh
+                hull.apply(last_command if fresh else None)
+                hull.advance()
+                if heard:
+                    report()
+                next_tick += clock.period_wall(hull.period_s)
+                if next_tick < now:  # fell behind by more than a period: do not try to catch up
+                    next_tick = now + clock.period_wall(hull.period_s)
+    finally:
+        conn.close()
+    return counters
+
+
+def main(argv: list[str] | None = None) -> int:
+    from vehicle_agent.config import ConfigError
+
+    from .scenario import load_scenario, start_state
+
+    parser = argparse.ArgumentParser(
+        prog="hull-sitl",
+        description="One vessel's hull, simulated, served over MAVLink 2 (see docs/wire.md).",
+    )
+    parser.add_argument("--scenario", required=True, help="scenario name or .toml path (vessel type, start pose)")
+    parser.add_argument("--id", type=int, required=True, help="which vessel of the scenario this hull is")
+    parser.add_argument("--mavlink", required=True, help="pymavlink endpoint to serve, e.g. udpin:127.0.0.1:14550")
+    parser.add_argument("--clock", default="lockstep", help="lockstep | realtime[:SPEED] (default lockstep)")
+    parser.add_argument(
+        "--command-timeout",
+        type=float,
+        default=1.0,
+        help="realtime: seconds of simulation time without a command before zero thrust (default 1)",
+    )
+    parser.add_argument("--system-id", type=int, help="MAVLink system id (default: the vessel id)")
+    args = parser.parse_args(argv)
+    try:
+        scenario = load_scenario(args.scenario)
+        entry = next((v for v in scenario.vessels if v.id == args.id), None)
+        if entry is None:
+            raise ConfigError(f"{scenario.name}: no vessel with id {args.id}")
+        clock = parse_clock(args.clock)
+    except (ConfigError, ValueError) as exc:
+        print(f"hull-sitl: error: {exc}", file=sys.stderr)
+        return 2
+    spec = scenario.spec()
+    hull = Hull(
+        spec.model,
+        start_state(entry),
+        scenario.control_period_s,
+        scenario.physics_step_s,
+        (scenario.environment.force_north_n, scenario.environment.force_east_n),
+    )
+    stop = [False]
+
+    def on_signal(signum, frame):
+        stop[0] = True
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    counters = serve(
+        hull,
+        args.mavlink,
+        clock,
+        command_timeout_s=args.command_timeout,
+        system_id=args.system_id or args.id,
+        stop=stop,
+    )
+    print(
+        f"hull-sitl {args.id}: stopped at t = {hull.time_s:.1f} s; commands {counters.commands}, "
+        f"rejected {counters.rejected}, stale {counters.stale_commands}, fail-safe ticks {counters.failsafe_ticks}",
+        file=sys.stderr,
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

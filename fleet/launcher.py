@@ -1,0 +1,330 @@
+"""``fleet up``: a scenario as a fleet of real processes.
+
+    fleet up  --spawns-->  fleet router (Zenoh)          tcp/127.0.0.1:<router port>
+              --spawns-->  hull-sitl i    udpin:127.0.0.1:<port i>      (one per vessel)
+              --spawns-->  vehicle-agent i  --MAVLink--> hull i, --Zenoh client--> router
+              --observes-> fleet/<fleet>/vessel/*/diag   (what each agent saw and decided)
+
+Children are started with ``subprocess`` (fork + exec), before this process opens its own
+Zenoh session: zenoh-python is not fork-safe. Every child is stopped on the way out,
+whatever the way out is (end of run, Ctrl-C, SIGTERM, a child that died): SIGTERM, then
+SIGKILL after a grace period. The run's result is assembled from the agents' diagnostics
+into the same structure the in-process simulator produces, judged by the same metrics and
+written in the same formats.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from bridge.clock import Clock
+from bridge.zenoh_bus import all_states_key, client_config, clock_key, vessel_id_from_key
+from vehicle_agent.agent_config import agent_config_toml
+from vehicle_agent.core.allocation import Algorithm, AllocationStatus
+
+from .scenario import Scenario, agent_config_for, goal_pose
+from .sim import STATUS_CODES, RunOptions, SimResult
+
+GRACE_S = 3.0
+
+
+class ChildDied(RuntimeError):
+    pass
+
+
+def free_port(kind: int = socket.SOCK_STREAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_for_tcp(port: int, deadline: float) -> None:
+    while time.monotonic() < deadline:
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+                return
+        except OSError:
+            time.sleep(0.05)
+    raise TimeoutError(f"nothing listening on 127.0.0.1:{port}")
+
+
+@dataclass
+class Child:
+    name: str
+    proc: subprocess.Popen
+    log_path: Path
+    expected_exit: bool = False  # agents end by themselves; hulls and the router are stopped
+
+
+@dataclass
+class FleetRun:
+    """What ``run_fleet`` returns: the result, and what went wrong on the way."""
+
+    result: SimResult
+    died: list[str]  # agents that died during the run (the run went on without them)
+    deadline_misses: int  # realtime: commands that left more than a control period after their state
+    carried_ticks: int  # vessel-steps with no diagnostics, filled with the last known ones
+
+
+@dataclass
+class Fleet:
+    """The running processes; stopping it is idempotent."""
+
+    children: list[Child] = field(default_factory=list)
+
+    def spawn(self, name: str, argv: list[str], log_dir: Path, expected_exit: bool) -> Child:
+        log_path = log_dir / f"{name}.log"
+        handle = log_path.open("w")
+        proc = subprocess.Popen(
+            argv, stdout=handle, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True
+        )
+        handle.close()
+        child = Child(name, proc, log_path, expected_exit)
+        self.children.append(child)
+        return child
+
+    def dead(self) -> list[tuple[Child, str]]:
+        """Children that exited when they should not have, with a one-line reason."""
+        out = []
+        for child in self.children:
+            code = child.proc.poll()
+            if code is not None and (code != 0 or not child.expected_exit):
+                tail = child.log_path.read_text(errors="replace").strip().splitlines()[-2:]
+                out.append(
+                    (child, f"{child.name} exited with code {code}" + (f" ({' | '.join(tail)})" if tail else ""))
+                )
+        return out
+
+    def stop(self) -> None:
+        for child in self.children:
+            if child.proc.poll() is None:
+                child.proc.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + GRACE_S
+        for child in self.children:
+            try:
+                child.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                child.proc.kill()
+                child.proc.wait()
+
+
+def run_fleet(
+    scenario: Scenario,
+    options: RunOptions,
+    clock: Clock,
+    out_dir: Path,
+    *,
+    fleet: str = "up",
+    progress=None,
+    status_line=None,
+    on_start=None,
+) -> FleetRun:
+    """Start the processes, run the scenario to its end, stop everything, return the result.
+
+    ``on_start(fleet)`` is called once every process is up (tests use it to inject faults).
+    """
+    import zenoh
+
+    if options.uncontrolled:
+        scenario = scenario.with_uncontrolled(tuple(options.uncontrolled))
+    spec = scenario.spec()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    logs = out_dir / "logs"
+    logs.mkdir(exist_ok=True)
+    algorithm = Algorithm(options.algorithm or scenario.algorithm)
+    py = sys.executable
+    router_port = free_port()
+    router = f"tcp/127.0.0.1:{router_port}"
+    procs = Fleet()
+    stopping = [False]
+
+    def on_signal(signum, frame):
+        stopping[0] = True
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        procs.spawn("router", [py, "-m", "fleet.cli", "router", "--listen", router], logs, expected_exit=False)
+        wait_for_tcp(router_port, time.monotonic() + 15.0)
+        for entry in scenario.vessels:
+            port = free_port(socket.SOCK_DGRAM)
+            cfg = agent_config_for(
+                scenario,
+                entry.id,
+                fleet,
+                algorithm=algorithm.value,
+                cbf=options.cbf,
+                deadlock_resolution=options.deadlock_resolution,
+            )
+            cfg_path = out_dir / f"agent-{entry.id}.toml"
+            cfg_path.write_text(agent_config_toml(cfg))
+            procs.spawn(
+                f"hull-{entry.id}",
+                [
+                    py,
+                    "-m",
+                    "fleet.hull",
+                    "--scenario",
+                    scenario.source,
+                    "--id",
+                    str(entry.id),
+                    "--mavlink",
+                    f"udpin:127.0.0.1:{port}",
+                    "--clock",
+                    str(clock),
+                ],
+                logs,
+                expected_exit=False,
+            )
+            procs.spawn(
+                f"agent-{entry.id}",
+                [
+                    py,
+                    "-m",
+                    "vehicle_agent.agent",
+                    "--config",
+                    str(cfg_path),
+                    "--mavlink",
+                    f"udpout:127.0.0.1:{port}",
+                    "--clock",
+                    str(clock),
+                    "--zenoh-connect",
+                    router,
+                    *([] if clock.lockstep else ["--wait-start"]),
+                ],
+                logs,
+                expected_exit=True,
+            )
+        if on_start is not None:
+            on_start(procs)
+        records, died = _observe(
+            zenoh, client_config([router]), fleet, scenario, procs, stopping, progress, status_line
+        )
+    finally:
+        procs.stop()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    result, carried = _assemble(scenario, spec, algorithm, options, records)
+    misses = sum(bool(r.get("late")) for per_vessel in records.values() for r in per_vessel.values())
+    return FleetRun(result=result, died=died, deadline_misses=misses, carried_ticks=carried)
+
+
+def _observe(zenoh, config, fleet: str, scenario: Scenario, procs: Fleet, stopping, progress, status_line):
+    """Collect every agent's diagnostics until all are done (or something goes wrong)."""
+    steps = round(scenario.duration_s / scenario.control_period_s)
+    records: dict[int, dict[int, dict]] = {v.id: {} for v in scenario.vessels}
+    done: set[int] = set()
+    died: list[str] = []
+    last_progress = -1
+    with zenoh.open(config) as session:
+        sub = session.declare_subscriber(f"fleet/{fleet}/vessel/*/diag", zenoh.handlers.FifoChannel(1 << 16))
+        states = session.declare_subscriber(all_states_key(fleet), zenoh.handlers.RingChannel(1024))
+        clock_pub = session.declare_publisher(clock_key(fleet))
+        ready: set[int] = set()
+        try:
+            while len(done) < len(records):
+                if stopping[0]:
+                    raise KeyboardInterrupt
+                for child, reason in procs.dead():
+                    if not child.name.startswith("agent-"):
+                        raise ChildDied(reason)  # a hull or the router: the run cannot go on
+                    if reason not in died:
+                        died.append(reason)
+                        done.add(int(child.name.split("-")[1]))  # the others go on without it
+                while (st := states.try_recv()) is not None:
+                    ready.add(vessel_id_from_key(st.key_expr))
+                if ready >= set(records) and not any(records.values()):
+                    clock_pub.put(b"start")  # every vessel has published t_0: the realtime clock may start
+                sample = sub.try_recv()
+                if sample is None:
+                    time.sleep(0.002)
+                    continue
+                parts = str(sample.key_expr).split("/")
+                vid = int(parts[3])
+                record = json.loads(sample.payload.to_bytes())
+                step = round(record["t"] / scenario.control_period_s)
+                records[vid][step] = record
+                if record.get("done"):
+                    done.add(vid)
+                slowest = min(max(r, default=-1) for r in records.values())
+                if progress is not None and slowest * 100 // max(steps, 1) != last_progress:
+                    last_progress = slowest * 100 // max(steps, 1)
+                    progress(min(1.0, slowest / max(steps, 1)))
+                if status_line is not None:
+                    status_line(records)
+        finally:
+            sub.undeclare()
+            states.undeclare()
+            clock_pub.undeclare()
+    return records, died
+
+
+def _assemble(scenario: Scenario, spec, algorithm: Algorithm, options: RunOptions, records) -> tuple[SimResult, int]:
+    """The SimResult of the run, and how many vessel-steps were carried forward.
+
+    A vessel-step without diagnostics (a realtime agent that acted only on a newer state,
+    or an agent that died) repeats the vessel's last known record: exact for a dead agent in
+    lockstep, where its hull does not move without commands; an approximation otherwise.
+    """
+    steps = round(scenario.duration_s / scenario.control_period_s)
+    T, N, K = steps + 1, len(scenario.vessels), spec.model.n_inputs
+    x = np.full((T, N, 6), np.nan)
+    u = np.zeros((T, N, K))
+    tau = np.zeros((T, N, 3))
+    status = np.full((T, N), STATUS_CODES[AllocationStatus.SOLVED], dtype=np.int8)
+    active = np.zeros((T, N), dtype=bool)
+    min_h = np.full((T, N), np.inf)
+    slack = np.zeros((T, N))
+    solver = np.zeros((T, N))
+    iters = np.zeros((T, N), dtype=np.int32)
+    carried = 0
+    for i, entry in enumerate(scenario.vessels):
+        known = records[entry.id]
+        if not known:
+            raise RuntimeError(f"no diagnostics at all from vessel {entry.id}")
+        previous = known[min(known)]
+        for k in range(T):
+            rec = known.get(k)
+            if rec is None:
+                rec = previous
+                carried += 1
+            previous = rec
+            x[k, i] = rec["x"]
+            u[k, i] = rec["u"]
+            if "status" in rec:
+                tau[k, i] = rec["tau_d"]
+                status[k, i] = STATUS_CODES[AllocationStatus(rec["status"])]
+                active[k, i] = rec["active"]
+                min_h[k, i] = np.inf if rec["min_h"] is None else rec["min_h"]
+                slack[k, i] = rec["max_slack"]
+                solver[k, i] = rec["solver_time_us"] * 1e-6
+                iters[k, i] = rec["iterations"]
+    dl = scenario.deadlock_resolution
+    return SimResult(
+        scenario=scenario,
+        spec=spec,
+        algorithm=algorithm,
+        cbf=options.cbf,
+        deadlock_resolution=dl.enabled if options.deadlock_resolution is None else options.deadlock_resolution,
+        ids=scenario.ids,
+        controlled=np.array([e.controlled for e in scenario.vessels]),
+        goals=np.array([goal_pose(e) for e in scenario.vessels]),
+        t=np.arange(T) * scenario.control_period_s,
+        x=x,
+        u=u,
+        tau_d=tau,
+        status=status,
+        barrier_active=active,
+        min_row_h=min_h,
+        max_slack=slack,
+        solver_time_s=solver,
+        iterations=iters,
+    ), carried

@@ -1,0 +1,26 @@
+"""``fleet router``: a Zenoh router from this project's own dependencies (no zenohd needed).
+
+    fleet router --listen tcp/0.0.0.0:7447
+
+Agents on any host then join with ``vehicle-agent --zenoh-connect tcp/<router-host>:7447``.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+
+
+def serve_router(listen: list[str]) -> int:
+    import zenoh
+
+    from bridge.zenoh_bus import router_config
+
+    stopped = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stopped.set())
+    signal.signal(signal.SIGINT, lambda *_: stopped.set())
+    with zenoh.open(router_config(listen)):
+        print(f"fleet router: listening on {', '.join(listen)}", file=sys.stderr, flush=True)
+        stopped.wait()
+    return 0

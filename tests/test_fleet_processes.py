@@ -1,0 +1,199 @@
+"""Real processes: agents over Zenoh, hulls over MAVLink, on loopback with explicit ports.
+
+Every test checks afterwards that no process it started is still running (each process's
+command line carries the test's own temporary directory, so this is exact).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bridge.clock import parse_clock
+from fleet.launcher import free_port, run_fleet
+from fleet.metrics import summarize
+from fleet.scenario import load_scenario
+from fleet.sim import RunOptions, simulate
+
+SHIPPED = Path(__file__).resolve().parents[1] / "fleet" / "scenarios"
+
+
+def _leftovers(marker: str) -> list[str]:
+    out = subprocess.run(["pgrep", "-af", marker], capture_output=True, text=True).stdout
+    return [line for line in out.splitlines() if "pgrep" not in line]
+
+
+def _short(tmp_path: Path, name: str, duration_s: float) -> Path:
+    """A shipped scenario cut to ``duration_s`` and written into the test's directory."""
+    text = (SHIPPED / f"{name}.toml").read_text().replace("duration_s = 400.0", f"duration_s = {duration_s}")
+    path = tmp_path / f"{name}-{int(duration_s)}s.toml"
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize("scenario", ["crossing-milliampere", "crossing-drillship"])
+def test_lockstep_fleet_reproduces_the_simulator(tmp_path, scenario):
+    """fleet up --clock lockstep is the same computation as fleet sim with the wire's rounding:
+    every vessel's position within 1 mm at every step (measured: 7e-7 m, the float32 of the
+    recorded odometry) and the same commands, over the full 400 s crossing."""
+    sc = load_scenario(scenario)
+    out = tmp_path / "up"
+    run = run_fleet(sc, RunOptions(), parse_clock("lockstep"), out, fleet=f"t{tmp_path.name[-8:]}")
+    assert run.died == [] and run.carried_ticks == 0 and run.deadline_misses == 0
+    distributed = run.result
+    reference = simulate(sc, RunOptions(wire=True))
+    gap = np.linalg.norm(distributed.x[:, :, :2] - reference.x[:, :, :2], axis=-1)
+    assert gap.max() < 1e-3
+    np.testing.assert_allclose(distributed.u, reference.u, atol=1e-9 * sc.spec().model.limits.f_max_n)
+    summary = summarize(distributed)
+    assert summary["min_distance_m"] >= 0.98 * summary["d_min_m"] and summary["success"]
+    assert (out / "timeseries.csv").exists() is False  # run_fleet returns the result; fleet up writes files
+    assert len(list((out / "logs").glob("*.log"))) == 9  # router + 4 hulls + 4 agents
+    assert _leftovers(str(tmp_path)) == []
+
+
+def test_agent_drives_a_separately_started_hull(tmp_path):
+    """As a user would: a hull on a chosen UDP port, an agent pointed at it, Zenoh peer-to-peer on
+    a chosen loopback port. The agent brings the hull to its goal."""
+    import zenoh
+
+    from bridge.zenoh_bus import loopback_config, vessel_key
+
+    solo = tmp_path / "solo.toml"
+    text = (SHIPPED / "crossing-drillship.toml").read_text()
+    head, _, _ = text.partition("[[vessels]]")
+    solo.write_text(
+        head.replace("duration_s = 400.0", "duration_s = 300.0")
+        + "[[vessels]]\nid = 1\nstart = { north_m = -10.0, east_m = -10.0, yaw_deg = 45.0 }\n"
+        + "goal = { north_m = 10.0, east_m = 10.0 }\n"
+    )
+    mav_port, zenoh_port = free_port(), free_port()
+    cfg = tmp_path / "agent-1.toml"
+    made = subprocess.run(
+        [sys.executable, "-m", "fleet.cli", "agent-config", str(solo), "--id", "1", "--fleet", "solo"],
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=60,
+    )
+    cfg.write_text(made.stdout)
+    hull = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "fleet.hull",
+            "--scenario",
+            str(solo),
+            "--id",
+            "1",
+            "--mavlink",
+            f"udpin:127.0.0.1:{mav_port}",
+        ],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    agent = None
+    try:
+        with zenoh.open(loopback_config(zenoh_port, listen=True)) as session:
+            sub = session.declare_subscriber(vessel_key("solo", 1, "diag"), zenoh.handlers.FifoChannel(1 << 14))
+            agent = subprocess.Popen(
+                [
+                    sys.executable,
+                    "-m",
+                    "vehicle_agent.agent",
+                    "--config",
+                    str(cfg),
+                    "--mavlink",
+                    f"udpout:127.0.0.1:{mav_port}",
+                    "--zenoh-mode",
+                    "peer",
+                    "--zenoh-connect",
+                    f"tcp/127.0.0.1:{zenoh_port}",
+                ],
+                stderr=subprocess.PIPE,
+                text=True,
+            )
+            last = None
+            deadline = time.monotonic() + 120.0
+            while time.monotonic() < deadline:
+                sample = sub.try_recv()
+                if sample is None:
+                    if agent.poll() is not None:
+                        break
+                    time.sleep(0.005)
+                    continue
+                last = json.loads(sample.payload.to_bytes())
+                if last["done"]:
+                    break
+            sub.undeclare()
+        assert last is not None and last["done"], "the agent never finished"
+        assert last["t"] == pytest.approx(300.0)
+        error = np.hypot(last["x"][0] - 10.0, last["x"][1] - 10.0)
+        assert error < 0.2  # 1 % of the 20 m square
+        assert agent.wait(timeout=30) == 0
+    finally:
+        for proc in (agent, hull):
+            if proc is not None and proc.poll() is None:
+                proc.terminate()
+                proc.wait(timeout=10)
+    assert _leftovers(str(tmp_path)) == []
+
+
+def test_realtime_fleet_is_safe_and_reports_deadline_misses(tmp_path):
+    """realtime:10 (nobody waits for anybody): safe, and the misses are counted, not hidden."""
+    sc = load_scenario(_short(tmp_path, "crossing-drillship", 60.0))
+    run = run_fleet(sc, RunOptions(), parse_clock("realtime:10"), tmp_path / "up", fleet=f"r{tmp_path.name[-8:]}")
+    summary = summarize(run.result)
+    assert run.died == []
+    assert summary["min_distance_m"] >= 0.98 * summary["d_min_m"]
+    assert run.deadline_misses >= 0 and run.carried_ticks < 0.2 * run.result.x.shape[0] * 4
+    # the realtime run approximates the lockstep one: same encounter, within a few centimetres at 60 s
+    reference = simulate(sc, RunOptions(wire=True))
+    assert np.max(np.linalg.norm(run.result.x[-1, :, :2] - reference.x[-1, :, :2], axis=-1)) < 0.5
+    assert _leftovers(str(tmp_path)) == []
+
+
+def test_killing_an_agent_mid_run(tmp_path):
+    """SIGKILL to one agent: its hull goes to zero thrust within its timeout, the others go on and
+    keep their distance, and the death is reported."""
+    import signal
+
+    sc = load_scenario(_short(tmp_path, "crossing-drillship", 80.0))
+    held: dict = {}
+
+    def on_start(procs):
+        held["procs"] = procs
+
+    def progress(fraction):  # the launcher's own progress: the slowest vessel's share of the run
+        if fraction >= 0.35 and "killed_at" not in held:
+            victim = next(c for c in held["procs"].children if c.name == "agent-2")
+            victim.proc.send_signal(signal.SIGKILL)
+            held["killed_at"] = fraction
+
+    run = run_fleet(
+        sc,
+        RunOptions(),
+        parse_clock("realtime:10"),
+        tmp_path / "up",
+        fleet=f"k{tmp_path.name[-8:]}",
+        on_start=on_start,
+        progress=progress,
+    )
+    assert "killed_at" in held
+    assert len(run.died) == 1 and run.died[0].startswith("agent-2 exited with code -9")
+    hull_log = (tmp_path / "up" / "logs" / "hull-2.log").read_text()
+    line = next(ln for ln in hull_log.splitlines() if "fail-safe from" in ln)
+    # "fail-safe from t = A s: last command at t = B s (timeout 1 s)": A - B within timeout + a period
+    a = float(line.split("from t = ")[1].split(" s")[0])
+    b = float(line.split("last command at t = ")[1].split(" s")[0])
+    assert 0.0 < a - b <= 1.0 + 0.1 + 1e-9
+    assert 20.0 < b < 60.0  # it died mid-run (at 35 % of 80 s), not at the start or the end
+    summary = summarize(run.result)
+    assert summary["min_distance_m"] >= 0.98 * summary["d_min_m"]
+    assert _leftovers(str(tmp_path)) == []

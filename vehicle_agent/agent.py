@@ -1,0 +1,375 @@
+"""``vehicle-agent``: one vessel's control stack as its own process.
+
+    hull --ODOMETRY(t_k)--> agent --VesselState(t_k)--> Zenoh --> other agents
+                              |  <--VesselState(t_k)-- peers
+                              |  VesselController.step (PID + CBF allocation, locally)
+    hull <--HIL_ACTUATOR_CONTROLS(t_k)--+
+                              +--diagnostics(t_k)--> Zenoh (observers: fleet up, recorders)
+
+lockstep: for each ODOMETRY(t_k) the agent publishes its own state, waits (bounded by
+``--peer-wait``) for every peer's state stamped t_k, then commands. Deterministic.
+realtime: it acts on each ODOMETRY with whatever peer states have arrived.
+
+Peers that go quiet are never forgotten: a peer's last state is extrapolated at constant
+velocity (the paper's eq. 18 assumption) for ``--peer-timeout`` seconds of simulation time
+after its stamp; after that it is kept as a stationary obstacle at its last extrapolated
+position. Malformed peer payloads, unknown ids and non-finite values are counted and dropped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bridge import mavlink_profile as mp
+from bridge.clock import Clock, parse_clock
+from bridge.vessel_state import StateDecodeError, VesselState, decode_state, encode_state
+from bridge.zenoh_bus import (
+    all_states_key,
+    client_config,
+    clock_key,
+    peer_config,
+    state_key,
+    vessel_id_from_key,
+    vessel_key,
+)
+
+from .agent_config import AgentConfig, load_agent_config
+from .config import ConfigError
+from .core.controller import VesselController
+from .core.vessel import ned_velocity
+
+
+@dataclass
+class AgentCounters:
+    ticks: int = 0
+    peer_messages: int = 0
+    peer_rejected: int = 0
+    peer_unknown_id: int = 0
+    lockstep_timeouts: int = 0
+    mavlink_rejected: int = 0
+    deadline_misses: int = 0  # the command left more than one control period after its state arrived
+    skipped_states: int = 0  # realtime: states overtaken by a newer one before we could act
+
+
+@dataclass
+class PeerTable:
+    """The latest state heard from each expected peer, and what we assume of it now."""
+
+    ids: tuple[int, ...]
+    timeout_s: float
+    latest: dict[int, VesselState] = field(default_factory=dict)
+    by_stamp: dict[int, dict[int, VesselState]] = field(default_factory=dict)
+    absent: set[int] = field(default_factory=set)  # lockstep: peers we stopped waiting for
+
+    def add(self, state: VesselState) -> None:
+        self.absent.discard(state.id)
+        old = self.latest.get(state.id)
+        if old is None or state.stamp_s >= old.stamp_s or state.seq < old.seq:  # seq restart: peer restarted
+            self.latest[state.id] = state
+        stamps = self.by_stamp.setdefault(state.id, {})
+        stamps[mp.time_usec(state.stamp_s)] = state
+        if len(stamps) > 8:
+            del stamps[min(stamps)]
+
+    def has_all_at(self, t_s: float) -> bool:
+        """Every peer we still wait for has a state stamped t_s."""
+        key = mp.time_usec(t_s)
+        return all(key in self.by_stamp.get(pid, {}) for pid in self.ids if pid not in self.absent)
+
+    def missing_at(self, t_s: float) -> list[int]:
+        key = mp.time_usec(t_s)
+        return [pid for pid in self.ids if pid not in self.absent and key not in self.by_stamp.get(pid, {})]
+
+    def rows_at(self, t_s: float) -> np.ndarray:
+        """(n, 4) peer rows for time t: exact where a state stamped t exists, else extrapolated."""
+        key = mp.time_usec(t_s)
+        rows = []
+        for pid in self.ids:
+            exact = self.by_stamp.get(pid, {}).get(key)
+            if exact is not None:
+                rows.append(exact.as_peer_row())
+                continue
+            last = self.latest.get(pid)
+            if last is None:
+                continue  # never heard of: nothing to avoid yet
+            age = max(0.0, t_s - last.stamp_s)
+            if age <= self.timeout_s:
+                rows.append(
+                    (
+                        last.north_m + last.v_north_m_s * age,
+                        last.east_m + last.v_east_m_s * age,
+                        last.v_north_m_s,
+                        last.v_east_m_s,
+                    )
+                )
+            else:  # gone quiet: a stationary obstacle where we last expected it
+                rows.append(
+                    (
+                        last.north_m + last.v_north_m_s * self.timeout_s,
+                        last.east_m + last.v_east_m_s * self.timeout_s,
+                        0.0,
+                        0.0,
+                    )
+                )
+        return np.array(rows, dtype=float).reshape(-1, 4)
+
+
+def run_agent(
+    cfg: AgentConfig,
+    mavlink_endpoint: str,
+    zenoh_config,
+    clock: Clock,
+    *,
+    peer_wait_s: float,
+    peer_timeout_s: float,
+    stop: list[bool],
+    wait_start: bool = False,
+    log=lambda line: print(line, file=sys.stderr),
+) -> AgentCounters:
+    import zenoh
+    from pymavlink import mavutil
+
+    controller_cfg = cfg.controller_config()
+    model = controller_cfg.model
+    k = model.n_thrusters
+    limits = mp.ThrustLimits(model.limits.f_min_n, model.limits.f_max_n)
+    controller = VesselController(controller_cfg, cfg.goal_eta(), max_neighbours=len(cfg.peers))
+    peers = PeerTable(ids=cfg.peers, timeout_s=peer_timeout_s)
+    counters = AgentCounters()
+    steps = round(cfg.duration_s / cfg.control_period_s) if cfg.duration_s > 0 else None
+    conn = mavutil.mavlink_connection(
+        mavlink_endpoint, source_system=200 + cfg.id % 50, source_component=1, dialect="common"
+    )
+    mav = conn.mav
+    with zenoh.open(zenoh_config) as session:
+        sub = session.declare_subscriber(all_states_key(cfg.fleet), zenoh.handlers.RingChannel(1024))
+        pub_state = session.declare_publisher(state_key(cfg.fleet, cfg.id))
+        pub_diag = session.declare_publisher(vessel_key(cfg.fleet, cfg.id, "diag"))
+        start_sub = session.declare_subscriber(clock_key(cfg.fleet), zenoh.handlers.RingChannel(16))
+        started = not wait_start  # realtime under fleet up: command only after the fleet-wide start
+        held_start = None
+        state = None
+        seq = 0
+        next_beat = 0.0
+        u_last = np.zeros(2 * k)
+
+        def drain() -> None:
+            while (sample := sub.try_recv()) is not None:
+                pid = vessel_id_from_key(sample.key_expr)
+                if pid == cfg.id:
+                    continue
+                if pid not in cfg.peers:
+                    counters.peer_unknown_id += 1
+                    continue
+                try:
+                    peer_state = decode_state(sample.payload.to_bytes())
+                except StateDecodeError:
+                    counters.peer_rejected += 1
+                    continue
+                if peer_state.id != pid:
+                    counters.peer_rejected += 1  # a payload claiming another vessel's id
+                    continue
+                counters.peer_messages += 1
+                peers.add(peer_state)
+
+        try:
+            while not stop[0]:
+                now = time.monotonic()
+                if now >= next_beat:
+                    mav.send(mp.heartbeat(mav, hull=False, armed=True))
+                    next_beat = now + (1.0 if state is not None else 0.2)
+                drain()
+                if not started:
+                    while (grant := start_sub.try_recv()) is not None:
+                        started = started or grant.payload.to_bytes() == b"start"
+                if started and held_start is not None:
+                    # the fleet-wide start: act at once on the t_0 state already in hand, so every
+                    # hull's clock starts within milliseconds of the others
+                    msg, held_start = held_start, None
+                else:
+                    msg = conn.recv_match(
+                        type=["ODOMETRY", "HEARTBEAT", "ACTUATOR_OUTPUT_STATUS", "BAD_DATA"],
+                        blocking=True,
+                        timeout=0.02,
+                    )
+                if msg is None or msg.get_type() != "ODOMETRY":
+                    if msg is not None and msg.get_type() == "BAD_DATA":
+                        counters.mavlink_rejected += 1
+                    continue
+                received = time.monotonic()
+                if not clock.lockstep:  # act on the newest state only
+                    while (newer := conn.recv_match(type="ODOMETRY", blocking=False)) is not None:
+                        msg = newer
+                        counters.skipped_states += 1
+                        received = time.monotonic()
+                try:
+                    hull_state = mp.decode_odometry(msg)
+                except mp.WireError:
+                    counters.mavlink_rejected += 1
+                    continue
+                t = hull_state.sim_time_s
+                step = round(t / cfg.control_period_s)
+                if state is not None and step < counters.ticks:
+                    continue  # a repeat of a state we already acted on
+                x = hull_state.as_array()
+                if state is None:
+                    state = controller.initial_state(x)
+                vel = ned_velocity(x)
+                pub_state.put(
+                    encode_state(VesselState(cfg.id, seq, t, float(x[0]), float(x[1]), float(vel[0]), float(vel[1])))
+                )
+                seq += 1
+                if steps is not None and step >= steps:
+                    pub_diag.put(_diag(t, x, u_last, None, done=True))
+                    mav.send(
+                        mp.encode_command(
+                            mav, mp.ThrusterCommand(t, np.zeros(k), u_last[k:], False, clock.lockstep), limits
+                        )
+                    )
+                    break
+                if not started:
+                    held_start = msg  # the hull holds t_0 until our first command
+                    state = None  # initialise from the state held at the start
+                    continue
+                if clock.lockstep:
+                    deadline = time.monotonic() + peer_wait_s
+                    while not peers.has_all_at(t) and time.monotonic() < deadline and not stop[0]:
+                        drain()
+                        time.sleep(0.0005)
+                    if not peers.has_all_at(t):
+                        counters.lockstep_timeouts += 1
+                        missing = peers.missing_at(t)
+                        peers.absent.update(missing)  # go on without them until they speak again
+                        log(f"vehicle-agent {cfg.id}: no state from {missing} at t = {t:.1f} s; going on without")
+                state, out = controller.step(state, x, peers.rows_at(t))
+                u_last = out.u
+                mav.send(
+                    mp.encode_command(mav, mp.ThrusterCommand(t, out.u[:k], out.u[k:], True, clock.lockstep), limits)
+                )
+                late = not clock.lockstep and time.monotonic() - received > clock.period_wall(cfg.control_period_s)
+                counters.deadline_misses += late
+                pub_diag.put(_diag(t, x, out.u, out, done=False, late=late))
+                counters.ticks = step + 1
+        finally:
+            sub.undeclare()
+            start_sub.undeclare()
+            pub_state.undeclare()
+            pub_diag.undeclare()
+    conn.close()
+    return counters
+
+
+def _diag(t: float, x: np.ndarray, u: np.ndarray, out, done: bool, late: bool = False) -> bytes:
+    """Diagnostics for observers (JSON): what the vessel saw, decided and why."""
+    record = {"t": t, "x": [float(v) for v in x], "u": [float(v) for v in u], "done": done, "late": late}
+    if out is not None:
+        a = out.allocation
+        record.update(
+            {
+                "tau_d": [float(v) for v in out.tau_d],
+                "status": a.status.value,
+                "active": bool(a.any_active),
+                "min_h": float(np.min(a.h)) if a.h.size else None,
+                "max_slack": float(np.max(a.slack)) if a.slack.size else 0.0,
+                "solver_time_us": a.solver_time_s * 1e6,
+                "iterations": a.iterations,
+            }
+        )
+    return json.dumps(record).encode()
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="vehicle-agent",
+        description="One vessel's agent: PID + CBF allocation computed locally; own state and commands over "
+        "MAVLink 2, peers' position and velocity over Zenoh.",
+    )
+    parser.add_argument("--config", required=True, help="agent TOML (fleet agent-config SCENARIO --id N writes one)")
+    parser.add_argument(
+        "--mavlink",
+        required=True,
+        help="the hull's MAVLink endpoint, any pymavlink string: udpout:127.0.0.1:14550, tcp:host:5760, "
+        "/dev/ttyUSB0,57600",
+    )
+    parser.add_argument("--clock", default="lockstep", help="lockstep | realtime[:SPEED] (default lockstep)")
+    parser.add_argument(
+        "--zenoh-connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="Zenoh endpoint to connect to (router or peer), e.g. tcp/127.0.0.1:7447; repeatable",
+    )
+    parser.add_argument(
+        "--zenoh-listen",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="Zenoh endpoint to listen on (peer mode); repeatable",
+    )
+    parser.add_argument(
+        "--zenoh-mode", choices=["client", "peer"], default="client", help="client (through a router, default) or peer"
+    )
+    parser.add_argument(
+        "--peer-wait",
+        type=float,
+        default=10.0,
+        help="lockstep: wall seconds to wait for peers' states before going on without (default 10)",
+    )
+    parser.add_argument(
+        "--wait-start",
+        action="store_true",
+        help="wait for 'start' on fleet/<fleet>/clock before the first command (fleet up sets it for realtime)",
+    )
+    parser.add_argument(
+        "--peer-timeout",
+        type=float,
+        default=5.0,
+        help="simulation seconds a quiet peer is extrapolated before it is held still (default 5)",
+    )
+    args = parser.parse_args(argv)
+    try:
+        cfg = load_agent_config(args.config)
+        clock = parse_clock(args.clock)
+        if args.zenoh_mode == "client":
+            zconfig = client_config(args.zenoh_connect)
+        else:
+            zconfig = peer_config(listen=args.zenoh_listen, connect=args.zenoh_connect)
+    except (ConfigError, ValueError) as exc:
+        print(f"vehicle-agent: error: {exc}", file=sys.stderr)
+        return 2
+    stop = [False]
+
+    def on_signal(signum, frame):
+        stop[0] = True
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    counters = run_agent(
+        cfg,
+        args.mavlink,
+        zconfig,
+        clock,
+        peer_wait_s=args.peer_wait,
+        peer_timeout_s=args.peer_timeout,
+        stop=stop,
+        wait_start=args.wait_start,
+    )
+    print(
+        f"vehicle-agent {cfg.id}: {counters.ticks} ticks, peer messages {counters.peer_messages}, "
+        f"rejected {counters.peer_rejected}, unknown ids {counters.peer_unknown_id}, "
+        f"lockstep timeouts {counters.lockstep_timeouts}, MAVLink rejected {counters.mavlink_rejected}, "
+        f"deadline misses {counters.deadline_misses}, skipped states {counters.skipped_states}",
+        file=sys.stderr,
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

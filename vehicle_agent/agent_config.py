@@ -1,0 +1,118 @@
+"""What one agent process needs to know, as a strict TOML file (written by ``fleet up``).
+
+Example (``fleet agent-config crossing-milliampere --id 2`` prints one):
+
+    vessel = "milliampere"
+    id = 2
+    fleet = "demo"
+    peers = [1, 3, 4]
+    goal = { north_m = 50.0, east_m = -50.0, yaw_deg = -45.0 }
+    algorithm = "modified"
+    use_barrier = true
+    control_period_s = 0.1
+    duration_s = 400.0
+    [barrier]
+    d_min_m = 15.0
+    k_v_s = 15.0
+    gamma_per_s = 0.1
+    [deadlock]
+    enabled = true
+    accel_m_s2 = 0.05
+    range_m = 100.0
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .config import ConfigError, from_mapping, load_toml
+from .core.allocation import Algorithm
+from .core.barrier import BarrierParams
+from .core.controller import ControllerConfig
+from .core.deadlock import DeadlockResolution
+from .models import load_vessel
+
+
+@dataclass(frozen=True)
+class GoalPose:
+    north_m: float
+    east_m: float
+    yaw_deg: float
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    vessel: str
+    id: int
+    fleet: str
+    peers: tuple[int, ...]
+    goal: GoalPose
+    barrier: BarrierParams
+    algorithm: str = "modified"
+    use_barrier: bool = True
+    control_period_s: float = 0.1
+    duration_s: float = 0.0  # 0: run until stopped
+    deadlock: DeadlockResolution = field(default_factory=lambda: DeadlockResolution(enabled=False))
+
+    def __post_init__(self) -> None:
+        Algorithm(self.algorithm)
+        if self.id in self.peers or len(set(self.peers)) != len(self.peers):
+            raise ValueError(f"peers {list(self.peers)} must be unique and exclude the vessel's own id {self.id}")
+        if self.control_period_s <= 0 or self.duration_s < 0:
+            raise ValueError("control_period_s must be positive and duration_s >= 0")
+
+    def controller_config(self) -> ControllerConfig:
+        spec = load_vessel(self.vessel)
+        return ControllerConfig(
+            model=spec.model,
+            pid=spec.pid,
+            weights=spec.weights,
+            barrier=self.barrier,
+            algorithm=Algorithm(self.algorithm),
+            control_period_s=self.control_period_s,
+            use_barrier=self.use_barrier,
+            deadlock=self.deadlock,
+        )
+
+    def goal_eta(self) -> np.ndarray:
+        return np.array([self.goal.north_m, self.goal.east_m, math.radians(self.goal.yaw_deg)])
+
+
+def load_agent_config(path: str | Path) -> AgentConfig:
+    cfg = from_mapping(AgentConfig, load_toml(path), where=str(path))
+    load_vessel(cfg.vessel)  # unknown vessel: fail now, naming the file
+    return cfg
+
+
+def agent_config_toml(cfg: AgentConfig) -> str:
+    """The TOML text of a config (what ``fleet up`` writes for each agent)."""
+    if not isinstance(cfg, AgentConfig):
+        raise ConfigError("expected an AgentConfig")
+    d, b = cfg.deadlock, cfg.barrier
+    return "\n".join(
+        [
+            f'vessel = "{cfg.vessel}"',
+            f"id = {cfg.id}",
+            f'fleet = "{cfg.fleet}"',
+            f"peers = [{', '.join(str(p) for p in cfg.peers)}]",
+            f"goal = {{ north_m = {cfg.goal.north_m!r}, east_m = {cfg.goal.east_m!r}, "
+            f"yaw_deg = {cfg.goal.yaw_deg!r} }}",
+            f'algorithm = "{cfg.algorithm}"',
+            f"use_barrier = {str(cfg.use_barrier).lower()}",
+            f"control_period_s = {cfg.control_period_s!r}",
+            f"duration_s = {cfg.duration_s!r}",
+            "[barrier]",
+            f"d_min_m = {b.d_min_m!r}",
+            f"k_v_s = {b.k_v_s!r}",
+            f"gamma_per_s = {b.gamma_per_s!r}",
+            "[deadlock]",
+            f"enabled = {str(d.enabled).lower()}",
+            f"accel_m_s2 = {d.accel_m_s2!r}",
+            f"range_m = {d.range_m!r}",
+            "",
+        ]
+    )
