@@ -104,6 +104,7 @@ def _parser() -> argparse.ArgumentParser:
         metavar="ENDPOINT",
         help="e.g. tcp/0.0.0.0:7447 (repeatable; default tcp/0.0.0.0:7447)",
     )
+    router.add_argument("--pid-file", help="write the router's process id to this file once it listens")
 
     agent_cfg = sub.add_parser(
         "agent-config",
@@ -158,7 +159,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "router":
             from .router import serve_router
 
-            return serve_router(args.listen or ["tcp/0.0.0.0:7447"])
+            return serve_router(args.listen or ["tcp/0.0.0.0:7447"], args.pid_file)
         if args.command == "agent-config":
             from vehicle_agent.agent_config import agent_config_toml
 
@@ -250,7 +251,7 @@ def _up(args: argparse.Namespace) -> int:
     from .launcher import ChildDied, run_fleet
     from .metrics import summarize
     from .output import write_run
-    from .progress import Progress
+    from .progress import FleetStatus
     from .scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
@@ -261,10 +262,18 @@ def _up(args: argparse.Namespace) -> int:
         clock = parse_clock(args.clock)
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
-    progress = Progress(f"up {scenario.name} ({clock})", enabled=not args.quiet)
+    if not args.quiet:
+        print(
+            f"fleet up {scenario.name}: {len(scenario.vessels)} hulls, {len(scenario.vessels)} agents and a Zenoh "
+            f"router, clock {clock}; logs in {args.out}/logs",
+            file=sys.stderr,
+        )
     start = time.perf_counter()
     try:
-        run = run_fleet(scenario, options, clock, args.out, fleet=args.fleet, progress=progress)
+        status = FleetStatus(
+            round(scenario.duration_s / scenario.control_period_s), scenario.control_period_s, enabled=not args.quiet
+        )
+        run = run_fleet(scenario, options, clock, args.out, fleet=args.fleet, status_line=status)
     except ChildDied as exc:
         print(
             f"fleet up: a process died: {exc}; every other process was stopped (logs in {args.out}/logs)",

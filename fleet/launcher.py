@@ -152,7 +152,16 @@ def run_fleet(
 
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM, signal.SIGINT)}
     try:
-        procs.spawn("router", [py, "-m", "fleet.cli", "router", "--listen", router], logs, expected_exit=False)
+        # every child's command line names this run's directory (a copy of the scenario, a pid file),
+        # so what belongs to a run can always be found, and tests can prove nothing is left behind
+        scenario_copy = out_dir / "scenario.toml"
+        scenario_copy.write_bytes(Path(scenario.source).read_bytes())
+        procs.spawn(
+            "router",
+            [py, "-m", "fleet.cli", "router", "--listen", router, "--pid-file", str(out_dir / "router.pid")],
+            logs,
+            expected_exit=False,
+        )
         wait_for_tcp(router_port, time.monotonic() + 15.0)
         for entry in scenario.vessels:
             port = free_port(socket.SOCK_DGRAM)
@@ -173,7 +182,7 @@ def run_fleet(
                     "-m",
                     "fleet.hull",
                     "--scenario",
-                    scenario.source,
+                    str(scenario_copy),
                     "--id",
                     str(entry.id),
                     "--mavlink",

@@ -37,3 +37,74 @@ class Progress:
                 self.stream.write(f"{self.label}: {decile * 10}% ({time.monotonic() - self._start:.1f} s)\n")
                 self.stream.flush()
                 self._last = decile
+
+
+class FleetStatus:
+    """``fleet up``'s live table: per vessel, the latest time, position, nearest distance,
+    QP status and diagnostics rate. Redrawn in place on a terminal (at most 4 times a
+    second); elsewhere one plain block every 10 % of the run."""
+
+    def __init__(self, steps: int, period_s: float, stream: TextIO | None = None, enabled: bool = True) -> None:
+        self.steps = max(1, steps)
+        self.period_s = period_s
+        self.stream = stream or sys.stderr
+        self.enabled = enabled
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self._last_draw = 0.0
+        self._last_decile = -1
+        self._lines = 0
+        self._seen: dict[int, list[float]] = {}
+
+    def __call__(self, records: dict[int, dict[int, dict]]) -> None:
+        if not self.enabled:
+            return
+        now = time.monotonic()
+        counts = {vid: len(r) for vid, r in records.items()}
+        for vid, n in counts.items():
+            hist = self._seen.setdefault(vid, [])
+            hist.append((now, n))
+            while len(hist) > 2 and now - hist[0][0] > 2.0:
+                hist.pop(0)
+        slowest = min((max(r) if r else -1) for r in records.values())
+        decile = max(0, slowest) * 10 // self.steps
+        if self.tty:
+            if now - self._last_draw < 0.25:
+                return
+        elif decile == self._last_decile:
+            return
+        self._last_draw, self._last_decile = now, decile
+        rows = self._rows(records)
+        if self.tty and self._lines:
+            self.stream.write(f"\x1b[{self._lines}F")
+        header = f"{'vessel':>6} {'t [s]':>8} {'north':>9} {'east':>9} {'nearest':>9} {'QP':>12} {'diag/s':>7}"
+        lines = [header, *rows]
+        self.stream.write("\n".join(line + ("\x1b[K" if self.tty else "") for line in lines) + "\n")
+        self.stream.flush()
+        self._lines = len(lines)
+
+    def _rows(self, records) -> list[str]:
+        import math
+
+        latest = {vid: r[max(r)] for vid, r in records.items() if r}
+        rows = []
+        for vid in sorted(records):
+            rec = latest.get(vid)
+            if rec is None:
+                rows.append(f"{vid:>6} {'-':>8}")
+                continue
+            x = rec["x"]
+            nearest = min(
+                (math.hypot(x[0] - o["x"][0], x[1] - o["x"][1]) for v, o in latest.items() if v != vid),
+                default=math.inf,
+            )
+            hist = self._seen.get(vid, [])
+            rate = (
+                (hist[-1][1] - hist[0][1]) / (hist[-1][0] - hist[0][0])
+                if len(hist) > 1 and hist[-1][0] > hist[0][0]
+                else 0.0
+            )
+            rows.append(
+                f"{vid:>6} {rec['t']:8.1f} {x[0]:9.2f} {x[1]:9.2f} {nearest:9.2f} "
+                f"{rec.get('status', 'done' if rec.get('done') else '-'):>12} {rate:7.1f}"
+            )
+        return rows

@@ -12,7 +12,9 @@ import sys
 import threading
 
 
-def serve_router(listen: list[str]) -> int:
+def serve_router(listen: list[str], pid_file: str | None = None) -> int:
+    import os
+
     import zenoh
 
     from bridge.zenoh_bus import router_config
@@ -21,6 +23,9 @@ def serve_router(listen: list[str]) -> int:
     signal.signal(signal.SIGTERM, lambda *_: stopped.set())
     signal.signal(signal.SIGINT, lambda *_: stopped.set())
     with zenoh.open(router_config(listen)):
+        if pid_file:
+            with open(pid_file, "w") as handle:
+                handle.write(f"{os.getpid()}\n")
         print(f"fleet router: listening on {', '.join(listen)}", file=sys.stderr, flush=True)
         stopped.wait()
     return 0

@@ -24,9 +24,15 @@ from fleet.sim import RunOptions, simulate
 SHIPPED = Path(__file__).resolve().parents[1] / "fleet" / "scenarios"
 
 
-def _leftovers(marker: str) -> list[str]:
-    out = subprocess.run(["pgrep", "-af", marker], capture_output=True, text=True).stdout
-    return [line for line in out.splitlines() if "pgrep" not in line]
+def _leftovers(marker: str, wait_s: float = 5.0) -> list[str]:
+    """Processes whose command line contains ``marker``, after waiting up to ``wait_s`` for them to go."""
+    deadline = time.monotonic() + wait_s
+    while True:
+        out = subprocess.run(["pgrep", "-af", marker], capture_output=True, text=True).stdout
+        found = [line for line in out.splitlines() if "pgrep" not in line]
+        if not found or time.monotonic() >= deadline:
+            return found
+        time.sleep(0.05)
 
 
 def _short(tmp_path: Path, name: str, duration_s: float) -> Path:
@@ -197,3 +203,46 @@ def test_killing_an_agent_mid_run(tmp_path):
     summary = summarize(run.result)
     assert summary["min_distance_m"] >= 0.98 * summary["d_min_m"]
     assert _leftovers(str(tmp_path)) == []
+
+
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"])
+def test_fleet_up_stops_every_child_within_5_s(tmp_path, sig):
+    import signal
+
+    err = tmp_path / "up.err"
+    with err.open("w") as handle:
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "fleet.cli",
+                "up",
+                "crossing-drillship",
+                "--out",
+                str(tmp_path / "up"),
+                "--fleet",
+                f"s{tmp_path.name[-8:]}",
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=handle,
+        )
+    try:
+        deadline = time.monotonic() + 120.0
+        while time.monotonic() < deadline and " solved " not in err.read_text():  # the status table is moving
+            assert proc.poll() is None, err.read_text()
+            time.sleep(0.1)
+        assert " solved " in err.read_text()
+        assert len(_leftovers(str(tmp_path), wait_s=0.0)) == 10  # fleet up, router, 4 hulls, 4 agents
+        sent = time.monotonic()
+        proc.send_signal(getattr(signal, sig))
+        code = proc.wait(timeout=10.0)
+        gone = time.monotonic()
+        while _leftovers(str(tmp_path), wait_s=0.0) and time.monotonic() - sent < 10.0:
+            time.sleep(0.05)
+            gone = time.monotonic()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert code == 130 and "interrupted" in err.read_text()
+    assert _leftovers(str(tmp_path)) == []
+    assert gone - sent < 5.0
