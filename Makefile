@@ -1,4 +1,5 @@
-# make demo  - reproduce the paper: all its cases, Table I beside the paper's, Figs. 2-4 (runs/paper/)
+# make demo  - the milliAmpere crossing as a fleet of processes (runs/up/), then every case of the
+#              paper with Table I beside the paper's and Figs. 2-4 (runs/paper/)
 # make test  - lint (ruff) and the test suite
 # make bench - allocation QP against CVXPY, and the simulator's real-time factor
 # Each target creates or reuses .venv and installs the project into it from pyproject.toml.
@@ -22,6 +23,7 @@ $(BENCH_STAMP): $(STAMP)
 	touch $(BENCH_STAMP)
 
 demo: $(STAMP)
+	$(BIN)/fleet up crossing-milliampere --clock lockstep --out runs/up
 	$(BIN)/fleet paper --out runs/paper
 
 lint: $(STAMP)

@@ -236,3 +236,45 @@ def heartbeat(mav: mavlink.MAVLink, *, hull: bool, armed: bool):
         0,
         mavlink.MAV_STATE_ACTIVE,
     )
+
+
+# --- ground-station telemetry -------------------------------------------------------------
+
+# The local NED origin on the globe, for ground stations (MAVProxy, QGroundControl): the
+# harbour basin at Ravnkloa, Trondheim, where milliAmpere runs. Flat-earth conversion with
+# the WGS84 radii of curvature at the origin: fine for the few hundred metres of a scenario.
+ORIGIN_LAT_DEG = 63.4340
+ORIGIN_LON_DEG = 10.3930
+_A = 6378137.0
+_E2 = 6.69437999014e-3
+_SIN = math.sin(math.radians(ORIGIN_LAT_DEG))
+_R_MERIDIAN = _A * (1 - _E2) / (1 - _E2 * _SIN**2) ** 1.5
+_R_NORMAL = _A / math.sqrt(1 - _E2 * _SIN**2)
+
+
+def ned_to_geodetic(north_m: float, east_m: float) -> tuple[float, float]:
+    lat = ORIGIN_LAT_DEG + math.degrees(north_m / _R_MERIDIAN)
+    lon = ORIGIN_LON_DEG + math.degrees(east_m / (_R_NORMAL * math.cos(math.radians(ORIGIN_LAT_DEG))))
+    return lat, lon
+
+
+def geodetic_to_ned(lat_deg: float, lon_deg: float) -> tuple[float, float]:
+    north = math.radians(lat_deg - ORIGIN_LAT_DEG) * _R_MERIDIAN
+    east = math.radians(lon_deg - ORIGIN_LON_DEG) * _R_NORMAL * math.cos(math.radians(ORIGIN_LAT_DEG))
+    return north, east
+
+
+def gcs_messages(mav: mavlink.MAVLink, state: HullState) -> list:
+    """GLOBAL_POSITION_INT and ATTITUDE for a ground station; ``time_boot_ms`` is simulation time."""
+    lat, lon = ned_to_geodetic(state.north_m, state.east_m)
+    c, s = math.cos(state.yaw_rad), math.sin(state.yaw_rad)
+    v_north = c * state.u_m_s - s * state.v_m_s
+    v_east = s * state.u_m_s + c * state.v_m_s
+    t_ms = round(state.sim_time_s * 1000) & 0xFFFFFFFF
+    heading_cdeg = round(math.degrees(state.yaw_rad) % 360.0 * 100) % 36000
+    return [
+        mav.global_position_int_encode(
+            t_ms, round(lat * 1e7), round(lon * 1e7), 0, 0, round(v_north * 100), round(v_east * 100), 0, heading_cdeg
+        ),
+        mav.attitude_encode(t_ms, 0.0, 0.0, state.yaw_rad, 0.0, 0.0, state.r_rad_s),
+    ]

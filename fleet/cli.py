@@ -283,7 +283,11 @@ def _up(args: argparse.Namespace) -> int:
     wall = time.perf_counter() - start
     summary = summarize(run.result)
     summary.update(
-        clock=str(clock), deadline_misses=run.deadline_misses, carried_ticks=run.carried_ticks, died=run.died
+        clock=str(clock),
+        deadline_misses=run.deadline_misses,
+        carried_ticks=run.carried_ticks,
+        lockstep_timeouts=run.lockstep_timeouts,
+        died=run.died,
     )
     if run.died:
         summary["success"] = False

@@ -11,6 +11,10 @@ connection string: ``udpin:127.0.0.1:14550``, ``tcpin:0.0.0.0:5760``, a serial d
   first armed command, then integrates on the wall clock (SPEED times faster) with the
   latest command and reports every control period.
 
+A second, optional endpoint (``--gcs``) serves ground stations, like a SITL's extra serial
+port: HEARTBEAT (surface boat), GLOBAL_POSITION_INT around a documented geodetic origin
+(bridge.mavlink_profile.ORIGIN_LAT_DEG/LON_DEG) and ATTITUDE, at most 10 times a wall second.
+
 Fail-safe: a disarmed command, or (realtime) no command for ``--command-timeout`` seconds
 of simulation time, means zero thrust; ACTUATOR_OUTPUT_STATUS shows what is applied and
 the HEARTBEAT drops the armed flag.
@@ -86,13 +90,26 @@ class Hull:
 
 
 def serve(
-    hull: Hull, endpoint: str, clock: Clock, *, command_timeout_s: float, system_id: int, stop: list[bool], log=None
+    hull: Hull,
+    endpoint: str,
+    clock: Clock,
+    *,
+    command_timeout_s: float,
+    system_id: int,
+    stop: list[bool],
+    gcs_endpoint: str | None = None,
+    log=None,
 ) -> HullCounters:
     """Run the hull on ``endpoint`` until ``stop[0]`` is set."""
     from pymavlink import mavutil
 
     conn = mavutil.mavlink_connection(endpoint, source_system=system_id, source_component=1, dialect="common")
     mav = conn.mav
+    gcs = None
+    if gcs_endpoint:
+        gcs = mavutil.mavlink_connection(gcs_endpoint, source_system=system_id, source_component=1, dialect="common")
+    next_gcs = 0.0
+    next_gcs_beat = 0.0
     k = hull.model.n_thrusters
     limits = mp.ThrustLimits(hull.model.limits.f_min_n, hull.model.limits.f_max_n)
     counters = HullCounters()
@@ -148,6 +165,14 @@ def serve(
                                 started = True  # the wall clock starts with the first armed command
                                 next_tick = time.monotonic() + clock.period_wall(hull.period_s)
                             last_command, last_command_sim = cmd, hull.time_s
+            if gcs is not None:
+                if now >= next_gcs_beat:
+                    gcs.mav.send(mp.heartbeat(gcs.mav, hull=True, armed=hull.armed))
+                    next_gcs_beat = now + 1.0
+                if now >= next_gcs:
+                    for gcs_msg in mp.gcs_messages(gcs.mav, hull.state()):
+                        gcs.mav.send(gcs_msg)
+                    next_gcs = now + 0.1
             if heard and now >= next_beat:
                 mav.send(mp.heartbeat(mav, hull=True, armed=hull.armed))
                 if not started:
@@ -172,6 +197,8 @@ def serve(
                     next_tick = now + clock.period_wall(hull.period_s)
     finally:
         conn.close()
+        if gcs is not None:
+            gcs.close()
     return counters
 
 
@@ -193,6 +220,11 @@ def main(argv: list[str] | None = None) -> int:
         type=float,
         default=1.0,
         help="realtime: seconds of simulation time without a command before zero thrust (default 1)",
+    )
+    parser.add_argument(
+        "--gcs",
+        metavar="ENDPOINT",
+        help="second endpoint for a ground station, e.g. udpout:127.0.0.1:14560 (MAVProxy --master=udpin:...)",
     )
     parser.add_argument("--system-id", type=int, help="MAVLink system id (default: the vessel id)")
     args = parser.parse_args(argv)
@@ -227,6 +259,7 @@ def main(argv: list[str] | None = None) -> int:
         command_timeout_s=args.command_timeout,
         system_id=args.system_id or args.id,
         stop=stop,
+        gcs_endpoint=args.gcs,
     )
     print(
         f"hull-sitl {args.id}: stopped at t = {hull.time_s:.1f} s; commands {counters.commands}, "

@@ -73,6 +73,7 @@ class FleetRun:
     died: list[str]  # agents that died during the run (the run went on without them)
     deadline_misses: int  # realtime: commands that left more than a control period after their state
     carried_ticks: int  # vessel-steps with no diagnostics, filled with the last known ones
+    lockstep_timeouts: int = 0  # lockstep: steps an agent went on without some peer's state (not deterministic)
 
 
 @dataclass
@@ -207,7 +208,7 @@ def run_fleet(
                     str(clock),
                     "--zenoh-connect",
                     router,
-                    *([] if clock.lockstep else ["--wait-start"]),
+                    "--wait-start",  # both clocks: start-up time is not a message delay
                 ],
                 logs,
                 expected_exit=True,
@@ -223,7 +224,10 @@ def run_fleet(
             signal.signal(sig, handler)
     result, carried = _assemble(scenario, spec, algorithm, options, records)
     misses = sum(bool(r.get("late")) for per_vessel in records.values() for r in per_vessel.values())
-    return FleetRun(result=result, died=died, deadline_misses=misses, carried_ticks=carried)
+    timeouts = sum(
+        r.get("lockstep_timeouts", 0) for per_vessel in records.values() for r in per_vessel.values() if r.get("done")
+    )
+    return FleetRun(result=result, died=died, deadline_misses=misses, carried_ticks=carried, lockstep_timeouts=timeouts)
 
 
 def _observe(zenoh, config, fleet: str, scenario: Scenario, procs: Fleet, stopping, progress, status_line):

@@ -7,6 +7,7 @@ command line carries the test's own temporary directory, so this is exact).
 from __future__ import annotations
 
 import json
+import socket
 import subprocess
 import sys
 import time
@@ -51,7 +52,7 @@ def test_lockstep_fleet_reproduces_the_simulator(tmp_path, scenario):
     sc = load_scenario(scenario)
     out = tmp_path / "up"
     run = run_fleet(sc, RunOptions(), parse_clock("lockstep"), out, fleet=f"t{tmp_path.name[-8:]}")
-    assert run.died == [] and run.carried_ticks == 0 and run.deadline_misses == 0
+    assert run.died == [] and run.carried_ticks == 0 and run.deadline_misses == 0 and run.lockstep_timeouts == 0
     distributed = run.result
     reference = simulate(sc, RunOptions(wire=True))
     gap = np.linalg.norm(distributed.x[:, :, :2] - reference.x[:, :, :2], axis=-1)
@@ -64,21 +65,26 @@ def test_lockstep_fleet_reproduces_the_simulator(tmp_path, scenario):
     assert _leftovers(str(tmp_path)) == []
 
 
-def test_agent_drives_a_separately_started_hull(tmp_path):
-    """As a user would: a hull on a chosen UDP port, an agent pointed at it, Zenoh peer-to-peer on
-    a chosen loopback port. The agent brings the hull to its goal."""
-    import zenoh
-
-    from bridge.zenoh_bus import loopback_config, vessel_key
-
+def _solo(tmp_path: Path) -> Path:
+    """One drillship going 20 m north-east in 300 s (no peers)."""
     solo = tmp_path / "solo.toml"
-    text = (SHIPPED / "crossing-drillship.toml").read_text()
-    head, _, _ = text.partition("[[vessels]]")
+    head, _, _ = (SHIPPED / "crossing-drillship.toml").read_text().partition("[[vessels]]")
     solo.write_text(
         head.replace("duration_s = 400.0", "duration_s = 300.0")
         + "[[vessels]]\nid = 1\nstart = { north_m = -10.0, east_m = -10.0, yaw_deg = 45.0 }\n"
         + "goal = { north_m = 10.0, east_m = 10.0 }\n"
     )
+    return solo
+
+
+def _drive_solo(tmp_path: Path, hull_extra: tuple[str, ...] = ()) -> list[dict]:
+    """Start a hull and an agent by hand (chosen ports, Zenoh peer to peer) and let the agent
+    drive the hull for the whole scenario; return the agent's diagnostics."""
+    import zenoh
+
+    from bridge.zenoh_bus import loopback_config, vessel_key
+
+    solo = _solo(tmp_path)
     mav_port, zenoh_port = free_port(), free_port()
     cfg = tmp_path / "agent-1.toml"
     made = subprocess.run(
@@ -89,65 +95,135 @@ def test_agent_drives_a_separately_started_hull(tmp_path):
         timeout=60,
     )
     cfg.write_text(made.stdout)
-    hull = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "fleet.hull",
-            "--scenario",
-            str(solo),
-            "--id",
-            "1",
-            "--mavlink",
-            f"udpin:127.0.0.1:{mav_port}",
-        ],
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    hull_argv = [
+        sys.executable,
+        "-m",
+        "fleet.hull",
+        "--scenario",
+        str(solo),
+        "--id",
+        "1",
+        "--mavlink",
+        f"udpin:127.0.0.1:{mav_port}",
+        *hull_extra,
+    ]
+    agent_argv = [
+        sys.executable,
+        "-m",
+        "vehicle_agent.agent",
+        "--config",
+        str(cfg),
+        "--mavlink",
+        f"udpout:127.0.0.1:{mav_port}",
+        "--zenoh-mode",
+        "peer",
+        "--zenoh-connect",
+        f"tcp/127.0.0.1:{zenoh_port}",
+    ]
+    hull = subprocess.Popen(hull_argv, stderr=subprocess.PIPE, text=True)
     agent = None
+    records: list[dict] = []
     try:
         with zenoh.open(loopback_config(zenoh_port, listen=True)) as session:
             sub = session.declare_subscriber(vessel_key("solo", 1, "diag"), zenoh.handlers.FifoChannel(1 << 14))
-            agent = subprocess.Popen(
-                [
-                    sys.executable,
-                    "-m",
-                    "vehicle_agent.agent",
-                    "--config",
-                    str(cfg),
-                    "--mavlink",
-                    f"udpout:127.0.0.1:{mav_port}",
-                    "--zenoh-mode",
-                    "peer",
-                    "--zenoh-connect",
-                    f"tcp/127.0.0.1:{zenoh_port}",
-                ],
-                stderr=subprocess.PIPE,
-                text=True,
-            )
-            last = None
+            agent = subprocess.Popen(agent_argv, stderr=subprocess.PIPE, text=True)
             deadline = time.monotonic() + 120.0
-            while time.monotonic() < deadline:
+            while time.monotonic() < deadline and not (records and records[-1]["done"]):
                 sample = sub.try_recv()
                 if sample is None:
                     if agent.poll() is not None:
                         break
                     time.sleep(0.005)
                     continue
-                last = json.loads(sample.payload.to_bytes())
-                if last["done"]:
-                    break
+                records.append(json.loads(sample.payload.to_bytes()))
             sub.undeclare()
-        assert last is not None and last["done"], "the agent never finished"
-        assert last["t"] == pytest.approx(300.0)
-        error = np.hypot(last["x"][0] - 10.0, last["x"][1] - 10.0)
-        assert error < 0.2  # 1 % of the 20 m square
+        assert records and records[-1]["done"], "the agent never finished"
         assert agent.wait(timeout=30) == 0
     finally:
         for proc in (agent, hull):
             if proc is not None and proc.poll() is None:
                 proc.terminate()
                 proc.wait(timeout=10)
+    return records
+
+
+def test_agent_drives_a_separately_started_hull(tmp_path):
+    """As a user would: a hull on a chosen UDP port, an agent pointed at it, Zenoh peer-to-peer on
+    a chosen loopback port. The agent brings the hull to its goal."""
+    records = _drive_solo(tmp_path)
+    last = records[-1]
+    assert last["t"] == pytest.approx(300.0) and len(records) == 3001  # 300 s at 10 Hz, and the final state
+    assert np.hypot(last["x"][0] - 10.0, last["x"][1] - 10.0) < 0.2  # 1 % of the 20 m square
+    assert _leftovers(str(tmp_path)) == []
+
+
+def test_a_ground_station_nobody_here_wrote_sees_the_boat(tmp_path):
+    """MAVProxy on the hull's second endpoint while the agent drives it; its telemetry log, read by
+    pymavlink's mavlogdump.py, shows a surface boat whose positions match the hull's own state."""
+    from bridge.mavlink_profile import geodetic_to_ned
+
+    gcs_port = free_port(socket.SOCK_DGRAM)
+    tlog = tmp_path / "gcs.tlog"
+    bin_dir = Path(sys.executable).parent
+    mavproxy = subprocess.Popen(
+        [
+            sys.executable,
+            str(bin_dir / "mavproxy.py"),
+            f"--master=udpin:127.0.0.1:{gcs_port}",
+            "--non-interactive",
+            f"--logfile={tlog}",
+            f"--state-basedir={tmp_path}",
+        ],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    try:
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline and not tlog.exists():  # MAVProxy is up once its log exists
+            assert mavproxy.poll() is None
+            time.sleep(0.05)
+        records = _drive_solo(tmp_path, ("--gcs", f"udpout:127.0.0.1:{gcs_port}"))
+    finally:
+        mavproxy.send_signal(__import__("signal").SIGINT)
+        try:
+            output, _ = mavproxy.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            mavproxy.kill()
+            output, _ = mavproxy.communicate()
+    assert "Detected vehicle 1:1" in output
+    dump = subprocess.run(
+        [
+            sys.executable,
+            str(bin_dir / "mavlogdump.py"),
+            "--types",
+            "HEARTBEAT,GLOBAL_POSITION_INT",
+            "--format",
+            "json",
+            str(tlog),
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=120,
+    )
+    messages = [json.loads(line) for line in dump.stdout.splitlines() if line.startswith("{")]
+    boats = [m for m in messages if m["meta"]["type"] == "HEARTBEAT" and m["data"]["type"] == 11]
+    positions = [m["data"] for m in messages if m["meta"]["type"] == "GLOBAL_POSITION_INT"]
+    assert boats and len(positions) > 20
+    truth = {round(r["t"] * 1000): r["x"] for r in records}
+    matched = 0
+    for p in positions:
+        x = truth.get(p["time_boot_ms"])
+        if x is None:  # sent before the first command (t = 0 repeats) or between diagnostics
+            continue
+        north, east = geodetic_to_ned(p["lat"] * 1e-7, p["lon"] * 1e-7)
+        assert abs(north - x[0]) < 0.02 and abs(east - x[1]) < 0.02  # 1e-7 degree is about 1 cm
+        matched += 1
+    assert matched > 20
+    moved = {p["lat"] for p in positions}
+    assert len(moved) > 10  # the boat was seen moving
     assert _leftovers(str(tmp_path)) == []
 
 

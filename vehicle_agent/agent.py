@@ -227,7 +227,7 @@ def run_agent(
                 )
                 seq += 1
                 if steps is not None and step >= steps:
-                    pub_diag.put(_diag(t, x, u_last, None, done=True))
+                    pub_diag.put(_diag(t, x, u_last, None, done=True, lockstep_timeouts=counters.lockstep_timeouts))
                     mav.send(
                         mp.encode_command(
                             mav, mp.ThrusterCommand(t, np.zeros(k), u_last[k:], False, clock.lockstep), limits
@@ -266,9 +266,13 @@ def run_agent(
     return counters
 
 
-def _diag(t: float, x: np.ndarray, u: np.ndarray, out, done: bool, late: bool = False) -> bytes:
+def _diag(
+    t: float, x: np.ndarray, u: np.ndarray, out, done: bool, late: bool = False, lockstep_timeouts: int = 0
+) -> bytes:
     """Diagnostics for observers (JSON): what the vessel saw, decided and why."""
     record = {"t": t, "x": [float(v) for v in x], "u": [float(v) for v in u], "done": done, "late": late}
+    if done:
+        record["lockstep_timeouts"] = lockstep_timeouts
     if out is not None:
         a = out.allocation
         record.update(
@@ -325,7 +329,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--wait-start",
         action="store_true",
-        help="wait for 'start' on fleet/<fleet>/clock before the first command (fleet up sets it for realtime)",
+        help="wait for 'start' on fleet/<fleet>/clock before the first command (fleet up sets it)",
     )
     parser.add_argument(
         "--peer-timeout",
