@@ -213,10 +213,188 @@ def bench_sim(out=print, repeats: int = 3) -> bool:
     return ok
 
 
-def main(what: str, samples: int = 2000) -> int:
+def circle_scenario_toml(n: int, seconds: float) -> str:
+    """n milliAmpere vessels on a circle, each heading for its antipode (adjacent ones 50 m apart or more)."""
+    radius = max(60.0, 8.0 * n)
+    lines = [
+        f'name = "circle-{n}"',
+        f'description = "{n} milliAmpere ferries on a {radius:g} m circle, swapping to the antipodes"',
+        'vessel = "milliampere"',
+        f"duration_s = {seconds:g}",
+        "control_period_s = 0.1",
+        "physics_step_s = 0.05",
+        "[deadlock_resolution]",
+        "enabled = true",
+        "accel_m_s2 = 0.05",
+        "range_m = 100.0",
+        "[evaluation]",
+        "arrival_tolerance_m = 1.0",
+        "rest_speed_m_s = 0.02",
+    ]
+    for i in range(n):
+        a = 2 * math.pi * i / n
+        north, east = radius * math.cos(a), radius * math.sin(a)
+        heading = math.degrees(math.atan2(-east, -north))
+        lines += [
+            "[[vessels]]",
+            f"id = {i + 1}",
+            f"start = {{ north_m = {north!r}, east_m = {east!r}, yaw_deg = {heading!r} }}",
+            f"goal = {{ north_m = {-north!r}, east_m = {-east!r} }}",
+        ]
+    return "\n".join(lines) + "\n"
+
+
+class _ProcSampler:
+    """CPU time and resident memory of a fleet's processes, from /proc, every ``every_s``."""
+
+    def __init__(self, every_s: float = 2.0) -> None:
+        import threading
+
+        self.every_s = every_s
+        self.samples: list[tuple[float, dict[int, tuple[float, float]]]] = []
+        self._stop = threading.Event()
+        self._thread = None
+        self.pids: list[int] = []
+
+    def start(self, pids: list[int]) -> None:
+        import threading
+
+        self.pids = pids
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _read(self) -> dict[int, tuple[float, float]]:
+        import os
+
+        tick = os.sysconf("SC_CLK_TCK")
+        out = {}
+        for pid in self.pids:
+            try:
+                with open(f"/proc/{pid}/stat") as f:
+                    fields = f.read().rsplit(")", 1)[1].split()
+                cpu = (int(fields[11]) + int(fields[12])) / tick
+                with open(f"/proc/{pid}/status") as f:
+                    rss = next(int(line.split()[1]) for line in f if line.startswith("VmRSS:")) / 1024.0
+                out[pid] = (cpu, rss)
+            except (OSError, StopIteration, IndexError, ValueError):
+                pass
+        return out
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.every_s):
+            self.samples.append((time.monotonic(), self._read()))
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
+
+    def cpu_cores_between(self, t0: float, t1: float) -> float:
+        inside = [(t, s) for t, s in self.samples if t0 <= t <= t1]
+        if len(inside) < 2:
+            return float("nan")
+        (ta, a), (tb, b) = inside[0], inside[-1]
+        used = sum(b[p][0] - a[p][0] for p in b if p in a)
+        return used / (tb - ta)
+
+    def rss_mb(self) -> list[float]:
+        peak: dict[int, float] = {}
+        for _, sample in self.samples:
+            for pid, (_, rss) in sample.items():
+                peak[pid] = max(peak.get(pid, 0.0), rss)
+        return list(peak.values())
+
+
+def bench_scale(sizes: tuple[int, ...], seconds: float, out=print) -> bool:
+    import tempfile
+    from pathlib import Path
+
+    from bridge.clock import parse_clock
+
+    from .launcher import run_fleet
+    from .metrics import summarize
+    from .scenario import load_scenario
+    from .sim import RunOptions
+
+    out(f"fleet of processes, realtime at 1x, 10 Hz control, {seconds:g} s per size; then lockstep, 4 vessels")
+    header = (
+        f"{'vessels':>7} {'procs':>5} {'CPU [cores]':>11} {'late ticks':>10} {'latency p50':>11} "
+        f"{'latency p99':>11} {'RSS/proc':>9} {'min dist/d_min':>14}"
+    )
+    out(header)
+    out("-" * len(header))
+    ok = True
+    with tempfile.TemporaryDirectory(prefix="fleet-bench-") as tmp:
+        for n in sizes:
+            path = Path(tmp) / f"circle-{n}.toml"
+            path.write_text(circle_scenario_toml(n, seconds))
+            sc = load_scenario(path)
+            sampler = _ProcSampler()
+            marks: dict[str, float] = {}
+
+            def on_start(procs, sampler=sampler):
+                sampler.start([c.proc.pid for c in procs.children])
+
+            def status(records, marks=marks):
+                if any(records.values()):
+                    marks.setdefault("first", time.monotonic())
+                marks["last"] = time.monotonic()
+
+            run = run_fleet(
+                sc,
+                RunOptions(),
+                parse_clock("realtime"),
+                Path(tmp) / f"up-{n}",
+                fleet=f"bench{n}",
+                on_start=on_start,
+                status_line=status,
+            )
+            sampler.stop()
+            s = summarize(run.result)
+            cpu = sampler.cpu_cores_between(marks.get("first", 0.0), marks.get("last", 0.0))
+            ticks = n * round(seconds / sc.control_period_s)
+            lat = [r["peer_latency_ms"] for r in run.final.values() if "peer_latency_ms" in r]
+            p50 = statistics.median(v["p50"] for v in lat) if lat else float("nan")
+            p99 = max(v["p99"] for v in lat) if lat else float("nan")
+            rss = statistics.median(sampler.rss_mb()) if sampler.samples else float("nan")
+            late = 100.0 * run.deadline_misses / ticks
+            out(
+                f"{n:7d} {2 * n + 1:5d} {cpu:11.2f} {late:9.2f}% {p50:9.1f}ms {p99:9.1f}ms {rss:7.0f}MB "
+                f"{s['min_distance_ratio']:14.3f}"
+            )
+            if n == 16:
+                ok &= late < 1.0 and p50 < 5.0 and p99 < 50.0
+            if n == 32:
+                ok &= s["min_distance_ratio"] >= 0.98
+        sc = load_scenario("crossing-milliampere")
+        marks = {}
+
+        def first(records, marks=marks):
+            if any(records.values()):
+                marks.setdefault("first", time.monotonic())
+
+        start = time.monotonic()
+        run_fleet(sc, RunOptions(), parse_clock("lockstep"), Path(tmp) / "lockstep", fleet="benchls", status_line=first)
+        wall = time.monotonic() - start
+        steady = time.monotonic() - marks.get("first", start)
+    out("")
+    out(
+        f"lockstep, 4 vessels, {sc.duration_s:g} s: {sc.duration_s / wall:.1f}x real time including start-up "
+        f"({wall:.1f} s), {sc.duration_s / steady:.1f}x once running"
+    )
+    out(
+        "targets: 16 vessels < 1 % late ticks, latency p50 < 5 ms and p99 < 50 ms; 32 vessels >= 0.98 d_min; "
+        "lockstep >= 10x for 4 vessels"
+    )
+    return ok and sc.duration_s / wall >= 10.0
+
+
+def main(what: str, samples: int = 2000, sizes: tuple[int, ...] = (4, 8, 16, 32), seconds: float = 60.0) -> int:
     out = lambda line: print(line, flush=True)  # noqa: E731
     if what == "allocation":
         met = bench_allocation(samples, out)
+    elif what == "scale":
+        met = bench_scale(sizes, seconds, out)
     else:
         met = bench_sim(out)
     out("all targets met" if met else "some target missed (see above)")

@@ -130,9 +130,12 @@ def _parser() -> argparse.ArgumentParser:
         "bench",
         help="benchmarks (print a table; CVXPY needed for 'allocation')",
         description="allocation: QP step time against the same QP in CVXPY+OSQP; "
-        "sim: in-process real-time factor of the crossing scenarios.",
+        "sim: in-process real-time factor of the crossing scenarios; scale: N vessels as processes at 1x "
+        "(CPU, late ticks, peer latency, memory) and the lockstep real-time factor.",
     )
-    bench.add_argument("what", choices=["allocation", "sim"])
+    bench.add_argument("what", choices=["allocation", "sim", "scale"])
+    bench.add_argument("--sizes", default="4,8,16,32", help="scale: fleet sizes (default 4,8,16,32)")
+    bench.add_argument("--seconds", type=float, default=60.0, help="scale: simulated seconds per size (default 60)")
     bench.add_argument("--samples", type=int, default=2000, help="allocation: QP instances per case (default 2000)")
     return parser
 
@@ -179,7 +182,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "bench":
             from . import bench
 
-            return bench.main(args.what, samples=args.samples)
+            sizes = tuple(int(v) for v in args.sizes.split(","))
+            return bench.main(args.what, samples=args.samples, sizes=sizes, seconds=args.seconds)
     except ConfigError as exc:
         print(f"fleet: error: {exc}", file=sys.stderr)
         return EXIT_USAGE

@@ -74,6 +74,7 @@ class FleetRun:
     deadline_misses: int  # realtime: commands that left more than a control period after their state
     carried_ticks: int  # vessel-steps with no diagnostics, filled with the last known ones
     lockstep_timeouts: int = 0  # lockstep: steps an agent went on without some peer's state (not deterministic)
+    final: dict = field(default_factory=dict)  # each agent's last diagnostics record (counters, latencies)
 
 
 @dataclass
@@ -227,7 +228,10 @@ def run_fleet(
     timeouts = sum(
         r.get("lockstep_timeouts", 0) for per_vessel in records.values() for r in per_vessel.values() if r.get("done")
     )
-    return FleetRun(result=result, died=died, deadline_misses=misses, carried_ticks=carried, lockstep_timeouts=timeouts)
+    final = {vid: r for vid, per_vessel in records.items() for r in per_vessel.values() if r.get("done")}
+    return FleetRun(
+        result=result, died=died, deadline_misses=misses, carried_ticks=carried, lockstep_timeouts=timeouts, final=final
+    )
 
 
 def _observe(zenoh, config, fleet: str, scenario: Scenario, procs: Fleet, stopping, progress, status_line):

@@ -23,6 +23,7 @@ import json
 import signal
 import sys
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -149,11 +150,21 @@ def run_agent(
     )
     mav = conn.mav
     with zenoh.open(zenoh_config) as session:
-        sub = session.declare_subscriber(all_states_key(cfg.fleet), zenoh.handlers.RingChannel(1024))
+        # The callback only stamps and queues (never blocks, never calls Zenoh); the loop does the
+        # work. A bounded deque drops the oldest when full, like a ring channel, but the arrival
+        # time is taken when the sample arrives, not when the loop gets round to it.
+        inbox: deque[tuple[float, str, bytes]] = deque(maxlen=4096)
+
+        def on_sample(sample) -> None:
+            inbox.append((time.monotonic(), str(sample.key_expr), sample.payload.to_bytes()))
+
+        sub = session.declare_subscriber(all_states_key(cfg.fleet), on_sample)
         pub_state = session.declare_publisher(state_key(cfg.fleet, cfg.id))
         pub_diag = session.declare_publisher(vessel_key(cfg.fleet, cfg.id, "diag"))
         start_sub = session.declare_subscriber(clock_key(cfg.fleet), zenoh.handlers.RingChannel(16))
-        started = not wait_start  # realtime under fleet up: command only after the fleet-wide start
+        latencies: list[float] = []  # realtime: wall seconds from a peer state's stamp to its arrival
+        last_odometry = None  # (sim time, wall time) of the newest own state
+        started = not wait_start  # under fleet up: command only after the fleet-wide start
         held_start = None
         state = None
         seq = 0
@@ -161,15 +172,16 @@ def run_agent(
         u_last = np.zeros(2 * k)
 
         def drain() -> None:
-            while (sample := sub.try_recv()) is not None:
-                pid = vessel_id_from_key(sample.key_expr)
+            while inbox:
+                arrived, key, payload = inbox.popleft()
+                pid = vessel_id_from_key(key)
                 if pid == cfg.id:
                     continue
                 if pid not in cfg.peers:
                     counters.peer_unknown_id += 1
                     continue
                 try:
-                    peer_state = decode_state(sample.payload.to_bytes())
+                    peer_state = decode_state(payload)
                 except StateDecodeError:
                     counters.peer_rejected += 1
                     continue
@@ -178,6 +190,9 @@ def run_agent(
                     continue
                 counters.peer_messages += 1
                 peers.add(peer_state)
+                if not clock.lockstep and last_odometry is not None and started:
+                    now_sim = last_odometry[0] + (arrived - last_odometry[1]) * clock.speed
+                    latencies.append((now_sim - peer_state.stamp_s) / clock.speed)
 
         try:
             while not stop[0]:
@@ -197,7 +212,7 @@ def run_agent(
                     msg = conn.recv_match(
                         type=["ODOMETRY", "HEARTBEAT", "ACTUATOR_OUTPUT_STATUS", "BAD_DATA"],
                         blocking=True,
-                        timeout=0.02,
+                        timeout=0.005,
                     )
                 if msg is None or msg.get_type() != "ODOMETRY":
                     if msg is not None and msg.get_type() == "BAD_DATA":
@@ -215,6 +230,7 @@ def run_agent(
                     counters.mavlink_rejected += 1
                     continue
                 t = hull_state.sim_time_s
+                last_odometry = (t, received)
                 step = round(t / cfg.control_period_s)
                 if state is not None and step < counters.ticks:
                     continue  # a repeat of a state we already acted on
@@ -227,7 +243,10 @@ def run_agent(
                 )
                 seq += 1
                 if steps is not None and step >= steps:
-                    pub_diag.put(_diag(t, x, u_last, None, done=True, lockstep_timeouts=counters.lockstep_timeouts))
+                    final = _diag(
+                        t, x, u_last, None, done=True, lockstep_timeouts=counters.lockstep_timeouts, latencies=latencies
+                    )
+                    pub_diag.put(final)
                     mav.send(
                         mp.encode_command(
                             mav, mp.ThrusterCommand(t, np.zeros(k), u_last[k:], False, clock.lockstep), limits
@@ -267,12 +286,26 @@ def run_agent(
 
 
 def _diag(
-    t: float, x: np.ndarray, u: np.ndarray, out, done: bool, late: bool = False, lockstep_timeouts: int = 0
+    t: float,
+    x: np.ndarray,
+    u: np.ndarray,
+    out,
+    done: bool,
+    late: bool = False,
+    lockstep_timeouts: int = 0,
+    latencies: list[float] | None = None,
 ) -> bytes:
     """Diagnostics for observers (JSON): what the vessel saw, decided and why."""
     record = {"t": t, "x": [float(v) for v in x], "u": [float(v) for v in u], "done": done, "late": late}
     if done:
         record["lockstep_timeouts"] = lockstep_timeouts
+        if latencies:
+            ms = np.asarray(latencies) * 1e3
+            record["peer_latency_ms"] = {
+                "p50": float(np.percentile(ms, 50)),
+                "p99": float(np.percentile(ms, 99)),
+                "n": len(ms),
+            }
     if out is not None:
         a = out.allocation
         record.update(
