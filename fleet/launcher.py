@@ -35,6 +35,7 @@ from .scenario import Scenario, agent_config_for, goal_pose
 from .sim import STATUS_CODES, RunOptions, SimResult
 
 GRACE_S = 3.0
+START_LEAD_S = 0.5  # how far ahead of the grant the fleet-wide start instant lies
 
 
 class ChildDied(RuntimeError):
@@ -246,6 +247,7 @@ def _observe(zenoh, config, fleet: str, scenario: Scenario, procs: Fleet, stoppi
         states = session.declare_subscriber(all_states_key(fleet), zenoh.handlers.RingChannel(1024))
         clock_pub = session.declare_publisher(clock_key(fleet))
         ready: set[int] = set()
+        start_at = 0.0
         try:
             while len(done) < len(records):
                 if stopping[0]:
@@ -259,7 +261,10 @@ def _observe(zenoh, config, fleet: str, scenario: Scenario, procs: Fleet, stoppi
                 while (st := states.try_recv()) is not None:
                     ready.add(vessel_id_from_key(st.key_expr))
                 if ready >= set(records) and not any(records.values()):
-                    clock_pub.put(b"start")  # every vessel has published t_0: the realtime clock may start
+                    # every vessel has published t_0: all start at one instant shortly ahead (system
+                    # time, shared across hosts by NTP), so the hulls' clocks agree to about a millisecond
+                    start_at = start_at or time.time() + START_LEAD_S
+                    clock_pub.put(f"start {start_at!r}".encode())
                 sample = sub.try_recv()
                 if sample is None:
                     time.sleep(0.002)

@@ -203,7 +203,10 @@ def run_agent(
                 drain()
                 if not started:
                     while (grant := start_sub.try_recv()) is not None:
-                        started = started or grant.payload.to_bytes() == b"start"
+                        start_at = _start_instant(grant.payload.to_bytes())
+                        if start_at is not None:
+                            _sleep_until(start_at)  # the fleet starts together, not when each agent notices
+                            started = True
                 if started and held_start is not None:
                     # the fleet-wide start: act at once on the t_0 state already in hand, so every
                     # hull's clock starts within milliseconds of the others
@@ -283,6 +286,26 @@ def run_agent(
             pub_diag.undeclare()
     conn.close()
     return counters
+
+
+def _start_instant(payload: bytes) -> float | None:
+    """The system time in a start grant ``b"start <unix seconds>"``; a bare ``b"start"`` means now."""
+    text = payload.decode("ascii", errors="replace").split()
+    if not text or text[0] != "start":
+        return None
+    try:
+        return float(text[1]) if len(text) > 1 else time.time()
+    except ValueError:
+        return None
+
+
+def _sleep_until(unix_time: float) -> None:
+    """Sleep to within about a millisecond of ``unix_time`` (at most 10 s, whatever the grant says)."""
+    deadline = time.monotonic() + min(10.0, max(0.0, unix_time - time.time()))
+    while (left := deadline - time.monotonic()) > 0.002:
+        time.sleep(left - 0.001)
+    while time.monotonic() < deadline:
+        pass
 
 
 def _diag(
