@@ -19,6 +19,29 @@ from vehicle_agent.core.allocation import Algorithm
 EXIT_OK, EXIT_FAILED_RUN, EXIT_USAGE = 0, 1, 2
 
 
+def _add_run_options(parser: argparse.ArgumentParser) -> None:
+    """The switches a run takes whether it is simulated in-process or as a fleet of processes."""
+    parser.add_argument(
+        "--algorithm",
+        choices=[a.value for a in Algorithm],
+        help="basic = eq. (22), modified = eq. (24); default: the scenario's",
+    )
+    parser.add_argument(
+        "--uncontrolled",
+        type=int,
+        action="append",
+        default=[],
+        metavar="ID",
+        help="vessel ID that allocates without barrier rows (Fig. 4); repeatable",
+    )
+    parser.add_argument("--no-cbf", action="store_true", help="no barrier rows for anyone (the baseline that collides)")
+    parser.add_argument(
+        "--deadlock-resolution",
+        choices=["on", "off"],
+        help="starboard bias on/off (off = the paper's plain method); default: the scenario's",
+    )
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="fleet",
@@ -37,25 +60,7 @@ def _parser() -> argparse.ArgumentParser:
         "(smallest distance, arrival, deadlock, thruster utilisation).",
     )
     sim.add_argument("scenario", help="shipped scenario name (see 'fleet scenarios') or path to a .toml file")
-    sim.add_argument(
-        "--algorithm",
-        choices=[a.value for a in Algorithm],
-        help="basic = eq. (22), modified = eq. (24); default: the scenario's",
-    )
-    sim.add_argument(
-        "--uncontrolled",
-        type=int,
-        action="append",
-        default=[],
-        metavar="ID",
-        help="vessel ID that allocates without barrier rows (Fig. 4); repeatable",
-    )
-    sim.add_argument("--no-cbf", action="store_true", help="no barrier rows for anyone (the baseline that collides)")
-    sim.add_argument(
-        "--deadlock-resolution",
-        choices=["on", "off"],
-        help="starboard bias on/off (off = the paper's plain method); default: the scenario's",
-    )
+    _add_run_options(sim)
     sim.add_argument(
         "--external-force",
         type=_force_pair,
@@ -80,17 +85,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     up.add_argument("scenario", help="shipped scenario name or path to a .toml file")
     up.add_argument("--clock", default="lockstep", help="lockstep (deterministic, default) | realtime[:SPEED]")
-    up.add_argument("--algorithm", choices=[a.value for a in Algorithm], help="default: the scenario's")
-    up.add_argument(
-        "--uncontrolled",
-        type=int,
-        action="append",
-        default=[],
-        metavar="ID",
-        help="vessel ID that allocates without barrier rows; repeatable",
-    )
-    up.add_argument("--no-cbf", action="store_true", help="no barrier rows for anyone")
-    up.add_argument("--deadlock-resolution", choices=["on", "off"], help="default: the scenario's")
+    _add_run_options(up)
     up.add_argument("--fleet", default="up", help="Zenoh key prefix fleet/<FLEET>/... (default 'up')")
     up.add_argument("--out", type=Path, default=Path("runs/up"), help="outputs and child logs (default runs/up)")
     up.add_argument("--json", action="store_true", help="print the summary as one JSON object on stdout")

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import signal
 import sys
 import time
 from dataclasses import dataclass
@@ -33,6 +32,7 @@ import numpy as np
 
 from bridge import mavlink_profile as mp
 from bridge.clock import Clock, parse_clock
+from bridge.process import stop_flag
 from vehicle_agent.core.vessel import VesselModel, integrate, thrust_map
 
 
@@ -245,13 +245,7 @@ def main(argv: list[str] | None = None) -> int:
         scenario.physics_step_s,
         (scenario.environment.force_north_n, scenario.environment.force_east_n),
     )
-    stop = [False]
-
-    def on_signal(signum, frame):
-        stop[0] = True
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
+    stop = stop_flag()
     counters = serve(
         hull,
         args.mavlink,

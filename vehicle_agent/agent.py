@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import sys
 import time
 from collections import deque
@@ -30,6 +29,7 @@ import numpy as np
 
 from bridge import mavlink_profile as mp
 from bridge.clock import Clock, parse_clock
+from bridge.process import stop_flag
 from bridge.vessel_state import StateDecodeError, VesselState, decode_state, encode_state
 from bridge.zenoh_bus import (
     all_states_key,
@@ -404,13 +404,7 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, ValueError) as exc:
         print(f"vehicle-agent: error: {exc}", file=sys.stderr)
         return 2
-    stop = [False]
-
-    def on_signal(signum, frame):
-        stop[0] = True
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
+    stop = stop_flag()
     counters = run_agent(
         cfg,
         args.mavlink,
