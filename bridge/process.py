@@ -15,3 +15,17 @@ def stop_flag() -> list[bool]:
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     return flag
+
+
+def orphan_check(enabled: bool):
+    """A function that is True once the process that started us has gone (we were re-parented).
+
+    ``fleet up`` starts its children with this on, so a launcher killed outright (SIGKILL, a
+    crash) cannot leave hulls and agents running; processes started by hand keep their own life.
+    """
+    import os
+
+    parent = os.getppid()
+    if not enabled:
+        return lambda: False
+    return lambda: os.getppid() != parent

@@ -100,6 +100,11 @@ def _parser() -> argparse.ArgumentParser:
         help="e.g. tcp/0.0.0.0:7447 (repeatable; default tcp/0.0.0.0:7447)",
     )
     router.add_argument("--pid-file", help="write the router's process id to this file once it listens")
+    router.add_argument(
+        "--exit-with-parent",
+        action="store_true",
+        help="stop when the process that started this one goes away (fleet up sets it)",
+    )
 
     agent_cfg = sub.add_parser(
         "agent-config",
@@ -157,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "router":
             from .router import serve_router
 
-            return serve_router(args.listen or ["tcp/0.0.0.0:7447"], args.pid_file)
+            return serve_router(args.listen or ["tcp/0.0.0.0:7447"], args.pid_file, args.exit_with_parent)
         if args.command == "agent-config":
             from vehicle_agent.agent_config import agent_config_toml
 

@@ -32,7 +32,7 @@ import numpy as np
 
 from bridge import mavlink_profile as mp
 from bridge.clock import Clock, parse_clock
-from bridge.process import stop_flag
+from bridge.process import orphan_check, stop_flag
 from vehicle_agent.core.vessel import VesselModel, integrate, thrust_map
 
 
@@ -98,6 +98,7 @@ def serve(
     system_id: int,
     stop: list[bool],
     gcs_endpoint: str | None = None,
+    orphaned=lambda: False,
     log=None,
 ) -> HullCounters:
     """Run the hull on ``endpoint`` until ``stop[0]`` is set."""
@@ -132,7 +133,7 @@ def serve(
         mav.send(mp.encode_actuator_status(mav, hull.time_s, hull.applied[:k], hull.applied[k:], limits))
 
     try:
-        while not stop[0]:
+        while not stop[0] and not orphaned():
             timeout = 0.02 if clock.lockstep else max(0.0, min(0.02, next_tick - time.monotonic()))
             msg = conn.recv_match(blocking=True, timeout=timeout)
             now = time.monotonic()
@@ -222,6 +223,11 @@ def main(argv: list[str] | None = None) -> int:
         help="realtime: seconds of simulation time without a command before zero thrust (default 1)",
     )
     parser.add_argument(
+        "--exit-with-parent",
+        action="store_true",
+        help="stop when the process that started this one goes away (fleet up sets it)",
+    )
+    parser.add_argument(
         "--gcs",
         metavar="ENDPOINT",
         help="second endpoint for a ground station, e.g. udpout:127.0.0.1:14560 (MAVProxy --master=udpin:...)",
@@ -254,6 +260,7 @@ def main(argv: list[str] | None = None) -> int:
         system_id=args.system_id or args.id,
         stop=stop,
         gcs_endpoint=args.gcs,
+        orphaned=orphan_check(args.exit_with_parent),
     )
     print(
         f"hull-sitl {args.id}: stopped at t = {hull.time_s:.1f} s; commands {counters.commands}, "

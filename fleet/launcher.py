@@ -161,7 +161,17 @@ def run_fleet(
         scenario_copy.write_bytes(Path(scenario.source).read_bytes())
         procs.spawn(
             "router",
-            [py, "-m", "fleet.cli", "router", "--listen", router, "--pid-file", str(out_dir / "router.pid")],
+            [
+                py,
+                "-m",
+                "fleet.cli",
+                "router",
+                "--listen",
+                router,
+                "--pid-file",
+                str(out_dir / "router.pid"),
+                "--exit-with-parent",
+            ],
             logs,
             expected_exit=False,
         )
@@ -192,6 +202,7 @@ def run_fleet(
                     f"udpin:127.0.0.1:{port}",
                     "--clock",
                     str(clock),
+                    "--exit-with-parent",
                 ],
                 logs,
                 expected_exit=False,
@@ -211,6 +222,7 @@ def run_fleet(
                     "--zenoh-connect",
                     router,
                     "--wait-start",  # both clocks: start-up time is not a message delay
+                    "--exit-with-parent",
                 ],
                 logs,
                 expected_exit=True,

@@ -12,11 +12,12 @@ import sys
 import threading
 
 
-def serve_router(listen: list[str], pid_file: str | None = None) -> int:
+def serve_router(listen: list[str], pid_file: str | None = None, exit_with_parent: bool = False) -> int:
     import os
 
     import zenoh
 
+    from bridge.process import orphan_check
     from bridge.zenoh_bus import router_config
 
     stopped = threading.Event()
@@ -27,5 +28,7 @@ def serve_router(listen: list[str], pid_file: str | None = None) -> int:
             with open(pid_file, "w") as handle:
                 handle.write(f"{os.getpid()}\n")
         print(f"fleet router: listening on {', '.join(listen)}", file=sys.stderr, flush=True)
-        stopped.wait()
+        orphaned = orphan_check(exit_with_parent)
+        while not stopped.wait(0.5) and not orphaned():
+            pass
     return 0

@@ -322,3 +322,38 @@ def test_fleet_up_stops_every_child_within_5_s(tmp_path, sig):
     assert code == 130 and "interrupted" in err.read_text()
     assert _leftovers(str(tmp_path)) == []
     assert gone - sent < 5.0
+
+
+def test_a_launcher_killed_outright_leaves_nothing_behind(tmp_path):
+    """SIGKILL gives fleet up no chance to clean up: its children notice they were orphaned and go."""
+    import signal
+
+    err = tmp_path / "up.err"
+    with err.open("w") as handle:
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "fleet.cli",
+                "up",
+                "crossing-drillship",
+                "--out",
+                str(tmp_path / "up"),
+                "--fleet",
+                f"o{tmp_path.name[-8:]}",
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=handle,
+        )
+    try:
+        deadline = time.monotonic() + 120.0
+        while time.monotonic() < deadline and " solved " not in err.read_text():
+            assert proc.poll() is None, err.read_text()
+            time.sleep(0.1)
+        assert len(_leftovers(str(tmp_path), wait_s=0.0)) == 10
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert _leftovers(str(tmp_path), wait_s=10.0) == []

@@ -29,7 +29,7 @@ import numpy as np
 
 from bridge import mavlink_profile as mp
 from bridge.clock import Clock, parse_clock
-from bridge.process import stop_flag
+from bridge.process import orphan_check, stop_flag
 from bridge.vessel_state import StateDecodeError, VesselState, decode_state, encode_state
 from bridge.zenoh_bus import (
     all_states_key,
@@ -132,6 +132,7 @@ def run_agent(
     peer_timeout_s: float,
     stop: list[bool],
     wait_start: bool = False,
+    orphaned=lambda: False,
     log=lambda line: print(line, file=sys.stderr),
 ) -> AgentCounters:
     import zenoh
@@ -195,7 +196,7 @@ def run_agent(
                     latencies.append((now_sim - peer_state.stamp_s) / clock.speed)
 
         try:
-            while not stop[0]:
+            while not stop[0] and not orphaned():
                 now = time.monotonic()
                 if now >= next_beat:
                     mav.send(mp.heartbeat(mav, hull=False, armed=True))
@@ -383,6 +384,11 @@ def main(argv: list[str] | None = None) -> int:
         help="lockstep: wall seconds to wait for peers' states before going on without (default 10)",
     )
     parser.add_argument(
+        "--exit-with-parent",
+        action="store_true",
+        help="stop when the process that started this one goes away (fleet up sets it)",
+    )
+    parser.add_argument(
         "--wait-start",
         action="store_true",
         help="wait for 'start' on fleet/<fleet>/clock before the first command (fleet up sets it)",
@@ -414,6 +420,7 @@ def main(argv: list[str] | None = None) -> int:
         peer_timeout_s=args.peer_timeout,
         stop=stop,
         wait_start=args.wait_start,
+        orphaned=orphan_check(args.exit_with_parent),
     )
     print(
         f"vehicle-agent {cfg.id}: {counters.ticks} ticks, peer messages {counters.peer_messages}, "
