@@ -2,6 +2,7 @@
 #              paper with Table I beside the paper's and Figs. 2-4 (runs/paper/)
 # make test  - lint (ruff) and the test suite
 # make bench - allocation QP against CVXPY, and the simulator's real-time factor
+# make bench-scale - 4 to 32 vessels as processes at 1x (about 6 minutes)
 # Each target creates or reuses .venv and installs the project into it from pyproject.toml.
 
 PYTHON ?= python3
@@ -10,7 +11,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-dev
 BENCH_STAMP := $(VENV)/.installed-bench
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test lint bench bench-scale clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -36,6 +37,9 @@ test: lint
 bench: $(BENCH_STAMP)
 	$(BIN)/fleet bench allocation
 	$(BIN)/fleet bench sim
+
+bench-scale: $(STAMP)
+	$(BIN)/fleet bench scale
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .ruff_cache
