@@ -274,9 +274,7 @@ def _up(args: argparse.Namespace) -> int:
         )
     start = time.perf_counter()
     try:
-        status = FleetStatus(
-            round(scenario.duration_s / scenario.control_period_s), scenario.control_period_s, enabled=not args.quiet
-        )
+        status = FleetStatus(round(scenario.duration_s / scenario.control_period_s), enabled=not args.quiet)
         run = run_fleet(scenario, options, clock, args.out, fleet=args.fleet, status_line=status)
     except ChildDied as exc:
         print(

@@ -44,9 +44,8 @@ class FleetStatus:
     QP status and diagnostics rate. Redrawn in place on a terminal (at most 4 times a
     second); elsewhere one plain block every 10 % of the run."""
 
-    def __init__(self, steps: int, period_s: float, stream: TextIO | None = None, enabled: bool = True) -> None:
+    def __init__(self, steps: int, stream: TextIO | None = None, enabled: bool = True) -> None:
         self.steps = max(1, steps)
-        self.period_s = period_s
         self.stream = stream or sys.stderr
         self.enabled = enabled
         self.tty = bool(getattr(self.stream, "isatty", lambda: False)())

@@ -281,10 +281,9 @@ def test_killing_an_agent_mid_run(tmp_path):
     assert _leftovers(str(tmp_path)) == []
 
 
-@pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"])
-def test_fleet_up_stops_every_child_within_5_s(tmp_path, sig):
-    import signal
-
+def _fleet_up_running(tmp_path: Path, prefix: str) -> tuple[subprocess.Popen, Path]:
+    """``fleet up crossing-drillship`` as a user would start it, once its status table is moving
+    and all ten of its processes (launcher, router, 4 hulls, 4 agents) are up."""
     err = tmp_path / "up.err"
     with err.open("w") as handle:
         proc = subprocess.Popen(
@@ -297,18 +296,28 @@ def test_fleet_up_stops_every_child_within_5_s(tmp_path, sig):
                 "--out",
                 str(tmp_path / "up"),
                 "--fleet",
-                f"s{tmp_path.name[-8:]}",
+                f"{prefix}{tmp_path.name[-8:]}",
             ],
             stdout=subprocess.DEVNULL,
             stderr=handle,
         )
+    deadline = time.monotonic() + 120.0
+    while time.monotonic() < deadline and " solved " not in err.read_text():
+        if proc.poll() is not None:
+            raise AssertionError(err.read_text())
+        time.sleep(0.1)
+    if " solved " not in err.read_text() or len(_leftovers(str(tmp_path), wait_s=0.0)) != 10:
+        proc.kill()
+        raise AssertionError(f"fleet up did not get under way: {err.read_text()[-500:]}")
+    return proc, err
+
+
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"])
+def test_fleet_up_stops_every_child_within_5_s(tmp_path, sig):
+    import signal
+
+    proc, err = _fleet_up_running(tmp_path, "s")
     try:
-        deadline = time.monotonic() + 120.0
-        while time.monotonic() < deadline and " solved " not in err.read_text():  # the status table is moving
-            assert proc.poll() is None, err.read_text()
-            time.sleep(0.1)
-        assert " solved " in err.read_text()
-        assert len(_leftovers(str(tmp_path), wait_s=0.0)) == 10  # fleet up, router, 4 hulls, 4 agents
         sent = time.monotonic()
         proc.send_signal(getattr(signal, sig))
         code = proc.wait(timeout=10.0)
@@ -328,29 +337,8 @@ def test_a_launcher_killed_outright_leaves_nothing_behind(tmp_path):
     """SIGKILL gives fleet up no chance to clean up: its children notice they were orphaned and go."""
     import signal
 
-    err = tmp_path / "up.err"
-    with err.open("w") as handle:
-        proc = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "fleet.cli",
-                "up",
-                "crossing-drillship",
-                "--out",
-                str(tmp_path / "up"),
-                "--fleet",
-                f"o{tmp_path.name[-8:]}",
-            ],
-            stdout=subprocess.DEVNULL,
-            stderr=handle,
-        )
+    proc, _ = _fleet_up_running(tmp_path, "o")
     try:
-        deadline = time.monotonic() + 120.0
-        while time.monotonic() < deadline and " solved " not in err.read_text():
-            assert proc.poll() is None, err.read_text()
-            time.sleep(0.1)
-        assert len(_leftovers(str(tmp_path), wait_s=0.0)) == 10
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=10)
     finally:

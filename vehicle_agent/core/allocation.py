@@ -360,10 +360,7 @@ class Allocator:
 
         status_val, iterations, solver_time, sol = ws.solve()
         if sol is None or not math.isfinite(float(sol[:K].sum())):
-            out = _held(u0, AllocationStatus.FAILED, n, h)
-            return AllocationResult(
-                out.u, out.delta_u, out.status, out.h, out.active, out.slack, int(iterations), float(solver_time)
-            )
+            return _held(u0, AllocationStatus.FAILED, n, h, int(iterations), float(solver_time))
         du = np.minimum(np.maximum(S * sol[:K], -rate), rate)
         u = u0 + du
         u[:k] = np.minimum(np.maximum(u[:k], lim.f_min_n), lim.f_max_n)
@@ -398,7 +395,14 @@ class Allocator:
         )
 
 
-def _held(u0: np.ndarray, status: AllocationStatus, n: int, h: np.ndarray | None = None) -> AllocationResult:
+def _held(
+    u0: np.ndarray,
+    status: AllocationStatus,
+    n: int,
+    h: np.ndarray | None = None,
+    iterations: int = 0,
+    solver_time_s: float = 0.0,
+) -> AllocationResult:
     return AllocationResult(
         u=np.array(u0, dtype=float),
         delta_u=np.zeros_like(u0, dtype=float),
@@ -406,8 +410,8 @@ def _held(u0: np.ndarray, status: AllocationStatus, n: int, h: np.ndarray | None
         h=np.full(n, np.nan) if h is None else h,
         active=np.zeros(n, dtype=bool),
         slack=np.zeros(n),
-        iterations=0,
-        solver_time_s=0.0,
+        iterations=iterations,
+        solver_time_s=solver_time_s,
     )
 
 
