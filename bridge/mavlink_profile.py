@@ -278,3 +278,78 @@ def gcs_messages(mav: mavlink.MAVLink, state: HullState) -> list:
         ),
         mav.attitude_encode(t_ms, 0.0, 0.0, state.yaw_rad, 0.0, 0.0, state.r_rad_s),
     ]
+
+
+# --- JSON views of frames, for recorders ------------------------------------------------
+
+
+def _field_schema(ctype: str, length: int) -> dict:
+    if ctype == "char":
+        return {"type": "string"}
+    if ctype in ("float", "double"):
+        item = {"type": ["number", "null"], "description": "null where the frame held NaN or inf"}
+    else:
+        item = {"type": "integer"}
+    return {"type": "array", "items": item, "minItems": length, "maxItems": length} if length else item
+
+
+def message_json_schema(msg_type: str) -> dict:
+    """A JSON Schema for :func:`message_to_json` of one MAVLink message type (common dialect)."""
+    cls = next((c for c in mavlink.mavlink_map.values() if c.msgname == msg_type), None)
+    if cls is None:
+        raise KeyError(f"no MAVLink message {msg_type!r} in the common dialect")
+    lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths, strict=True))
+    fields = zip(cls.fieldnames, cls.fieldtypes, strict=True)
+    props = {name: _field_schema(ctype, lengths[name]) for name, ctype in fields}
+    props["_header"] = {
+        "type": "object",
+        "description": "frame header: system id, component id, sequence number, signed",
+        "properties": {
+            "sysid": {"type": "integer"},
+            "compid": {"type": "integer"},
+            "seq": {"type": "integer"},
+            "signed": {"type": "boolean"},
+        },
+    }
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": f"mavlink.common.{msg_type}",
+        "description": f"MAVLink 2 message {msg_type} (id {cls.id}), decoded by pymavlink",
+        "type": "object",
+        "properties": props,
+        "required": list(cls.fieldnames),
+    }
+
+
+def _finite_or_none(value):
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, list):
+        return [_finite_or_none(v) for v in value]
+    if isinstance(value, bytes):
+        return value.decode("ascii", errors="replace")
+    return value
+
+
+def message_to_json(msg) -> dict:
+    """The decoded fields of a frame as JSON-safe values (non-finite floats become null)."""
+    record = {name: _finite_or_none(getattr(msg, name)) for name in msg.fieldnames}
+    header = msg.get_header()
+    record["_header"] = {
+        "sysid": header.srcSystem,
+        "compid": header.srcComponent,
+        "seq": header.seq,
+        "signed": bool(getattr(msg, "_signed", False)),
+    }
+    return record
+
+
+def parse_frames(data: bytes) -> list:
+    """Every whole MAVLink message in ``data`` (a frame or a concatenation); bad bytes are skipped."""
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    out = []
+    for msg in parser.parse_buffer(data) or []:
+        if msg.get_type() != "BAD_DATA":
+            out.append(msg)
+    return out

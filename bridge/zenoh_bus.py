@@ -5,7 +5,9 @@ Key space, one fleet per prefix:
 | key                                | payload |
 |------------------------------------|---------|
 | ``fleet/<fleet>/vessel/<id>/state`` | VesselState (bridge.vessel_state) |
-| ``fleet/<fleet>/clock``             | lockstep grants |
+| ``fleet/<fleet>/clock``             | the fleet-wide start grant |
+| ``fleet/<fleet>/vessel/<id>/diag``  | per-tick diagnostics, JSON (bridge.diagnostics) |
+| ``fleet/<fleet>/vessel/<id>/mavlink/{to_hull,from_hull}`` | raw MAVLink frames of the hull link (a tap) |
 | ``fleet/<fleet>/vessel/<id>/...``   | anything else a vessel publishes for observers |
 
 Session configurations are built here so that every process spells them the same way:
@@ -48,6 +50,16 @@ def vessel_key(fleet: str, vessel_id: int, topic: str) -> str:
     if not _NAME.match(topic):
         raise ValueError(f"topic {topic!r}: use letters, digits, '-' or '_'")
     return f"fleet/{_check_fleet(fleet)}/vessel/{int(vessel_id)}/{topic}"
+
+
+TAP_DIRECTIONS = ("to_hull", "from_hull")
+
+
+def mavlink_tap_key(fleet: str, vessel_id: int, direction: str) -> str:
+    """Where an agent republishes the raw MAVLink frames of its hull link, one frame per sample."""
+    if direction not in TAP_DIRECTIONS:
+        raise ValueError(f"direction {direction!r}: one of {TAP_DIRECTIONS}")
+    return f"fleet/{_check_fleet(fleet)}/vessel/{int(vessel_id)}/mavlink/{direction}"
 
 
 def vessel_id_from_key(key: str) -> int | None:

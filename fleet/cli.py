@@ -90,6 +90,79 @@ def _parser() -> argparse.ArgumentParser:
     up.add_argument("--out", type=Path, default=Path("runs/up"), help="outputs and child logs (default runs/up)")
     up.add_argument("--json", action="store_true", help="print the summary as one JSON object on stdout")
     up.add_argument("--quiet", action="store_true", help="no progress output")
+    up.add_argument(
+        "--no-record", action="store_true", help="do not record the run (default: OUT/run.mcap, every message)"
+    )
+    up.add_argument(
+        "--rerun", action="store_true", help="stream a live view to a Rerun viewer (spawns one unless --rerun-url)"
+    )
+    up.add_argument(
+        "--rerun-url",
+        metavar="URL",
+        help="live view to this Rerun gRPC endpoint, e.g. rerun+http://127.0.0.1:9876/proxy (implies --rerun)",
+    )
+
+    rec = sub.add_parser(
+        "record",
+        help="record every message of a running fleet into an MCAP file",
+        description="Subscribes to fleet/<FLEET>/** and writes every sample (states, diagnostics, the MAVLink "
+        "frames agents tap from their hull links) to MCAP, one channel per topic with a schema. The open chunk "
+        "is closed every 0.5 s, so a killed recorder loses at most that; SIGINT/SIGTERM finalise the file. "
+        "'fleet up' starts one by default.",
+    )
+    rec.add_argument("--fleet", default="up", help="the fleet's key prefix (default 'up')")
+    rec.add_argument("--out", type=Path, required=True, help="the .mcap file to write")
+    rec.add_argument(
+        "--zenoh-connect", action="append", default=[], metavar="ENDPOINT", help="router endpoint (client mode)"
+    )
+    rec.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT", help="peer mode: listen here")
+    rec.add_argument("--scenario", help="scenario of the run, for the replay's geometry (fleet up passes its own)")
+    rec.add_argument("--metadata-file", type=Path, help="JSON {name: {key: value}} written as MCAP metadata")
+    rec.add_argument("--attach", type=Path, action="append", default=[], help="file to attach (repeatable)")
+    rec.add_argument("--duration", type=float, help="stop after this many wall seconds (default: until signalled)")
+    rec.add_argument("--ready-file", type=Path, help="write this file once subscribed (fleet up waits for it)")
+    rec.add_argument("--exit-with-parent", action="store_true", help="stop (and finalise) when the parent goes away")
+    rec.add_argument("--rerun", action="store_true", help="also stream a live view to a spawned Rerun viewer")
+    rec.add_argument("--rerun-url", metavar="URL", help="live view to this Rerun gRPC endpoint (implies --rerun)")
+    rec.add_argument("--quiet", action="store_true", help="no progress lines")
+
+    replay = sub.add_parser(
+        "replay",
+        help="turn a recording into a Rerun view (save .rrd, spawn a viewer, or serve the web viewer)",
+        description="Builds a Rerun recording on a 'sim_time' timeline: a top-down map (hulls at their pose, "
+        "trails, references, d_min circles, thruster force arrows) and time series (smallest distance against "
+        "d_min, barrier values, thrust, azimuths, QP status and solve time, message age), with a blueprint.",
+    )
+    replay.add_argument("file", type=Path, help="a .mcap written by 'fleet record' / 'fleet up'")
+    replay.add_argument("--save", type=Path, metavar="OUT.rrd", help="write the Rerun recording here (headless)")
+    replay.add_argument("--spawn", action="store_true", help="open it in a native Rerun viewer")
+    replay.add_argument("--web", action="store_true", help="serve it in Rerun's web viewer")
+    replay.add_argument("--bind", default="127.0.0.1", help="--web: address to bind (default 127.0.0.1)")
+    replay.add_argument("--web-port", type=int, default=9090, help="--web: HTTP port (default 9090)")
+    replay.add_argument("--grpc-port", type=int, default=9876, help="--web: gRPC port (default 9876)")
+
+    recs = sub.add_parser("recordings", help="inspect, recover and export recordings")
+    recs_sub = recs.add_subparsers(dest="recordings_command", required=True, metavar="ACTION")
+    info = recs_sub.add_parser("info", help="channels, message counts, metadata of a recording")
+    info.add_argument("file", type=Path)
+    recover = recs_sub.add_parser(
+        "recover",
+        help="rebuild a killed recorder's file (no summary) into a complete one",
+        description="Reads every whole chunk of FILE and writes OUT (default FILE.recovered.mcap) with a fresh "
+        "summary and index. The input is not modified.",
+    )
+    recover.add_argument("file", type=Path)
+    recover.add_argument("--out", type=Path)
+    tlog = recs_sub.add_parser(
+        "export-tlog",
+        help="one vessel's MAVLink hull link as a .tlog (mavlogdump.py, MAVProxy, QGroundControl read it)",
+    )
+    tlog.add_argument("file", type=Path)
+    tlog.add_argument("--vessel", type=int, required=True, metavar="ID")
+    tlog.add_argument("--out", type=Path, help="default: <file>-vessel<ID>.tlog")
+    tlog.add_argument(
+        "--direction", choices=["both", "to_hull", "from_hull"], default="both", help="which side (default both)"
+    )
 
     router = sub.add_parser("router", help="run a Zenoh router (for agents on several hosts)")
     router.add_argument(
@@ -159,6 +232,12 @@ def main(argv: list[str] | None = None) -> int:
             return _sim(args)
         if args.command == "up":
             return _up(args)
+        if args.command == "record":
+            return _record(args)
+        if args.command == "replay":
+            return _replay(args)
+        if args.command == "recordings":
+            return _recordings(args)
         if args.command == "router":
             from .router import serve_router
 
@@ -275,7 +354,17 @@ def _up(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     try:
         status = FleetStatus(round(scenario.duration_s / scenario.control_period_s), enabled=not args.quiet)
-        run = run_fleet(scenario, options, clock, args.out, fleet=args.fleet, status_line=status)
+        run = run_fleet(
+            scenario,
+            options,
+            clock,
+            args.out,
+            fleet=args.fleet,
+            status_line=status,
+            record=not args.no_record,
+            rerun_url=args.rerun_url,
+            rerun_spawn=args.rerun,
+        )
     except ChildDied as exc:
         print(
             f"fleet up: a process died: {exc}; every other process was stopped (logs in {args.out}/logs)",
@@ -297,7 +386,152 @@ def _up(args: argparse.Namespace) -> int:
     code = _report(summary, scenario, wall, args.out, args.json)
     for reason in run.died:
         print(f"fleet up: {reason}; the run went on without it", file=sys.stderr)
+    if run.recording is not None and not args.json:
+        state = "finalised" if run.recorder_exit == 0 else f"recorder exit {run.recorder_exit}"
+        print(
+            f"  recording {run.recording} ({state}); look at it with\n"
+            f"    fleet replay {run.recording} --spawn        (native viewer)\n"
+            f"    fleet replay {run.recording} --web          (browser, http://127.0.0.1:9090)\n"
+            f"    fleet replay {run.recording} --save run.rrd (headless; open later with 'rerun run.rrd')"
+        )
     return EXIT_FAILED_RUN if run.died else code
+
+
+def _record(args: argparse.Namespace) -> int:
+    from bridge.process import orphan_check, stop_flag
+    from bridge.zenoh_bus import client_config, peer_config
+    from recordings.recorder import record, run_metadata_base
+
+    from .recording import load_metadata_file, vessels_metadata
+
+    if not args.zenoh_connect and not args.zenoh_listen:
+        raise ConfigError("fleet record: give --zenoh-connect ROUTER (or --zenoh-listen for peer mode)")
+    try:
+        metadata = load_metadata_file(args.metadata_file) if args.metadata_file else {"run": run_metadata_base()}
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"--metadata-file: {exc}") from None
+    if args.scenario and "vessels" not in metadata:
+        from .scenario import load_scenario
+
+        metadata["vessels"] = vessels_metadata(load_scenario(args.scenario))
+    attachments = {}
+    for path in args.attach:
+        try:
+            attachments[path.name] = path.read_bytes()
+        except OSError as exc:
+            raise ConfigError(f"--attach: {exc}") from None
+    config = (
+        client_config(args.zenoh_connect)
+        if not args.zenoh_listen
+        else peer_config(listen=args.zenoh_listen, connect=args.zenoh_connect)
+    )
+    live = None
+    if args.rerun or args.rerun_url:
+        from recordings.live import LiveView
+
+        live = LiveView(metadata, url=args.rerun_url)
+
+    def progress(stats, elapsed):
+        if not args.quiet:
+            print(
+                f"fleet record: {elapsed:.0f} s, {stats.received} samples ({stats.received / elapsed:.0f}/s), "
+                f"written {stats.written}, dropped {stats.dropped}, queue max {stats.max_queue}",
+                file=sys.stderr,
+                flush=True,
+            )
+
+    stats = record(
+        config,
+        args.fleet,
+        args.out,
+        stop=stop_flag(),
+        metadata=metadata,
+        attachments=attachments,
+        ready_file=args.ready_file,
+        duration_s=args.duration,
+        orphaned=orphan_check(args.exit_with_parent),
+        on_record=live.on_record if live else None,
+        progress=progress,
+    )
+    if live is not None:
+        live.close()
+    print(
+        f"fleet record: {args.out}: {stats.received} samples received, {stats.written} messages written, "
+        f"{stats.dropped} dropped, {stats.undecodable} undecodable",
+        file=sys.stderr,
+    )
+    return EXIT_OK
+
+
+def _replay(args: argparse.Namespace) -> int:
+    from recordings.replay import replay
+
+    if not (args.save or args.spawn or args.web):
+        raise ConfigError("fleet replay: say where the view goes: --save OUT.rrd, --spawn or --web")
+    if not args.file.is_file():
+        raise ConfigError(f"fleet replay: no such file {args.file}")
+    start = time.perf_counter()
+    info = replay(
+        args.file,
+        save=args.save,
+        spawn=args.spawn,
+        web=args.web,
+        bind=args.bind,
+        web_port=args.web_port,
+        grpc_port=args.grpc_port,
+        log=lambda line: print(line, file=sys.stderr, flush=True),
+    )
+    wall = time.perf_counter() - start
+    print(
+        f"fleet replay: {info['messages']} messages, {info['vessels']} vessels, {info['sim_time_s']:.1f} s of "
+        f"simulation time in {wall:.1f} s ({info['sim_time_s'] / max(wall, 1e-9):.0f}x)"
+        + (f"; saved {args.save}" if args.save else ""),
+        file=sys.stderr,
+    )
+    return EXIT_OK
+
+
+def _recordings(args: argparse.Namespace) -> int:
+    from recordings import mcap_file
+
+    if not args.file.is_file():
+        raise ConfigError(f"fleet recordings: no such file {args.file}")
+    if args.recordings_command == "recover":
+        if mcap_file.has_summary(args.file):
+            print(f"fleet recordings: {args.file} is complete (it has a summary); nothing to recover", file=sys.stderr)
+            return EXIT_OK
+        out = mcap_file.recover(args.file, args.out)
+        print(f"fleet recordings: recovered {out['messages']} messages on {out['channels']} channels into {out['out']}")
+        return EXIT_OK
+    if args.recordings_command == "export-tlog":
+        from recordings.tlog import export_tlog
+
+        out = args.out or args.file.with_name(f"{args.file.stem}-vessel{args.vessel}.tlog")
+        try:
+            counts = export_tlog(args.file, args.vessel, out, args.direction)
+        except LookupError as exc:
+            raise ConfigError(str(exc)) from None
+        print(f"fleet recordings: {out}: {counts['to_hull']} frames to the hull, {counts['from_hull']} from it")
+        return EXIT_OK
+    from collections import Counter
+
+    counts: Counter[str] = Counter()
+    for channel, _schema, _message in mcap_file.iter_messages(args.file):
+        counts[channel.topic] += 1
+    complete = mcap_file.has_summary(args.file)
+    print(
+        f"{args.file}: {sum(counts.values())} messages on {len(counts)} channels"
+        + ("" if complete else " (NO SUMMARY: the recorder was killed; 'fleet recordings recover' rebuilds it)")
+    )
+    for topic, n in sorted(counts.items()):
+        print(f"  {n:8d}  {topic}")
+    for name, data in mcap_file.read_metadata(args.file).items():
+        if name == "channel_counts":
+            continue
+        print(f"metadata {name}:")
+        for key, value in sorted(data.items()):
+            print(f"  {key}: {value if len(value) < 100 else value[:97] + '...'}")
+    return EXIT_OK
 
 
 def _sim(args: argparse.Namespace) -> int:

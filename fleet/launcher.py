@@ -76,6 +76,8 @@ class FleetRun:
     carried_ticks: int  # vessel-steps with no diagnostics, filled with the last known ones
     lockstep_timeouts: int = 0  # lockstep: steps an agent went on without some peer's state (not deterministic)
     final: dict = field(default_factory=dict)  # each agent's last diagnostics record (counters, latencies)
+    recording: Path | None = None  # the run's MCAP file (None: not recorded)
+    recorder_exit: int | None = None  # the recorder's exit code (0: file finalised)
 
 
 @dataclass
@@ -107,6 +109,19 @@ class Fleet:
                 )
         return out
 
+    def stop_recorder(self, timeout_s: float = 20.0) -> int | None:
+        """Stop the recorder first and let it finalise its file while the router is still up."""
+        for child in self.children:
+            if child.name == "recorder":
+                if child.proc.poll() is None:
+                    child.proc.send_signal(signal.SIGTERM)
+                try:
+                    return child.proc.wait(timeout=timeout_s)
+                except subprocess.TimeoutExpired:
+                    child.proc.kill()
+                    return child.proc.wait()
+        return None
+
     def stop(self) -> None:
         for child in self.children:
             if child.proc.poll() is None:
@@ -130,10 +145,15 @@ def run_fleet(
     progress=None,
     status_line=None,
     on_start=None,
+    record: bool = True,
+    rerun_url: str | None = None,
+    rerun_spawn: bool = False,
 ) -> FleetRun:
     """Start the processes, run the scenario to its end, stop everything, return the result.
 
     ``on_start(fleet)`` is called once every process is up (tests use it to inject faults).
+    With ``record`` a recorder writes every message to ``out_dir/run.mcap`` (docs/recordings.md);
+    ``rerun_url`` / ``rerun_spawn`` make it stream a live view too.
     """
     import zenoh
 
@@ -176,6 +196,9 @@ def run_fleet(
             expected_exit=False,
         )
         wait_for_tcp(router_port, time.monotonic() + 15.0)
+        recording = out_dir / "run.mcap" if record else None
+        if recording is not None:
+            _spawn_recorder(procs, py, scenario, options, clock, fleet, router, out_dir, logs, rerun_url, rerun_spawn)
         for entry in scenario.vessels:
             port = free_port(socket.SOCK_DGRAM)
             cfg = agent_config_for(
@@ -233,6 +256,7 @@ def run_fleet(
             zenoh, client_config([router]), fleet, scenario, procs, stopping, progress, status_line
         )
     finally:
+        recorder_exit = procs.stop_recorder()
         procs.stop()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
@@ -243,8 +267,56 @@ def run_fleet(
     )
     final = {vid: r for vid, per_vessel in records.items() for r in per_vessel.values() if r.get("done")}
     return FleetRun(
-        result=result, died=died, deadline_misses=misses, carried_ticks=carried, lockstep_timeouts=timeouts, final=final
+        result=result,
+        died=died,
+        deadline_misses=misses,
+        carried_ticks=carried,
+        lockstep_timeouts=timeouts,
+        final=final,
+        recording=recording,
+        recorder_exit=recorder_exit,
     )
+
+
+def _spawn_recorder(procs, py, scenario, options, clock, fleet, router, out_dir, logs, rerun_url, rerun_spawn) -> None:
+    """The recorder subscribes before any vessel exists, so it sees every message of the run."""
+    from .recording import recording_metadata, write_metadata_file
+
+    meta_path = out_dir / "recording-metadata.json"
+    write_metadata_file(meta_path, recording_metadata(scenario, options, clock, fleet))
+    ready = out_dir / "recorder.ready"
+    ready.unlink(missing_ok=True)
+    argv = [
+        py,
+        "-m",
+        "fleet.cli",
+        "record",
+        "--fleet",
+        fleet,
+        "--zenoh-connect",
+        router,
+        "--out",
+        str(out_dir / "run.mcap"),
+        "--metadata-file",
+        str(meta_path),
+        "--attach",
+        str(out_dir / "scenario.toml"),
+        "--ready-file",
+        str(ready),
+        "--exit-with-parent",
+        "--quiet",
+    ]
+    if rerun_url:
+        argv += ["--rerun-url", rerun_url]
+    elif rerun_spawn:
+        argv += ["--rerun"]
+    child = procs.spawn("recorder", argv, logs, expected_exit=False)
+    deadline = time.monotonic() + 30.0
+    while not ready.exists():
+        if child.proc.poll() is not None or time.monotonic() > deadline:
+            tail = child.log_path.read_text(errors="replace").strip().splitlines()[-3:]
+            raise ChildDied(f"the recorder did not start ({' | '.join(tail)})")
+        time.sleep(0.02)
 
 
 def _observe(zenoh, config, fleet: str, scenario: Scenario, procs: Fleet, stopping, progress, status_line):
@@ -265,6 +337,10 @@ def _observe(zenoh, config, fleet: str, scenario: Scenario, procs: Fleet, stoppi
                 if stopping[0]:
                     raise KeyboardInterrupt
                 for child, reason in procs.dead():
+                    if child.name == "recorder":  # the vessels are fine; the record of them is not
+                        if reason not in died:
+                            died.append(reason)
+                        continue
                     if not child.name.startswith("agent-"):
                         raise ChildDied(reason)  # a hull or the router: the run cannot go on
                     if reason not in died:

@@ -23,7 +23,7 @@ import json
 import sys
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
@@ -35,6 +35,7 @@ from bridge.zenoh_bus import (
     all_states_key,
     client_config,
     clock_key,
+    mavlink_tap_key,
     peer_config,
     state_key,
     vessel_id_from_key,
@@ -90,17 +91,25 @@ class PeerTable:
 
     def rows_at(self, t_s: float) -> np.ndarray:
         """(n, 4) peer rows for time t: exact where a state stamped t exists, else extrapolated."""
+        return self.snapshot(t_s)[1]
+
+    def snapshot(self, t_s: float) -> tuple[list[int], np.ndarray, list[float]]:
+        """The peers we know of, their rows for time t (as :meth:`rows_at`), and each one's age."""
         key = mp.time_usec(t_s)
-        rows = []
+        ids, rows, ages = [], [], []
         for pid in self.ids:
             exact = self.by_stamp.get(pid, {}).get(key)
             if exact is not None:
+                ids.append(pid)
+                ages.append(0.0)
                 rows.append(exact.as_peer_row())
                 continue
             last = self.latest.get(pid)
             if last is None:
                 continue  # never heard of: nothing to avoid yet
             age = max(0.0, t_s - last.stamp_s)
+            ids.append(pid)
+            ages.append(t_s - last.stamp_s)
             if age <= self.timeout_s:
                 rows.append(
                     (
@@ -119,7 +128,7 @@ class PeerTable:
                         0.0,
                     )
                 )
-        return np.array(rows, dtype=float).reshape(-1, 4)
+        return ids, np.array(rows, dtype=float).reshape(-1, 4), ages
 
 
 def run_agent(
@@ -132,6 +141,7 @@ def run_agent(
     peer_timeout_s: float,
     stop: list[bool],
     wait_start: bool = False,
+    mavlink_tap: bool = True,
     orphaned=lambda: False,
     log=lambda line: print(line, file=sys.stderr),
 ) -> AgentCounters:
@@ -160,8 +170,31 @@ def run_agent(
             inbox.append((time.monotonic(), str(sample.key_expr), sample.payload.to_bytes()))
 
         sub = session.declare_subscriber(all_states_key(cfg.fleet), on_sample)
-        pub_state = session.declare_publisher(state_key(cfg.fleet, cfg.id))
-        pub_diag = session.declare_publisher(vessel_key(cfg.fleet, cfg.id, "diag"))
+        # lockstep: nothing may be lost (every observer can count on every message), so a full
+        # queue waits instead of dropping; realtime keeps Zenoh's default of dropping
+        congestion = zenoh.CongestionControl.BLOCK if clock.lockstep else zenoh.CongestionControl.DROP
+        published: dict[str, int] = {}
+
+        def publisher(topic: str, key: str):
+            pub = session.declare_publisher(key, congestion_control=congestion)
+            published[topic] = 0
+
+            def put(payload: bytes) -> None:
+                pub.put(payload)
+                published[topic] += 1
+
+            put.undeclare = pub.undeclare
+            return put
+
+        put_state = publisher("state", state_key(cfg.fleet, cfg.id))
+        put_diag = publisher("diag", vessel_key(cfg.fleet, cfg.id, "diag"))
+        taps = []
+        if mavlink_tap:  # every frame of the hull link, both directions, for recorders (docs/recordings.md)
+            put_to_hull = publisher("mavlink/to_hull", mavlink_tap_key(cfg.fleet, cfg.id, "to_hull"))
+            put_from_hull = publisher("mavlink/from_hull", mavlink_tap_key(cfg.fleet, cfg.id, "from_hull"))
+            mav.set_send_callback(lambda msg: put_to_hull(msg.get_msgbuf()))
+            conn.message_hooks.append(lambda _conn, msg: put_from_hull(bytes(msg.get_msgbuf())))
+            taps = [put_to_hull, put_from_hull]
         start_sub = session.declare_subscriber(clock_key(cfg.fleet), zenoh.handlers.RingChannel(16))
         latencies: list[float] = []  # realtime: wall seconds from a peer state's stamp to its arrival
         last_odometry = None  # (sim time, wall time) of the newest own state
@@ -242,20 +275,30 @@ def run_agent(
                 if state is None:
                     state = controller.initial_state(x)
                 vel = ned_velocity(x)
-                pub_state.put(
+                put_state(
                     encode_state(VesselState(cfg.id, seq, t, float(x[0]), float(x[1]), float(vel[0]), float(vel[1])))
                 )
                 seq += 1
                 if steps is not None and step >= steps:
-                    final = _diag(
-                        t, x, u_last, None, done=True, lockstep_timeouts=counters.lockstep_timeouts, latencies=latencies
-                    )
-                    pub_diag.put(final)
                     mav.send(
                         mp.encode_command(
                             mav, mp.ThrusterCommand(t, np.zeros(k), u_last[k:], False, clock.lockstep), limits
                         )
                     )
+                    published["diag"] += 1  # this record counts itself
+                    final = _diag(
+                        t,
+                        x,
+                        u_last,
+                        None,
+                        done=True,
+                        lockstep_timeouts=counters.lockstep_timeouts,
+                        latencies=latencies,
+                        published=published,
+                        counters=counters,
+                    )
+                    published["diag"] -= 1
+                    put_diag(final)
                     break
                 if not started:
                     held_start = msg  # the hull holds t_0 until our first command
@@ -271,20 +314,22 @@ def run_agent(
                         missing = peers.missing_at(t)
                         peers.absent.update(missing)  # go on without them until they speak again
                         log(f"vehicle-agent {cfg.id}: no state from {missing} at t = {t:.1f} s; going on without")
-                state, out = controller.step(state, x, peers.rows_at(t))
+                peer_ids, rows, ages = peers.snapshot(t)
+                reference = state.reference.eta_d
+                state, out = controller.step(state, x, rows)
                 u_last = out.u
                 mav.send(
                     mp.encode_command(mav, mp.ThrusterCommand(t, out.u[:k], out.u[k:], True, clock.lockstep), limits)
                 )
                 late = not clock.lockstep and time.monotonic() - received > clock.period_wall(cfg.control_period_s)
                 counters.deadline_misses += late
-                pub_diag.put(_diag(t, x, out.u, out, done=False, late=late))
+                put_diag(_diag(t, x, out.u, out, done=False, late=late, peers=(peer_ids, ages), reference=reference))
                 counters.ticks = step + 1
         finally:
             sub.undeclare()
             start_sub.undeclare()
-            pub_state.undeclare()
-            pub_diag.undeclare()
+            for put in (put_state, put_diag, *taps):
+                put.undeclare()
     conn.close()
     return counters
 
@@ -318,11 +363,24 @@ def _diag(
     late: bool = False,
     lockstep_timeouts: int = 0,
     latencies: list[float] | None = None,
+    peers: tuple[list[int], list[float]] | None = None,
+    reference: np.ndarray | None = None,
+    published: dict[str, int] | None = None,
+    counters: AgentCounters | None = None,
 ) -> bytes:
-    """Diagnostics for observers (JSON): what the vessel saw, decided and why."""
+    """Diagnostics for observers (JSON, schema in bridge.diagnostics): what the vessel saw, decided and why."""
     record = {"t": t, "x": [float(v) for v in x], "u": [float(v) for v in u], "done": done, "late": late}
+    if reference is not None:
+        record["eta_ref"] = [float(v) for v in reference]
+    if peers is not None:
+        record["peers"] = list(peers[0])
+        record["peer_age_s"] = [float(a) for a in peers[1]]
     if done:
         record["lockstep_timeouts"] = lockstep_timeouts
+        if published is not None:
+            record["published"] = dict(published)
+        if counters is not None:
+            record["counters"] = asdict(counters)
         if latencies:
             ms = np.asarray(latencies) * 1e3
             record["peer_latency_ms"] = {
@@ -341,6 +399,7 @@ def _diag(
                 "max_slack": float(np.max(a.slack)) if a.slack.size else 0.0,
                 "solver_time_us": a.solver_time_s * 1e6,
                 "iterations": a.iterations,
+                "h": [float(v) for v in a.h],
             }
         )
     return json.dumps(record).encode()
@@ -399,6 +458,11 @@ def main(argv: list[str] | None = None) -> int:
         default=5.0,
         help="simulation seconds a quiet peer is extrapolated before it is held still (default 5)",
     )
+    parser.add_argument(
+        "--no-mavlink-tap",
+        action="store_true",
+        help="do not republish the hull link's MAVLink frames on Zenoh (recorders then see no MAVLink)",
+    )
     args = parser.parse_args(argv)
     try:
         cfg = load_agent_config(args.config)
@@ -420,6 +484,7 @@ def main(argv: list[str] | None = None) -> int:
         peer_timeout_s=args.peer_timeout,
         stop=stop,
         wait_start=args.wait_start,
+        mavlink_tap=not args.no_mavlink_tap,
         orphaned=orphan_check(args.exit_with_parent),
     )
     print(

@@ -1,0 +1,105 @@
+"""The live view: the replay's entities, streamed to a Rerun viewer while the fleet runs.
+
+The recorder hands every decoded state and diagnostics record to :meth:`LiveView.on_record`
+(from its writer loop, never from a Zenoh callback). Records are batched and sent as columns
+every ``interval_s`` of wall time, with exactly the entity layout of :mod:`recordings.replay`,
+so a live view and a replay of the same run look the same. A viewer that is slow or gone
+costs the recorder nothing but memory in Rerun's own bounded send queue; the MCAP file is
+written first, whatever the viewer does.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import replay as rp
+
+
+class LiveView:
+    def __init__(self, metadata: dict[str, dict[str, str]], url: str | None = None, interval_s: float = 0.25):
+        import rerun as rr
+
+        run = metadata.get("run", {})
+        geometry = {
+            int(k): rp.VesselGeometry(**rp._known(json.loads(v))) for k, v in metadata.get("vessels", {}).items()
+        }
+        d_min = float(run.get("d_min_m", 0.0) or max((g.d_min_m for g in geometry.values()), default=0.0))
+        self.rec = rp.Recording(Path("live"), run, geometry, {}, 0, d_min)
+        self.stream = rr.RecordingStream("cbf-fleet", recording_id=f"live-{run.get('scenario', '')}-{time.time():.0f}")
+        if url is None:
+            rr.spawn(connect=False, memory_limit="25%")
+            url = "rerun+http://127.0.0.1:9876/proxy"
+        self.stream.connect_grpc(url, default_blueprint=rp.blueprint())
+        rp.log_static(self.rec, self.stream)
+        self.interval_s = interval_s
+        self._states: dict[int, list] = {}
+        self._diags: dict[int, list] = {}
+        self._positions: dict[int, dict[int, tuple[float, float]]] = {}  # stamp (us) -> {vid: (n, e)}
+        self._paths: dict[int, list] = {}
+        self._last_send = time.monotonic()
+        self.sent_batches = 0
+
+    def on_record(self, kind: str, vid: int | None, record: dict) -> None:
+        if vid is None:
+            return
+        if kind == "state":
+            self._states.setdefault(vid, []).append(record)
+        elif kind == "diag":
+            self._diags.setdefault(vid, []).append(record)
+        if time.monotonic() - self._last_send >= self.interval_s:
+            self.send()
+
+    def send(self) -> None:
+        self._last_send = time.monotonic()
+        for vid in sorted(set(self._states) | set(self._diags)):
+            states = {
+                round(r["stamp_s"] * 1e6): (r["stamp_s"], r["north_m"], r["east_m"]) for r in self._states.pop(vid, [])
+            }
+            diags = {round(r["t"] * 1e6): r for r in self._diags.pop(vid, [])}
+            if vid not in self.rec.geometry:
+                self.rec.geometry[vid] = rp.VesselGeometry(d_min_m=self.rec.d_min_m)
+            track = rp._track(states, diags)
+            rp.send_track(self.rec, vid, track, self.stream)  # batches are disjoint: each record is sent once
+            if track.t_state.size:
+                path = self._paths.setdefault(vid, [])
+                for t, n, e in zip(track.t_state, track.ne[:, 0], track.ne[:, 1], strict=True):
+                    self._positions.setdefault(round(t * 1e6), {})[vid] = (n, e)
+                    if not path or t - path[-1][0] >= 1.0:
+                        path.append((t, n, e))
+                self._send_path(vid, float(track.t_state[-1]), track.ne[-1])
+        self._send_distances()
+        self.sent_batches += 1
+
+    def _send_path(self, vid: int, t: float, last) -> None:
+        import rerun as rr
+
+        pts = [(e, -n) for _, n, e in self._paths[vid]] + [(float(last[1]), -float(last[0]))]
+        self.stream.set_time("sim_time", duration=t)
+        self.stream.log(f"map/trails/{vid}", rr.LineStrips2D([pts], colors=[rp.colour(vid)], radii=0.12))
+
+    def _send_distances(self) -> None:
+        expected = set(self.rec.geometry)
+        done = sorted(k for k, v in self._positions.items() if set(v) >= expected)
+        if not done or len(expected) < 2:
+            return
+        t, dmin = [], []
+        for key in done:
+            pos = np.array([self._positions[key][v] for v in sorted(expected)])
+            d = np.sqrt(((pos[:, None, :] - pos[None, :, :]) ** 2).sum(-1))
+            iu = np.triu_indices(len(pos), 1)
+            t.append(key * 1e-6)
+            dmin.append(d[iu].min())
+        for key in [k for k in self._positions if k <= done[-1]]:
+            del self._positions[key]
+        rp._scalars("plots/distance/min", np.array(t), np.array(dmin), self.stream)
+        if self.rec.d_min_m > 0:
+            rp._scalars("plots/distance/d_min", np.array(t[-1:]), np.array([self.rec.d_min_m]), self.stream)
+
+    def close(self) -> None:
+        self.send()
+        self.stream.flush()
+        self.stream.disconnect()

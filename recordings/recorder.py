@@ -1,0 +1,319 @@
+"""The recorder: every Zenoh sample under a fleet's prefix into one MCAP file.
+
+    Zenoh fleet/<fleet>/**  --callback: stamp, queue (never blocks)-->  deque
+    main loop: decode by key, write a channel per topic, close a chunk every 0.5 s
+
+What lands where (docs/recordings.md has the full table):
+
+| Zenoh key                                  | MCAP topic(s)                                   | encoding |
+|--------------------------------------------|-------------------------------------------------|----------|
+| ``.../vessel/<id>/state``                   | same key, decoded VesselState                   | json     |
+| ``.../vessel/<id>/diag``                    | same key                                        | json     |
+| ``.../vessel/<id>/mavlink/<dir>``           | same key: the raw frames; ``<key>/<MSG>`` decoded | mavlink2 / json |
+| anything else                               | same key, payload as text and base64            | json     |
+
+``log_time`` is the wall-clock time (ns since the Unix epoch) at which the recorder received
+the sample. ``publish_time`` is the simulation time (ns since t = 0) the message carries
+(VesselState ``stamp_s``, diagnostics ``t``, MAVLink ``time_usec``); messages without one
+(heartbeats, the start grant) get the latest simulation time seen from the same vessel.
+
+A payload that cannot be decoded is kept, as base64 on ``<key>/_undecodable``, and counted;
+it never stops the recorder and never makes the file invalid.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import math
+import platform
+import socket
+import time
+from collections import deque
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from bridge import diagnostics, vessel_state
+from bridge import mavlink_profile as mp
+
+from .mcap_file import RecordingWriter, Schema
+
+QUEUE_LIMIT = 1 << 17  # samples waiting for the writer; beyond this new samples are counted and dropped
+
+STATE_SCHEMA = Schema.json("cbf_fleet.VesselState", vessel_state.JSON_SCHEMA)
+DIAG_SCHEMA = Schema.json("cbf_fleet.AgentDiagnostics", diagnostics.JSON_SCHEMA)
+RAW_SCHEMA = Schema(
+    "mavlink.v2.frames",
+    "mavlink-dialect",
+    b"MAVLink 2 wire frames, one or more per message, common dialect (pymavlink 2.4.50)",
+    "mavlink2",
+)
+SAMPLE_SCHEMA = Schema.json(
+    "cbf_fleet.ZenohSample",
+    {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": "ZenohSample",
+        "description": "A Zenoh sample the recorder has no decoder for (or could not decode): its key and bytes",
+        "type": "object",
+        "properties": {
+            "key": {"type": "string"},
+            "text": {"type": ["string", "null"], "description": "the payload as UTF-8, when it is"},
+            "payload_b64": {"type": "string"},
+            "error": {"type": ["string", "null"]},
+        },
+        "required": ["key", "payload_b64"],
+    },
+)
+_MAVLINK_SCHEMAS: dict[str, Schema] = {}
+
+
+def mavlink_schema(msg_type: str) -> Schema:
+    schema = _MAVLINK_SCHEMAS.get(msg_type)
+    if schema is None:
+        schema = Schema.json(f"mavlink.common.{msg_type}", mp.message_json_schema(msg_type))
+        _MAVLINK_SCHEMAS[msg_type] = schema
+    return schema
+
+
+@dataclass
+class RecorderStats:
+    received: int = 0  # samples the Zenoh callback saw
+    dropped: int = 0  # samples refused because the queue was full (never expected; counted)
+    written: int = 0  # MCAP messages written (a MAVLink sample gives two or more)
+    undecodable: int = 0  # samples kept as raw bytes because their payload did not decode
+    max_queue: int = 0
+    flushes: int = 0
+
+
+def run_metadata_base() -> dict[str, str]:
+    """What every recording says about where it was made."""
+    from importlib import metadata
+
+    versions = {}
+    for dist in ("cbf-fleet", "numpy", "osqp", "pymavlink", "eclipse-zenoh", "mcap", "rerun-sdk"):
+        try:
+            versions[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            versions[dist] = "not installed"
+    return {
+        "host": socket.gethostname(),
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "versions": json.dumps(versions, sort_keys=True),
+        "git_commit": _git_commit(),
+        "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+
+
+def _git_commit() -> str:
+    import subprocess
+
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            cwd=Path(__file__).resolve().parent,
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=True,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=Path(__file__).resolve().parent,
+            capture_output=True,
+            text=True,
+            timeout=5,
+        ).stdout.strip()
+        return out + ("-dirty" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+class SampleWriter:
+    """Decodes one Zenoh sample by its key and writes it (pure of Zenoh: tests feed it bytes)."""
+
+    def __init__(self, writer: RecordingWriter, fleet: str, on_record=None):
+        self.writer = writer
+        self.prefix = f"fleet/{fleet}/"
+        self.stats = RecorderStats()
+        self.last_sim_ns: dict[int, int] = {}
+        self.on_record = on_record  # live view: on_record(kind, vessel_id, record dict)
+
+    def write(self, log_ns: int, key: str, payload: bytes) -> None:
+        parts = key.split("/")
+        vid = int(parts[3]) if len(parts) >= 5 and parts[2] == "vessel" and parts[3].isdigit() else None
+        topic = "/".join(parts[4:]) if vid is not None else ""
+        try:
+            if topic == "state":
+                self._state(log_ns, key, vid, payload)
+            elif topic == "diag":
+                self._diag(log_ns, key, vid, payload)
+            elif topic in ("mavlink/to_hull", "mavlink/from_hull"):
+                self._mavlink(log_ns, key, vid, payload)
+            else:
+                self._sample(log_ns, key, vid, payload, None)
+        except _Undecodable as exc:
+            self.stats.undecodable += 1
+            self._sample(log_ns, key + "/_undecodable", vid, payload, str(exc))
+
+    def _sim_ns(self, vid: int | None, t_s: float | None) -> int:
+        if t_s is not None and math.isfinite(t_s) and 0.0 <= t_s < 1e9:
+            ns = round(t_s * 1e9)
+            if vid is not None:
+                self.last_sim_ns[vid] = max(ns, self.last_sim_ns.get(vid, 0))
+            return ns
+        return self.last_sim_ns.get(vid, 0) if vid is not None else max(self.last_sim_ns.values(), default=0)
+
+    def _put(self, topic: str, schema: Schema, log_ns: int, sim_ns: int, data: bytes) -> None:
+        self.writer.write(topic, schema, log_ns, sim_ns, data)
+        self.stats.written += 1
+
+    def _state(self, log_ns, key, vid, payload) -> None:
+        try:
+            state = vessel_state.decode_state(payload)
+        except vessel_state.StateDecodeError as exc:
+            raise _Undecodable(str(exc)) from exc
+        record = state.to_json()
+        self._put(key, STATE_SCHEMA, log_ns, self._sim_ns(vid, state.stamp_s), json.dumps(record).encode())
+        if self.on_record is not None:
+            self.on_record("state", vid, record)
+
+    def _diag(self, log_ns, key, vid, payload) -> None:
+        try:
+            record = json.loads(payload)
+        except (UnicodeDecodeError, ValueError) as exc:
+            raise _Undecodable(f"not JSON: {exc}") from exc
+        if not isinstance(record, dict) or not isinstance(record.get("t"), (int, float)):
+            raise _Undecodable("diagnostics without a numeric 't'")
+        data = payload
+        if b"NaN" in payload or b"Infinity" in payload:  # Python's json writes these; JSON has no such tokens
+            data = json.dumps(_finite(record), allow_nan=False).encode()
+        self._put(key, DIAG_SCHEMA, log_ns, self._sim_ns(vid, float(record["t"])), data)
+        if self.on_record is not None:
+            self.on_record("diag", vid, record)
+
+    def _mavlink(self, log_ns, key, vid, payload) -> None:
+        messages = mp.parse_frames(payload)
+        t_s = None
+        for msg in messages:
+            usec = getattr(msg, "time_usec", None)
+            if isinstance(usec, int) and usec > 0:
+                t_s = usec * 1e-6
+        sim_ns = self._sim_ns(vid, t_s)
+        self._put(key, RAW_SCHEMA, log_ns, sim_ns, payload)
+        if not messages:
+            self.stats.undecodable += 1  # kept as the raw frame above; nothing to decode
+            return
+        for msg in messages:
+            name = msg.get_type()
+            try:
+                schema = mavlink_schema(name)
+            except KeyError:
+                continue
+            self._put(f"{key}/{name}", schema, log_ns, sim_ns, json.dumps(mp.message_to_json(msg)).encode())
+
+    def _sample(self, log_ns, key, vid, payload, error) -> None:
+        try:
+            text = payload.decode("utf-8")
+        except UnicodeDecodeError:
+            text = None
+        record = {"key": key, "text": text, "payload_b64": base64.b64encode(payload).decode(), "error": error}
+        self._put(key, SAMPLE_SCHEMA, log_ns, self._sim_ns(vid, None), json.dumps(record).encode())
+
+
+class _Undecodable(ValueError):
+    pass
+
+
+def _finite(value):
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, list):
+        return [_finite(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    return value
+
+
+def record(
+    zenoh_config,
+    fleet: str,
+    path: str | Path,
+    *,
+    stop: list[bool],
+    metadata: dict[str, dict[str, str]] | None = None,
+    attachments: dict[str, bytes] | None = None,
+    ready_file: Path | None = None,
+    duration_s: float | None = None,
+    orphaned=lambda: False,
+    on_record=None,
+    progress=None,
+    flush_interval_s: float = 0.5,
+    drain_s: float = 0.3,
+) -> RecorderStats:
+    """Record until ``stop[0]`` (or ``duration_s`` of wall time); the file is finalised on every way out.
+
+    On the way out the recorder keeps writing until no sample has arrived for ``drain_s`` (at
+    most 2 s), so the last messages of a run that just ended are not cut off.
+    """
+    import zenoh
+
+    writer = RecordingWriter(path, flush_interval_s=flush_interval_s)
+    for name, data in (metadata or {}).items():
+        writer.metadata(name, data)
+    for name, data in (attachments or {}).items():
+        writer.attachment(name, data)
+    writer.flush()  # the metadata is on disk before the first message
+    sink = SampleWriter(writer, fleet, on_record)
+    stats = sink.stats
+    inbox: deque[tuple[int, str, bytes]] = deque()
+
+    def on_sample(sample) -> None:
+        stats.received += 1
+        if len(inbox) >= QUEUE_LIMIT:
+            stats.dropped += 1
+            return
+        inbox.append((time.time_ns(), str(sample.key_expr), sample.payload.to_bytes()))
+
+    started = time.monotonic()
+    last_report = started
+    try:
+        with zenoh.open(zenoh_config) as session:
+            sub = session.declare_subscriber(f"fleet/{fleet}/**", on_sample)
+            if ready_file is not None:
+                Path(ready_file).write_text("ready\n")
+            try:
+                quiet_since = stop_began = None
+                while True:
+                    now = time.monotonic()
+                    if stop_began is None and (
+                        stop[0] or orphaned() or (duration_s is not None and now - started > duration_s)
+                    ):
+                        stop_began = now
+                    stats.max_queue = max(stats.max_queue, len(inbox))
+                    if inbox:
+                        quiet_since = None
+                        for _ in range(min(len(inbox), 4096)):
+                            sink.write(*inbox.popleft())
+                    elif stop_began is not None:
+                        quiet_since = quiet_since or now
+                        if now - quiet_since >= drain_s or now - stop_began > 2.0:
+                            break
+                        time.sleep(0.005)
+                    else:
+                        time.sleep(0.002)
+                    if writer.maybe_flush():
+                        stats.flushes += 1
+                    now = time.monotonic()
+                    if progress is not None and now - last_report >= 5.0:
+                        last_report = now
+                        progress(stats, now - started)
+            finally:
+                sub.undeclare()
+        while inbox:  # anything that arrived while the subscriber was closing
+            sink.write(*inbox.popleft())
+    finally:
+        writer.metadata("recorder", {k: str(v) for k, v in asdict(stats).items()})
+        writer.metadata("channel_counts", {k: str(v) for k, v in writer.counts.items()})
+        writer.close()
+    return stats
