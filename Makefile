@@ -1,8 +1,9 @@
-# make demo  - the milliAmpere crossing as a fleet of processes (runs/up/), then every case of the
-#              paper with Table I beside the paper's and Figs. 2-4 (runs/paper/)
+# make demo  - the milliAmpere crossing as a fleet of processes, recorded and replayed into Rerun
+#              (runs/up/), then every case of the paper with Table I and Figs. 2-4 (runs/paper/)
 # make test  - lint (ruff) and the test suite
 # make bench - allocation QP against CVXPY, and the simulator's real-time factor
 # make bench-scale - 4 to 32 vessels as processes at 1x (about 6 minutes)
+# make bench-recording - recorder throughput (32 vessels at 1x), replay speed (10 min, 16 vessels)
 # Each target creates or reuses .venv and installs the project into it from pyproject.toml.
 
 PYTHON ?= python3
@@ -11,7 +12,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-dev
 BENCH_STAMP := $(VENV)/.installed-bench
 
-.PHONY: demo test lint bench bench-scale clean
+.PHONY: demo test lint bench bench-scale bench-recording clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -25,7 +26,12 @@ $(BENCH_STAMP): $(STAMP)
 
 demo: $(STAMP)
 	$(BIN)/fleet up crossing-milliampere --clock lockstep --out runs/up
+	$(BIN)/fleet replay runs/up/run.mcap --save runs/up/run.rrd
 	$(BIN)/fleet paper --out runs/paper
+	@echo
+	@echo "The fleet run is recorded in runs/up/run.mcap (every message) and runs/up/run.rrd (Rerun). Open it with"
+	@echo "  $(BIN)/rerun runs/up/run.rrd                          native viewer (needs a display)"
+	@echo "  $(BIN)/fleet replay runs/up/run.mcap --web            web viewer: open http://127.0.0.1:9090"
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
@@ -40,6 +46,9 @@ bench: $(BENCH_STAMP)
 
 bench-scale: $(STAMP)
 	$(BIN)/fleet bench scale
+
+bench-recording: $(STAMP)
+	$(BIN)/fleet bench recording
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .ruff_cache

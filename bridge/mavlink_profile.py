@@ -24,6 +24,7 @@ and clip out-of-range controls (reporting that they did).
 
 from __future__ import annotations
 
+import json
 import math
 import os
 from dataclasses import dataclass
@@ -344,12 +345,42 @@ def message_to_json(msg) -> dict:
     return record
 
 
-def parse_frames(data: bytes) -> list:
-    """Every whole MAVLink message in ``data`` (a frame or a concatenation); bad bytes are skipped."""
+def message_to_json_bytes(msg) -> bytes:
+    """:func:`message_to_json` serialised; the common case (all fields finite) skips the clean-up pass."""
+    record = {name: getattr(msg, name) for name in msg.fieldnames}
+    header = msg.get_header()
+    record["_header"] = {
+        "sysid": header.srcSystem,
+        "compid": header.srcComponent,
+        "seq": header.seq,
+        "signed": bool(getattr(msg, "_signed", False)),
+    }
+    try:
+        return json.dumps(record, allow_nan=False).encode()
+    except (ValueError, TypeError):  # NaN/inf, or bytes in a char field
+        return json.dumps(message_to_json(msg)).encode()
+
+
+def frame_parser() -> mavlink.MAVLink:
+    """A parser for :func:`parse_frames`; keep one per link, they are costly to create."""
     parser = mavlink.MAVLink(None)
     parser.robust_parsing = True
+    return parser
+
+
+def parse_frames(data: bytes, parser: mavlink.MAVLink | None = None) -> list:
+    """Every whole MAVLink message in ``data`` (a frame or a concatenation); bad bytes are skipped.
+
+    A parser keeps partial frames between calls: a tap sample always holds whole frames, so
+    anything left over is garbage and is discarded before the next call.
+    """
+    parser = parser or frame_parser()
     out = []
     for msg in parser.parse_buffer(data) or []:
         if msg.get_type() != "BAD_DATA":
             out.append(msg)
+    parser.buf = bytearray()
+    parser.buf_index = 0
+    parser.expected_length = mavlink.HEADER_LEN_V1 + 2
+    parser.have_prefix_error = False
     return out

@@ -389,12 +389,95 @@ def bench_scale(sizes: tuple[int, ...], seconds: float, out=print) -> bool:
     return ok and sc.duration_s / wall >= 10.0
 
 
+def bench_recording(
+    out=print, vessels: int = 32, seconds: float = 60.0, replay_vessels: int = 16, replay_seconds: float = 600.0
+) -> bool:
+    """Recorder throughput with a realtime fleet, and replay speed of a long recording.
+
+    Baselines from the same runs: what the agents say they published (their final diagnostics
+    count every put) against what the recorder wrote; and a bare read of the MCAP file (decode
+    only) against the full replay into a .rrd.
+    """
+    import tempfile
+    from pathlib import Path
+
+    from bridge.clock import parse_clock
+    from recordings import replay as rp
+    from recordings.mcap_file import read_metadata
+
+    from .launcher import run_fleet
+    from .scenario import load_scenario
+    from .sim import RunOptions
+
+    ok = True
+    with tempfile.TemporaryDirectory(prefix="fleet-bench-rec-") as tmp:
+        path = Path(tmp) / f"circle-{vessels}.toml"
+        path.write_text(circle_scenario_toml(vessels, seconds))
+        sc = load_scenario(path)
+        out(f"recorder: {vessels} vessels as processes, realtime 1x, {seconds:g} s, every message recorded")
+        start = time.monotonic()
+        run = run_fleet(sc, RunOptions(), parse_clock("realtime"), Path(tmp) / "rt", fleet=f"rec{vessels}")
+        wall = time.monotonic() - start
+        stats = read_metadata(Path(tmp) / "rt" / "run.mcap")["recorder"]
+        published = sum(sum(r.get("published", {}).values()) for r in run.final.values())
+        received, dropped, written = (int(stats[k]) for k in ("received", "dropped", "written"))
+        header = (
+            f"{'published':>10} {'received':>10} {'dropped':>8} {'MCAP msgs':>10} {'samples/s':>10} {'msgs/s':>9} "
+            f"{'queue max':>9}"
+        )
+        out(header)
+        out("-" * len(header))
+        out(
+            f"{published:10d} {received:10d} {dropped:8d} {written:10d} {received / wall:10.0f} "
+            f"{written / wall:9.0f} {int(stats['max_queue']):9d}"
+        )
+        out(
+            f"received / published = {received / max(published, 1):.4f} (heartbeats and the start grant are not in "
+            "'published'; dropped must be 0)"
+        )
+        ok &= dropped == 0 and received >= published
+
+        path = Path(tmp) / f"circle-{replay_vessels}-long.toml"
+        path.write_text(circle_scenario_toml(replay_vessels, replay_seconds))
+        sc = load_scenario(path)
+        out("")
+        out(f"replay: {replay_vessels} vessels, {replay_seconds:g} s recorded in lockstep (making it takes a while)")
+        start = time.monotonic()
+        run_fleet(sc, RunOptions(), parse_clock("lockstep"), Path(tmp) / "long", fleet=f"long{replay_vessels}")
+        out(f"  recorded in {time.monotonic() - start:.0f} s")
+        mcap = Path(tmp) / "long" / "run.mcap"
+        reads, replays = [], []
+        for _ in range(3):
+            t0 = time.perf_counter()
+            rec = rp.load(mcap)
+            reads.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            rp.replay(mcap, save=Path(tmp) / "long.rrd", log=lambda line: None)
+            replays.append(time.perf_counter() - t0)
+        read_s, replay_s = statistics.median(reads), statistics.median(replays)
+        size_mb = mcap.stat().st_size / 1e6
+        header = (
+            f"{'messages':>9} {'MCAP MB':>8} {'read only':>10} {'replay':>8} {'replay/read':>11} {'x real time':>11}"
+        )
+        out(header)
+        out("-" * len(header))
+        out(
+            f"{rec.messages:9d} {size_mb:8.1f} {read_s:9.2f}s {replay_s:7.2f}s {replay_s / read_s:11.2f} "
+            f"{replay_seconds / replay_s:11.1f}"
+        )
+        out("targets: zero drops; replay faster than 20x real time (medians of 3)")
+        ok &= replay_seconds / replay_s > 20.0
+    return ok
+
+
 def main(what: str, samples: int = 2000, sizes: tuple[int, ...] = (4, 8, 16, 32), seconds: float = 60.0) -> int:
     out = lambda line: print(line, flush=True)  # noqa: E731
     if what == "allocation":
         met = bench_allocation(samples, out)
     elif what == "scale":
         met = bench_scale(sizes, seconds, out)
+    elif what == "recording":
+        met = bench_recording(out, seconds=seconds)
     else:
         met = bench_sim(out)
     out("all targets met" if met else "some target missed (see above)")

@@ -109,7 +109,7 @@ class Fleet:
                 )
         return out
 
-    def stop_recorder(self, timeout_s: float = 20.0) -> int | None:
+    def stop_recorder(self, timeout_s: float = 60.0) -> int | None:
         """Stop the recorder first and let it finalise its file while the router is still up."""
         for child in self.children:
             if child.name == "recorder":

@@ -167,6 +167,69 @@ def iter_messages(path: str | Path, *, allow_torn: bool = True):
             yield channel, schema, message
 
 
+_RECORD = struct.Struct("<BQ")
+_MESSAGE = struct.Struct("<HIQQ")
+_OP_MESSAGE = 0x05
+
+
+def iter_payloads(path: str | Path, want):
+    """``(topic, log_time, publish_time, data)`` of the messages on topics where ``want(topic)``.
+
+    The fast path for readers that need a few channels of a large file (the replay needs
+    states and diagnostics, a tenth of a recording): chunks are decompressed and scanned
+    with ``struct`` without building a record object per message, which the ``mcap``
+    reader does for every message of every chunk. A torn file falls back to
+    :func:`iter_messages`.
+    """
+    if not has_summary(path):
+        for channel, _schema, message in iter_messages(path):
+            if want(channel.topic):
+                yield channel.topic, message.log_time, message.publish_time, message.data
+        return
+    import zstandard
+
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+        wanted = {cid: ch.topic for cid, ch in summary.channels.items() if want(ch.topic)}
+        if not wanted:
+            return
+        for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+            if not wanted.keys() & index.message_index_offsets.keys():
+                continue  # the chunk index says none of our channels is in this chunk
+            f.seek(index.chunk_start_offset + 1 + 8)
+            header = f.read(8 + 8 + 8 + 4)
+            _start, _end, size, _crc = struct.unpack("<QQQI", header)
+            (clen,) = struct.unpack("<I", f.read(4))
+            compression = f.read(clen).decode()
+            (dlen,) = struct.unpack("<Q", f.read(8))
+            data = f.read(dlen)
+            if compression == "zstd":
+                data = zstandard.decompress(data, size)
+            elif compression:
+                raise ValueError(f"{path}: chunk compression {compression!r} not handled by the fast reader")
+            view = memoryview(data)
+            pos, end = 0, len(data)
+            while pos < end:
+                op, length = _RECORD.unpack_from(view, pos)
+                pos += 9
+                if op == _OP_MESSAGE:
+                    cid, _seq, log_time, publish_time = _MESSAGE.unpack_from(view, pos)
+                    topic = wanted.get(cid)
+                    if topic is not None:
+                        yield topic, log_time, publish_time, bytes(view[pos + 22 : pos + length])
+                pos += length
+
+
+def message_count(path: str | Path) -> int:
+    """From the summary's statistics when there is one, else by reading the file."""
+    if has_summary(path):
+        with open(path, "rb") as f:
+            stats = make_reader(f).get_summary().statistics
+            if stats is not None:
+                return stats.message_count
+    return sum(1 for _ in iter_messages(path))
+
+
 def read_metadata(path: str | Path) -> dict[str, dict[str, str]]:
     """Every metadata record by name (a torn file: those written before the tear)."""
     out: dict[str, dict[str, str]] = {}

@@ -1,7 +1,8 @@
 """The recorder: every Zenoh sample under a fleet's prefix into one MCAP file.
 
-    Zenoh fleet/<fleet>/**  --callback: stamp, queue (never blocks)-->  deque
-    main loop: decode by key, write a channel per topic, close a chunk every 0.5 s
+    Zenoh fleet/<fleet>/**  --> Zenoh's own FIFO (filled on Zenoh's threads, no Python involved)
+    main loop: take samples in batches, decode by key, write a channel per topic,
+               close a chunk every 0.5 s
 
 What lands where (docs/recordings.md has the full table):
 
@@ -12,13 +13,17 @@ What lands where (docs/recordings.md has the full table):
 | ``.../vessel/<id>/mavlink/<dir>``           | same key: the raw frames; ``<key>/<MSG>`` decoded | mavlink2 / json |
 | anything else                               | same key, payload as text and base64            | json     |
 
-``log_time`` is the wall-clock time (ns since the Unix epoch) at which the recorder received
-the sample. ``publish_time`` is the simulation time (ns since t = 0) the message carries
-(VesselState ``stamp_s``, diagnostics ``t``, MAVLink ``time_usec``); messages without one
-(heartbeats, the start grant) get the latest simulation time seen from the same vessel.
+``log_time`` is the wall-clock time (ns since the Unix epoch) at which the recorder took the
+sample from the queue (milliseconds after its arrival unless the recorder is behind).
+``publish_time`` is the simulation time (ns since t = 0) the message carries (VesselState
+``stamp_s``, diagnostics ``t``, MAVLink ``time_usec``); messages without one (heartbeats,
+the start grant) get the latest simulation time seen from the same vessel.
 
 A payload that cannot be decoded is kept, as base64 on ``<key>/_undecodable``, and counted;
-it never stops the recorder and never makes the file invalid.
+it never stops the recorder and never makes the file invalid. Messages lost *before* the
+recorder (a congested network, a publisher that dropped) cannot be recorded, but they are
+counted: VesselState ``seq`` and the MAVLink header's sequence number are checked for gaps
+on every vessel and link (``missed``).
 """
 
 from __future__ import annotations
@@ -29,7 +34,6 @@ import math
 import platform
 import socket
 import time
-from collections import deque
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -38,7 +42,7 @@ from bridge import mavlink_profile as mp
 
 from .mcap_file import RecordingWriter, Schema
 
-QUEUE_LIMIT = 1 << 17  # samples waiting for the writer; beyond this new samples are counted and dropped
+QUEUE_LIMIT = 1 << 16  # samples Zenoh holds for the writer; when full, Zenoh applies back-pressure upstream
 
 STATE_SCHEMA = Schema.json("cbf_fleet.VesselState", vessel_state.JSON_SCHEMA)
 DIAG_SCHEMA = Schema.json("cbf_fleet.AgentDiagnostics", diagnostics.JSON_SCHEMA)
@@ -77,11 +81,12 @@ def mavlink_schema(msg_type: str) -> Schema:
 
 @dataclass
 class RecorderStats:
-    received: int = 0  # samples the Zenoh callback saw
-    dropped: int = 0  # samples refused because the queue was full (never expected; counted)
+    received: int = 0  # samples taken from Zenoh
+    dropped: int = 0  # samples the recorder itself discarded (none: Zenoh's queue pushes back instead)
+    missed: int = 0  # messages lost before the recorder, seen as gaps in VesselState seq / MAVLink seq
     written: int = 0  # MCAP messages written (a MAVLink sample gives two or more)
     undecodable: int = 0  # samples kept as raw bytes because their payload did not decode
-    max_queue: int = 0
+    max_batch: int = 0  # most samples waiting at one time (how far behind the writer fell)
     flushes: int = 0
 
 
@@ -138,6 +143,9 @@ class SampleWriter:
         self.stats = RecorderStats()
         self.last_sim_ns: dict[int, int] = {}
         self.on_record = on_record  # live view: on_record(kind, vessel_id, record dict)
+        self._parsers: dict[str, object] = {}  # one MAVLink parser per link direction (they are costly to make)
+        self._state_seq: dict[int, int] = {}
+        self._link_seq: dict[tuple[str, int, int], int] = {}
 
     def write(self, log_ns: int, key: str, payload: bytes) -> None:
         parts = key.split("/")
@@ -173,6 +181,11 @@ class SampleWriter:
             state = vessel_state.decode_state(payload)
         except vessel_state.StateDecodeError as exc:
             raise _Undecodable(str(exc)) from exc
+        last = self._state_seq.get(vid)
+        if last is not None and state.seq > last + 1:
+            self.stats.missed += state.seq - last - 1
+        if last is None or state.seq > last or state.seq == 0:  # seq 0 again: the agent restarted
+            self._state_seq[vid] = state.seq
         record = state.to_json()
         self._put(key, STATE_SCHEMA, log_ns, self._sim_ns(vid, state.stamp_s), json.dumps(record).encode())
         if self.on_record is not None:
@@ -193,7 +206,10 @@ class SampleWriter:
             self.on_record("diag", vid, record)
 
     def _mavlink(self, log_ns, key, vid, payload) -> None:
-        messages = mp.parse_frames(payload)
+        parser = self._parsers.get(key)
+        if parser is None:
+            parser = self._parsers[key] = mp.frame_parser()
+        messages = mp.parse_frames(payload, parser)
         t_s = None
         for msg in messages:
             usec = getattr(msg, "time_usec", None)
@@ -205,12 +221,18 @@ class SampleWriter:
             self.stats.undecodable += 1  # kept as the raw frame above; nothing to decode
             return
         for msg in messages:
+            header = msg.get_header()
+            link = (key, header.srcSystem, header.srcComponent)
+            last = self._link_seq.get(link)
+            if last is not None:
+                self.stats.missed += (header.seq - last - 1) % 256
+            self._link_seq[link] = header.seq
             name = msg.get_type()
             try:
                 schema = mavlink_schema(name)
             except KeyError:
                 continue
-            self._put(f"{key}/{name}", schema, log_ns, sim_ns, json.dumps(mp.message_to_json(msg)).encode())
+            self._put(f"{key}/{name}", schema, log_ns, sim_ns, mp.message_to_json_bytes(msg))
 
     def _sample(self, log_ns, key, vid, payload, error) -> None:
         try:
@@ -266,20 +288,25 @@ def record(
     writer.flush()  # the metadata is on disk before the first message
     sink = SampleWriter(writer, fleet, on_record)
     stats = sink.stats
-    inbox: deque[tuple[int, str, bytes]] = deque()
-
-    def on_sample(sample) -> None:
-        stats.received += 1
-        if len(inbox) >= QUEUE_LIMIT:
-            stats.dropped += 1
-            return
-        inbox.append((time.time_ns(), str(sample.key_expr), sample.payload.to_bytes()))
-
     started = time.monotonic()
     last_report = started
     try:
         with zenoh.open(zenoh_config) as session:
-            sub = session.declare_subscriber(f"fleet/{fleet}/**", on_sample)
+            # A Python callback would need the GIL for every sample, and while the writer holds it the
+            # Zenoh thread waits (up to the interpreter's 5 ms switch interval per sample). Zenoh's own
+            # FIFO is filled without Python; the loop below takes samples in batches.
+            sub = session.declare_subscriber(f"fleet/{fleet}/**", zenoh.handlers.FifoChannel(QUEUE_LIMIT))
+
+            def take(limit: int = 4096) -> int:
+                now_ns = time.time_ns()
+                n = 0
+                while n < limit and (sample := sub.try_recv()) is not None:
+                    n += 1
+                    sink.write(now_ns, str(sample.key_expr), sample.payload.to_bytes())
+                stats.received += n
+                stats.max_batch = max(stats.max_batch, n)
+                return n
+
             if ready_file is not None:
                 Path(ready_file).write_text("ready\n")
             try:
@@ -290,11 +317,8 @@ def record(
                         stop[0] or orphaned() or (duration_s is not None and now - started > duration_s)
                     ):
                         stop_began = now
-                    stats.max_queue = max(stats.max_queue, len(inbox))
-                    if inbox:
+                    if take():
                         quiet_since = None
-                        for _ in range(min(len(inbox), 4096)):
-                            sink.write(*inbox.popleft())
                     elif stop_began is not None:
                         quiet_since = quiet_since or now
                         if now - quiet_since >= drain_s or now - stop_began > 2.0:
@@ -308,10 +332,10 @@ def record(
                     if progress is not None and now - last_report >= 5.0:
                         last_report = now
                         progress(stats, now - started)
+                while take():  # anything still queued
+                    pass
             finally:
                 sub.undeclare()
-        while inbox:  # anything that arrived while the subscriber was closing
-            sink.write(*inbox.popleft())
     finally:
         writer.metadata("recorder", {k: str(v) for k, v in asdict(stats).items()})
         writer.metadata("channel_counts", {k: str(v) for k, v in writer.counts.items()})

@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .mcap_file import iter_messages, read_metadata
+from .mcap_file import iter_payloads, message_count, read_metadata
 
 STATUS_CODE = {"solved": 0, "relaxed": 1, "inaccurate": 2, "failed": 3, "invalid_input": 4}
 PALETTE = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75)]
@@ -92,25 +92,27 @@ def load(path: str | Path) -> Recording:
     geometry = {int(k): VesselGeometry(**_known(json.loads(v))) for k, v in meta.get("vessels", {}).items()}
     states: dict[int, dict[int, tuple[float, float, float]]] = {}
     diags: dict[int, dict[int, dict]] = {}
-    messages = 0
-    for channel, _schema, message in iter_messages(path):
-        messages += 1
-        parts = channel.topic.split("/")
-        if len(parts) != 5 or parts[2] != "vessel" or not parts[3].isdigit():
-            continue
+    for topic, _log, _pub, data in iter_payloads(path, _wanted):
+        parts = topic.split("/")
         vid = int(parts[3])
         if parts[4] == "state":
-            rec = json.loads(message.data)
+            rec = json.loads(data)
             key = round(rec["stamp_s"] * 1e6)  # one sample per stamp (t_0 can be published twice)
             states.setdefault(vid, {})[key] = (rec["stamp_s"], rec["north_m"], rec["east_m"])
-        elif parts[4] == "diag":
-            rec = json.loads(message.data)
+        else:
+            rec = json.loads(data)
             diags.setdefault(vid, {})[round(rec["t"] * 1e6)] = rec
+    messages = message_count(path)
     tracks = {vid: _track(states.get(vid, {}), diags.get(vid, {})) for vid in sorted(set(states) | set(diags))}
     d_min = float(run.get("d_min_m", 0.0) or max((g.d_min_m for g in geometry.values()), default=0.0))
     for vid in tracks:
         geometry.setdefault(vid, VesselGeometry(d_min_m=d_min))
     return Recording(path, run, geometry, tracks, messages, d_min)
+
+
+def _wanted(topic: str) -> bool:
+    parts = topic.split("/")
+    return len(parts) == 5 and parts[2] == "vessel" and parts[3].isdigit() and parts[4] in ("state", "diag")
 
 
 def _known(record: dict) -> dict:
@@ -342,27 +344,34 @@ def send_distance(rec: Recording, stream) -> tuple[np.ndarray, np.ndarray]:
 
 
 def blueprint():
+    import rerun as rr
     import rerun.blueprint as rrb
+
+    whole_run = rr.VisibleTimeRange(
+        "sim_time", start=rr.TimeRangeBoundary.infinite(), end=rr.TimeRangeBoundary.infinite()
+    )
+
+    def series(origin: str, name: str):
+        return rrb.TimeSeriesView(origin=origin, name=name, time_ranges=[whole_run])
 
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Spatial2DView(origin="map", name="Map (north up, east right)"),
             rrb.Vertical(
-                rrb.TimeSeriesView(origin="plots/distance", name="Smallest distance vs d_min [m]"),
-                rrb.TimeSeriesView(origin="plots/barrier", name="Barrier h^ij (as vessel i saw it)"),
+                series("plots/distance", "Smallest distance vs d_min [m]"),
+                series("plots/barrier", "Barrier h^ij (as vessel i saw it)"),
                 rrb.Tabs(
-                    rrb.TimeSeriesView(origin="plots/thrust", name="Thrust [N]"),
-                    rrb.TimeSeriesView(origin="plots/azimuth", name="Azimuth [deg]"),
-                    rrb.TimeSeriesView(origin="plots/qp/solve_time_us", name="QP solve time [us]"),
-                    rrb.TimeSeriesView(
-                        origin="plots/qp/status", name="QP status (0 solved, 1 relaxed, 2 inaccurate, 3 failed)"
-                    ),
-                    rrb.TimeSeriesView(origin="plots/age", name="Peer state age [s]"),
+                    series("plots/thrust", "Thrust [N]"),
+                    series("plots/azimuth", "Azimuth [deg]"),
+                    series("plots/qp/solve_time_us", "QP solve time [us]"),
+                    series("plots/qp/status", "QP status (0 solved, 1 relaxed, 2 inaccurate, 3 failed)"),
+                    series("plots/age", "Peer state age [s]"),
                 ),
                 row_shares=[1, 1, 1],
             ),
             column_shares=[3, 2],
         ),
+        rrb.BlueprintPanel(state="collapsed"),
         rrb.TimePanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
     )

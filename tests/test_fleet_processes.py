@@ -61,7 +61,7 @@ def test_lockstep_fleet_reproduces_the_simulator(tmp_path, scenario):
     summary = summarize(distributed)
     assert summary["min_distance_m"] >= 0.98 * summary["d_min_m"] and summary["success"]
     assert (out / "timeseries.csv").exists() is False  # run_fleet returns the result; fleet up writes files
-    assert len(list((out / "logs").glob("*.log"))) == 9  # router + 4 hulls + 4 agents
+    assert len(list((out / "logs").glob("*.log"))) == 10  # router, recorder, 4 hulls, 4 agents
     assert _leftovers(str(tmp_path)) == []
 
 
@@ -283,7 +283,7 @@ def test_killing_an_agent_mid_run(tmp_path):
 
 def _fleet_up_running(tmp_path: Path, prefix: str) -> tuple[subprocess.Popen, Path]:
     """``fleet up crossing-drillship`` as a user would start it, once its status table is moving
-    and all ten of its processes (launcher, router, 4 hulls, 4 agents) are up."""
+    and all eleven of its processes (launcher, router, recorder, 4 hulls, 4 agents) are up."""
     err = tmp_path / "up.err"
     with err.open("w") as handle:
         proc = subprocess.Popen(
@@ -306,7 +306,7 @@ def _fleet_up_running(tmp_path: Path, prefix: str) -> tuple[subprocess.Popen, Pa
         if proc.poll() is not None:
             raise AssertionError(err.read_text())
         time.sleep(0.1)
-    if " solved " not in err.read_text() or len(_leftovers(str(tmp_path), wait_s=0.0)) != 10:
+    if " solved " not in err.read_text() or len(_leftovers(str(tmp_path), wait_s=0.0)) != 11:
         proc.kill()
         raise AssertionError(f"fleet up did not get under way: {err.read_text()[-500:]}")
     return proc, err

@@ -1,0 +1,274 @@
+"""Recordings of real fleets: exact message counts, a recorder killed mid-run, replay, tlog, live view.
+
+One 4-vessel lockstep run (30 s of the milliAmpere crossing) is recorded once and read back by
+several tests. Every process started here is accounted for at the end.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bridge.clock import parse_clock
+from fleet.launcher import free_port, run_fleet
+from fleet.metrics import summarize
+from fleet.scenario import load_scenario
+from fleet.sim import RunOptions
+from recordings.mcap_file import has_summary, iter_messages, read_metadata, recover
+
+BIN = Path(sys.executable).parent
+RERUN = BIN / "rerun"
+FLEET = (sys.executable, "-m", "fleet.cli")
+SHIPPED = Path(__file__).resolve().parents[1] / "fleet" / "scenarios"
+DURATION_S = 30.0
+STEPS = round(DURATION_S / 0.1)
+
+
+def _short(directory: Path, name: str = "crossing-milliampere", duration_s: float = DURATION_S) -> Path:
+    text = (SHIPPED / f"{name}.toml").read_text().replace("duration_s = 400.0", f"duration_s = {duration_s}")
+    path = directory / f"{name}-{int(duration_s)}s.toml"
+    path.write_text(text)
+    return path
+
+
+def _leftovers(marker: str, wait_s: float = 5.0) -> list[str]:
+    deadline = time.monotonic() + wait_s
+    while True:
+        out = subprocess.run(["pgrep", "-af", marker], capture_output=True, text=True).stdout
+        found = [line for line in out.splitlines() if "pgrep" not in line]
+        if not found or time.monotonic() >= deadline:
+            return found
+        time.sleep(0.05)
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    """``fleet up --json`` of a 30 s lockstep crossing, as a user runs it; returns (out dir, summary)."""
+    base = tmp_path_factory.mktemp("recorded")
+    scenario = _short(base)
+    out = base / "up"
+    proc = subprocess.run(
+        [sys.executable, "-m", "fleet.cli", "up", str(scenario), "--out", str(out), "--json", "--fleet", "rec"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    # exit 1 is expected: 30 s is too short to arrive; what matters is that every process ran
+    assert proc.returncode in (0, 1) and proc.stdout, proc.stderr[-2000:]
+    summary = json.loads(proc.stdout)
+    assert summary["died"] == [] and summary["carried_ticks"] == 0 and summary["lockstep_timeouts"] == 0
+    assert _leftovers(str(base)) == []
+    return out, summary
+
+
+def test_recording_holds_exactly_what_the_run_sent(recorded):
+    out, _summary = recorded
+    path = out / "run.mcap"
+    assert has_summary(path)
+    counts: Counter[str] = Counter()
+    published = {}
+    for channel, schema, message in iter_messages(path, allow_torn=False):
+        counts[channel.topic] += 1
+        assert channel.schema_id != 0 and schema is not None and schema.data, channel.topic
+        if channel.topic.endswith("/diag"):
+            record = json.loads(message.data)
+            if record["done"]:
+                published[int(channel.topic.split("/")[3])] = record["published"]
+    assert sorted(published) == [1, 2, 3, 4]
+    for vid, sent in published.items():
+        base = f"fleet/rec/vessel/{vid}"
+        # what each agent counted as published, one for one, on every topic it publishes
+        assert {topic: counts[f"{base}/{topic}"] for topic in sent} == sent
+        # and what the lockstep schedule says independently: one diagnostics record and one
+        # command per step plus the final ones
+        assert counts[f"{base}/diag"] == STEPS + 1
+        assert counts[f"{base}/mavlink/to_hull/HIL_ACTUATOR_CONTROLS"] == STEPS + 1
+        assert counts[f"{base}/mavlink/from_hull/ODOMETRY"] >= STEPS + 1
+    meta = read_metadata(path)
+    run = meta["run"]
+    for key in ("scenario", "scenario_file", "options", "versions", "git_commit", "host", "clock", "d_min_m"):
+        assert run.get(key), key
+    assert json.loads(run["versions"])["pymavlink"] == "2.4.50"
+    assert sorted(meta["vessels"]) == ["1", "2", "3", "4"]
+    stats = meta["recorder"]
+    assert stats["dropped"] == "0" and stats["undecodable"] == "0"
+    assert int(stats["written"]) == sum(counts.values())
+    check = subprocess.run([RERUN, "mcap", "check", str(path)], capture_output=True, text=True)
+    assert check.returncode == 0, check.stdout + check.stderr
+
+
+def test_replay_verifies_and_reads_back_as_dataframes(recorded, tmp_path):
+    import rerun as rr
+
+    out, summary = recorded
+    rrd = tmp_path / "run.rrd"
+    proc = subprocess.run(
+        [sys.executable, "-m", "fleet.cli", "replay", str(out / "run.mcap"), "--save", str(rrd)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={**os.environ, "DISPLAY": ""},  # headless
+    )
+    assert proc.returncode == 0, proc.stderr
+    verify = subprocess.run([RERUN, "rrd", "verify", str(rrd)], capture_output=True, text=True)
+    assert verify.returncode == 0, verify.stdout + verify.stderr
+
+    store = rr.chunk.RrdReader(rrd).stream().collect()  # a ChunkStore: DataFusion dataframes over it
+    frame = store.reader(index="sim_time").to_pandas()
+    columns = list(frame.columns)
+
+    def rows(entity: str, component: str) -> int:
+        name = next(c for c in columns if c.startswith(f"/{entity}:") and c.endswith(component))
+        return int(frame[name].notna().sum())
+
+    for vid in (1, 2, 3, 4):
+        assert rows(f"map/vessels/{vid}", "translation") == STEPS + 1
+        assert rows(f"map/vessels/{vid}/thrusters", "vectors") == STEPS + 1
+        assert rows(f"plots/thrust/{vid}/1", "scalars") == STEPS + 1
+        assert rows(f"plots/qp/solve_time_us/{vid}", "scalars") == STEPS
+        assert rows(f"map/references/{vid}", "positions") == STEPS
+        for peer in {1, 2, 3, 4} - {vid}:
+            assert rows(f"plots/barrier/{vid}/{peer}", "scalars") == STEPS
+            assert rows(f"plots/age/{vid}/{peer}", "scalars") == STEPS
+    assert rows("plots/distance/min", "scalars") == STEPS + 1
+    static = store.reader(index=None).to_pandas()
+    assert any(c.startswith("/map/vessels/1/hull:") for c in static.columns)
+    # the replay's smallest-distance series is the run's own metric
+    name = next(c for c in columns if c.startswith("/plots/distance/min:") and c.endswith("scalars"))
+    series = np.concatenate([np.atleast_1d(v) for v in frame[name].dropna()])
+    assert series.min() == pytest.approx(summary["min_distance_m"], rel=1e-12, abs=1e-9)
+
+
+def test_export_tlog_is_read_by_mavlogdump(recorded, tmp_path):
+    out, _summary = recorded
+    tlog = tmp_path / "v2.tlog"
+    proc = subprocess.run(
+        [*FLEET, "recordings", "export-tlog", str(out / "run.mcap"), "--vessel", "2", "--out", str(tlog)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 0, proc.stderr
+    dump = subprocess.run(
+        [sys.executable, str(BIN / "mavlogdump.py"), "--format", "json", str(tlog)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    ).stdout
+    types = Counter(json.loads(line)["meta"]["type"] for line in dump.splitlines() if line.startswith("{"))
+    recorded_counts = Counter()
+    for channel, _schema, _message in iter_messages(out / "run.mcap"):
+        parts = channel.topic.split("/")
+        if len(parts) == 7 and parts[3] == "2" and parts[4] == "mavlink":
+            recorded_counts[parts[6]] += 1
+    assert types == recorded_counts
+    assert types["HIL_ACTUATOR_CONTROLS"] == STEPS + 1 and types["ODOMETRY"] >= STEPS + 1
+
+
+def test_a_recorder_killed_outright_loses_at_most_the_last_second(tmp_path):
+    """SIGKILL the run's recorder half-way; a second recorder on the same router is the witness.
+    Every message the witness logged more than 1 s before the kill is in the killed file
+    (readable as it is, and after `fleet recordings recover`)."""
+    scenario = load_scenario(_short(tmp_path, duration_s=60.0))
+    witness_path = tmp_path / "witness.mcap"
+    killed_at = []
+    witness = []
+
+    def on_start(procs):
+        recorder = next(c for c in procs.children if c.name == "recorder")
+        router = recorder.proc.args[recorder.proc.args.index("--zenoh-connect") + 1]
+        ready = tmp_path / "witness.ready"
+        quiet = ["--ready-file", str(ready), "--quiet", "--exit-with-parent"]
+        proc = subprocess.Popen(
+            [*FLEET, "record", "--fleet", "kill", "--zenoh-connect", router, "--out", str(witness_path), *quiet],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        witness.append(proc)
+        deadline = time.monotonic() + 30
+        while not ready.exists() and time.monotonic() < deadline:
+            time.sleep(0.02)
+
+        def kill_later():
+            mcap = tmp_path / "up" / "run.mcap"
+            deadline = time.monotonic() + 60
+            while time.monotonic() < deadline and (not mcap.exists() or mcap.stat().st_size < 300_000):
+                time.sleep(0.01)
+            killed_at.append(time.time_ns())
+            recorder.proc.send_signal(signal.SIGKILL)
+
+        threading.Thread(target=kill_later, daemon=True).start()
+
+    run = run_fleet(scenario, RunOptions(), parse_clock("realtime:4"), tmp_path / "up", fleet="kill", on_start=on_start)
+    witness[0].send_signal(signal.SIGTERM)
+    assert witness[0].wait(timeout=20) == 0
+    assert killed_at and run.recorder_exit == -signal.SIGKILL
+    assert any(r.startswith("recorder exited with code -9") for r in run.died)  # reported, the vessels went on
+    assert summarize(run.result)["min_distance_m"] >= 0.98 * scenario.barrier_params(scenario.spec()).d_min_m
+
+    torn = tmp_path / "up" / "run.mcap"
+    assert not has_summary(torn)
+    kept = {(c.topic, m.data) for c, _s, m in iter_messages(torn)}
+    recovered = Path(recover(torn)["out"])
+    assert {(c.topic, m.data) for c, _s, m in iter_messages(recovered, allow_torn=False)} == kept
+    cutoff = killed_at[0] - 1_000_000_000
+    older = [(c.topic, m.data) for c, _s, m in iter_messages(witness_path) if m.log_time < cutoff]
+    assert len(older) > 1000
+    missing = [t for t, d in older if (t, d) not in kept]
+    assert missing == [], f"{len(missing)} of {len(older)} messages older than 1 s lost, e.g. {missing[:3]}"
+    assert _leftovers(str(tmp_path)) == []
+
+
+def test_live_view_streams_to_a_rerun_server(tmp_path):
+    """fleet up --rerun-url: a headless Rerun server that saves what it receives gets the same
+    entities the replay makes."""
+    port = free_port()
+    saved = tmp_path / "live.rrd"
+    server = subprocess.Popen(
+        [RERUN, "--bind", "127.0.0.1", "--port", str(port), "--save", str(saved)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            try:
+                import socket
+
+                socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
+                break
+            except OSError:
+                time.sleep(0.05)
+        scenario = _short(tmp_path, duration_s=20.0)
+        live = ["--rerun-url", f"rerun+http://127.0.0.1:{port}/proxy"]
+        proc = subprocess.run(
+            [*FLEET, "up", str(scenario), "--out", str(tmp_path / "up"), "--quiet", "--fleet", "live", *live],
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        assert proc.returncode in (0, 1) and "recording" not in proc.stderr, proc.stderr[-2000:]
+    finally:
+        server.send_signal(signal.SIGINT)
+        server.wait(timeout=20)
+    import rerun as rr
+
+    store = rr.chunk.RrdReader(saved).stream().collect()
+    frame = store.reader(index="sim_time").to_pandas()
+    entities = {c.split(":")[0] for c in frame.columns if c.startswith("/")}
+    for vid in (1, 2, 3, 4):
+        assert {f"/map/vessels/{vid}", f"/map/vessels/{vid}/thrusters", f"/map/trails/{vid}"} <= entities
+    name = next(c for c in frame.columns if c.startswith("/plots/distance/min:") and c.endswith("scalars"))
+    assert frame[name].notna().sum() == 201  # every step of the 20 s run
+    assert _leftovers(str(tmp_path)) == []

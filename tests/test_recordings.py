@@ -1,0 +1,145 @@
+"""Recordings without processes: what each kind of sample becomes, torn files, recovery, tlog export."""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import subprocess
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bridge import mavlink_profile as mp
+from bridge.vessel_state import VesselState, encode_state
+from recordings.mcap_file import RecordingWriter, has_summary, iter_messages, read_metadata, recover
+from recordings.recorder import SampleWriter
+from recordings.tlog import export_tlog
+
+RERUN = Path(sys.executable).parent / "rerun"
+LIMITS = mp.ThrustLimits(-350.0, 500.0)
+
+
+def _tick(sink: SampleWriter, mav, vid: int, k: int) -> None:
+    t = k * 0.1
+    now = time.time_ns()
+    sink.write(now, f"fleet/t/vessel/{vid}/state", encode_state(VesselState(vid, k, t, k * 1.0, 2.0, 0.5, 0.0)))
+    diag = {"t": t, "x": [k * 1.0, 2.0, 0.0, 0.5, 0.0, 0.0], "u": [10.0, 20.0, 0.1, 0.2], "done": False}
+    sink.write(now, f"fleet/t/vessel/{vid}/diag", json.dumps(diag).encode())
+    cmd = mp.encode_command(
+        mav, mp.ThrusterCommand(t, np.array([10.0, 20.0]), np.array([0.1, 0.2]), True, True), LIMITS
+    )
+    sink.write(now, f"fleet/t/vessel/{vid}/mavlink/to_hull", cmd.pack(mav))
+    state = mp.HullState(t, k * 1.0, 2.0, 0.0, 0.5, 0.0, 0.0)
+    sink.write(now, f"fleet/t/vessel/{vid}/mavlink/from_hull", mp.encode_odometry(mav, state).pack(mav))
+
+
+def _write(path: Path, ticks: int, flush_interval_s: float = 0.0) -> SampleWriter:
+    writer = RecordingWriter(path, flush_interval_s=flush_interval_s)
+    writer.metadata("run", {"scenario": "unit"})
+    sink = SampleWriter(writer, "t")
+    mav = mp.mavlink.MAVLink(None, srcSystem=1)
+    for k in range(ticks):
+        _tick(sink, mav, 1, k)
+        writer.maybe_flush()
+    return sink
+
+
+def test_each_kind_of_sample_gets_its_channel_schema_and_times(tmp_path):
+    path = tmp_path / "r.mcap"
+    sink = _write(path, 20)
+    sink.write(time.time_ns(), "fleet/t/clock", b"start 1.5")
+    sink.writer.close()
+    topics: Counter[str] = Counter()
+    for channel, schema, message in iter_messages(path):
+        topics[channel.topic] += 1
+        assert schema is not None and channel.schema_id != 0, channel.topic
+        if channel.message_encoding == "json":
+            record = json.loads(message.data)  # every JSON channel holds strict JSON
+            assert schema.encoding == "jsonschema"
+            assert set(json.loads(schema.data)["required"]) <= set(record)
+        if channel.topic.endswith("/state"):
+            assert message.publish_time == round(json.loads(message.data)["stamp_s"] * 1e9)  # sim time
+            assert abs(message.log_time - time.time_ns()) < 60e9  # wall time
+    base = "fleet/t/vessel/1"
+    assert topics == {
+        f"{base}/state": 20,
+        f"{base}/diag": 20,
+        f"{base}/mavlink/to_hull": 20,
+        f"{base}/mavlink/to_hull/HIL_ACTUATOR_CONTROLS": 20,
+        f"{base}/mavlink/from_hull": 20,
+        f"{base}/mavlink/from_hull/ODOMETRY": 20,
+        "fleet/t/clock": 1,
+    }
+    assert sink.stats.written == 121 and sink.stats.undecodable == 0
+    assert read_metadata(path)["run"] == {"scenario": "unit"}
+
+
+def test_bad_payloads_are_kept_counted_and_never_break_the_file(tmp_path):
+    path = tmp_path / "bad.mcap"
+    sink = _write(path, 3)
+    now = time.time_ns()
+    sink.write(now, "fleet/t/vessel/1/state", b"\x00garbage")
+    sink.write(now, "fleet/t/vessel/1/diag", b"{not json")
+    sink.write(now, "fleet/t/vessel/1/diag", json.dumps({"t": 0.3, "x": [math.nan], "u": [], "done": False}).encode())
+    sink.write(now, "fleet/t/vessel/1/mavlink/to_hull", b"\xfe\x01\x02random bytes")
+    sink.write(now, "fleet/t/vessel/99999/state", bytes(range(256)) * 10)
+    sink.writer.close()
+    assert sink.stats.undecodable == 4  # garbage state, bad JSON, MAVLink noise, the oversized state
+    by_topic = {}
+    for channel, _schema, message in iter_messages(path):
+        by_topic.setdefault(channel.topic, []).append(message.data)
+    kept = json.loads(by_topic["fleet/t/vessel/1/state/_undecodable"][0])
+    assert kept["payload_b64"] and "error" in kept
+    nan_diag = json.loads(by_topic["fleet/t/vessel/1/diag"][-1])  # NaN written as null: strict JSON
+    assert nan_diag["x"] == [None]
+    assert len(by_topic["fleet/t/vessel/1/mavlink/to_hull"]) == 4  # the raw bytes are kept as they came
+    assert subprocess.run([RERUN, "mcap", "check", str(path)], capture_output=True).returncode == 0
+
+
+def test_a_torn_file_is_readable_to_its_last_chunk_and_recovers(tmp_path):
+    """What SIGKILL leaves: no summary and half a chunk at the end. Every flushed chunk reads back,
+    and `recover` writes a complete file that rerun's own checker accepts."""
+    path = tmp_path / "live.mcap"
+    sink = _write(path, 50)  # flush_interval 0: a chunk per tick
+    sink.writer.flush()
+    flushed = path.stat().st_size
+    mav = mp.mavlink.MAVLink(None, srcSystem=1)
+    for k in range(50, 60):
+        _tick(sink, mav, 1, k)  # written into the open chunk, never flushed
+    torn = tmp_path / "torn.mcap"
+    shutil.copy(path, torn)
+    with torn.open("r+b") as f:  # and a torn write of the next chunk
+        f.seek(0, 2)
+        f.write(b"\x06" + b"\x00" * 40)
+    assert torn.stat().st_size > flushed and not has_summary(torn)
+    counts = Counter(c.topic for c, _s, _m in iter_messages(torn))
+    assert counts["fleet/t/vessel/1/state"] == 50 and counts["fleet/t/vessel/1/diag"] == 50
+    out = recover(torn)
+    assert out["messages"] == sum(counts.values()) == 300
+    recovered = Path(out["out"])
+    assert has_summary(recovered) and read_metadata(recovered)["run"] == {"scenario": "unit"}
+    assert subprocess.run([RERUN, "mcap", "check", str(recovered)], capture_output=True).returncode == 0
+    sink.writer.close()
+
+
+def test_tlog_export_is_read_by_mavlogdump(tmp_path):
+    path = tmp_path / "r.mcap"
+    _write(path, 25).writer.close()
+    tlog = tmp_path / "v1.tlog"
+    assert export_tlog(path, 1, tlog) == {"to_hull": 25, "from_hull": 25}
+    out = subprocess.run(
+        [sys.executable, str(Path(sys.executable).parent / "mavlogdump.py"), "--format", "json", str(tlog)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
+    ).stdout
+    types = Counter(json.loads(line)["meta"]["type"] for line in out.splitlines() if line.startswith("{"))
+    assert types == {"HIL_ACTUATOR_CONTROLS": 25, "ODOMETRY": 25}
+    with pytest.raises(LookupError):
+        export_tlog(path, 7, tmp_path / "none.tlog")
