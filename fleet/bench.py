@@ -421,21 +421,22 @@ def bench_recording(
         stats = read_metadata(Path(tmp) / "rt" / "run.mcap")["recorder"]
         published = sum(sum(r.get("published", {}).values()) for r in run.final.values())
         received, dropped, written = (int(stats[k]) for k in ("received", "dropped", "written"))
+        missed = int(stats.get("missed", 0))
         header = (
-            f"{'published':>10} {'received':>10} {'dropped':>8} {'MCAP msgs':>10} {'samples/s':>10} {'msgs/s':>9} "
-            f"{'queue max':>9}"
+            f"{'published':>10} {'received':>10} {'missed':>7} {'dropped':>8} {'MCAP msgs':>10} {'samples/s':>10} "
+            f"{'msgs/s':>9} {'batch max':>9}"
         )
         out(header)
         out("-" * len(header))
         out(
-            f"{published:10d} {received:10d} {dropped:8d} {written:10d} {received / wall:10.0f} "
-            f"{written / wall:9.0f} {int(stats['max_queue']):9d}"
+            f"{published:10d} {received:10d} {missed:7d} {dropped:8d} {written:10d} {received / wall:10.0f} "
+            f"{written / wall:9.0f} {int(stats['max_batch']):9d}"
         )
         out(
-            f"received / published = {received / max(published, 1):.4f} (heartbeats and the start grant are not in "
-            "'published'; dropped must be 0)"
+            f"received / published = {received / max(published, 1):.4f}; 'missed' counts gaps in the VesselState and "
+            "MAVLink sequence numbers (lost before the recorder); the start grants are received but not 'published'"
         )
-        ok &= dropped == 0 and received >= published
+        ok &= dropped == 0 and missed == 0
 
         path = Path(tmp) / f"circle-{replay_vessels}-long.toml"
         path.write_text(circle_scenario_toml(replay_vessels, replay_seconds))
