@@ -25,6 +25,7 @@ import re
 
 import zenoh
 
+TX_QUEUE_BATCHES = 16
 _NAME = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 
 
@@ -78,6 +79,10 @@ def _config(mode: str, listen: list[str], connect: list[str], multicast: bool) -
     if connect:
         config.insert_json5("connect/endpoints", json.dumps(connect))
     config.insert_json5("scouting/multicast/enabled", json.dumps(multicast))
+    # Zenoh queues 2 batches per link and priority before it drops (after waiting 1 ms): on a
+    # loaded host a starved sender or router thread overflows that in a moment. 16 batches
+    # (up to 64 KiB each) absorb a scheduler hiccup without blocking anyone (docs/recordings.md).
+    config.insert_json5("transport/link/tx/queue/size/data", json.dumps(TX_QUEUE_BATCHES))
     return config
 
 

@@ -403,7 +403,7 @@ def bench_recording(
 
     from bridge.clock import parse_clock
     from recordings import replay as rp
-    from recordings.mcap_file import read_metadata
+    from recordings.mcap_file import has_summary, read_metadata
 
     from .launcher import run_fleet
     from .scenario import load_scenario
@@ -437,6 +437,8 @@ def bench_recording(
             "MAVLink sequence numbers (lost before the recorder); the start grants are received but not 'published'"
         )
         ok &= dropped == 0 and missed == 0
+        if replay_seconds <= 0:
+            return ok
 
         path = Path(tmp) / f"circle-{replay_vessels}-long.toml"
         path.write_text(circle_scenario_toml(replay_vessels, replay_seconds))
@@ -445,8 +447,10 @@ def bench_recording(
         out(f"replay: {replay_vessels} vessels, {replay_seconds:g} s recorded in lockstep (making it takes a while)")
         start = time.monotonic()
         run_fleet(sc, RunOptions(), parse_clock("lockstep"), Path(tmp) / "long", fleet=f"long{replay_vessels}")
-        out(f"  recorded in {time.monotonic() - start:.0f} s")
         mcap = Path(tmp) / "long" / "run.mcap"
+        complete = has_summary(mcap)
+        out(f"  recorded in {time.monotonic() - start:.0f} s; file finalised (summary and index): {complete}")
+        ok &= complete
         reads, replays = [], []
         for _ in range(3):
             t0 = time.perf_counter()

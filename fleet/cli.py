@@ -380,6 +380,7 @@ def _up(args: argparse.Namespace) -> int:
         carried_ticks=run.carried_ticks,
         lockstep_timeouts=run.lockstep_timeouts,
         died=run.died,
+        recording=None if run.recording is None else {"path": str(run.recording), "recorder_exit": run.recorder_exit},
     )
     if run.died:
         summary["success"] = False
