@@ -431,7 +431,10 @@ def _record(args: argparse.Namespace) -> int:
     if args.rerun or args.rerun_url:
         from recordings.live import LiveView
 
-        live = LiveView(metadata, url=args.rerun_url)
+        try:
+            live = LiveView(metadata, url=args.rerun_url)
+        except Exception as exc:  # no viewer to be had: record anyway
+            print(f"fleet record: no live view ({type(exc).__name__}: {exc}); recording goes on", file=sys.stderr)
 
     def progress(stats, elapsed):
         if not args.quiet:
@@ -456,7 +459,10 @@ def _record(args: argparse.Namespace) -> int:
         progress=progress,
     )
     if live is not None:
-        live.close()
+        try:
+            live.close()
+        except Exception as exc:
+            print(f"fleet record: live view: {exc}", file=sys.stderr)
     print(
         f"fleet record: {args.out}: {stats.received} samples received, {stats.written} messages written, "
         f"{stats.dropped} dropped, {stats.undecodable} undecodable",

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from . import replay as rp
+from .replay import viewer_executable
 
 
 class LiveView:
@@ -31,7 +32,7 @@ class LiveView:
         self.rec = rp.Recording(Path("live"), run, geometry, {}, 0, d_min)
         self.stream = rr.RecordingStream("cbf-fleet", recording_id=f"live-{run.get('scenario', '')}-{time.time():.0f}")
         if url is None:
-            rr.spawn(connect=False, memory_limit="25%")
+            rr.spawn(connect=False, memory_limit="25%", recording=self.stream, executable_path=viewer_executable())
             url = "rerun+http://127.0.0.1:9876/proxy"
         self.stream.connect_grpc(url, default_blueprint=rp.blueprint())
         rp.log_static(self.rec, self.stream)
@@ -99,7 +100,8 @@ class LiveView:
         if self.rec.d_min_m > 0:
             rp._scalars("plots/distance/d_min", np.array(t[-1:]), np.array([self.rec.d_min_m]), self.stream)
 
-    def close(self) -> None:
+    def close(self, timeout_s: float = 3.0) -> None:
+        """Send what is left; a viewer that is not there costs at most ``timeout_s``."""
         self.send()
-        self.stream.flush()
+        self.stream.flush(timeout_sec=timeout_s)
         self.stream.disconnect()

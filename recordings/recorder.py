@@ -143,6 +143,7 @@ class SampleWriter:
         self.stats = RecorderStats()
         self.last_sim_ns: dict[int, int] = {}
         self.on_record = on_record  # live view: on_record(kind, vessel_id, record dict)
+        self.live_error: str | None = None
         self._parsers: dict[str, object] = {}  # one MAVLink parser per link direction (they are costly to make)
         self._state_seq: dict[int, int] = {}
         self._link_seq: dict[tuple[str, int, int], int] = {}
@@ -163,6 +164,16 @@ class SampleWriter:
         except _Undecodable as exc:
             self.stats.undecodable += 1
             self._sample(log_ns, key + "/_undecodable", vid, payload, str(exc))
+
+    def _live(self, kind: str, vid: int | None, record: dict) -> None:
+        """Hand a record to the live view; a failing view is switched off, the recording goes on."""
+        if self.on_record is None:
+            return
+        try:
+            self.on_record(kind, vid, record)
+        except Exception as exc:  # the viewer is optional; the file is not
+            self.on_record = None
+            self.live_error = f"{type(exc).__name__}: {exc}"
 
     def _sim_ns(self, vid: int | None, t_s: float | None) -> int:
         if t_s is not None and math.isfinite(t_s) and 0.0 <= t_s < 1e9:
@@ -188,8 +199,7 @@ class SampleWriter:
             self._state_seq[vid] = state.seq
         record = state.to_json()
         self._put(key, STATE_SCHEMA, log_ns, self._sim_ns(vid, state.stamp_s), json.dumps(record).encode())
-        if self.on_record is not None:
-            self.on_record("state", vid, record)
+        self._live("state", vid, record)
 
     def _diag(self, log_ns, key, vid, payload) -> None:
         try:
@@ -202,8 +212,7 @@ class SampleWriter:
         if b"NaN" in payload or b"Infinity" in payload:  # Python's json writes these; JSON has no such tokens
             data = json.dumps(_finite(record), allow_nan=False).encode()
         self._put(key, DIAG_SCHEMA, log_ns, self._sim_ns(vid, float(record["t"])), data)
-        if self.on_record is not None:
-            self.on_record("diag", vid, record)
+        self._live("diag", vid, record)
 
     def _mavlink(self, log_ns, key, vid, payload) -> None:
         parser = self._parsers.get(key)
@@ -337,7 +346,9 @@ def record(
             finally:
                 sub.undeclare()
     finally:
-        writer.metadata("recorder", {k: str(v) for k, v in asdict(stats).items()})
+        writer.metadata(
+            "recorder", {**{k: str(v) for k, v in asdict(stats).items()}, "live_view_error": str(sink.live_error)}
+        )
         writer.metadata("channel_counts", {k: str(v) for k, v in writer.counts.items()})
         writer.close()
     return stats

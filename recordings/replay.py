@@ -39,6 +39,15 @@ PALETTE = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 1
 PALETTE += [(227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]
 
 
+def viewer_executable() -> str | None:
+    """The ``rerun`` viewer installed beside this interpreter (a venv's bin/ is often not on PATH)."""
+    import shutil
+    import sys
+
+    beside = Path(sys.executable).parent / "rerun"
+    return str(beside) if beside.exists() else shutil.which("rerun")
+
+
 def colour(vid: int) -> tuple[int, int, int]:
     return PALETTE[(vid - 1) % len(PALETTE)]
 
@@ -411,7 +420,7 @@ def replay(
         Path(save).parent.mkdir(parents=True, exist_ok=True)
         sinks.append(rr.FileSink(str(save)))
     if spawn:
-        rr.spawn(port=grpc_port, connect=False, memory_limit="25%")
+        rr.spawn(port=grpc_port, connect=False, memory_limit="25%", executable_path=viewer_executable())
         sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{grpc_port}/proxy"))
     url = None
     if web:

@@ -230,6 +230,7 @@ def test_a_recorder_killed_outright_loses_at_most_the_last_second(tmp_path):
     assert _leftovers(str(tmp_path)) == []
 
 
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")  # a streamed .rrd has none; reading it whole is fine
 def test_live_view_streams_to_a_rerun_server(tmp_path):
     """fleet up --rerun-url: a headless Rerun server that saves what it receives gets the same
     entities the replay makes."""
