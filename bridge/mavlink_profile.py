@@ -322,19 +322,21 @@ def message_json_schema(msg_type: str) -> dict:
     }
 
 
-def _finite_or_none(value):
+def json_safe(value):
+    """``value`` with non-finite floats as None and bytes as text: what strict JSON can hold."""
     if isinstance(value, float):
         return value if math.isfinite(value) else None
     if isinstance(value, list):
-        return [_finite_or_none(v) for v in value]
+        return [json_safe(v) for v in value]
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
     if isinstance(value, bytes):
         return value.decode("ascii", errors="replace")
     return value
 
 
-def message_to_json(msg) -> dict:
-    """The decoded fields of a frame as JSON-safe values (non-finite floats become null)."""
-    record = {name: _finite_or_none(getattr(msg, name)) for name in msg.fieldnames}
+def _fields(msg) -> dict:
+    record = {name: getattr(msg, name) for name in msg.fieldnames}
     header = msg.get_header()
     record["_header"] = {
         "sysid": header.srcSystem,
@@ -345,20 +347,18 @@ def message_to_json(msg) -> dict:
     return record
 
 
+def message_to_json(msg) -> dict:
+    """The decoded fields of a frame, and its header, as JSON-safe values (non-finite floats become null)."""
+    return json_safe(_fields(msg))
+
+
 def message_to_json_bytes(msg) -> bytes:
     """:func:`message_to_json` serialised; the common case (all fields finite) skips the clean-up pass."""
-    record = {name: getattr(msg, name) for name in msg.fieldnames}
-    header = msg.get_header()
-    record["_header"] = {
-        "sysid": header.srcSystem,
-        "compid": header.srcComponent,
-        "seq": header.seq,
-        "signed": bool(getattr(msg, "_signed", False)),
-    }
+    record = _fields(msg)
     try:
         return json.dumps(record, allow_nan=False).encode()
     except (ValueError, TypeError):  # NaN/inf, or bytes in a char field
-        return json.dumps(message_to_json(msg)).encode()
+        return json.dumps(json_safe(record)).encode()
 
 
 def frame_parser() -> mavlink.MAVLink:

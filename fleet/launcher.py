@@ -109,25 +109,32 @@ class Fleet:
                 )
         return out
 
-    def stop_recorder(self, timeout_s: float = 60.0) -> int | None:
-        """Stop the recorder first and let it finalise its file while the router is still up."""
-        for child in self.children:
-            if child.name == "recorder":
-                if child.proc.poll() is None:
-                    child.proc.send_signal(signal.SIGTERM)
-                try:
-                    return child.proc.wait(timeout=timeout_s)
-                except subprocess.TimeoutExpired:
-                    child.proc.kill()
-                    return child.proc.wait()
-        return None
+    def stop(self, recorder_timeout_s: float = 60.0) -> int | None:
+        """Stop everything; returns the recorder's exit code (None: there was none).
 
-    def stop(self) -> None:
-        for child in self.children:
+        Order matters for the recording: first the vessels (hulls and agents), so that nothing
+        new is published; then the recorder, which drains what is in flight and finalises its
+        file while the router is still up; then the router.
+        """
+        vessels = [c for c in self.children if c.name not in ("recorder", "router")]
+        recorder = [c for c in self.children if c.name == "recorder"]
+        router = [c for c in self.children if c.name == "router"]
+        self._terminate(vessels, GRACE_S)
+        code = None
+        if recorder:
+            self._terminate(recorder, recorder_timeout_s)
+            code = recorder[0].proc.returncode
+        self._terminate(router, GRACE_S)
+        return code
+
+    @staticmethod
+    def _terminate(children: list[Child], grace_s: float) -> None:
+        """SIGTERM, then SIGKILL whatever is still there after ``grace_s``."""
+        for child in children:
             if child.proc.poll() is None:
                 child.proc.send_signal(signal.SIGTERM)
-        deadline = time.monotonic() + GRACE_S
-        for child in self.children:
+        deadline = time.monotonic() + grace_s
+        for child in children:
             try:
                 child.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
@@ -256,8 +263,7 @@ def run_fleet(
             zenoh, client_config([router]), fleet, scenario, procs, stopping, progress, status_line
         )
     finally:
-        recorder_exit = procs.stop_recorder()
-        procs.stop()
+        recorder_exit = procs.stop()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     result, carried = _assemble(scenario, spec, algorithm, options, records)

@@ -210,7 +210,7 @@ class SampleWriter:
             raise _Undecodable("diagnostics without a numeric 't'")
         data = payload
         if b"NaN" in payload or b"Infinity" in payload:  # Python's json writes these; JSON has no such tokens
-            data = json.dumps(_finite(record), allow_nan=False).encode()
+            data = json.dumps(mp.json_safe(record), allow_nan=False).encode()
         self._put(key, DIAG_SCHEMA, log_ns, self._sim_ns(vid, float(record["t"])), data)
         self._live("diag", vid, record)
 
@@ -254,16 +254,6 @@ class SampleWriter:
 
 class _Undecodable(ValueError):
     pass
-
-
-def _finite(value):
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, list):
-        return [_finite(v) for v in value]
-    if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    return value
 
 
 def record(

@@ -15,33 +15,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import SHIPPED
+from helpers import leftovers as _leftovers
+from helpers import short_scenario as _short
 
 from bridge.clock import parse_clock
 from fleet.launcher import free_port, run_fleet
 from fleet.metrics import summarize
 from fleet.scenario import load_scenario
 from fleet.sim import RunOptions, simulate
-
-SHIPPED = Path(__file__).resolve().parents[1] / "fleet" / "scenarios"
-
-
-def _leftovers(marker: str, wait_s: float = 5.0) -> list[str]:
-    """Processes whose command line contains ``marker``, after waiting up to ``wait_s`` for them to go."""
-    deadline = time.monotonic() + wait_s
-    while True:
-        out = subprocess.run(["pgrep", "-af", marker], capture_output=True, text=True).stdout
-        found = [line for line in out.splitlines() if "pgrep" not in line]
-        if not found or time.monotonic() >= deadline:
-            return found
-        time.sleep(0.05)
-
-
-def _short(tmp_path: Path, name: str, duration_s: float) -> Path:
-    """A shipped scenario cut to ``duration_s`` and written into the test's directory."""
-    text = (SHIPPED / f"{name}.toml").read_text().replace("duration_s = 400.0", f"duration_s = {duration_s}")
-    path = tmp_path / f"{name}-{int(duration_s)}s.toml"
-    path.write_text(text)
-    return path
 
 
 @pytest.mark.parametrize("scenario", ["crossing-milliampere", "crossing-drillship"])

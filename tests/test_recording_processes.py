@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import BIN, leftovers, mavlogdump_types, short_scenario
 
 from bridge.clock import parse_clock
 from fleet.launcher import free_port, run_fleet
@@ -26,29 +27,14 @@ from fleet.scenario import load_scenario
 from fleet.sim import RunOptions
 from recordings.mcap_file import has_summary, iter_messages, read_metadata, recover
 
-BIN = Path(sys.executable).parent
 RERUN = BIN / "rerun"
 FLEET = (sys.executable, "-m", "fleet.cli")
-SHIPPED = Path(__file__).resolve().parents[1] / "fleet" / "scenarios"
 DURATION_S = 30.0
 STEPS = round(DURATION_S / 0.1)
 
 
-def _short(directory: Path, name: str = "crossing-milliampere", duration_s: float = DURATION_S) -> Path:
-    text = (SHIPPED / f"{name}.toml").read_text().replace("duration_s = 400.0", f"duration_s = {duration_s}")
-    path = directory / f"{name}-{int(duration_s)}s.toml"
-    path.write_text(text)
-    return path
-
-
-def _leftovers(marker: str, wait_s: float = 5.0) -> list[str]:
-    deadline = time.monotonic() + wait_s
-    while True:
-        out = subprocess.run(["pgrep", "-af", marker], capture_output=True, text=True).stdout
-        found = [line for line in out.splitlines() if "pgrep" not in line]
-        if not found or time.monotonic() >= deadline:
-            return found
-        time.sleep(0.05)
+def _short(directory: Path, duration_s: float = DURATION_S) -> Path:
+    return short_scenario(directory, "crossing-milliampere", duration_s)
 
 
 @pytest.fixture(scope="module")
@@ -67,7 +53,7 @@ def recorded(tmp_path_factory):
     assert proc.returncode in (0, 1) and proc.stdout, proc.stderr[-2000:]
     summary = json.loads(proc.stdout)
     assert summary["died"] == [] and summary["carried_ticks"] == 0 and summary["lockstep_timeouts"] == 0
-    assert _leftovers(str(base)) == []
+    assert leftovers(str(base)) == []
     return out, summary
 
 
@@ -159,14 +145,7 @@ def test_export_tlog_is_read_by_mavlogdump(recorded, tmp_path):
         timeout=120,
     )
     assert proc.returncode == 0, proc.stderr
-    dump = subprocess.run(
-        [sys.executable, str(BIN / "mavlogdump.py"), "--format", "json", str(tlog)],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=True,
-    ).stdout
-    types = Counter(json.loads(line)["meta"]["type"] for line in dump.splitlines() if line.startswith("{"))
+    types = mavlogdump_types(tlog)
     recorded_counts = Counter()
     for channel, _schema, _message in iter_messages(out / "run.mcap"):
         parts = channel.topic.split("/")
@@ -226,8 +205,12 @@ def test_a_recorder_killed_outright_loses_at_most_the_last_second(tmp_path):
     older = [(c.topic, m.data) for c, _s, m in iter_messages(witness_path) if m.log_time < cutoff]
     assert len(older) > 1000
     missing = [t for t, d in older if (t, d) not in kept]
+    newer = sum(1 for c, _s, m in iter_messages(witness_path) if m.log_time >= cutoff)
+    print(
+        f"killed file: {len(kept)} messages; witness: {len(older)} older than 1 s, {newer} newer; lost {len(missing)}"
+    )
     assert missing == [], f"{len(missing)} of {len(older)} messages older than 1 s lost, e.g. {missing[:3]}"
-    assert _leftovers(str(tmp_path)) == []
+    assert leftovers(str(tmp_path)) == []
 
 
 @pytest.mark.filterwarnings("ignore:RRD file has no footer")  # a streamed .rrd has none; reading it whole is fine
@@ -272,4 +255,4 @@ def test_live_view_streams_to_a_rerun_server(tmp_path):
         assert {f"/map/vessels/{vid}", f"/map/vessels/{vid}/thrusters", f"/map/trails/{vid}"} <= entities
     name = next(c for c in frame.columns if c.startswith("/plots/distance/min:") and c.endswith("scalars"))
     assert frame[name].notna().sum() == 201  # every step of the 20 s run
-    assert _leftovers(str(tmp_path)) == []
+    assert leftovers(str(tmp_path)) == []

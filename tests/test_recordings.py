@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import mavlogdump_types
 
 from bridge import mavlink_profile as mp
 from bridge.vessel_state import VesselState, encode_state
@@ -132,14 +133,6 @@ def test_tlog_export_is_read_by_mavlogdump(tmp_path):
     _write(path, 25).writer.close()
     tlog = tmp_path / "v1.tlog"
     assert export_tlog(path, 1, tlog) == {"to_hull": 25, "from_hull": 25}
-    out = subprocess.run(
-        [sys.executable, str(Path(sys.executable).parent / "mavlogdump.py"), "--format", "json", str(tlog)],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        check=True,
-    ).stdout
-    types = Counter(json.loads(line)["meta"]["type"] for line in out.splitlines() if line.startswith("{"))
-    assert types == {"HIL_ACTUATOR_CONTROLS": 25, "ODOMETRY": 25}
+    assert mavlogdump_types(tlog) == {"HIL_ACTUATOR_CONTROLS": 25, "ODOMETRY": 25}
     with pytest.raises(LookupError):
         export_tlog(path, 7, tmp_path / "none.tlog")

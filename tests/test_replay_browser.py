@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import short_scenario
 
 from fleet.launcher import free_port
 
@@ -35,7 +36,6 @@ FLAGS = [
     "--enable-unsafe-swiftshader",
 ]
 REPLAY = (sys.executable, "-m", "fleet.cli", "replay")
-SHIPPED = Path(__file__).resolve().parents[1] / "fleet" / "scenarios"
 
 
 def _map_pixels(png: Path) -> tuple[int, int]:
@@ -63,9 +63,7 @@ def test_replay_in_the_web_viewer_shows_the_map(tmp_path):
     playwright = pytest.importorskip("playwright.sync_api", reason="pip install -e '.[browser]'")
     recording = os.environ.get("FLEET_REPLAY_MCAP")
     if recording is None:
-        text = (SHIPPED / "crossing-milliampere.toml").read_text().replace("duration_s = 400.0", "duration_s = 120.0")
-        scenario = tmp_path / "crossing-120s.toml"
-        scenario.write_text(text)
+        scenario = short_scenario(tmp_path, "crossing-milliampere", 120.0)
         subprocess.run(
             [sys.executable, "-m", "fleet.cli", "up", str(scenario), "--out", str(tmp_path / "up"), "--quiet"],
             capture_output=True,

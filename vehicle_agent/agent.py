@@ -306,9 +306,11 @@ def run_agent(
                     continue
                 if clock.lockstep:
                     deadline = time.monotonic() + peer_wait_s
-                    while not peers.has_all_at(t) and time.monotonic() < deadline and not stop[0]:
+                    while not peers.has_all_at(t) and time.monotonic() < deadline and not stop[0] and not orphaned():
                         drain()
                         time.sleep(0.0005)
+                    if stop[0] or orphaned():
+                        break  # told to stop, or fleet up is gone: not a peer's fault
                     if not peers.has_all_at(t):
                         counters.lockstep_timeouts += 1
                         missing = peers.missing_at(t)

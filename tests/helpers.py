@@ -1,0 +1,44 @@
+"""What the process tests share: finding leftover processes, short scenarios, reading tlogs."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+SHIPPED = Path(__file__).resolve().parents[1] / "fleet" / "scenarios"
+BIN = Path(sys.executable).parent
+
+
+def leftovers(marker: str, wait_s: float = 5.0) -> list[str]:
+    """Processes whose command line contains ``marker``, after waiting up to ``wait_s`` for them to go."""
+    deadline = time.monotonic() + wait_s
+    while True:
+        out = subprocess.run(["pgrep", "-af", marker], capture_output=True, text=True).stdout
+        found = [line for line in out.splitlines() if "pgrep" not in line]
+        if not found or time.monotonic() >= deadline:
+            return found
+        time.sleep(0.05)
+
+
+def short_scenario(directory: Path, name: str, duration_s: float) -> Path:
+    """A shipped scenario cut to ``duration_s`` and written into ``directory``."""
+    text = (SHIPPED / f"{name}.toml").read_text().replace("duration_s = 400.0", f"duration_s = {duration_s}")
+    path = directory / f"{name}-{int(duration_s)}s.toml"
+    path.write_text(text)
+    return path
+
+
+def mavlogdump_types(tlog: Path) -> Counter[str]:
+    """Message counts by type, as pymavlink's own mavlogdump.py reads the file."""
+    out = subprocess.run(
+        [sys.executable, str(BIN / "mavlogdump.py"), "--format", "json", str(tlog)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    ).stdout
+    return Counter(json.loads(line)["meta"]["type"] for line in out.splitlines() if line.startswith("{"))
