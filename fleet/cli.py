@@ -36,6 +36,12 @@ def _add_run_options(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--no-cbf", action="store_true", help="no barrier rows for anyone (the baseline that collides)")
     parser.add_argument(
+        "--barrier-rows",
+        choices=["paper", "shared"],
+        help="paper = eq. (22b) as printed; shared = half of each pair's constraint between controlled vessels "
+        "(docs/design.md); default: the scenario's",
+    )
+    parser.add_argument(
         "--deadlock-resolution",
         choices=["on", "off"],
         help="starboard bias on/off (off = the paper's plain method); default: the scenario's",
@@ -199,6 +205,32 @@ def _parser() -> argparse.ArgumentParser:
     paper.add_argument("--out", type=Path, default=Path("runs/paper"), help="output directory (default: runs/paper)")
     paper.add_argument("--jobs", type=int, help="worker processes (default: one per core)")
 
+    ev = sub.add_parser(
+        "evaluate",
+        help="run the encounter library and seeded random encounters; a table per vessel",
+        description="Runs head-on, 90-degree crossing, overtaking and circles of 3-8 vessels, plus K seeded random "
+        "encounters of 4-8 vessels, for each barrier-row variant and deadlock-resolution setting, in parallel. "
+        "Prints a table per vessel (share arrived without violation, worst smallest distance, deadlocks, mean "
+        "arrival time, QP fallbacks) and writes evaluate.csv, evaluate_summary.csv and evaluate.png.",
+    )
+    ev.add_argument("--vessel", choices=["milliampere", "drillship", "both"], default="both")
+    ev.add_argument("--random", type=int, default=10, metavar="K", help="random encounters per vessel (default 10)")
+    ev.add_argument("--seed", type=int, default=1, help="seed of the first random encounter (default 1)")
+    ev.add_argument("--barrier-rows", default="paper,shared", help="comma list of variants (default paper,shared)")
+    ev.add_argument("--deadlock-resolution", default="on,off", help="comma list of on/off (default on,off)")
+    ev.add_argument("--jobs", type=int, help="worker processes (default: one per core)")
+    ev.add_argument("--out", type=Path, default=Path("runs/evaluate"), help="output directory (default runs/evaluate)")
+
+    enc = sub.add_parser(
+        "encounter",
+        help="print a seeded random encounter as a scenario file",
+        description="The random encounters fleet evaluate runs: N vessels, starts and goals drawn in an area "
+        "(at least 2 d_min apart, each travelling at least 40 m at milliAmpere scale), each heading for its goal.",
+    )
+    enc.add_argument("--vessel", choices=["milliampere", "drillship"], default="milliampere")
+    enc.add_argument("--vessels", type=int, default=6, metavar="N")
+    enc.add_argument("--seed", type=int, default=1)
+
     bench = sub.add_parser(
         "bench",
         help="benchmarks (print a table; CVXPY needed for 'allocation')",
@@ -233,6 +265,16 @@ def main(argv: list[str] | None = None) -> int:
             return _sim(args)
         if args.command == "up":
             return _up(args)
+        if args.command == "evaluate":
+            return _evaluate(args)
+        if args.command == "encounter":
+            from .encounters import random_encounter
+
+            try:
+                print(random_encounter(args.vessel, args.vessels, args.seed)[1], end="")
+            except ValueError as exc:
+                raise ConfigError(str(exc)) from None
+            return EXIT_OK
         if args.command == "record":
             return _record(args)
         if args.command == "replay":
@@ -290,6 +332,7 @@ def _options(args: argparse.Namespace):
         uncontrolled=tuple(args.uncontrolled),
         cbf=not args.no_cbf,
         deadlock_resolution=None if args.deadlock_resolution is None else args.deadlock_resolution == "on",
+        barrier_rows=args.barrier_rows,
     )
 
 
@@ -397,6 +440,39 @@ def _up(args: argparse.Namespace) -> int:
             f"    fleet replay {run.recording} --save run.rrd (headless; open later with 'rerun run.rrd')"
         )
     return EXIT_FAILED_RUN if run.died else code
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from .evaluate import evaluate, format_table
+
+    rows = tuple(v.strip() for v in args.barrier_rows.split(","))
+    if not rows or any(r not in ("paper", "shared") for r in rows):
+        raise ConfigError(f"--barrier-rows {args.barrier_rows!r}: a comma list of paper, shared")
+    dl_words = [v.strip() for v in args.deadlock_resolution.split(",")]
+    if not dl_words or any(w not in ("on", "off") for w in dl_words):
+        raise ConfigError(f"--deadlock-resolution {args.deadlock_resolution!r}: a comma list of on, off")
+    if args.random < 0:
+        raise ConfigError("--random must be >= 0")
+    vessels = ("milliampere", "drillship") if args.vessel == "both" else (args.vessel,)
+    start = time.perf_counter()
+    summary = evaluate(
+        vessels,
+        args.random,
+        args.seed,
+        args.out,
+        rows=rows,
+        deadlock=tuple(w == "on" for w in dl_words),
+        jobs=args.jobs,
+        log=lambda line: print(line, file=sys.stderr, flush=True),
+    )
+    print()
+    for line in format_table(summary):
+        print(line)
+    print(
+        f"\n{time.perf_counter() - start:.0f} s; evaluate.csv (every run), evaluate_summary.csv and evaluate.png "
+        f"in {args.out}/"
+    )
+    return EXIT_OK
 
 
 def _record(args: argparse.Namespace) -> int:

@@ -215,6 +215,7 @@ def run_fleet(
                 algorithm=algorithm.value,
                 cbf=options.cbf,
                 deadlock_resolution=options.deadlock_resolution,
+                barrier_rows=options.barrier_rows,
             )
             cfg_path = out_dir / f"agent-{entry.id}.toml"
             cfg_path.write_text(agent_config_toml(cfg))
@@ -430,6 +431,7 @@ def _assemble(scenario: Scenario, spec, algorithm: Algorithm, options: RunOption
         algorithm=algorithm,
         cbf=options.cbf,
         deadlock_resolution=dl.enabled if options.deadlock_resolution is None else options.deadlock_resolution,
+        barrier_rows=options.barrier_rows or scenario.barrier_rows,
         ids=scenario.ids,
         controlled=np.array([e.controlled for e in scenario.vessels]),
         goals=np.array([goal_pose(e) for e in scenario.vessels]),

@@ -154,15 +154,28 @@ def summarize(result: SimResult) -> dict[str, Any]:
     min_distance = float(dmin_t[k_min])
     safe = bool(min_distance >= ev.safety_ratio * barrier.d_min_m)
     violations = []
+    per_pair = []
     for p, (i, j) in enumerate(pairs):
-        if d[:, p].min() < barrier.d_min_m:
-            k = int(np.argmin(d[:, p]))
+        k = int(np.argmin(d[:, p]))
+        statuses = [STATUS_BY_CODE[result.status[k, v]].value for v in (i, j)]
+        per_pair.append(
+            {
+                "pair": [result.ids[i], result.ids[j]],
+                "min_distance_m": float(d[k, p]),
+                "time_s": float(result.t[k]),
+                "min_barrier_value": float(h[:, p].min()),
+                "time_below_d_min_s": float(np.sum(d[:-1, p] < barrier.d_min_m) * sc.control_period_s),
+            }
+        )
+        if d[k, p] < barrier.d_min_m:
+            # solved: the QP met every row and the pair still came closer -- a limit of the method
+            # itself; anything else means a fallback (relaxed slack, inaccurate, failed) was in use
+            fallback = any(s != "solved" for s in statuses)
             violations.append(
                 {
-                    "pair": [result.ids[i], result.ids[j]],
-                    "min_distance_m": float(d[k, p]),
-                    "time_s": float(result.t[k]),
-                    "qp_status": [STATUS_BY_CODE[result.status[k, v]].value for v in (i, j)],
+                    **per_pair[-1],
+                    "qp_status": statuses,
+                    "cause": "fallback in use" if fallback else "limit of the method (QP solved)",
                 }
             )
     per_vessel = []
@@ -183,6 +196,7 @@ def summarize(result: SimResult) -> dict[str, Any]:
         "scenario": sc.name,
         "vessel_type": result.spec.key,
         "algorithm": result.algorithm.value,
+        "barrier_rows": result.barrier_rows,
         "cbf": result.cbf,
         "deadlock_resolution": result.deadlock_resolution,
         "external_force_ned_n": [sc.environment.force_north_n, sc.environment.force_east_n],
@@ -204,6 +218,7 @@ def summarize(result: SimResult) -> dict[str, Any]:
         "deadlock_since_s": deadlock.since_s,
         "deadlock_reason": deadlock.reason,
         "violations": violations,
+        "pairs": per_pair,
         "solver_time_us": {"p50": float(np.percentile(solver_us, 50)), "p99": float(np.percentile(solver_us, 99))},
         "safe": safe,
         "arrived": arrived,

@@ -82,6 +82,7 @@ class Scenario:
     control_period_s: float = 0.1
     physics_step_s: float = 0.05
     algorithm: str = "modified"
+    barrier_rows: str = "paper"  # "paper" (eq. 22b as printed) or "shared" (vehicle_agent/core/barrier.py)
     barrier: BarrierOverride = field(default_factory=BarrierOverride)
     deadlock_resolution: DeadlockResolution = field(default_factory=DeadlockResolution)
     environment: Environment = field(default_factory=Environment)
@@ -94,6 +95,8 @@ class Scenario:
         if abs(ratio - round(ratio)) > 1e-9:
             raise ValueError("physics_step_s must divide control_period_s")
         Algorithm(self.algorithm)  # raises on an unknown name
+        if self.barrier_rows not in ("paper", "shared"):
+            raise ValueError(f"barrier_rows {self.barrier_rows!r}: 'paper' or 'shared'")
         ids = [v.id for v in self.vessels]
         if len(ids) < 1 or len(set(ids)) != len(ids):
             raise ValueError(f"vessel ids must be unique and at least one vessel given, got {ids}")
@@ -169,6 +172,7 @@ def agent_config_for(
     uncontrolled: tuple[int, ...] = (),
     cbf: bool = True,
     deadlock_resolution: bool | None = None,
+    barrier_rows: str | None = None,
 ) -> AgentConfig:
     """What the agent of ``vessel_id`` must be told to run this scenario (as ``fleet sim`` would)."""
     entry = next((v for v in scenario.vessels if v.id == vessel_id), None)
@@ -192,4 +196,8 @@ def agent_config_for(
         control_period_s=scenario.control_period_s,
         duration_s=scenario.duration_s,
         deadlock=DeadlockResolution(enabled=enabled, accel_m_s2=dl.accel_m_s2, range_m=dl.range_m),
+        barrier_rows=barrier_rows or scenario.barrier_rows,
+        cooperative_peers=tuple(
+            v.id for v in scenario.vessels if v.id != vessel_id and cbf and v.controlled and v.id not in uncontrolled
+        ),
     )

@@ -40,6 +40,7 @@ class RunOptions:
     deadlock_resolution: bool | None = None  # None: the scenario's setting
     external_force_ned_n: tuple[float, float] | None = None  # None: the scenario's environment
     wire: bool = False  # round states and commands exactly as the MAVLink wire does (float32)
+    barrier_rows: str | None = None  # None: the scenario's ("paper" or "shared")
 
 
 @dataclass(frozen=True, eq=False)
@@ -64,6 +65,7 @@ class SimResult:
     max_slack: np.ndarray  # (T, N) largest barrier shortfall, m/s
     solver_time_s: np.ndarray  # (T, N)
     iterations: np.ndarray  # (T, N)
+    barrier_rows: str = "paper"
 
     @property
     def d_min_m(self) -> float:
@@ -89,6 +91,7 @@ def simulate(
     dl_on = dl.enabled if options.deadlock_resolution is None else options.deadlock_resolution
     deadlock = DeadlockResolution(enabled=dl_on, accel_m_s2=dl.accel_m_s2, range_m=dl.range_m)
     barrier = scenario.barrier_params(spec)
+    rows = options.barrier_rows or scenario.barrier_rows
     period = scenario.control_period_s
     N = len(scenario.vessels)
     controllers: list[VesselController] = []
@@ -102,6 +105,7 @@ def simulate(
             control_period_s=period,
             use_barrier=options.cbf and entry.controlled,
             deadlock=deadlock,
+            barrier_rows=rows,
         )
         controllers.append(VesselController(config, goal_pose(entry), max_neighbours=N - 1))
     xs = [start_state(e) for e in scenario.vessels]
@@ -121,6 +125,9 @@ def simulate(
     out_time = np.zeros((T, N))
     out_iter = np.zeros((T, N), dtype=np.int32)
     others = [np.array([j for j in range(N) if j != i], dtype=int) for i in range(N)]
+    # which of each vessel's peers run the same avoidance (the shared rows split only with those)
+    avoiding = np.array([options.cbf and e.controlled for e in scenario.vessels])
+    cooperative = [avoiding[o] for o in others]
     external = (scenario.environment.force_north_n, scenario.environment.force_east_n)
     report_every = max(1, steps // 100)
 
@@ -136,7 +143,7 @@ def simulate(
         seen = np.array([quantise_state(HullState(k * period, *row)).as_array() for row in X]) if options.wire else X
         published = np.column_stack([seen[:, :2], ned_velocity(seen)])
         for i in range(N):
-            states[i], out = controllers[i].step(states[i], seen[i], published[others[i]])
+            states[i], out = controllers[i].step(states[i], seen[i], published[others[i]], cooperative[i])
             a = out.allocation
             out_u[k, i] = out.u
             out_tau[k, i] = out.tau_d
@@ -175,4 +182,5 @@ def simulate(
         max_slack=out_slack,
         solver_time_s=out_time,
         iterations=out_iter,
+        barrier_rows=rows,
     )

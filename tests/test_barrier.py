@@ -110,3 +110,58 @@ def test_vectorised_rows_equal_one_at_a_time():
         alone = barrier_constraint_rows(params, np.array(x[:2]), vel, acc, peers[j : j + 1])
         np.testing.assert_allclose(together.coefficients[j], alone.coefficients[0], rtol=1e-12)
         assert together.lower[j] == pytest.approx(alone.lower[0], rel=1e-12)
+
+
+def _pair_rows(vessel: str, seed: int, share):
+    """Rows of two controlled vessels about each other, from each one's own linearisation."""
+    rng = np.random.default_rng(100 + seed)
+    spec = load_vessel(vessel)
+    m = spec.model
+    k = m.n_thrusters
+    params = spec.barrier
+    sides = []
+    for offset in (np.zeros(2), np.array([rng.uniform(2.0, 4.0), rng.uniform(-1.0, 1.0)]) * params.d_min_m):
+        x = np.array([*offset, rng.uniform(-math.pi, math.pi), rng.uniform(0.3, 1.0), rng.uniform(-0.1, 0.1), 0.01])
+        u0 = np.concatenate([rng.uniform(0.2, 0.8, k) * m.limits.f_max_n, rng.uniform(-math.pi, math.pi, k)])
+        b0, B0 = thrust_map_and_jacobian(m, u0)
+        c, s = math.cos(x[2]), math.sin(x[2])
+        vel = np.array([c * x[3] - s * x[4], s * x[3] + c * x[4]])
+        sides.append((x, vel, own_acceleration(m, x, b0, B0)))
+    (xi, vi, ai), (xj, vj, aj) = sides
+    row_i = barrier_constraint_rows(params, xi[:2], vi, ai, np.array([[*xj[:2], *vj]]), share)
+    row_j = barrier_constraint_rows(params, xj[:2], vj, aj, np.array([[*xi[:2], *vi]]), share)
+    return params, (xi, vi, ai, row_i), (xj, vj, aj, row_j)
+
+
+@pytest.mark.parametrize("vessel", VESSEL_NAMES)
+@pytest.mark.parametrize("seed", range(4))
+def test_shared_rows_add_up_to_the_pairs_constraint(vessel, seed):
+    """Both vessels meet their row with equality (the least-norm du for each). The pair's true
+    h_dot, with both accelerations, is then exactly -gamma h for the shared rows (share 1/2),
+    and -2 gamma h - f for the paper's rows: below -gamma h whenever f > -gamma h."""
+    results = {}
+    for name, share in (("paper", None), ("shared", np.array([0.5]))):
+        params, (xi, vi, ai, ri), (xj, vj, aj, rj) = _pair_rows(vessel, seed, share)
+        accel = []
+        for a, r in ((ai, ri), (aj, rj)):
+            c = r.coefficients[0]
+            du = c * (r.lower[0] / (c @ c))  # on the row's boundary
+            accel.append(a.free + a.gain @ du)
+        p, p_dot = xi[:2] - xj[:2], vi - vj
+        d = np.linalg.norm(p)
+        n = p / d
+        d_dot = n @ p_dot
+        f = d_dot + params.k_v_s * (p_dot @ p_dot - d_dot**2) / d
+        h = d - params.d_min_m + params.k_v_s * d_dot
+        h_dot = f + params.k_v_s * n @ (accel[0] - accel[1])
+        results[name] = (h_dot, h, f, params.gamma_per_s)
+    h_dot, h, f, gamma = results["shared"]
+    assert h_dot == pytest.approx(-gamma * h, rel=1e-9, abs=1e-9)
+    h_dot, h, f, gamma = results["paper"]
+    assert h_dot == pytest.approx(-2 * gamma * h - f, rel=1e-9, abs=1e-9)
+
+
+def test_share_one_is_the_papers_row():
+    _, (_, _, _, ri), _ = _pair_rows("milliampere", 0, np.array([1.0]))
+    _, (_, _, _, rp), _ = _pair_rows("milliampere", 0, None)
+    np.testing.assert_allclose(ri.lower, rp.lower, rtol=1e-14)

@@ -26,11 +26,12 @@ from fleet.scenario import load_scenario
 from fleet.sim import RunOptions, simulate
 
 
-@pytest.mark.parametrize("scenario", ["crossing-milliampere", "crossing-drillship"])
+@pytest.mark.parametrize("scenario", ["crossing-milliampere", "crossing-drillship", "crossing-90-milliampere"])
 def test_lockstep_fleet_reproduces_the_simulator(tmp_path, scenario):
     """fleet up --clock lockstep is the same computation as fleet sim with the wire's rounding:
     every vessel's position within 1 mm at every step (measured: 7e-7 m, the float32 of the
-    recorded odometry) and the same commands, over the full 400 s crossing."""
+    recorded odometry) and the same commands, over the full 400 s crossing. The 90-degree
+    crossing uses the shared barrier rows, so the agents' cooperative-peer lists are tested too."""
     sc = load_scenario(scenario)
     out = tmp_path / "up"
     run = run_fleet(sc, RunOptions(), parse_clock("lockstep"), out, fleet=f"t{tmp_path.name[-8:]}")
@@ -43,7 +44,7 @@ def test_lockstep_fleet_reproduces_the_simulator(tmp_path, scenario):
     summary = summarize(distributed)
     assert summary["min_distance_m"] >= 0.98 * summary["d_min_m"] and summary["success"]
     assert (out / "timeseries.csv").exists() is False  # run_fleet returns the result; fleet up writes files
-    assert len(list((out / "logs").glob("*.log"))) == 10  # router, recorder, 4 hulls, 4 agents
+    assert len(list((out / "logs").glob("*.log"))) == 2 + 2 * len(sc.vessels)  # router, recorder, hulls, agents
     assert _leftovers(str(tmp_path)) == []
 
 

@@ -154,6 +154,7 @@ def run_agent(
     limits = mp.ThrustLimits(model.limits.f_min_n, model.limits.f_max_n)
     controller = VesselController(controller_cfg, cfg.goal_eta(), max_neighbours=len(cfg.peers))
     peers = PeerTable(ids=cfg.peers, timeout_s=peer_timeout_s)
+    cooperative_ids = set(cfg.cooperative_peers)
     counters = AgentCounters()
     steps = round(cfg.duration_s / cfg.control_period_s) if cfg.duration_s > 0 else None
     conn = mavutil.mavlink_connection(
@@ -318,7 +319,8 @@ def run_agent(
                         log(f"vehicle-agent {cfg.id}: no state from {missing} at t = {t:.1f} s; going on without")
                 peer_ids, rows, ages = peers.snapshot(t)
                 reference = state.reference.eta_d
-                state, out = controller.step(state, x, rows)
+                cooperative = np.array([pid in cooperative_ids for pid in peer_ids], dtype=bool)
+                state, out = controller.step(state, x, rows, cooperative)
                 u_last = out.u
                 mav.send(
                     mp.encode_command(mav, mp.ThrusterCommand(t, out.u[:k], out.u[k:], True, clock.lockstep), limits)

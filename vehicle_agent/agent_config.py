@@ -32,7 +32,7 @@ import numpy as np
 from .config import ConfigError, from_mapping, load_toml
 from .core.allocation import Algorithm
 from .core.barrier import BarrierParams
-from .core.controller import ControllerConfig
+from .core.controller import BARRIER_ROWS, ControllerConfig
 from .core.deadlock import DeadlockResolution
 from .models import load_vessel
 
@@ -57,9 +57,15 @@ class AgentConfig:
     control_period_s: float = 0.1
     duration_s: float = 0.0  # 0: run until stopped
     deadlock: DeadlockResolution = field(default_factory=lambda: DeadlockResolution(enabled=False))
+    barrier_rows: str = "paper"  # "paper" or "shared" (vehicle_agent/core/barrier.py)
+    cooperative_peers: tuple[int, ...] = ()  # peers that run the same avoidance (shared rows split with these)
 
     def __post_init__(self) -> None:
         Algorithm(self.algorithm)
+        if self.barrier_rows not in BARRIER_ROWS:
+            raise ValueError(f"barrier_rows {self.barrier_rows!r}: one of {list(BARRIER_ROWS)}")
+        if not set(self.cooperative_peers) <= set(self.peers):
+            raise ValueError(f"cooperative_peers {list(self.cooperative_peers)} must be among peers")
         if self.id in self.peers or len(set(self.peers)) != len(self.peers):
             raise ValueError(f"peers {list(self.peers)} must be unique and exclude the vessel's own id {self.id}")
         if self.control_period_s <= 0 or self.duration_s < 0:
@@ -76,6 +82,7 @@ class AgentConfig:
             control_period_s=self.control_period_s,
             use_barrier=self.use_barrier,
             deadlock=self.deadlock,
+            barrier_rows=self.barrier_rows,
         )
 
     def goal_eta(self) -> np.ndarray:
@@ -105,6 +112,8 @@ def agent_config_toml(cfg: AgentConfig) -> str:
             f"use_barrier = {str(cfg.use_barrier).lower()}",
             f"control_period_s = {cfg.control_period_s!r}",
             f"duration_s = {cfg.duration_s!r}",
+            f'barrier_rows = "{cfg.barrier_rows}"',
+            f"cooperative_peers = [{', '.join(str(p) for p in cfg.cooperative_peers)}]",
             "[barrier]",
             f"d_min_m = {b.d_min_m!r}",
             f"k_v_s = {b.k_v_s!r}",

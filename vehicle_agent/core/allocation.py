@@ -282,12 +282,14 @@ class Allocator:
         peers: np.ndarray,
         barrier: BarrierParams | None,
         hydro: np.ndarray | None = None,
+        share: np.ndarray | None = None,
     ) -> AllocationResult:
         """New input from the previous one, the desired force, own state and neighbours.
 
         ``peers`` is (n, 4): north, east, v_north, v_east of each neighbour. With
         ``barrier=None`` (an uncontrolled vessel, or CBF switched off) no row is added.
         ``hydro``, (C(nu) + D(nu)) nu at x, saves recomputing it if the caller has it.
+        ``share`` (n,): each pair's responsibility taken by this vessel (barrier.py; None = 1).
         """
         K, k, model = self._K, self._k, self.model
         peers = np.asarray(peers, dtype=float).reshape(-1, 4)
@@ -330,7 +332,7 @@ class Allocator:
             cy, sy = math.cos(yaw), math.sin(yaw)
             own_vel = np.array((cy * uu - sy * vv, sy * uu + cy * vv))
             rows = barrier_constraint_rows(
-                barrier, x_arr[:2], own_vel, own_acceleration(model, x_arr, b0, B0, hydro), peers
+                barrier, x_arr[:2], own_vel, own_acceleration(model, x_arr, b0, B0, hydro), peers, share
             )
             cx = rows.coefficients * S
             norms = np.sqrt((cx * cx).sum(axis=1))

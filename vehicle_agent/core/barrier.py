@@ -19,6 +19,20 @@ Constraint (22b), h_dot >= -gamma h, is then one linear row in du:
 
 Only the neighbour's position and velocity enter. Everything here is vectorised over
 neighbours: a vessel with 15 neighbours builds its 15 rows in one pass.
+
+Responsibility (``share``, docs/design.md "Barrier rows"). Write f = d_dot + k_v (|p_dot|^2 -
+d_dot^2) / d for the part of h_dot that no acceleration changes. The true derivative of the
+pair's h is f + k_v n^T (p_ddot_i - p_ddot_j). Row (22b) as printed (``share`` 1) asks vessel i
+for k_v n^T p_ddot_i >= -gamma h - f, crediting i with all of f. When j is controlled too, it
+asks the same of j with -n; if both spend that margin the pair's h_dot is only bounded by
+-2 gamma h - f, below -gamma h whenever f > -gamma h. With ``share`` s_j the row is
+
+    k_v n^T p_ddot_i >= s_j (-gamma h - f)
+
+and two controlled vessels using s = 1/2 add up to exactly h_dot >= -gamma h, provided both
+satisfy their rows (QP solved without slack), both see the same h and f (the same, current
+information: no delay), and each one's linearised acceleration is what it gets. An
+uncontrolled neighbour keeps its velocity (p_ddot_j = 0), so it gets s = 1, which is exact.
 """
 
 from __future__ import annotations
@@ -105,8 +119,12 @@ def barrier_constraint_rows(
     own_vel: np.ndarray,
     accel: OwnAcceleration,
     peers: np.ndarray,
+    share: np.ndarray | None = None,
 ) -> BarrierRows:
-    """Constraint (22b) for every peer; ``peers`` is (n, 4): north, east, v_north, v_east."""
+    """Constraint (22b) for every peer; ``peers`` is (n, 4): north, east, v_north, v_east.
+
+    ``share`` (n,): the part of each pair's constraint this vessel takes (1 = the paper's row).
+    """
     p = own_pos[None, :] - peers[:, :2]
     p_dot = own_vel[None, :] - peers[:, 2:4]
     d = np.hypot(p[:, 0], p[:, 1])
@@ -118,9 +136,14 @@ def barrier_constraint_rows(
     tangential = ((p_dot * p_dot).sum(axis=1) - d_dot * d_dot) / d_safe
     k_v = params.k_v_s
     h = d - params.d_min_m + k_v * d_dot
-    h_dot_free = d_dot + k_v * (tangential + n_vec @ accel.free)
+    motion = d_dot + k_v * tangential  # f: the part of h_dot no acceleration changes
+    own_free = k_v * (n_vec @ accel.free)
+    h_dot_free = motion + own_free
     coefficients = k_v * (n_vec @ accel.gain)
-    lower = -params.gamma_per_s * h - h_dot_free
+    if share is None:
+        lower = -params.gamma_per_s * h - h_dot_free
+    else:
+        lower = np.asarray(share, dtype=float) * (-params.gamma_per_s * h - motion) - own_free
     return BarrierRows(h=h, h_dot_free=h_dot_free, coefficients=coefficients, lower=lower, distance_m=d)
 
 

@@ -14,6 +14,7 @@ iteration count, not the problem).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -35,6 +36,8 @@ from .control import (
 from .deadlock import DeadlockResolution, starboard_bias
 from .vessel import VesselModel, hydrodynamic_force
 
+BARRIER_ROWS = ("paper", "shared")
+
 
 @dataclass(frozen=True)
 class ControllerConfig:
@@ -47,6 +50,13 @@ class ControllerConfig:
     use_barrier: bool = True  # False: an uncontrolled vessel (Fig. 4) or the --no-cbf baseline
     deadlock: DeadlockResolution = field(default_factory=lambda: DeadlockResolution(enabled=False))
     solver: SolverSettings = field(default_factory=SolverSettings)
+    # "paper": row (22b) as printed; "shared": half of each pair's constraint when the peer is
+    # controlled too (barrier.py has the derivation and its condition)
+    barrier_rows: str = "paper"
+
+    def __post_init__(self) -> None:
+        if self.barrier_rows not in BARRIER_ROWS:
+            raise ValueError(f"barrier_rows {self.barrier_rows!r}: one of {BARRIER_ROWS}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -86,8 +96,14 @@ class VesselController:
         u = np.zeros(2 * k) if u0 is None else np.asarray(u0, dtype=float)
         return ControllerState(reference=reference_start(x0[:3]), integral=np.zeros(3), u=u)
 
-    def step(self, state: ControllerState, x: np.ndarray, peers: np.ndarray) -> tuple[ControllerState, ControlOutput]:
-        """One control period: own state ``x`` (6,), peers (n, 4) north/east/v_north/v_east."""
+    def step(
+        self, state: ControllerState, x: np.ndarray, peers: np.ndarray, cooperative: np.ndarray | None = None
+    ) -> tuple[ControllerState, ControlOutput]:
+        """One control period: own state ``x`` (6,), peers (n, 4) north/east/v_north/v_east.
+
+        ``cooperative`` (n,) bool: which peers run the same avoidance (used by ``shared`` rows;
+        None = none of them, so every row is the paper's).
+        """
         cfg = self.config
         x = np.asarray(x, dtype=float)
         peers = np.asarray(peers, dtype=float).reshape(-1, 4)
@@ -96,12 +112,18 @@ class VesselController:
         eta_d_ddot = reference_acceleration(self.reference_filter, ref, self.goal)
         bias = np.zeros(3)
         if cfg.deadlock.enabled:
-            bias[:2] = starboard_bias(cfg.deadlock, cfg.barrier.d_min_m, eta[:2], float(eta[2]), peers)
+            to_goal = math.hypot(self.goal[0] - eta[0], self.goal[1] - eta[1])
+            bias[:2] = starboard_bias(cfg.deadlock, cfg.barrier.d_min_m, eta[:2], float(eta[2]), peers, to_goal)
         hydro = np.array(hydrodynamic_force(cfg.model, float(nu[0]), float(nu[1]), float(nu[2])))
         tau_d = nonlinear_pid(
             cfg.model, self.gains, eta, nu, ref.eta_d, ref.eta_d_dot, eta_d_ddot, state.integral, bias, hydro
         )
-        result = self.allocator.solve(state.u, tau_d, x, peers, cfg.barrier if cfg.use_barrier else None, hydro=hydro)
+        share = None
+        if cfg.barrier_rows == "shared" and cooperative is not None:
+            share = np.where(np.asarray(cooperative, dtype=bool), 0.5, 1.0)
+        result = self.allocator.solve(
+            state.u, tau_d, x, peers, cfg.barrier if cfg.use_barrier else None, hydro=hydro, share=share
+        )
         new_state = ControllerState(
             reference=reference_step(self.reference_filter, ref, self.goal),
             integral=integral_step(self.gains, state.integral, pose_error(eta, ref.eta_d), cfg.control_period_s),

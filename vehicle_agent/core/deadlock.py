@@ -13,7 +13,11 @@ starboard side (body +y):
     a_bias = w a_max [-sin yaw, cos yaw],   w = max_j clip((range_m - d_j) / (range_m - d_min), 0, 1)
 
 It starts well before close quarters (``range_m`` several d_min), grows as the encounter
-tightens, and vanishes once every neighbour within range is abaft the beam. The condition
+tightens, and vanishes once every neighbour within range is abaft the beam. It also fades
+out over the last d_min before the vessel's own goal (weight times min(1, distance to goal /
+d_min)): a vessel that has arrived has no deadlock to break, and a bias held at the goal
+would only push it off by a steady-state error (random encounters showed 1.1 m, past the
+1 m arrival tolerance, with a neighbour parked 30 m ahead). The condition
 is "ahead", not "closing": in the stalled square nobody is closing (everyone is at rest),
 and a rule that waits for closing speed switches itself off exactly where it is needed. With every vessel yielding to
 starboard the encounter turns into a roundabout, the spirit of COLREGs rules 14-15
@@ -47,6 +51,7 @@ def starboard_bias(
     own_pos: np.ndarray,
     yaw_rad: float,
     peers: np.ndarray,
+    to_goal_m: float = math.inf,
 ) -> np.ndarray:
     """NED acceleration bias (2,) from the neighbours' positions and velocities (n, 4)."""
     if not params.enabled or peers.shape[0] == 0 or params.accel_m_s2 == 0.0:
@@ -59,5 +64,5 @@ def starboard_bias(
     if not near.any():
         return np.zeros(2)
     span = max(params.range_m - d_min_m, 1e-9)
-    weight = min(1.0, (params.range_m - float(d[near].min())) / span)
+    weight = min(1.0, (params.range_m - float(d[near].min())) / span) * min(1.0, to_goal_m / d_min_m)
     return weight * params.accel_m_s2 * np.array((-s, c))

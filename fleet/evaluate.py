@@ -1,0 +1,215 @@
+"""``fleet evaluate``: the encounter library and seeded random encounters, per barrier-row variant
+and deadlock-resolution setting, in parallel; a table per vessel, a CSV and a PNG.
+
+A run *arrived without violation* when every controlled vessel reached its goal and no pair
+came below ``safety_ratio`` d_min (0.98). Deadlocks are counted on their own and are never a
+success. QP fallbacks are control ticks whose allocation was not ``solved`` (relaxed,
+inaccurate, failed or invalid input).
+"""
+
+from __future__ import annotations
+
+import csv
+import multiprocessing
+import os
+import statistics
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+
+from . import encounters
+from .metrics import summarize
+from .scenario import load_scenario
+from .sim import RunOptions, simulate
+
+ROWS = ("paper", "shared")
+DEADLOCK = (True, False)
+RANDOM_SIZES = (4, 5, 6, 7, 8)
+
+
+@dataclass(frozen=True)
+class Case:
+    vessel: str  # milliampere | drillship
+    kind: str  # library | random
+    scenario: str  # path of the TOML file
+    name: str
+    rows: str
+    deadlock_resolution: bool
+
+
+def cases(
+    vessels: tuple[str, ...], random_k: int, seed: int, scenario_dir: Path, rows=ROWS, deadlock=DEADLOCK
+) -> list[Case]:
+    scenario_dir.mkdir(parents=True, exist_ok=True)
+    out = []
+    for vessel in vessels:
+        files = []
+        for name, text in encounters.library(vessel):
+            path = scenario_dir / f"{name}.toml"
+            path.write_text(text)
+            files.append(("library", name, path))
+        for i in range(random_k):
+            n = RANDOM_SIZES[i % len(RANDOM_SIZES)]
+            name, text = encounters.random_encounter(vessel, n, seed + i)
+            path = scenario_dir / f"{name}.toml"
+            path.write_text(text)
+            files.append(("random", name, path))
+        for r in rows:
+            for dl in deadlock:
+                out += [Case(vessel, kind, str(path), name, r, dl) for kind, name, path in files]
+    return out
+
+
+def run_case(case: Case) -> dict:
+    result = simulate(
+        load_scenario(case.scenario), RunOptions(barrier_rows=case.rows, deadlock_resolution=case.deadlock_resolution)
+    )
+    s = summarize(result)
+    arrivals = [v["arrival_time_s"] for v in s["per_vessel"] if v["controlled"]]
+    counts = s["qp_status_counts"]
+    return {
+        "vessel": case.vessel,
+        "kind": case.kind,
+        "scenario": case.name,
+        "vessels": s["vessels"],
+        "barrier_rows": case.rows,
+        "deadlock_resolution": case.deadlock_resolution,
+        "min_distance_ratio": s["min_distance_ratio"],
+        "min_barrier_value": s["min_barrier_value"],
+        "time_below_d_min_s": s["time_below_d_min_s"],
+        "violations": len(s["violations"]),
+        "violation_causes": ";".join(sorted({v["cause"] for v in s["violations"]})),
+        "safe": s["safe"],
+        "arrived": s["arrived"],
+        "deadlock": s["deadlock"],
+        "success": s["success"],
+        "mean_arrival_time_s": statistics.fmean(arrivals) if arrivals and None not in arrivals else None,
+        "qp_fallbacks": sum(v for k, v in counts.items() if k != "solved"),
+    }
+
+
+def table(rows: list[dict]) -> list[dict]:
+    """One line per (vessel, barrier rows, deadlock resolution)."""
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        groups.setdefault((r["vessel"], r["barrier_rows"], r["deadlock_resolution"]), []).append(r)
+    out = []
+    for (vessel, rws, dl), g in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][1], not kv[0][2])):
+        arrivals = [r["mean_arrival_time_s"] for r in g if r["mean_arrival_time_s"] is not None]
+        worst = min(g, key=lambda r: r["min_distance_ratio"])
+        out.append(
+            {
+                "vessel": vessel,
+                "barrier_rows": rws,
+                "deadlock_resolution": "on" if dl else "off",
+                "runs": len(g),
+                "arrived_without_violation_percent": 100.0 * sum(r["arrived"] and r["safe"] for r in g) / len(g),
+                "worst_min_distance_ratio": worst["min_distance_ratio"],
+                "worst_scenario": worst["scenario"],
+                "below_0.98_d_min": sum(not r["safe"] for r in g),
+                "deadlocks": sum(r["deadlock"] for r in g),
+                "mean_arrival_time_s": statistics.fmean(arrivals) if arrivals else None,
+                "qp_fallbacks": sum(r["qp_fallbacks"] for r in g),
+            }
+        )
+    return out
+
+
+def format_table(summary: list[dict]) -> list[str]:
+    head = (
+        f"{'vessel':12s} {'rows':6s} {'deadlock res.':13s} {'runs':>4s} {'arrived, no violation':>21s} "
+        f"{'worst min/d_min':>15s} {'< 0.98':>6s} {'deadlocks':>9s} {'mean arrival':>12s} {'QP fallbacks':>12s}"
+        "  worst case"
+    )
+    lines = [head, "-" * len(head)]
+    for s in summary:
+        arrival = "-" if s["mean_arrival_time_s"] is None else f"{s['mean_arrival_time_s']:.0f} s"
+        lines.append(
+            f"{s['vessel']:12s} {s['barrier_rows']:6s} {s['deadlock_resolution']:13s} {s['runs']:4d} "
+            f"{s['arrived_without_violation_percent']:20.1f}% {s['worst_min_distance_ratio']:15.3f} "
+            f"{s['below_0.98_d_min']:6d} {s['deadlocks']:9d} {arrival:>12s} {s['qp_fallbacks']:12d}  "
+            f"{s['worst_scenario']}"
+        )
+    return lines
+
+
+def plot(summary: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    vessels = sorted({s["vessel"] for s in summary})
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    labels = sorted({(s["barrier_rows"], s["deadlock_resolution"]) for s in summary})
+    width = 0.8 / max(len(labels), 1)
+    for j, (rws, dl) in enumerate(labels):
+        share = [
+            next(
+                (s for s in summary if s["vessel"] == v and (s["barrier_rows"], s["deadlock_resolution"]) == (rws, dl)),
+                None,
+            )
+            for v in vessels
+        ]
+        xs = [i + j * width for i in range(len(vessels))]
+        axes[0].bar(
+            xs, [s["arrived_without_violation_percent"] if s else 0 for s in share], width, label=f"{rws}, DR {dl}"
+        )
+        axes[1].bar(xs, [s["worst_min_distance_ratio"] if s else 0 for s in share], width, label=f"{rws}, DR {dl}")
+    for ax, title in zip(axes, ("arrived without violation [%]", "worst smallest distance / d_min"), strict=True):
+        ax.set_xticks([i + 0.4 - width / 2 for i in range(len(vessels))], vessels)
+        ax.set_title(title)
+    axes[0].axhline(95, color="k", lw=0.8, ls="--")
+    axes[1].axhline(0.98, color="r", lw=0.8, ls="--")
+    axes[1].legend(fontsize=8, loc="lower right")
+    fig.suptitle("fleet evaluate: encounter library + seeded random encounters")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def evaluate(
+    vessels: tuple[str, ...],
+    random_k: int,
+    seed: int,
+    out_dir: Path,
+    *,
+    rows=ROWS,
+    deadlock=DEADLOCK,
+    jobs: int | None = None,
+    log=print,
+) -> list[dict]:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    todo = cases(vessels, random_k, seed, out_dir / "scenarios", rows, deadlock)
+    jobs = jobs or os.cpu_count() or 1
+    log(f"fleet evaluate: {len(todo)} runs on {jobs} worker processes (scenario files in {out_dir / 'scenarios'})")
+    results = []
+    start = time.monotonic()
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
+        futures = [pool.submit(run_case, c) for c in todo]
+        for n, future in enumerate(as_completed(futures), start=1):
+            r = future.result()
+            results.append(r)
+            flag = (
+                "ok"
+                if r["success"]
+                else ("DEADLOCK" if r["deadlock"] else ("UNSAFE" if not r["safe"] else "NOT ARRIVED"))
+            )
+            log(
+                f"[{n:3d}/{len(todo)}] {time.monotonic() - start:6.0f} s  {r['scenario']:34s} {r['barrier_rows']:6s} "
+                f"DR {'on ' if r['deadlock_resolution'] else 'off'} {flag:11s} min {r['min_distance_ratio']:.3f} d_min"
+            )
+    results.sort(key=lambda r: (r["vessel"], r["barrier_rows"], not r["deadlock_resolution"], r["kind"], r["scenario"]))
+    with (out_dir / "evaluate.csv").open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(results[0]))
+        writer.writeheader()
+        writer.writerows(results)
+    summary = table(results)
+    with (out_dir / "evaluate_summary.csv").open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(summary[0]))
+        writer.writeheader()
+        writer.writerows(summary)
+    plot(summary, out_dir / "evaluate.png")
+    return summary
