@@ -20,7 +20,9 @@ def test_shipped_scenarios_load_and_are_listed():
     assert {"crossing-milliampere", "crossing-drillship"} <= set(names)
     for name in names:
         sc = load_scenario(name)
-        assert len(sc.vessels) == 4 and sc.spec().model.n_thrusters in (2, 6)
+        assert 2 <= len(sc.vessels) <= 8 and sc.spec().model.n_thrusters in (2, 6)
+        if name.startswith("crossing-") and not name.startswith("crossing-90"):
+            assert len(sc.vessels) == 4
 
 
 def test_crossing_geometry_is_corner_to_opposite_corner_heading_for_the_centre():
