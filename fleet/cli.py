@@ -346,7 +346,8 @@ def _report(summary: dict, scenario, wall: float, out: Path | None, as_json: boo
     else:
         u = summary["utilization_percent"]
         print(
-            f"{summary['scenario']} ({summary['algorithm']}, cbf {'on' if summary['cbf'] else 'off'}, "
+            f"{summary['scenario']} ({summary['algorithm']}, {summary['barrier_rows']} rows, "
+            f"cbf {'on' if summary['cbf'] else 'off'}, "
             f"deadlock resolution {'on' if summary['deadlock_resolution'] else 'off'}"
             + (f", uncontrolled {summary['uncontrolled']}" if summary["uncontrolled"] else "")
             + ")"
@@ -361,6 +362,11 @@ def _report(summary: dict, scenario, wall: float, out: Path | None, as_json: boo
             f"(tolerance {summary['arrival_tolerance_m']:g} m); deadlock {summary['deadlock']}"
             + (f" ({summary['deadlock_reason']}, vessels {summary['deadlock_vessels']})" if summary["deadlock"] else "")
         )
+        for v in summary["violations"]:
+            print(
+                f"  below d_min: pair {v['pair']} at {v['min_distance_m']:.2f} m (t = {v['time_s']:.1f} s), "
+                f"{v['time_below_d_min_s']:.1f} s below, smallest h {v['min_barrier_value']:.2f}; {v['cause']}"
+            )
         print(f"  steady-state utilisation max {u['max']:.3f} %, min {u['min']:.3f} %, mean {u['mean']:.3f} %")
         print(
             f"  QP status counts {summary['qp_status_counts']}; barrier active in "
