@@ -219,10 +219,12 @@ def test_live_view_streams_to_a_rerun_server(tmp_path):
     entities the replay makes."""
     port = free_port()
     saved = tmp_path / "live.rrd"
+    # bin/rerun is a Python wrapper that runs the real binary as its child: signal the group
     server = subprocess.Popen(
         [RERUN, "--bind", "127.0.0.1", "--port", str(port), "--save", str(saved)],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
+        start_new_session=True,
     )
     try:
         deadline = time.monotonic() + 30
@@ -244,8 +246,14 @@ def test_live_view_streams_to_a_rerun_server(tmp_path):
         )
         assert proc.returncode in (0, 1) and "recording" not in proc.stderr, proc.stderr[-2000:]
     finally:
-        server.send_signal(signal.SIGINT)
-        server.wait(timeout=20)
+        os.killpg(server.pid, signal.SIGINT)  # the server writes what it has and exits
+        try:
+            server.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            os.killpg(server.pid, signal.SIGKILL)
+            server.wait()
+            raise
+    assert leftovers(str(saved)) == []
     import rerun as rr
 
     store = rr.chunk.RrdReader(saved).stream().collect()
