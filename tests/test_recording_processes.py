@@ -21,7 +21,7 @@ import pytest
 from helpers import BIN, leftovers, mavlogdump_types, short_scenario
 
 from bridge.clock import parse_clock
-from fleet.launcher import free_port, run_fleet
+from fleet.launcher import free_port, run_fleet, wait_for_tcp
 from fleet.metrics import summarize
 from fleet.scenario import load_scenario
 from fleet.sim import RunOptions
@@ -213,10 +213,24 @@ def test_a_recorder_killed_outright_loses_at_most_the_last_second(tmp_path):
     assert leftovers(str(tmp_path)) == []
 
 
+def _live_frame(saved: Path):
+    """What the server has written so far, as a dataframe (None while it cannot be read whole)."""
+    import rerun as rr
+
+    try:
+        return rr.chunk.RrdReader(saved).stream().collect().reader(index="sim_time").to_pandas()
+    except Exception:  # the server is still writing: a torn last message
+        return None
+
+
 @pytest.mark.filterwarnings("ignore:RRD file has no footer")  # a streamed .rrd has none; reading it whole is fine
 def test_live_view_streams_to_a_rerun_server(tmp_path):
     """fleet up --rerun-url: a headless Rerun server that saves what it receives gets the same
-    entities the replay makes."""
+    entities the replay makes, every step of the distance series included.
+
+    The server streams to its file as data arrives; the test reads the file until it holds the
+    whole run (deadline 60 s) and does not depend on how the server shuts down (it has been
+    seen to ignore SIGINT for more than 20 s)."""
     port = free_port()
     saved = tmp_path / "live.rrd"
     # bin/rerun is a Python wrapper that runs the real binary as its child: signal the group
@@ -226,16 +240,9 @@ def test_live_view_streams_to_a_rerun_server(tmp_path):
         stderr=subprocess.DEVNULL,
         start_new_session=True,
     )
+    frame = None
     try:
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline:
-            try:
-                import socket
-
-                socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
-                break
-            except OSError:
-                time.sleep(0.05)
+        wait_for_tcp(port, time.monotonic() + 30)
         scenario = _short(tmp_path, duration_s=20.0)
         live = ["--rerun-url", f"rerun+http://127.0.0.1:{port}/proxy"]
         proc = subprocess.run(
@@ -245,19 +252,17 @@ def test_live_view_streams_to_a_rerun_server(tmp_path):
             timeout=300,
         )
         assert proc.returncode in (0, 1) and "recording" not in proc.stderr, proc.stderr[-2000:]
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            frame = _live_frame(saved)
+            names = [] if frame is None else [c for c in frame.columns if c.startswith("/plots/distance/min:")]
+            if names and frame[names[0]].notna().sum() >= 201:
+                break
+            time.sleep(0.5)
     finally:
-        os.killpg(server.pid, signal.SIGINT)  # the server writes what it has and exits
-        try:
-            server.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            os.killpg(server.pid, signal.SIGKILL)
-            server.wait()
-            raise
-    assert leftovers(str(saved)) == []
-    import rerun as rr
-
-    store = rr.chunk.RrdReader(saved).stream().collect()
-    frame = store.reader(index="sim_time").to_pandas()
+        os.killpg(server.pid, signal.SIGKILL)
+        server.wait()
+    assert frame is not None
     entities = {c.split(":")[0] for c in frame.columns if c.startswith("/")}
     for vid in (1, 2, 3, 4):
         assert {f"/map/vessels/{vid}", f"/map/vessels/{vid}/thrusters", f"/map/trails/{vid}"} <= entities
