@@ -144,19 +144,12 @@ def plot(summary: list[dict], path: Path) -> None:
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     labels = sorted({(s["barrier_rows"], s["deadlock_resolution"]) for s in summary})
     width = 0.8 / max(len(labels), 1)
+    by_key = {(s["vessel"], s["barrier_rows"], s["deadlock_resolution"]): s for s in summary}
     for j, (rws, dl) in enumerate(labels):
-        share = [
-            next(
-                (s for s in summary if s["vessel"] == v and (s["barrier_rows"], s["deadlock_resolution"]) == (rws, dl)),
-                None,
-            )
-            for v in vessels
-        ]
+        lines = [by_key.get((v, rws, dl)) for v in vessels]
         xs = [i + j * width for i in range(len(vessels))]
-        axes[0].bar(
-            xs, [s["arrived_without_violation_percent"] if s else 0 for s in share], width, label=f"{rws}, DR {dl}"
-        )
-        axes[1].bar(xs, [s["worst_min_distance_ratio"] if s else 0 for s in share], width, label=f"{rws}, DR {dl}")
+        for ax, key in zip(axes, ("arrived_without_violation_percent", "worst_min_distance_ratio"), strict=True):
+            ax.bar(xs, [line[key] if line else 0 for line in lines], width, label=f"{rws}, DR {dl}")
     for ax, title in zip(axes, ("arrived without violation [%]", "worst smallest distance / d_min"), strict=True):
         ax.set_xticks([i + 0.4 - width / 2 for i in range(len(vessels))], vessels)
         ax.set_title(title)

@@ -10,7 +10,6 @@ written first, whatever the viewer does.
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
@@ -24,12 +23,8 @@ class LiveView:
     def __init__(self, metadata: dict[str, dict[str, str]], url: str | None = None, interval_s: float = 0.25):
         import rerun as rr
 
-        run = metadata.get("run", {})
-        geometry = {
-            int(k): rp.VesselGeometry(**rp._known(json.loads(v))) for k, v in metadata.get("vessels", {}).items()
-        }
-        d_min = float(run.get("d_min_m", 0.0) or max((g.d_min_m for g in geometry.values()), default=0.0))
-        self.rec = rp.Recording(Path("live"), run, geometry, {}, 0, d_min)
+        self.rec = rp.from_metadata(metadata, Path("live"))
+        run = self.rec.run
         self.stream = rr.RecordingStream("cbf-fleet", recording_id=f"live-{run.get('scenario', '')}-{time.time():.0f}")
         if url is None:
             rr.spawn(connect=False, memory_limit="25%", recording=self.stream, executable_path=viewer_executable())
@@ -87,18 +82,13 @@ class LiveView:
         done = sorted(k for k, v in self._positions.items() if set(v) >= expected)
         if not done or len(expected) < 2:
             return
-        t, dmin = [], []
-        for key in done:
-            pos = np.array([self._positions[key][v] for v in sorted(expected)])
-            d = np.sqrt(((pos[:, None, :] - pos[None, :, :]) ** 2).sum(-1))
-            iu = np.triu_indices(len(pos), 1)
-            t.append(key * 1e-6)
-            dmin.append(d[iu].min())
+        pos = np.array([[self._positions[key][v] for v in sorted(expected)] for key in done])
+        t, dmin = np.array(done) * 1e-6, rp.smallest_pairwise(pos)
         for key in [k for k in self._positions if k <= done[-1]]:
             del self._positions[key]
-        rp._scalars("plots/distance/min", np.array(t), np.array(dmin), self.stream)
+        rp._scalars("plots/distance/min", t, dmin, self.stream)
         if self.rec.d_min_m > 0:
-            rp._scalars("plots/distance/d_min", np.array(t[-1:]), np.array([self.rec.d_min_m]), self.stream)
+            rp._scalars("plots/distance/d_min", t[-1:], np.array([self.rec.d_min_m]), self.stream)
 
     def close(self, timeout_s: float = 3.0) -> None:
         """Send what is left; a viewer that is not there costs at most ``timeout_s``."""

@@ -93,30 +93,33 @@ class Recording:
         return max((float(tr.t_state[-1]) for tr in self.tracks.values() if tr.t_state.size), default=0.0)
 
 
+def from_metadata(metadata: dict[str, dict[str, str]], path: Path, tracks=None, messages: int = 0) -> Recording:
+    """A recording's run metadata, vessel geometry and d_min (what the replay and the live view draw from)."""
+    run = metadata.get("run", {})
+    geometry = {int(k): VesselGeometry(**_known(json.loads(v))) for k, v in metadata.get("vessels", {}).items()}
+    d_min = float(run.get("d_min_m", 0.0) or max((g.d_min_m for g in geometry.values()), default=0.0))
+    tracks = tracks or {}
+    for vid in tracks:
+        geometry.setdefault(vid, VesselGeometry(d_min_m=d_min))
+    return Recording(path, run, geometry, tracks, messages, d_min)
+
+
 def load(path: str | Path) -> Recording:
     """Read the states and diagnostics of every vessel (a torn file: up to its last whole chunk)."""
     path = Path(path)
-    meta = read_metadata(path)
-    run = meta.get("run", {})
-    geometry = {int(k): VesselGeometry(**_known(json.loads(v))) for k, v in meta.get("vessels", {}).items()}
     states: dict[int, dict[int, tuple[float, float, float]]] = {}
     diags: dict[int, dict[int, dict]] = {}
     for topic, _log, _pub, data in iter_payloads(path, _wanted):
         parts = topic.split("/")
         vid = int(parts[3])
+        rec = json.loads(data)
         if parts[4] == "state":
-            rec = json.loads(data)
             key = round(rec["stamp_s"] * 1e6)  # one sample per stamp (t_0 can be published twice)
             states.setdefault(vid, {})[key] = (rec["stamp_s"], rec["north_m"], rec["east_m"])
         else:
-            rec = json.loads(data)
             diags.setdefault(vid, {})[round(rec["t"] * 1e6)] = rec
-    messages = message_count(path)
     tracks = {vid: _track(states.get(vid, {}), diags.get(vid, {})) for vid in sorted(set(states) | set(diags))}
-    d_min = float(run.get("d_min_m", 0.0) or max((g.d_min_m for g in geometry.values()), default=0.0))
-    for vid in tracks:
-        geometry.setdefault(vid, VesselGeometry(d_min_m=d_min))
-    return Recording(path, run, geometry, tracks, messages, d_min)
+    return from_metadata(read_metadata(path), path, tracks, message_count(path))
 
 
 def _wanted(topic: str) -> bool:
@@ -174,11 +177,15 @@ def min_distance_series(rec: Recording) -> tuple[np.ndarray, np.ndarray]:
     for k in keys[1:]:
         common = np.intersect1d(common, k)
     pos = np.stack([tr.ne[np.searchsorted(k, common)] for tr, k in zip(tracks, keys, strict=True)], axis=1)
+    return common * 1e-6, smallest_pairwise(pos)
+
+
+def smallest_pairwise(pos: np.ndarray) -> np.ndarray:
+    """(T,) smallest distance over every pair, for positions (T, N, 2)."""
     diff = pos[:, :, None, :] - pos[:, None, :, :]
     dist = np.sqrt((diff**2).sum(axis=-1))
-    n = len(tracks)
-    iu = np.triu_indices(n, 1)
-    return common * 1e-6, dist[:, iu[0], iu[1]].min(axis=1)
+    iu = np.triu_indices(pos.shape[1], 1)
+    return dist[:, iu[0], iu[1]].min(axis=1)
 
 
 # --- Rerun ------------------------------------------------------------------------------
@@ -238,26 +245,22 @@ def log_static(rec: Recording, stream) -> None:
     rr.log("plots/distance/min", rr.SeriesLines(colors=[(0, 0, 0)], names=["smallest"]), static=True, recording=stream)
 
 
-def send_track(rec: Recording, vid: int, tr: Track, stream, *, t_from: float = -math.inf) -> None:
-    """Send one vessel's columns (all of them, or those after ``t_from`` for the live view)."""
+def send_track(rec: Recording, vid: int, tr: Track, stream) -> None:
+    """Send one vessel's columns (the live view sends each batch of records once)."""
     import rerun as rr
 
     geo = rec.geometry[vid]
     c = colour(vid)
-    sel = tr.t_state > t_from
-    if sel.any():
-        t = tr.t_state[sel]
+    if tr.t_state.size:
         rr.send_columns(
             f"map/trails/{vid}/now",
-            indexes=[rr.TimeColumn("sim_time", duration=t)],
-            columns=rr.Points2D.columns(positions=_to_map(tr.ne[sel, 0], tr.ne[sel, 1])),
+            indexes=[rr.TimeColumn("sim_time", duration=tr.t_state)],
+            columns=rr.Points2D.columns(positions=_to_map(tr.ne[:, 0], tr.ne[:, 1])),
             recording=stream,
         )
-    sel = tr.t_diag > t_from
-    if not sel.any():
+    if not tr.t_diag.size:
         return
-    t = tr.t_diag[sel]
-    x = tr.x[sel]
+    t, x = tr.t_diag, tr.x
     idx = [rr.TimeColumn("sim_time", duration=t)]
     rr.send_columns(
         f"map/vessels/{vid}",
@@ -269,7 +272,7 @@ def send_track(rec: Recording, vid: int, tr: Track, stream, *, t_from: float = -
         recording=stream,
     )
     k = len(geo.thrusters_xy_m)
-    u = tr.u[sel]
+    u = tr.u
     if k and u.shape[1] >= 2 * k:
         pos = np.array(geo.thrusters_xy_m, dtype=float)
         origins = _body_to_local(pos[:, 0], pos[:, 1])
@@ -287,7 +290,7 @@ def send_track(rec: Recording, vid: int, tr: Track, stream, *, t_from: float = -
         for j in range(k):
             _scalars(f"plots/thrust/{vid}/{j + 1}", t, f[:, j], stream)
             _scalars(f"plots/azimuth/{vid}/{j + 1}", t, np.degrees(np.angle(np.exp(1j * a[:, j]))), stream)
-    ref = tr.eta_ref[sel]
+    ref = tr.eta_ref
     ok = np.isfinite(ref[:, 0])
     if ok.any():
         rr.send_columns(
@@ -296,19 +299,14 @@ def send_track(rec: Recording, vid: int, tr: Track, stream, *, t_from: float = -
             columns=rr.Points2D.columns(positions=_to_map(ref[ok, 0], ref[ok, 1]), colors=[c] * int(ok.sum())),
             recording=stream,
         )
-    st = tr.status[sel]
-    ok = st >= 0
+    ok = tr.status >= 0
     if ok.any():
-        _scalars(f"plots/qp/status/{vid}", t[ok], st[ok], stream)
-        _scalars(f"plots/qp/solve_time_us/{vid}", t[ok], tr.solve_us[sel][ok], stream)
+        _scalars(f"plots/qp/status/{vid}", t[ok], tr.status[ok], stream)
+        _scalars(f"plots/qp/solve_time_us/{vid}", t[ok], tr.solve_us[ok], stream)
     for pid, (th, h) in tr.peer_h.items():
-        s = th > t_from
-        if s.any():
-            _scalars(f"plots/barrier/{vid}/{pid}", th[s], h[s], stream)
+        _scalars(f"plots/barrier/{vid}/{pid}", th, h, stream)
     for pid, (ta, age) in tr.peer_age.items():
-        s = ta > t_from
-        if s.any():
-            _scalars(f"plots/age/{vid}/{pid}", ta[s], age[s], stream)
+        _scalars(f"plots/age/{vid}/{pid}", ta, age, stream)
 
 
 def send_trails(rec: Recording, stream, dt_s: float) -> None:
