@@ -81,6 +81,7 @@ class AllocationStatus(enum.StrEnum):
     INACCURATE = "inaccurate"  # OSQP stopped at reduced accuracy; solution used
     FAILED = "failed"  # OSQP failed; previous command held
     INVALID_INPUT = "invalid_input"  # non-finite input; previous command held
+    WAITING = "waiting"  # no own state delivered yet (an impaired hull link); previous command held
 
 
 @dataclass(frozen=True)
@@ -283,6 +284,8 @@ class Allocator:
         barrier: BarrierParams | None,
         hydro: np.ndarray | None = None,
         share: np.ndarray | None = None,
+        ages: np.ndarray | None = None,
+        accel_bound_m_s2: float = 0.0,
     ) -> AllocationResult:
         """New input from the previous one, the desired force, own state and neighbours.
 
@@ -290,6 +293,7 @@ class Allocator:
         ``barrier=None`` (an uncontrolled vessel, or CBF switched off) no row is added.
         ``hydro``, (C(nu) + D(nu)) nu at x, saves recomputing it if the caller has it.
         ``share`` (n,): each pair's responsibility taken by this vessel (barrier.py; None = 1).
+        ``ages`` (n,), ``accel_bound_m_s2``: the staleness margin on d_min (barrier.py; None = none).
         """
         K, k, model = self._K, self._k, self.model
         peers = np.asarray(peers, dtype=float).reshape(-1, 4)
@@ -332,7 +336,14 @@ class Allocator:
             cy, sy = math.cos(yaw), math.sin(yaw)
             own_vel = np.array((cy * uu - sy * vv, sy * uu + cy * vv))
             rows = barrier_constraint_rows(
-                barrier, x_arr[:2], own_vel, own_acceleration(model, x_arr, b0, B0, hydro), peers, share
+                barrier,
+                x_arr[:2],
+                own_vel,
+                own_acceleration(model, x_arr, b0, B0, hydro),
+                peers,
+                share,
+                ages,
+                accel_bound_m_s2,
             )
             cx = rows.coefficients * S
             norms = np.sqrt((cx * cx).sum(axis=1))

@@ -33,6 +33,19 @@ and two controlled vessels using s = 1/2 add up to exactly h_dot >= -gamma h, pr
 satisfy their rows (QP solved without slack), both see the same h and f (the same, current
 information: no delay), and each one's linearised acceleration is what it gets. An
 uncontrolled neighbour keeps its velocity (p_ddot_j = 0), so it gets s = 1, which is exact.
+
+Staleness (``ages``, docs/design.md "Delay and loss"). When the neighbour's row comes from a
+message of age tau, extrapolated at constant velocity (eq. 18), and the neighbour's true
+acceleration is at most a_bar, the prediction is off by at most |dp| <= a_bar tau^2 / 2 in
+position and |dv| <= a_bar tau in velocity. Then |d - d_true| <= |dp| and, to first order in
+|dp| / d (below 0.06 for tau <= 2 s at d >= d_min on either hull), |d_dot - d_dot_true| <=
+|dv| + |p_dot| |dp| / d (the direction n turns too), so
+
+    |h - h_true| <= delta(tau) = a_bar (tau^2 / 2 + k_v (tau + |p_dot| tau^2 / (2 d)))
+
+and the row uses d_min + delta(tau) in place of d_min: keeping the predicted h >= delta
+keeps the true h >= 0. delta does not enter h_dot (the margin is treated as constant over a
+period); it drops back when a fresh message arrives.
 """
 
 from __future__ import annotations
@@ -120,10 +133,13 @@ def barrier_constraint_rows(
     accel: OwnAcceleration,
     peers: np.ndarray,
     share: np.ndarray | None = None,
+    ages: np.ndarray | None = None,
+    accel_bound_m_s2: float = 0.0,
 ) -> BarrierRows:
     """Constraint (22b) for every peer; ``peers`` is (n, 4): north, east, v_north, v_east.
 
     ``share`` (n,): the part of each pair's constraint this vessel takes (1 = the paper's row).
+    ``ages`` (n,) with ``accel_bound_m_s2``: the staleness margin of the module docstring.
     """
     p = own_pos[None, :] - peers[:, :2]
     p_dot = own_vel[None, :] - peers[:, 2:4]
@@ -135,7 +151,10 @@ def barrier_constraint_rows(
     d_dot = (n_vec * p_dot).sum(axis=1)
     tangential = ((p_dot * p_dot).sum(axis=1) - d_dot * d_dot) / d_safe
     k_v = params.k_v_s
-    h = d - params.d_min_m + k_v * d_dot
+    d_min = params.d_min_m
+    if ages is not None and accel_bound_m_s2 > 0:
+        d_min = d_min + staleness_margin(accel_bound_m_s2, k_v, ages, np.hypot(p_dot[:, 0], p_dot[:, 1]), d_safe)
+    h = d - d_min + k_v * d_dot
     motion = d_dot + k_v * tangential  # f: the part of h_dot no acceleration changes
     own_free = k_v * (n_vec @ accel.free)
     h_dot_free = motion + own_free
@@ -145,6 +164,15 @@ def barrier_constraint_rows(
     else:
         lower = np.asarray(share, dtype=float) * (-params.gamma_per_s * h - motion) - own_free
     return BarrierRows(h=h, h_dot_free=h_dot_free, coefficients=coefficients, lower=lower, distance_m=d)
+
+
+def staleness_margin(
+    accel_bound_m_s2: float, k_v_s: float, ages: np.ndarray, rel_speed: np.ndarray, d: np.ndarray
+) -> np.ndarray:
+    """delta(tau) of the module docstring: how far h may be off for information ``ages`` old."""
+    tau = np.maximum(np.asarray(ages, dtype=float), 0.0)
+    half_sq = 0.5 * tau * tau
+    return accel_bound_m_s2 * (half_sq + k_v_s * (tau + half_sq * rel_speed / d))
 
 
 def _degenerate_directions(n_vec: np.ndarray, p_dot: np.ndarray, d: np.ndarray) -> np.ndarray:

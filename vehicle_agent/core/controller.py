@@ -53,10 +53,34 @@ class ControllerConfig:
     # "paper": row (22b) as printed; "shared": half of each pair's constraint when the peer is
     # controlled too (barrier.py has the derivation and its condition)
     barrier_rows: str = "paper"
+    # delay-aware barrier (barrier.py "Staleness"): peers' ages widen d_min by a margin for a
+    # neighbour accelerating at most staleness_accel_m_s2 (None: this hull's thrust-limited
+    # maximum); ages beyond age_cap_s (a peer gone quiet, held still) count as age_cap_s
+    delay_aware: bool = False
+    staleness_accel_m_s2: float | None = None
+    age_cap_s: float = 5.0
 
     def __post_init__(self) -> None:
         if self.barrier_rows not in BARRIER_ROWS:
             raise ValueError(f"barrier_rows {self.barrier_rows!r}: one of {BARRIER_ROWS}")
+        if self.staleness_accel_m_s2 is not None and not self.staleness_accel_m_s2 >= 0:
+            raise ValueError("staleness_accel_m_s2 must be >= 0")
+
+    @property
+    def accel_bound_m_s2(self) -> float:
+        """The neighbour acceleration the staleness margin assumes (0 without the delay-aware barrier)."""
+        if not self.delay_aware:
+            return 0.0
+        if self.staleness_accel_m_s2 is not None:
+            return self.staleness_accel_m_s2
+        return max_acceleration(self.model)
+
+
+def max_acceleration(model: VesselModel) -> float:
+    """A hull's largest linear acceleration from rest: every thruster at full thrust, one direction,
+    over the smaller of the surge and sway masses (m/s^2; milliAmpere 0.42, CSAD 0.069)."""
+    total = model.n_thrusters * max(model.limits.f_max_n, -model.limits.f_min_n)
+    return total / min(float(model.M[0, 0]), float(model.M[1, 1]))
 
 
 @dataclass(frozen=True, eq=False)
@@ -97,12 +121,18 @@ class VesselController:
         return ControllerState(reference=reference_start(x0[:3]), integral=np.zeros(3), u=u)
 
     def step(
-        self, state: ControllerState, x: np.ndarray, peers: np.ndarray, cooperative: np.ndarray | None = None
+        self,
+        state: ControllerState,
+        x: np.ndarray,
+        peers: np.ndarray,
+        cooperative: np.ndarray | None = None,
+        ages: np.ndarray | None = None,
     ) -> tuple[ControllerState, ControlOutput]:
         """One control period: own state ``x`` (6,), peers (n, 4) north/east/v_north/v_east.
 
         ``cooperative`` (n,) bool: which peers run the same avoidance (used by ``shared`` rows;
-        None = none of them, so every row is the paper's).
+        None = none of them, so every row is the paper's). ``ages`` (n,): how old each peer
+        row's information is, s (used by the delay-aware barrier; None = current).
         """
         cfg = self.config
         x = np.asarray(x, dtype=float)
@@ -121,8 +151,21 @@ class VesselController:
         share = None
         if cfg.barrier_rows == "shared" and cooperative is not None:
             share = np.where(np.asarray(cooperative, dtype=bool), 0.5, 1.0)
+        accel_bound = cfg.accel_bound_m_s2
+        if ages is not None and accel_bound > 0:
+            ages = np.minimum(np.asarray(ages, dtype=float), cfg.age_cap_s)
+        else:
+            ages = None
         result = self.allocator.solve(
-            state.u, tau_d, x, peers, cfg.barrier if cfg.use_barrier else None, hydro=hydro, share=share
+            state.u,
+            tau_d,
+            x,
+            peers,
+            cfg.barrier if cfg.use_barrier else None,
+            hydro=hydro,
+            share=share,
+            ages=ages,
+            accel_bound_m_s2=accel_bound,
         )
         new_state = ControllerState(
             reference=reference_step(self.reference_filter, ref, self.goal),
