@@ -24,7 +24,10 @@ JSON_SCHEMA = {
         "late": {"type": "boolean", "description": "realtime: the command left after its deadline"},
         "tau_d": {**_NUMBERS, "description": "desired generalised force from the PID [N, N, N m]"},
         "eta_ref": {**_NUMBERS, "description": "reference-filter pose [north m, east m, yaw rad]"},
-        "status": {"type": "string", "description": "allocation status: solved, relaxed, inaccurate, failed"},
+        "status": {
+            "type": "string",
+            "description": "allocation status: solved, relaxed, inaccurate, failed, invalid_input, waiting",
+        },
         "active": {"type": "boolean", "description": "some barrier row held with equality"},
         "min_h": _NULLABLE,
         "max_slack": {"type": "number"},
@@ -40,6 +43,11 @@ JSON_SCHEMA = {
         "peer_latency_ms": {"type": "object"},
         "published": {"type": "object", "description": "final record: messages this agent published, by topic"},
         "counters": {"type": "object", "description": "final record: the agent's counters"},
+        "links": {
+            "type": "object",
+            "description": "final record: each impaired link into this agent (bridge.impairment counters)",
+        },
+        "peer_table": {"type": "object", "description": "final record: what became of delivered peer states"},
     },
     "required": ["t", "x", "u", "done"],
 }

@@ -38,6 +38,7 @@ from pymavlink.dialects.v20 import common as mavlink
 LOCKSTEP_FLAG = 1
 ARMED_FLAG = mavlink.MAV_MODE_FLAG_SAFETY_ARMED
 MAX_THRUSTERS = 8  # 2 * 8 = 16 controls in HIL_ACTUATOR_CONTROLS
+COMMAND_TIMEOUT_S = 1.0  # the hull's --command-timeout default: simulation seconds without a command before zero thrust
 _F32 = np.float32
 
 

@@ -15,7 +15,7 @@ A second, optional endpoint (``--gcs``) serves ground stations, like a SITL's ex
 port: HEARTBEAT (surface boat), GLOBAL_POSITION_INT around a documented geodetic origin
 (bridge.mavlink_profile.ORIGIN_LAT_DEG/LON_DEG) and ATTITUDE, at most 10 times a wall second.
 
-Fail-safe: a disarmed command, or (realtime) no command for ``--command-timeout`` seconds
+Fail-safe: a disarmed command, or no (delivered) command for ``--command-timeout`` seconds
 of simulation time, means zero thrust; ACTUATOR_OUTPUT_STATUS shows what is applied and
 the HEARTBEAT drops the armed flag.
 """
@@ -30,8 +30,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from bridge import impairment as impairment_cli
 from bridge import mavlink_profile as mp
 from bridge.clock import Clock, parse_clock
+from bridge.impairment import ImpairedChannel, ImpairmentConfig, link_name
 from bridge.process import orphan_check, stop_flag
 from vehicle_agent.core.vessel import VesselModel, integrate, thrust_map
 
@@ -100,6 +102,8 @@ def serve(
     gcs_endpoint: str | None = None,
     orphaned=lambda: False,
     log=None,
+    impairment: ImpairmentConfig | None = None,
+    vessel_id: int | None = None,
 ) -> HullCounters:
     """Run the hull on ``endpoint`` until ``stop[0]`` is set."""
     from pymavlink import mavutil
@@ -125,6 +129,13 @@ def serve(
             print(line, file=sys.stderr, flush=True)
 
     in_failsafe = False
+    # commands go through the link's impairment (bridge.impairment), applied here at the receiver
+    vid = system_id if vessel_id is None else vessel_id
+    impairment = impairment or ImpairmentConfig()
+    link = ImpairedChannel(
+        impairment.link("to_hull", None, vid), impairment.seed, link_name("to_hull", None, vid), hull.period_s
+    )
+    held: mp.ThrusterCommand | None = None  # lockstep: the newest command the link has delivered
     wall0 = time.monotonic()
     next_tick = wall0 + clock.period_wall(hull.period_s)
 
@@ -135,6 +146,8 @@ def serve(
     try:
         while not stop[0] and not orphaned():
             timeout = 0.02 if clock.lockstep else max(0.0, min(0.02, next_tick - time.monotonic()))
+            if not clock.lockstep and (pending := link.next_due()) is not None:
+                timeout = max(0.0, min(timeout, pending - time.monotonic()))
             msg = conn.recv_match(blocking=True, timeout=timeout)
             now = time.monotonic()
             if msg is not None:
@@ -154,18 +167,42 @@ def serve(
                         if clock.lockstep:
                             stamp = mp.time_usec(cmd.sim_time_s)
                             if cmd.lockstep and stamp == mp.time_usec(hull.time_s):
+                                # the frame is the clock and always counts; the link decides which
+                                # command is applied: the newest delivered, zero thrust once that is
+                                # older than the command timeout (as in realtime)
                                 started = True
-                                hull.apply(cmd)
+                                t = hull.time_s
+                                link.offer(cmd.sim_time_s, cmd.sim_time_s, cmd)
+                                for got in link.due(t):
+                                    if held is None or got.sim_time_s > held.sim_time_s:
+                                        held = got
+                                fresh = held is not None and t - held.sim_time_s <= command_timeout_s + 1e-9
+                                if not fresh and held is not None:
+                                    counters.failsafe_ticks += 1
+                                    if not in_failsafe:
+                                        log(
+                                            f"hull-sitl: fail-safe from t = {t:.2f} s: newest delivered command "
+                                            f"from t = {held.sim_time_s:.2f} s (timeout {command_timeout_s:g} s), "
+                                            "zero thrust"
+                                        )
+                                elif fresh and in_failsafe:
+                                    log(f"hull-sitl: commands again from t = {t:.2f} s")
+                                in_failsafe = not fresh and held is not None
+                                hull.apply(held if fresh else None)
                                 hull.advance()
                                 report()
                             elif stamp < mp.time_usec(hull.time_s):
                                 counters.stale_commands += 1
                                 report()  # the agent missed our state: say it again
                         else:
-                            if not started and cmd.armed:
-                                started = True  # the wall clock starts with the first armed command
-                                next_tick = time.monotonic() + clock.period_wall(hull.period_s)
-                            last_command, last_command_sim = cmd, hull.time_s
+                            link.offer(cmd.sim_time_s, time.monotonic(), cmd)
+            if not clock.lockstep:
+                for cmd in link.due(time.monotonic()):
+                    if not started and cmd.armed:
+                        started = True  # the wall clock starts with the first armed command
+                        next_tick = time.monotonic() + clock.period_wall(hull.period_s)
+                    if last_command is None or cmd.sim_time_s >= last_command.sim_time_s:
+                        last_command, last_command_sim = cmd, hull.time_s
             if gcs is not None:
                 if now >= next_gcs_beat:
                     gcs.mav.send(mp.heartbeat(gcs.mav, hull=True, armed=hull.armed))
@@ -219,8 +256,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--command-timeout",
         type=float,
-        default=1.0,
-        help="realtime: seconds of simulation time without a command before zero thrust (default 1)",
+        default=mp.COMMAND_TIMEOUT_S,
+        help="seconds of simulation time without a (delivered) command before zero thrust "
+        f"(default {mp.COMMAND_TIMEOUT_S:g})",
     )
     parser.add_argument(
         "--exit-with-parent",
@@ -233,6 +271,7 @@ def main(argv: list[str] | None = None) -> int:
         help="second endpoint for a ground station, e.g. udpout:127.0.0.1:14560 (MAVProxy --master=udpin:...)",
     )
     parser.add_argument("--system-id", type=int, help="MAVLink system id (default: the vessel id)")
+    impairment_cli.add_arguments(parser, "to_hull:delay_s=0.2,loss=0.1 | to_hull:outages=20-25 (drops and comes back)")
     args = parser.parse_args(argv)
     try:
         scenario = load_scenario(args.scenario)
@@ -240,7 +279,8 @@ def main(argv: list[str] | None = None) -> int:
         if entry is None:
             raise ConfigError(f"{scenario.name}: no vessel with id {args.id}")
         clock = parse_clock(args.clock)
-    except (ConfigError, ValueError) as exc:
+        links = impairment_cli.from_arguments(args)
+    except (ConfigError, impairment_cli.ImpairmentError, ValueError) as exc:
         print(f"hull-sitl: error: {exc}", file=sys.stderr)
         return 2
     spec = scenario.spec()
@@ -261,6 +301,8 @@ def main(argv: list[str] | None = None) -> int:
         stop=stop,
         gcs_endpoint=args.gcs,
         orphaned=orphan_check(args.exit_with_parent),
+        impairment=links,
+        vessel_id=args.id,
     )
     print(
         f"hull-sitl {args.id}: stopped at t = {hull.time_s:.1f} s; commands {counters.commands}, "

@@ -171,6 +171,10 @@ def run_fleet(
     logs = out_dir / "logs"
     logs.mkdir(exist_ok=True)
     algorithm = Algorithm(options.algorithm or scenario.algorithm)
+    impairment = scenario.impairment if options.impairment is None else options.impairment
+    impair_argv = ["--impair-seed", str(impairment.seed)]
+    for rule in impairment.to_specs():
+        impair_argv += ["--impair", rule]
     py = sys.executable
     router_port = free_port()
     router = f"tcp/127.0.0.1:{router_port}"
@@ -216,6 +220,7 @@ def run_fleet(
                 cbf=options.cbf,
                 deadlock_resolution=options.deadlock_resolution,
                 barrier_rows=options.barrier_rows,
+                delay_aware=options.delay_aware,
             )
             cfg_path = out_dir / f"agent-{entry.id}.toml"
             cfg_path.write_text(agent_config_toml(cfg))
@@ -234,6 +239,7 @@ def run_fleet(
                     "--clock",
                     str(clock),
                     "--exit-with-parent",
+                    *impair_argv,
                 ],
                 logs,
                 expected_exit=False,
@@ -254,6 +260,7 @@ def run_fleet(
                     router,
                     "--wait-start",  # both clocks: start-up time is not a message delay
                     "--exit-with-parent",
+                    *impair_argv,
                 ],
                 logs,
                 expected_exit=True,
@@ -417,8 +424,9 @@ def _assemble(scenario: Scenario, spec, algorithm: Algorithm, options: RunOption
             x[k, i] = rec["x"]
             u[k, i] = rec["u"]
             if "status" in rec:
-                tau[k, i] = rec["tau_d"]
                 status[k, i] = STATUS_CODES[AllocationStatus(rec["status"])]
+            if "tau_d" in rec:
+                tau[k, i] = rec["tau_d"]
                 active[k, i] = rec["active"]
                 min_h[k, i] = np.inf if rec["min_h"] is None else rec["min_h"]
                 slack[k, i] = rec["max_slack"]
@@ -432,6 +440,8 @@ def _assemble(scenario: Scenario, spec, algorithm: Algorithm, options: RunOption
         cbf=options.cbf,
         deadlock_resolution=dl.enabled if options.deadlock_resolution is None else options.deadlock_resolution,
         barrier_rows=options.barrier_rows or scenario.barrier_rows,
+        delay_aware=scenario.delay_aware if options.delay_aware is None else options.delay_aware,
+        impairment=scenario.impairment if options.impairment is None else options.impairment,
         ids=scenario.ids,
         controlled=np.array([e.controlled for e in scenario.vessels]),
         goals=np.array([goal_pose(e) for e in scenario.vessels]),

@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from bridge.impairment import ImpairmentConfig, ImpairmentError
+from bridge.impairment import from_table as impairment_from_table
 from vehicle_agent.agent_config import AgentConfig, GoalPose
 from vehicle_agent.config import ConfigError, from_mapping, load_toml
 from vehicle_agent.core.allocation import Algorithm
@@ -83,10 +85,16 @@ class Scenario:
     physics_step_s: float = 0.05
     algorithm: str = "modified"
     barrier_rows: str = "paper"  # "paper" (eq. 22b as printed) or "shared" (vehicle_agent/core/barrier.py)
+    # the delay-aware barrier (docs/design.md "Delay and loss"): peers extrapolated to now and a
+    # staleness margin on d_min for a neighbour accelerating at most staleness_accel_m_s2
+    # (unset: the hull's thrust-limited maximum)
+    delay_aware: bool = False
+    staleness_accel_m_s2: float | None = None
     barrier: BarrierOverride = field(default_factory=BarrierOverride)
     deadlock_resolution: DeadlockResolution = field(default_factory=DeadlockResolution)
     environment: Environment = field(default_factory=Environment)
     source: str = ""
+    impairment: ImpairmentConfig = field(default_factory=ImpairmentConfig)  # the [impairment] table
 
     def __post_init__(self) -> None:
         if self.duration_s <= 0 or self.control_period_s <= 0 or self.physics_step_s <= 0:
@@ -158,7 +166,13 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
 def _parse(path: Path) -> Scenario:
     data = load_toml(path)
     data.setdefault("source", str(path))
+    table = data.pop("impairment", None)
     scenario = from_mapping(Scenario, data, where=str(path))
+    if table is not None:
+        try:
+            scenario = replace(scenario, impairment=impairment_from_table(table, str(path)))
+        except ImpairmentError as exc:
+            raise ConfigError(str(exc)) from None
     load_vessel(scenario.vessel)  # fail now, naming the file, if the vessel is unknown
     return scenario
 
@@ -173,6 +187,7 @@ def agent_config_for(
     cbf: bool = True,
     deadlock_resolution: bool | None = None,
     barrier_rows: str | None = None,
+    delay_aware: bool | None = None,
 ) -> AgentConfig:
     """What the agent of ``vessel_id`` must be told to run this scenario (as ``fleet sim`` would)."""
     entry = next((v for v in scenario.vessels if v.id == vessel_id), None)
@@ -200,4 +215,6 @@ def agent_config_for(
         cooperative_peers=tuple(
             v.id for v in scenario.vessels if v.id != vessel_id and cbf and v.controlled and v.id not in uncontrolled
         ),
+        delay_aware=scenario.delay_aware if delay_aware is None else delay_aware,
+        staleness_accel_m_s2=scenario.staleness_accel_m_s2,
     )

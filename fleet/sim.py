@@ -8,21 +8,41 @@
 
 No processes, no transport: this is the fast path for batch runs, sweeps and tests, and
 the reference that a lockstep run of the distributed fleet must reproduce.
+
+With link impairment (bridge.impairment) every link gets the channel the processes use,
+with the same seed, so a lockstep fleet run reproduces an impaired run too:
+
+    from_hull:i   the own state agent i's controller uses is the newest one delivered (it
+                  holds its last command until the first arrives); what it publishes to
+                  peers is its fresh state, as a lockstep agent does
+    peer:j>i      vessel i's PeerTable gets j's states when the channel delivers them
+    to_hull:i     hull i applies the newest command delivered, zero thrust once that is
+                  older than the hull's command timeout (bridge.mavlink_profile.COMMAND_TIMEOUT_S)
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from bridge.mavlink_profile import HullState, ThrustLimits, quantise_command, quantise_state
+from bridge.impairment import ImpairedChannel, ImpairmentConfig, link_name
+from bridge.mavlink_profile import (
+    COMMAND_TIMEOUT_S,
+    HullState,
+    ThrustLimits,
+    quantise_command,
+    quantise_state,
+    time_usec,
+)
+from bridge.vessel_state import VesselState
 from vehicle_agent.core.allocation import Algorithm, AllocationStatus
 from vehicle_agent.core.controller import ControllerConfig, VesselController
 from vehicle_agent.core.deadlock import DeadlockResolution
 from vehicle_agent.core.vessel import integrate, ned_velocity, thrust_map
 from vehicle_agent.models import VesselSpec
+from vehicle_agent.peers import PEER_TIMEOUT_S, PeerTable
 
 from .scenario import Environment, Scenario, goal_pose, start_state
 
@@ -41,6 +61,8 @@ class RunOptions:
     external_force_ned_n: tuple[float, float] | None = None  # None: the scenario's environment
     wire: bool = False  # round states and commands exactly as the MAVLink wire does (float32)
     barrier_rows: str | None = None  # None: the scenario's ("paper" or "shared")
+    impairment: ImpairmentConfig | None = None  # None: the scenario's
+    delay_aware: bool | None = None  # None: the scenario's
 
 
 @dataclass(frozen=True, eq=False)
@@ -66,6 +88,9 @@ class SimResult:
     solver_time_s: np.ndarray  # (T, N)
     iterations: np.ndarray  # (T, N)
     barrier_rows: str = "paper"
+    delay_aware: bool = False
+    impairment: ImpairmentConfig = field(default_factory=ImpairmentConfig)
+    link_counters: dict | None = None  # impaired runs: each link's ChannelCounters, by link name
 
     @property
     def d_min_m(self) -> float:
@@ -92,6 +117,8 @@ def simulate(
     deadlock = DeadlockResolution(enabled=dl_on, accel_m_s2=dl.accel_m_s2, range_m=dl.range_m)
     barrier = scenario.barrier_params(spec)
     rows = options.barrier_rows or scenario.barrier_rows
+    delay_aware = scenario.delay_aware if options.delay_aware is None else options.delay_aware
+    impairment = scenario.impairment if options.impairment is None else options.impairment
     period = scenario.control_period_s
     N = len(scenario.vessels)
     controllers: list[VesselController] = []
@@ -106,6 +133,9 @@ def simulate(
             use_barrier=options.cbf and entry.controlled,
             deadlock=deadlock,
             barrier_rows=rows,
+            delay_aware=delay_aware,
+            staleness_accel_m_s2=scenario.staleness_accel_m_s2,
+            age_cap_s=PEER_TIMEOUT_S,
         )
         controllers.append(VesselController(config, goal_pose(entry), max_neighbours=N - 1))
     xs = [start_state(e) for e in scenario.vessels]
@@ -133,6 +163,7 @@ def simulate(
 
     limits = ThrustLimits(model.limits.f_min_n, model.limits.f_max_n)
     k_thr = model.n_thrusters
+    links = None if impairment.is_null else _Links(scenario, impairment, delay_aware)
     for k in range(steps + 1):
         X = np.array(xs)
         out_x[k] = X
@@ -142,8 +173,31 @@ def simulate(
         # what each agent sees of its own hull (ODOMETRY) and publishes (position, NED velocity)
         seen = np.array([quantise_state(HullState(k * period, *row)).as_array() for row in X]) if options.wire else X
         published = np.column_stack([seen[:, :2], ned_velocity(seen)])
+        t = time_usec(k * period) / 1e6  # the instant as the wire carries it, bit for bit (stamps, ages)
+        if links is not None:
+            links.publish(t, published)
         for i in range(N):
-            states[i], out = controllers[i].step(states[i], seen[i], published[others[i]], cooperative[i])
+            if links is None:
+                states[i], out = controllers[i].step(states[i], seen[i], published[others[i]], cooperative[i])
+            else:
+                own = links.own_state(i, t, seen[i])
+                if own is None:  # nothing delivered from the hull yet: hold the last command
+                    held = out_u[k - 1, i] if k else np.zeros(K)
+                    sent = quantise_command(held[:k_thr], held[k_thr:], limits) if options.wire else held
+                    applied = links.command(i, t, sent)
+                    out_u[k, i] = held
+                    out_status[k, i] = STATUS_CODES[AllocationStatus.WAITING]
+                    tau = tuple(float(v) for v in thrust_map(model, applied))
+                    xs[i] = np.array(
+                        integrate(model, tuple(float(v) for v in X[i]), tau, period, scenario.physics_step_s, external)
+                    )
+                    continue
+                if links.fresh_start[i]:
+                    states[i] = controllers[i].initial_state(own)
+                    links.fresh_start[i] = False
+                ids, peer_rows, ages = links.tables[i].snapshot(t)
+                mask = np.array([avoiding[scenario.ids.index(pid)] for pid in ids], dtype=bool)
+                states[i], out = controllers[i].step(states[i], own, peer_rows, mask, ages)
             a = out.allocation
             out_u[k, i] = out.u
             out_tau[k, i] = out.tau_d
@@ -155,6 +209,8 @@ def simulate(
             out_time[k, i] = a.solver_time_s
             out_iter[k, i] = a.iterations
             applied = quantise_command(out.u[:k_thr], out.u[k_thr:], limits) if options.wire else out.u
+            if links is not None:
+                applied = links.command(i, t, applied)
             tau = tuple(float(v) for v in thrust_map(model, applied))
             xs[i] = np.array(
                 integrate(model, tuple(float(v) for v in X[i]), tau, period, scenario.physics_step_s, external)
@@ -183,4 +239,80 @@ def simulate(
         solver_time_s=out_time,
         iterations=out_iter,
         barrier_rows=rows,
+        delay_aware=delay_aware,
+        impairment=impairment,
+        link_counters=None if links is None else links.counters(),
     )
+
+
+class _Links:
+    """Every impaired link of a run, as the processes have them (see the module docstring)."""
+
+    def __init__(self, scenario: Scenario, impairment: ImpairmentConfig, delay_aware: bool) -> None:
+        ids = scenario.ids
+        period = scenario.control_period_s
+        self.ids = ids
+        self.k = scenario.spec().model.n_thrusters
+
+        def channel(kind: str, sender: int | None, receiver: int) -> ImpairedChannel:
+            spec = impairment.link(kind, sender, receiver)
+            return ImpairedChannel(spec, impairment.seed, link_name(kind, sender, receiver), period)
+
+        self.peer = {(j, i): channel("peer", j, i) for i in ids for j in ids if j != i}
+        self.from_hull = [channel("from_hull", None, i) for i in ids]
+        self.to_hull = [channel("to_hull", None, i) for i in ids]
+        model = "extrapolate" if delay_aware else "plain"
+        self.tables = [
+            PeerTable(ids=tuple(j for j in ids if j != i), timeout_s=PEER_TIMEOUT_S, model=model) for i in ids
+        ]
+        self.own: list[tuple[float, np.ndarray] | None] = [None] * len(ids)
+        self.fresh_start = [True] * len(ids)
+        self.held: list[tuple[float, np.ndarray] | None] = [None] * len(ids)  # the hull's newest command
+        self.applied = [np.zeros(2 * self.k) for _ in ids]
+        self.failsafe_ticks = [0] * len(ids)  # as each hull counts them
+        self.seq = 0
+
+    def publish(self, t: float, published: np.ndarray) -> None:
+        """Every vessel's state stamped t enters every peer link, and what is due is delivered."""
+        states = [VesselState(vid, self.seq, t, *map(float, row)) for vid, row in zip(self.ids, published, strict=True)]
+        self.seq += 1
+        for i, receiver in enumerate(self.ids):
+            for j, sender in enumerate(self.ids):
+                if j != i:
+                    ch = self.peer[(sender, receiver)]
+                    ch.offer(t, t, states[j])
+                    for state in ch.due(t):
+                        self.tables[i].add(state, t)
+
+    def own_state(self, i: int, t: float, x: np.ndarray) -> np.ndarray | None:
+        ch = self.from_hull[i]
+        ch.offer(t, t, (t, x))
+        for stamp, state in ch.due(t):
+            if self.own[i] is None or stamp > self.own[i][0]:
+                self.own[i] = (stamp, state)
+        return None if self.own[i] is None else self.own[i][1]
+
+    def command(self, i: int, t: float, u: np.ndarray) -> np.ndarray:
+        """What hull i applies over [t, t + period) after agent i sent ``u`` stamped t."""
+        ch = self.to_hull[i]
+        ch.offer(t, t, (t, np.array(u, dtype=float)))
+        for stamp, cmd in ch.due(t):
+            if self.held[i] is None or stamp > self.held[i][0]:
+                self.held[i] = (stamp, cmd)
+        k = self.k
+        held = self.held[i]
+        if held is not None and t - held[0] <= COMMAND_TIMEOUT_S + 1e-9:
+            self.applied[i] = held[1]
+        else:  # fail-safe: zero thrust, azimuths where they are (as fleet.hull.Hull.apply(None))
+            self.applied[i] = np.concatenate([np.zeros(k), self.applied[i][k:]])
+            self.failsafe_ticks[i] += held is not None
+        return self.applied[i]
+
+    def counters(self) -> dict:
+        from dataclasses import asdict
+
+        out = {ch.link: asdict(ch.counters) for ch in self.peer.values()}
+        out.update({ch.link: asdict(ch.counters) for ch in self.from_hull})
+        for ch, failsafe in zip(self.to_hull, self.failsafe_ticks, strict=True):
+            out[ch.link] = {**asdict(ch.counters), "failsafe_ticks": failsafe}
+        return out

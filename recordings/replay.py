@@ -34,7 +34,7 @@ import numpy as np
 
 from .mcap_file import iter_payloads, message_count, read_metadata
 
-STATUS_CODE = {"solved": 0, "relaxed": 1, "inaccurate": 2, "failed": 3, "invalid_input": 4}
+STATUS_CODE = {"solved": 0, "relaxed": 1, "inaccurate": 2, "failed": 3, "invalid_input": 4, "waiting": 5}
 PALETTE = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75)]
 PALETTE += [(227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]
 

@@ -10,25 +10,33 @@ lockstep: for each ODOMETRY(t_k) the agent publishes its own state, waits (bound
 ``--peer-wait``) for every peer's state stamped t_k, then commands. Deterministic.
 realtime: it acts on each ODOMETRY with whatever peer states have arrived.
 
-Peers that go quiet are never forgotten: a peer's last state is extrapolated at constant
-velocity (the paper's eq. 18 assumption) for ``--peer-timeout`` seconds of simulation time
-after its stamp; after that it is kept as a stationary obstacle at its last extrapolated
-position. Malformed peer payloads, unknown ids and non-finite values are counted and dropped.
+Peers go through ``vehicle_agent.peers.PeerTable``: the newest delivered state of each, as it
+is (the paper) or, with the delay-aware barrier, extrapolated to now; a peer that goes quiet
+is held still where last believed to be after ``--peer-timeout`` seconds of simulation time.
+Malformed peer payloads, unknown ids, non-finite values, stamps from the future or the far
+past, repeats and a second sender for one id are counted and dropped.
+
+Link impairment (``--impair``, bridge.impairment) is applied here, at the receiver: on every
+peer link into this agent and on the hull link's ODOMETRY. In lockstep the ODOMETRY frame is
+still the clock; the impairment decides which own state the controller gets.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from collections import deque
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
+from bridge import impairment as impairment_cli
 from bridge import mavlink_profile as mp
 from bridge.clock import Clock, parse_clock
+from bridge.impairment import ImpairedChannel, ImpairmentConfig, link_name
 from bridge.process import orphan_check, stop_flag
 from bridge.vessel_state import StateDecodeError, VesselState, decode_state, encode_state
 from bridge.zenoh_bus import (
@@ -46,6 +54,7 @@ from .agent_config import AgentConfig, load_agent_config
 from .config import ConfigError
 from .core.controller import VesselController
 from .core.vessel import ned_velocity
+from .peers import PEER_TIMEOUT_S, PeerTable
 
 
 @dataclass
@@ -60,75 +69,29 @@ class AgentCounters:
     skipped_states: int = 0  # realtime: states overtaken by a newer one before we could act
 
 
-@dataclass
-class PeerTable:
-    """The latest state heard from each expected peer, and what we assume of it now."""
+class ArrivalLog:
+    """Lockstep: which control steps each peer's raw (not yet impaired) states have reached us for.
 
-    ids: tuple[int, ...]
-    timeout_s: float
-    latest: dict[int, VesselState] = field(default_factory=dict)
-    by_stamp: dict[int, dict[int, VesselState]] = field(default_factory=dict)
-    absent: set[int] = field(default_factory=set)  # lockstep: peers we stopped waiting for
+    The agent waits until every peer it still waits for has sent its state of step k; only then
+    are the links' deliveries up to t_k known, whatever delay and loss the links add.
+    """
 
-    def add(self, state: VesselState) -> None:
-        self.absent.discard(state.id)
-        old = self.latest.get(state.id)
-        if old is None or state.stamp_s >= old.stamp_s or state.seq < old.seq:  # seq restart: peer restarted
-            self.latest[state.id] = state
-        stamps = self.by_stamp.setdefault(state.id, {})
-        stamps[mp.time_usec(state.stamp_s)] = state
-        if len(stamps) > 8:
-            del stamps[min(stamps)]
+    def __init__(self, ids: tuple[int, ...], period_s: float) -> None:
+        self.ids = ids
+        self.period_s = period_s
+        self.steps: dict[int, set[int]] = {pid: set() for pid in ids}
+        self.absent: set[int] = set()  # peers we stopped waiting for, until they speak again
 
-    def has_all_at(self, t_s: float) -> bool:
-        """Every peer we still wait for has a state stamped t_s."""
-        key = mp.time_usec(t_s)
-        return all(key in self.by_stamp.get(pid, {}) for pid in self.ids if pid not in self.absent)
+    def add(self, pid: int, stamp_s: float) -> None:
+        self.absent.discard(pid)
+        steps = self.steps[pid]
+        steps.add(round(stamp_s / self.period_s))
+        if len(steps) > 16:
+            steps.discard(min(steps))
 
     def missing_at(self, t_s: float) -> list[int]:
-        key = mp.time_usec(t_s)
-        return [pid for pid in self.ids if pid not in self.absent and key not in self.by_stamp.get(pid, {})]
-
-    def rows_at(self, t_s: float) -> np.ndarray:
-        """(n, 4) peer rows for time t: exact where a state stamped t exists, else extrapolated."""
-        return self.snapshot(t_s)[1]
-
-    def snapshot(self, t_s: float) -> tuple[list[int], np.ndarray, list[float]]:
-        """The peers we know of, their rows for time t (as :meth:`rows_at`), and each one's age."""
-        key = mp.time_usec(t_s)
-        ids, rows, ages = [], [], []
-        for pid in self.ids:
-            exact = self.by_stamp.get(pid, {}).get(key)
-            if exact is not None:
-                ids.append(pid)
-                ages.append(0.0)
-                rows.append(exact.as_peer_row())
-                continue
-            last = self.latest.get(pid)
-            if last is None:
-                continue  # never heard of: nothing to avoid yet
-            age = max(0.0, t_s - last.stamp_s)
-            ids.append(pid)
-            ages.append(t_s - last.stamp_s)
-            if age <= self.timeout_s:
-                rows.append(
-                    (
-                        last.north_m + last.v_north_m_s * age,
-                        last.east_m + last.v_east_m_s * age,
-                        last.v_north_m_s,
-                        last.v_east_m_s,
-                    )
-                )
-            else:  # gone quiet: a stationary obstacle where we last expected it
-                rows.append(
-                    (
-                        last.north_m + last.v_north_m_s * self.timeout_s,
-                        last.east_m + last.v_east_m_s * self.timeout_s,
-                        0.0,
-                        0.0,
-                    )
-                )
-        return ids, np.array(rows, dtype=float).reshape(-1, 4), ages
+        step = round(t_s / self.period_s)
+        return [pid for pid in self.ids if pid not in self.absent and step not in self.steps[pid]]
 
 
 def run_agent(
@@ -142,18 +105,34 @@ def run_agent(
     stop: list[bool],
     wait_start: bool = False,
     mavlink_tap: bool = True,
+    impairment: ImpairmentConfig | None = None,
     orphaned=lambda: False,
     log=lambda line: print(line, file=sys.stderr),
 ) -> AgentCounters:
     import zenoh
     from pymavlink import mavutil
 
-    controller_cfg = cfg.controller_config()
+    controller_cfg = replace(cfg.controller_config(), age_cap_s=peer_timeout_s)
     model = controller_cfg.model
     k = model.n_thrusters
     limits = mp.ThrustLimits(model.limits.f_min_n, model.limits.f_max_n)
     controller = VesselController(controller_cfg, cfg.goal_eta(), max_neighbours=len(cfg.peers))
-    peers = PeerTable(ids=cfg.peers, timeout_s=peer_timeout_s)
+    period = cfg.control_period_s
+    model_name = "extrapolate" if cfg.delay_aware else "plain"
+    peers = PeerTable(ids=cfg.peers, timeout_s=peer_timeout_s, model=model_name)
+    arrivals = ArrivalLog(cfg.peers, period)
+    impairment = impairment or ImpairmentConfig()
+    links = {
+        pid: ImpairedChannel(
+            impairment.link("peer", pid, cfg.id), impairment.seed, link_name("peer", pid, cfg.id), period
+        )
+        for pid in cfg.peers
+    }
+    own_link = ImpairedChannel(
+        impairment.link("from_hull", None, cfg.id), impairment.seed, link_name("from_hull", None, cfg.id), period
+    )
+    own_known: tuple[float, np.ndarray] | None = None  # the newest own state delivered (lockstep impairment)
+    own_offered: int | None = None  # the last step offered to the hull link (the t_0 state repeats)
     cooperative_ids = set(cfg.cooperative_peers)
     counters = AgentCounters()
     steps = round(cfg.duration_s / cfg.control_period_s) if cfg.duration_s > 0 else None
@@ -206,7 +185,16 @@ def run_agent(
         next_beat = 0.0
         u_last = np.zeros(2 * k)
 
+        def now_sim() -> float | None:
+            """Our best idea of the present simulation time (realtime: from the newest own state)."""
+            if last_odometry is None:
+                return None
+            if clock.lockstep:
+                return last_odometry[0]
+            return last_odometry[0] + (time.monotonic() - last_odometry[1]) * clock.speed
+
         def drain() -> None:
+            """Raw arrivals into the links (applied at the receiver: here)."""
             while inbox:
                 arrived, key, payload = inbox.popleft()
                 pid = vessel_id_from_key(key)
@@ -224,10 +212,35 @@ def run_agent(
                     counters.peer_rejected += 1  # a payload claiming another vessel's id
                     continue
                 counters.peer_messages += 1
-                peers.add(peer_state)
-                if not clock.lockstep and last_odometry is not None and started:
-                    now_sim = last_odometry[0] + (arrived - last_odometry[1]) * clock.speed
-                    latencies.append((now_sim - peer_state.stamp_s) / clock.speed)
+                if not peers.screen(peer_state, now_sim()):
+                    continue
+                if steps is not None and round(peer_state.stamp_s / period) >= steps:
+                    continue  # the run's last instant: no command follows it (and whether it arrives is a race)
+                if clock.lockstep:
+                    arrivals.add(pid, peer_state.stamp_s)
+                    links[pid].offer(peer_state.stamp_s, peer_state.stamp_s, peer_state)  # sim time
+                else:
+                    links[pid].offer(peer_state.stamp_s, arrived, peer_state)  # wall time
+                    if last_odometry is not None and started:
+                        now = last_odometry[0] + (arrived - last_odometry[1]) * clock.speed
+                        latencies.append((now - peer_state.stamp_s) / clock.speed)
+
+        def deliver(now_link: float, now_s: float | None) -> None:
+            """What the links have delivered by ``now_link`` enters the peer table."""
+            for link in links.values():
+                for peer_state in link.due(now_link):
+                    verdict = peers.add(peer_state, now_s)
+                    if verdict in ("future", "stale", "conflict"):
+                        rate_limited(f"peer {peer_state.id}: {verdict} state stamped {peer_state.stamp_s:.3f} s")
+
+        warned: dict[str, float] = {}
+
+        def rate_limited(line: str) -> None:
+            kind = line.split(":", 1)[0]
+            now = time.monotonic()
+            if now - warned.get(kind, -math.inf) >= 10.0:
+                warned[kind] = now
+                log(f"vehicle-agent {cfg.id}: {line} (rejected; counted in peer_table)")
 
         try:
             while not stop[0] and not orphaned():
@@ -236,6 +249,8 @@ def run_agent(
                     mav.send(mp.heartbeat(mav, hull=False, armed=True))
                     next_beat = now + (1.0 if state is not None else 0.2)
                 drain()
+                if not clock.lockstep:
+                    deliver(time.monotonic(), now_sim())
                 if not started:
                     while (grant := start_sub.try_recv()) is not None:
                         start_at = _start_instant(grant.payload.to_bytes())
@@ -252,16 +267,28 @@ def run_agent(
                         blocking=True,
                         timeout=0.005,
                     )
+                    if not clock.lockstep:
+                        # realtime: every ODOMETRY goes through the hull link's impairment (wall
+                        # time); act on the newest one delivered
+                        while msg is not None:
+                            if msg.get_type() == "ODOMETRY":
+                                try:
+                                    own_link.offer(mp.decode_odometry(msg).sim_time_s, time.monotonic(), msg)
+                                except mp.WireError:
+                                    counters.mavlink_rejected += 1
+                            elif msg.get_type() == "BAD_DATA":
+                                counters.mavlink_rejected += 1
+                            msg = conn.recv_match(type=["ODOMETRY", "BAD_DATA"], blocking=False)
+                        due = own_link.due(time.monotonic())
+                        if not due:
+                            continue
+                        counters.skipped_states += len(due) - 1
+                        msg = max(due, key=lambda m: m.time_usec)
                 if msg is None or msg.get_type() != "ODOMETRY":
                     if msg is not None and msg.get_type() == "BAD_DATA":
                         counters.mavlink_rejected += 1
                     continue
                 received = time.monotonic()
-                if not clock.lockstep:  # act on the newest state only
-                    while (newer := conn.recv_match(type="ODOMETRY", blocking=False)) is not None:
-                        msg = newer
-                        counters.skipped_states += 1
-                        received = time.monotonic()
                 try:
                     hull_state = mp.decode_odometry(msg)
                 except mp.WireError:
@@ -273,8 +300,19 @@ def run_agent(
                 if state is not None and step < counters.ticks:
                     continue  # a repeat of a state we already acted on
                 x = hull_state.as_array()
-                if state is None:
-                    state = controller.initial_state(x)
+                if clock.lockstep:
+                    # the frame is the fleet's clock and always counts; the link's impairment decides
+                    # which own state the controller has (the newest delivered by t)
+                    if (own_offered is None or step > own_offered) and (steps is None or step < steps):
+                        own_link.offer(t, t, (t, x))
+                        own_offered = step
+                    for stamp, x_own in own_link.due(t):
+                        if own_known is None or stamp > own_known[0]:
+                            own_known = (stamp, x_own)
+                else:
+                    own_known = (t, x)
+                if state is None and own_known is not None:
+                    state = controller.initial_state(own_known[1])
                 vel = ned_velocity(x)
                 put_state(
                     encode_state(VesselState(cfg.id, seq, t, float(x[0]), float(x[1]), float(vel[0]), float(vel[1])))
@@ -297,6 +335,8 @@ def run_agent(
                         latencies=latencies,
                         published=published,
                         counters=counters,
+                        links={ch.link: asdict(ch.counters) for ch in (*links.values(), own_link)},
+                        peer_table=asdict(peers.counters),
                     )
                     published["diag"] -= 1
                     put_diag(final)
@@ -307,20 +347,30 @@ def run_agent(
                     continue
                 if clock.lockstep:
                     deadline = time.monotonic() + peer_wait_s
-                    while not peers.has_all_at(t) and time.monotonic() < deadline and not stop[0] and not orphaned():
+                    while arrivals.missing_at(t) and time.monotonic() < deadline and not stop[0] and not orphaned():
                         drain()
                         time.sleep(0.0005)
                     if stop[0] or orphaned():
                         break  # told to stop, or fleet up is gone: not a peer's fault
-                    if not peers.has_all_at(t):
+                    if missing := arrivals.missing_at(t):
                         counters.lockstep_timeouts += 1
-                        missing = peers.missing_at(t)
-                        peers.absent.update(missing)  # go on without them until they speak again
+                        arrivals.absent.update(missing)  # go on without them until they speak again
                         log(f"vehicle-agent {cfg.id}: no state from {missing} at t = {t:.1f} s; going on without")
+                    deliver(t, t)
+                if state is None:  # the hull link has delivered no own state yet: hold the last command
+                    mav.send(
+                        mp.encode_command(
+                            mav, mp.ThrusterCommand(t, u_last[:k], u_last[k:], True, clock.lockstep), limits
+                        )
+                    )
+                    put_diag(_diag(t, x, u_last, None, done=False, status="waiting"))
+                    counters.ticks = step + 1
+                    continue
+                x_own = own_known[1]
                 peer_ids, rows, ages = peers.snapshot(t)
                 reference = state.reference.eta_d
                 cooperative = np.array([pid in cooperative_ids for pid in peer_ids], dtype=bool)
-                state, out = controller.step(state, x, rows, cooperative)
+                state, out = controller.step(state, x_own, rows, cooperative, ages)
                 u_last = out.u
                 mav.send(
                     mp.encode_command(mav, mp.ThrusterCommand(t, out.u[:k], out.u[k:], True, clock.lockstep), limits)
@@ -371,9 +421,18 @@ def _diag(
     reference: np.ndarray | None = None,
     published: dict[str, int] | None = None,
     counters: AgentCounters | None = None,
+    links: dict | None = None,
+    peer_table: dict | None = None,
+    status: str | None = None,
 ) -> bytes:
     """Diagnostics for observers (JSON, schema in bridge.diagnostics): what the vessel saw, decided and why."""
     record = {"t": t, "x": [float(v) for v in x], "u": [float(v) for v in u], "done": done, "late": late}
+    if status is not None:
+        record["status"] = status
+    if links is not None:
+        record["links"] = links
+    if peer_table is not None:
+        record["peer_table"] = peer_table
     if reference is not None:
         record["eta_ref"] = [float(v) for v in reference]
     if peers is not None:
@@ -459,8 +518,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--peer-timeout",
         type=float,
-        default=5.0,
-        help="simulation seconds a quiet peer is extrapolated before it is held still (default 5)",
+        default=PEER_TIMEOUT_S,
+        help="simulation seconds after a peer's newest state before it is held still where last believed to be "
+        f"(default {PEER_TIMEOUT_S:g})",
+    )
+    impairment_cli.add_arguments(
+        parser, "peer:delay_s=0.2,loss=0.2 | peer:3>*:jitter_s=0.05,jitter=normal | from_hull:burst=0.05/0.5"
     )
     parser.add_argument(
         "--no-mavlink-tap",
@@ -471,11 +534,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg = load_agent_config(args.config)
         clock = parse_clock(args.clock)
+        links = impairment_cli.from_arguments(args)
         if args.zenoh_mode == "client":
             zconfig = client_config(args.zenoh_connect)
         else:
             zconfig = peer_config(listen=args.zenoh_listen, connect=args.zenoh_connect)
-    except (ConfigError, ValueError) as exc:
+    except (ConfigError, impairment_cli.ImpairmentError, ValueError) as exc:
         print(f"vehicle-agent: error: {exc}", file=sys.stderr)
         return 2
     stop = stop_flag()
@@ -489,6 +553,7 @@ def main(argv: list[str] | None = None) -> int:
         stop=stop,
         wait_start=args.wait_start,
         mavlink_tap=not args.no_mavlink_tap,
+        impairment=links,
         orphaned=orphan_check(args.exit_with_parent),
     )
     print(

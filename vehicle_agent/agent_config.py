@@ -59,6 +59,8 @@ class AgentConfig:
     deadlock: DeadlockResolution = field(default_factory=lambda: DeadlockResolution(enabled=False))
     barrier_rows: str = "paper"  # "paper" or "shared" (vehicle_agent/core/barrier.py)
     cooperative_peers: tuple[int, ...] = ()  # peers that run the same avoidance (shared rows split with these)
+    delay_aware: bool = False  # extrapolate peers to now and widen d_min with their age (core/barrier.py)
+    staleness_accel_m_s2: float | None = None  # the neighbour acceleration bound of that margin (None: hull's max)
 
     def __post_init__(self) -> None:
         Algorithm(self.algorithm)
@@ -83,6 +85,8 @@ class AgentConfig:
             use_barrier=self.use_barrier,
             deadlock=self.deadlock,
             barrier_rows=self.barrier_rows,
+            delay_aware=self.delay_aware,
+            staleness_accel_m_s2=self.staleness_accel_m_s2,
         )
 
     def goal_eta(self) -> np.ndarray:
@@ -114,6 +118,8 @@ def agent_config_toml(cfg: AgentConfig) -> str:
             f"duration_s = {cfg.duration_s!r}",
             f'barrier_rows = "{cfg.barrier_rows}"',
             f"cooperative_peers = [{', '.join(str(p) for p in cfg.cooperative_peers)}]",
+            f"delay_aware = {str(cfg.delay_aware).lower()}",
+            *([] if cfg.staleness_accel_m_s2 is None else [f"staleness_accel_m_s2 = {cfg.staleness_accel_m_s2!r}"]),
             "[barrier]",
             f"d_min_m = {b.d_min_m!r}",
             f"k_v_s = {b.k_v_s!r}",
