@@ -46,6 +46,33 @@ def _add_run_options(parser: argparse.ArgumentParser) -> None:
         choices=["on", "off"],
         help="starboard bias on/off (off = the paper's plain method); default: the scenario's",
     )
+    parser.add_argument(
+        "--impair",
+        action="append",
+        default=[],
+        metavar="LINK:SETTINGS",
+        help="impair links, on top of the scenario's [impairment] (docs/delay.md): peer:delay_s=0.2,loss=0.2 "
+        "(every peer link) | peer:1>2:jitter_s=0.05,jitter=normal | peer:*>3:burst=0.05/0.5 | "
+        "to_hull:2:outages=60-70 | from_hull:delay_s=0.1; settings delay_s, jitter_s, jitter (uniform|normal), "
+        "loss, burst (p_enter/p_exit[/loss_bad[/loss_good]]), reorder (yes|no), outages (FROM-TO[;FROM-TO]); "
+        "repeatable",
+    )
+    parser.add_argument("--impair-seed", type=int, help="seed of the impairment draws (default: the scenario's, or 0)")
+    aware = parser.add_mutually_exclusive_group()
+    aware.add_argument(
+        "--delay-aware",
+        dest="delay_aware",
+        action="store_const",
+        const=True,
+        help="delay-aware barrier: peers extrapolated to now, d_min widened by the information's age",
+    )
+    aware.add_argument(
+        "--plain",
+        dest="delay_aware",
+        action="store_const",
+        const=False,
+        help="the paper's plain use of the newest peer message (default unless the scenario says otherwise)",
+    )
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -194,6 +221,9 @@ def _parser() -> argparse.ArgumentParser:
     agent_cfg.add_argument("--id", type=int, required=True)
     agent_cfg.add_argument("--fleet", default="up")
     agent_cfg.add_argument("--algorithm", choices=[a.value for a in Algorithm])
+    agent_cfg.add_argument(
+        "--delay-aware", action="store_true", default=None, help="the delay-aware barrier (default: the scenario's)"
+    )
 
     paper = sub.add_parser(
         "paper",
@@ -220,6 +250,28 @@ def _parser() -> argparse.ArgumentParser:
     ev.add_argument("--deadlock-resolution", default="on,off", help="comma list of on/off (default on,off)")
     ev.add_argument("--jobs", type=int, help="worker processes (default: one per core)")
     ev.add_argument("--out", type=Path, default=Path("runs/evaluate"), help="output directory (default runs/evaluate)")
+
+    sw = sub.add_parser(
+        "sweep",
+        help="smallest distance, arrival and QP fallbacks against peer-link delay and loss; the safe envelope",
+        description="Runs each hull's four-vessel crossing with the same delay and independent loss on every "
+        "peer link, over a grid, with the plain and the delay-aware barrier, in parallel. Prints a table per hull "
+        "and barrier and one sentence per hull stating where the fleet stayed >= 0.98 d_min; writes sweep.csv and "
+        "sweep.png.",
+    )
+    sw.add_argument("--vessel", choices=["milliampere", "drillship", "both"], default="both")
+    sw.add_argument("--delays", default="0,0.1,0.2,0.5,1,1.5,2", help="comma list of delays, s (default 0..2)")
+    sw.add_argument("--losses", default="0,0.2,0.4,0.6,0.8", help="comma list of loss rates (default 0..0.8)")
+    sw.add_argument("--seeds", default="1", help="comma list of impairment seeds (default 1)")
+    sw.add_argument("--jitter", type=float, default=0.0, help="uniform jitter +- s on every link (default 0)")
+    sw.add_argument("--barrier", choices=["plain", "delay-aware", "both"], default="both")
+    sw.add_argument(
+        "--barrier-rows",
+        choices=["paper", "shared"],
+        help="barrier rows (default: the scenario's; the crossings use paper)",
+    )
+    sw.add_argument("--jobs", type=int, help="worker processes (default: one per core)")
+    sw.add_argument("--out", type=Path, default=Path("runs/sweep"), help="output directory (default runs/sweep)")
 
     enc = sub.add_parser(
         "encounter",
@@ -267,6 +319,8 @@ def main(argv: list[str] | None = None) -> int:
             return _up(args)
         if args.command == "evaluate":
             return _evaluate(args)
+        if args.command == "sweep":
+            return _sweep(args)
         if args.command == "encounter":
             from .encounters import random_encounter
 
@@ -292,7 +346,13 @@ def main(argv: list[str] | None = None) -> int:
 
             print(
                 agent_config_toml(
-                    agent_config_for(load_scenario(args.scenario), args.id, args.fleet, algorithm=args.algorithm)
+                    agent_config_for(
+                        load_scenario(args.scenario),
+                        args.id,
+                        args.fleet,
+                        algorithm=args.algorithm,
+                        delay_aware=args.delay_aware,
+                    )
                 ),
                 end="",
             )
@@ -324,16 +384,77 @@ def _scenarios() -> int:
     return EXIT_OK
 
 
-def _options(args: argparse.Namespace):
+def _options(args: argparse.Namespace, scenario):
+    from dataclasses import replace
+
+    from bridge.impairment import ImpairmentError, parse_spec
+
     from .sim import RunOptions
 
+    impairment = None
+    if args.impair or args.impair_seed is not None:
+        try:
+            rules = tuple(parse_spec(spec) for spec in args.impair)
+        except ImpairmentError as exc:
+            raise ConfigError(str(exc)) from None
+        impairment = scenario.impairment.with_rules(rules)
+        if args.impair_seed is not None:
+            impairment = replace(impairment, seed=args.impair_seed)
     return RunOptions(
         algorithm=Algorithm(args.algorithm) if args.algorithm else None,
         uncontrolled=tuple(args.uncontrolled),
         cbf=not args.no_cbf,
         deadlock_resolution=None if args.deadlock_resolution is None else args.deadlock_resolution == "on",
         barrier_rows=args.barrier_rows,
+        impairment=impairment,
+        delay_aware=args.delay_aware,
     )
+
+
+def _floats(text: str, name: str, low: float, high: float) -> tuple[float, ...]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise ConfigError(f"{name} {text!r}: a comma list of numbers") from None
+    if not values or not all(low <= v <= high for v in values):
+        raise ConfigError(f"{name} {text!r}: every value in [{low:g}, {high:g}]")
+    return values
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    from .sweep import BARRIERS, envelope_sentence, format_table, sweep
+
+    delays = _floats(args.delays, "--delays", 0.0, 60.0)
+    losses = _floats(args.losses, "--losses", 0.0, 1.0)
+    try:
+        seeds = tuple(int(v) for v in args.seeds.split(","))
+    except ValueError:
+        raise ConfigError(f"--seeds {args.seeds!r}: a comma list of integers") from None
+    if not 0.0 <= args.jitter <= 10.0:
+        raise ConfigError("--jitter must be in [0, 10] s")
+    vessels = ("milliampere", "drillship") if args.vessel == "both" else (args.vessel,)
+    barriers = BARRIERS if args.barrier == "both" else (args.barrier,)
+    start = time.perf_counter()
+    rows = sweep(
+        vessels,
+        args.out,
+        delays=delays,
+        losses=losses,
+        seeds=seeds,
+        barriers=barriers,
+        jitter_s=args.jitter,
+        rows=args.barrier_rows,
+        jobs=args.jobs,
+        log=lambda line: print(line, file=sys.stderr, flush=True),
+    )
+    print()
+    for line in format_table(rows):
+        print(line)
+    print()
+    for vessel in vessels:
+        print(envelope_sentence(rows, vessel))
+    print(f"\n{time.perf_counter() - start:.0f} s; sweep.csv (every run) and sweep.png in {args.out}/")
+    return EXIT_OK
 
 
 def _report(summary: dict, scenario, wall: float, out: Path | None, as_json: bool) -> int:
@@ -349,9 +470,12 @@ def _report(summary: dict, scenario, wall: float, out: Path | None, as_json: boo
             f"{summary['scenario']} ({summary['algorithm']}, {summary['barrier_rows']} rows, "
             f"cbf {'on' if summary['cbf'] else 'off'}, "
             f"deadlock resolution {'on' if summary['deadlock_resolution'] else 'off'}"
+            + (", delay-aware barrier" if summary["delay_aware"] else "")
             + (f", uncontrolled {summary['uncontrolled']}" if summary["uncontrolled"] else "")
             + ")"
         )
+        if summary["impairment"]["specs"]:
+            print(f"  impairment (seed {summary['impairment']['seed']}): {'  '.join(summary['impairment']['specs'])}")
         print(f"  verdict: {verdict(summary)}")
         print(
             f"  smallest distance {summary['min_distance_m']:.3f} m = {summary['min_distance_ratio']:.3f} d_min "
@@ -388,7 +512,7 @@ def _up(args: argparse.Namespace) -> int:
     from .scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
-    options = _options(args)
+    options = _options(args, scenario)
     if options.uncontrolled:
         scenario.with_uncontrolled(options.uncontrolled)
     try:
@@ -634,7 +758,7 @@ def _sim(args: argparse.Namespace) -> int:
     from .sim import simulate
 
     scenario = load_scenario(args.scenario)
-    options = replace(_options(args), external_force_ned_n=args.external_force, wire=args.wire_quantisation)
+    options = replace(_options(args, scenario), external_force_ned_n=args.external_force, wire=args.wire_quantisation)
     if options.uncontrolled:
         scenario.with_uncontrolled(options.uncontrolled)  # unknown ids fail here, before running
     progress = Progress(f"sim {scenario.name}", enabled=not args.quiet)

@@ -9,17 +9,13 @@ inaccurate, failed or invalid input).
 
 from __future__ import annotations
 
-import csv
-import multiprocessing
-import os
 import statistics
-import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
 from . import encounters
 from .metrics import summarize
+from .parallel import run_logged, write_csv
 from .scenario import load_scenario
 from .sim import RunOptions, simulate
 
@@ -85,8 +81,15 @@ def run_case(case: Case) -> dict:
         "deadlock": s["deadlock"],
         "success": s["success"],
         "mean_arrival_time_s": statistics.fmean(arrivals) if arrivals and None not in arrivals else None,
-        "qp_fallbacks": sum(v for k, v in counts.items() if k != "solved"),
+        "qp_fallbacks": sum(v for k, v in counts.items() if k not in ("solved", "waiting")),
     }
+
+
+def outcome(r: dict) -> str:
+    """One word for a run: ok, DEADLOCK, UNSAFE or NOT ARRIVED."""
+    if r["success"]:
+        return "ok"
+    return "DEADLOCK" if r["deadlock"] else ("UNSAFE" if not r["safe"] else "NOT ARRIVED")
 
 
 def table(rows: list[dict]) -> list[dict]:
@@ -175,34 +178,18 @@ def evaluate(
 ) -> list[dict]:
     out_dir.mkdir(parents=True, exist_ok=True)
     todo = cases(vessels, random_k, seed, out_dir / "scenarios", rows, deadlock)
-    jobs = jobs or os.cpu_count() or 1
-    log(f"fleet evaluate: {len(todo)} runs on {jobs} worker processes (scenario files in {out_dir / 'scenarios'})")
-    results = []
-    start = time.monotonic()
-    context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
-        futures = [pool.submit(run_case, c) for c in todo]
-        for n, future in enumerate(as_completed(futures), start=1):
-            r = future.result()
-            results.append(r)
-            flag = (
-                "ok"
-                if r["success"]
-                else ("DEADLOCK" if r["deadlock"] else ("UNSAFE" if not r["safe"] else "NOT ARRIVED"))
-            )
-            log(
-                f"[{n:3d}/{len(todo)}] {time.monotonic() - start:6.0f} s  {r['scenario']:34s} {r['barrier_rows']:6s} "
-                f"DR {'on ' if r['deadlock_resolution'] else 'off'} {flag:11s} min {r['min_distance_ratio']:.3f} d_min"
-            )
+    log(f"fleet evaluate: scenario files in {out_dir / 'scenarios'}")
+
+    def describe(r: dict) -> str:
+        return (
+            f"{r['scenario']:34s} {r['barrier_rows']:6s} DR {'on ' if r['deadlock_resolution'] else 'off'} "
+            f"{outcome(r):11s} min {r['min_distance_ratio']:.3f} d_min"
+        )
+
+    results = run_logged(run_case, todo, jobs, describe, log, "fleet evaluate")
     results.sort(key=lambda r: (r["vessel"], r["barrier_rows"], not r["deadlock_resolution"], r["kind"], r["scenario"]))
-    with (out_dir / "evaluate.csv").open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(results[0]))
-        writer.writeheader()
-        writer.writerows(results)
+    write_csv(out_dir / "evaluate.csv", results)
     summary = table(results)
-    with (out_dir / "evaluate_summary.csv").open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(summary[0]))
-        writer.writeheader()
-        writer.writerows(summary)
+    write_csv(out_dir / "evaluate_summary.csv", summary)
     plot(summary, out_dir / "evaluate.png")
     return summary
