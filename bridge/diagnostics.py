@@ -48,6 +48,10 @@ JSON_SCHEMA = {
             "description": "final record: each impaired link into this agent (bridge.impairment counters)",
         },
         "peer_table": {"type": "object", "description": "final record: what became of delivered peer states"},
+        "signing": {
+            "type": ["object", "null"],
+            "description": "final record: hull-link frames accepted and rejected by signature (null: unsigned)",
+        },
     },
     "required": ["t", "x", "u", "done"],
 }

@@ -27,11 +27,13 @@ import math
 import sys
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from bridge import impairment as impairment_cli
 from bridge import mavlink_profile as mp
+from bridge import signing
 from bridge.clock import Clock, parse_clock
 from bridge.impairment import ImpairedChannel, ImpairmentConfig, link_name
 from bridge.process import orphan_check, stop_flag
@@ -44,6 +46,7 @@ class HullCounters:
     rejected: int = 0
     stale_commands: int = 0
     failsafe_ticks: int = 0
+    signing: dict | None = None  # signed link: frames accepted and rejected (bridge.signing.counts)
 
 
 class Hull:
@@ -104,11 +107,16 @@ def serve(
     log=None,
     impairment: ImpairmentConfig | None = None,
     vessel_id: int | None = None,
+    signing_key: bytes | None = None,
 ) -> HullCounters:
     """Run the hull on ``endpoint`` until ``stop[0]`` is set."""
     from pymavlink import mavutil
 
     conn = mavutil.mavlink_connection(endpoint, source_system=system_id, source_component=1, dialect="common")
+    if signing_key is not None:
+        signing.enable(conn, signing_key)
+    else:
+        signing.warn_unsigned("hull-sitl", endpoint)
     mav = conn.mav
     gcs = None
     if gcs_endpoint:
@@ -234,6 +242,8 @@ def serve(
                 if next_tick < now:  # fell behind by more than a period: do not try to catch up
                     next_tick = now + clock.period_wall(hull.period_s)
     finally:
+        if signing_key is not None:
+            counters.signing = signing.counts(conn)
         conn.close()
         if gcs is not None:
             gcs.close()
@@ -271,6 +281,13 @@ def main(argv: list[str] | None = None) -> int:
         help="second endpoint for a ground station, e.g. udpout:127.0.0.1:14560 (MAVProxy --master=udpin:...)",
     )
     parser.add_argument("--system-id", type=int, help="MAVLink system id (default: the vessel id)")
+    parser.add_argument(
+        "--signing-key-file",
+        type=Path,
+        metavar="PATH",
+        help="MAVLink 2 signing key (64 hex digits, mode 0600; fleet up writes one per vessel): sign what is sent, "
+        "accept only frames signed with it; without it the link is unsigned, and the hull says so loudly",
+    )
     impairment_cli.add_arguments(parser, "to_hull:delay_s=0.2,loss=0.1 | to_hull:outages=20-25 (drops and comes back)")
     args = parser.parse_args(argv)
     try:
@@ -280,7 +297,8 @@ def main(argv: list[str] | None = None) -> int:
             raise ConfigError(f"{scenario.name}: no vessel with id {args.id}")
         clock = parse_clock(args.clock)
         links = impairment_cli.from_arguments(args)
-    except (ConfigError, impairment_cli.ImpairmentError, ValueError) as exc:
+        key = None if args.signing_key_file is None else signing.read_key_file(args.signing_key_file)
+    except (ConfigError, impairment_cli.ImpairmentError, signing.SigningError, ValueError) as exc:
         print(f"hull-sitl: error: {exc}", file=sys.stderr)
         return 2
     spec = scenario.spec()
@@ -303,10 +321,12 @@ def main(argv: list[str] | None = None) -> int:
         orphaned=orphan_check(args.exit_with_parent),
         impairment=links,
         vessel_id=args.id,
+        signing_key=key,
     )
     print(
         f"hull-sitl {args.id}: stopped at t = {hull.time_s:.1f} s; commands {counters.commands}, "
-        f"rejected {counters.rejected}, stale {counters.stale_commands}, fail-safe ticks {counters.failsafe_ticks}",
+        f"rejected {counters.rejected}, stale {counters.stale_commands}, fail-safe ticks {counters.failsafe_ticks}"
+        + ("" if counters.signing is None else f"; signing {counters.signing}"),
         file=sys.stderr,
     )
     return 0

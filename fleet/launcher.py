@@ -16,6 +16,7 @@ written in the same formats.
 from __future__ import annotations
 
 import json
+import shutil
 import signal
 import socket
 import subprocess
@@ -27,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from bridge.clock import Clock
+from bridge.signing import write_key_file
 from bridge.zenoh_bus import all_states_key, client_config, clock_key, vessel_id_from_key
 from vehicle_agent.agent_config import agent_config_toml
 from vehicle_agent.core.allocation import Algorithm, AllocationStatus
@@ -208,6 +210,10 @@ def run_fleet(
         )
         wait_for_tcp(router_port, time.monotonic() + 15.0)
         recording = out_dir / "run.mcap" if record else None
+        keys = out_dir / "keys"  # one MAVLink signing key per vessel, for this run only
+        if keys.exists():
+            shutil.rmtree(keys)
+        keys.mkdir(mode=0o700)
         if recording is not None:
             _spawn_recorder(procs, py, scenario, options, clock, fleet, router, out_dir, logs, rerun_url, rerun_spawn)
         for entry in scenario.vessels:
@@ -224,6 +230,7 @@ def run_fleet(
             )
             cfg_path = out_dir / f"agent-{entry.id}.toml"
             cfg_path.write_text(agent_config_toml(cfg))
+            key_file = str(write_key_file(keys / f"vessel-{entry.id}.key"))
             procs.spawn(
                 f"hull-{entry.id}",
                 [
@@ -239,6 +246,8 @@ def run_fleet(
                     "--clock",
                     str(clock),
                     "--exit-with-parent",
+                    "--signing-key-file",
+                    key_file,
                     *impair_argv,
                 ],
                 logs,
@@ -260,6 +269,8 @@ def run_fleet(
                     router,
                     "--wait-start",  # both clocks: start-up time is not a message delay
                     "--exit-with-parent",
+                    "--signing-key-file",
+                    key_file,
                     *impair_argv,
                 ],
                 logs,

@@ -30,11 +30,13 @@ import sys
 import time
 from collections import deque
 from dataclasses import asdict, dataclass, replace
+from pathlib import Path
 
 import numpy as np
 
 from bridge import impairment as impairment_cli
 from bridge import mavlink_profile as mp
+from bridge import signing
 from bridge.clock import Clock, parse_clock
 from bridge.impairment import ImpairedChannel, ImpairmentConfig, link_name
 from bridge.process import orphan_check, stop_flag
@@ -106,6 +108,7 @@ def run_agent(
     wait_start: bool = False,
     mavlink_tap: bool = True,
     impairment: ImpairmentConfig | None = None,
+    signing_key: bytes | None = None,
     orphaned=lambda: False,
     log=lambda line: print(line, file=sys.stderr),
 ) -> AgentCounters:
@@ -139,6 +142,10 @@ def run_agent(
     conn = mavutil.mavlink_connection(
         mavlink_endpoint, source_system=200 + cfg.id % 50, source_component=1, dialect="common"
     )
+    if signing_key is not None:
+        signing.enable(conn, signing_key)
+    else:
+        signing.warn_unsigned(f"vehicle-agent {cfg.id}", mavlink_endpoint)
     mav = conn.mav
     with zenoh.open(zenoh_config) as session:
         # The callback only stamps and queues (never blocks, never calls Zenoh); the loop does the
@@ -337,6 +344,7 @@ def run_agent(
                         counters=counters,
                         links={ch.link: asdict(ch.counters) for ch in (*links.values(), own_link)},
                         peer_table=asdict(peers.counters),
+                        signing=None if signing_key is None else signing.counts(conn),
                     )
                     published["diag"] -= 1
                     put_diag(final)
@@ -424,6 +432,7 @@ def _diag(
     links: dict | None = None,
     peer_table: dict | None = None,
     status: str | None = None,
+    signing: dict | None = None,
 ) -> bytes:
     """Diagnostics for observers (JSON, schema in bridge.diagnostics): what the vessel saw, decided and why."""
     record = {"t": t, "x": [float(v) for v in x], "u": [float(v) for v in u], "done": done, "late": late}
@@ -433,6 +442,8 @@ def _diag(
         record["links"] = links
     if peer_table is not None:
         record["peer_table"] = peer_table
+    if done:
+        record["signing"] = signing  # null: the hull link was not signed
     if reference is not None:
         record["eta_ref"] = [float(v) for v in reference]
     if peers is not None:
@@ -522,6 +533,13 @@ def main(argv: list[str] | None = None) -> int:
         help="simulation seconds after a peer's newest state before it is held still where last believed to be "
         f"(default {PEER_TIMEOUT_S:g})",
     )
+    parser.add_argument(
+        "--signing-key-file",
+        type=Path,
+        metavar="PATH",
+        help="MAVLink 2 signing key shared with the hull (64 hex digits, mode 0600; fleet up writes one per vessel); "
+        "without it the link is unsigned, for endpoints that cannot sign, and the agent says so loudly",
+    )
     impairment_cli.add_arguments(
         parser, "peer:delay_s=0.2,loss=0.2 | peer:3>*:jitter_s=0.05,jitter=normal | from_hull:burst=0.05/0.5"
     )
@@ -535,11 +553,12 @@ def main(argv: list[str] | None = None) -> int:
         cfg = load_agent_config(args.config)
         clock = parse_clock(args.clock)
         links = impairment_cli.from_arguments(args)
+        key = None if args.signing_key_file is None else signing.read_key_file(args.signing_key_file)
         if args.zenoh_mode == "client":
             zconfig = client_config(args.zenoh_connect)
         else:
             zconfig = peer_config(listen=args.zenoh_listen, connect=args.zenoh_connect)
-    except (ConfigError, impairment_cli.ImpairmentError, ValueError) as exc:
+    except (ConfigError, impairment_cli.ImpairmentError, signing.SigningError, ValueError) as exc:
         print(f"vehicle-agent: error: {exc}", file=sys.stderr)
         return 2
     stop = stop_flag()
@@ -554,6 +573,7 @@ def main(argv: list[str] | None = None) -> int:
         wait_start=args.wait_start,
         mavlink_tap=not args.no_mavlink_tap,
         impairment=links,
+        signing_key=key,
         orphaned=orphan_check(args.exit_with_parent),
     )
     print(
