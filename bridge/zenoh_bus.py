@@ -93,15 +93,27 @@ def peer_config(
     return _config("peer", list(listen or []), list(connect or []), multicast)
 
 
-def client_config(router: list[str]) -> zenoh.Config:
-    """A client of one or more routers, e.g. ["tcp/192.168.1.10:7447"]."""
+def client_config(router: list[str], credentials=None) -> zenoh.Config:
+    """A client of one or more routers, e.g. ["tcp/192.168.1.10:7447"]; ``credentials``
+    (bridge.zenoh_auth.Credentials) for a router that authenticates."""
     if not router:
         raise ValueError("a client needs at least one router endpoint")
-    return _config("client", [], list(router), False)
+    config = _config("client", [], list(router), False)
+    if credentials is not None:
+        config.insert_json5(
+            "transport/auth/usrpwd", json.dumps({"user": credentials.user, "password": credentials.password})
+        )
+    return config
 
 
-def router_config(listen: list[str]) -> zenoh.Config:
-    return _config("router", list(listen), [], False)
+def router_config(listen: list[str], auth: dict | None = None) -> zenoh.Config:
+    """A router; ``auth`` (bridge.zenoh_auth.read_router_auth) turns on authentication and access control."""
+    config = _config("router", list(listen), [], False)
+    if auth is not None:
+        config.insert_json5("transport/auth/usrpwd", json.dumps(auth["usrpwd"]))
+        if "access_control" in auth:
+            config.insert_json5("access_control", json.dumps(auth["access_control"]))
+    return config
 
 
 def loopback_config(port: int, *, listen: bool) -> zenoh.Config:

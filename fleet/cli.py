@@ -149,6 +149,12 @@ def _parser() -> argparse.ArgumentParser:
         "--zenoh-connect", action="append", default=[], metavar="ENDPOINT", help="router endpoint (client mode)"
     )
     rec.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT", help="peer mode: listen here")
+    rec.add_argument(
+        "--zenoh-credentials-file",
+        type=Path,
+        metavar="PATH",
+        help="user:password for a router that authenticates (recorder.credentials from fleet up or fleet credentials)",
+    )
     rec.add_argument("--scenario", help="scenario of the run, for the replay's geometry (fleet up passes its own)")
     rec.add_argument("--metadata-file", type=Path, help="JSON {name: {key: value}} written as MCAP metadata")
     rec.add_argument("--attach", type=Path, action="append", default=[], help="file to attach (repeatable)")
@@ -207,10 +213,29 @@ def _parser() -> argparse.ArgumentParser:
     )
     router.add_argument("--pid-file", help="write the router's process id to this file once it listens")
     router.add_argument(
+        "--auth-file",
+        metavar="PATH",
+        help="users and access control (router-auth.json from 'fleet credentials' or fleet up); without it, "
+        "anyone may join",
+    )
+    router.add_argument(
         "--exit-with-parent",
         action="store_true",
         help="stop when the process that started this one goes away (fleet up sets it)",
     )
+
+    creds = sub.add_parser(
+        "credentials",
+        help="write Zenoh users and access control for a fleet spread over several hosts",
+        description="Writes, into OUT (mode 0700): router-auth.json for 'fleet router --auth-file', and one "
+        "user:password file (0600) per vessel (vessel-N.credentials, for 'vehicle-agent --zenoh-credentials-file') "
+        "and per observer (recorder, launcher). Vessel N may publish only under fleet/FLEET/vessel/N/ and subscribe "
+        "to peers' states and the clock; the recorder may only subscribe; everything else is denied. Copy each file "
+        "to the host that needs it, and only there (docs/deployment.md).",
+    )
+    creds.add_argument("--fleet", required=True)
+    creds.add_argument("--vessels", required=True, help="comma list of vessel ids, e.g. 1,2,3,4")
+    creds.add_argument("--out", type=Path, required=True)
 
     agent_cfg = sub.add_parser(
         "agent-config",
@@ -338,7 +363,21 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "router":
             from .router import serve_router
 
-            return serve_router(args.listen or ["tcp/0.0.0.0:7447"], args.pid_file, args.exit_with_parent)
+            return serve_router(
+                args.listen or ["tcp/0.0.0.0:7447"], args.pid_file, args.exit_with_parent, args.auth_file
+            )
+        if args.command == "credentials":
+            from bridge.zenoh_auth import write_fleet_credentials
+
+            try:
+                ids = [int(v) for v in args.vessels.split(",")]
+            except ValueError:
+                raise ConfigError(f"--vessels {args.vessels!r}: a comma list of integers") from None
+            made = write_fleet_credentials(args.out, args.fleet, ids)
+            print(f"router: {made.router}")
+            for user, path in made.users.items():
+                print(f"{user}: {path}")
+            return EXIT_OK
         if args.command == "agent-config":
             from vehicle_agent.agent_config import agent_config_toml
 
@@ -628,8 +667,14 @@ def _record(args: argparse.Namespace) -> int:
             attachments[path.name] = path.read_bytes()
         except OSError as exc:
             raise ConfigError(f"--attach: {exc}") from None
+    from bridge.zenoh_auth import CredentialsError, read_credentials
+
+    try:
+        credentials = None if args.zenoh_credentials_file is None else read_credentials(args.zenoh_credentials_file)
+    except CredentialsError as exc:
+        raise ConfigError(str(exc)) from None
     config = (
-        client_config(args.zenoh_connect)
+        client_config(args.zenoh_connect, credentials)
         if not args.zenoh_listen
         else peer_config(listen=args.zenoh_listen, connect=args.zenoh_connect)
     )

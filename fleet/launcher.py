@@ -29,6 +29,7 @@ import numpy as np
 
 from bridge.clock import Clock
 from bridge.signing import write_key_file
+from bridge.zenoh_auth import read_credentials, write_fleet_credentials
 from bridge.zenoh_bus import all_states_key, client_config, clock_key, vessel_id_from_key
 from vehicle_agent.agent_config import agent_config_toml
 from vehicle_agent.core.allocation import Algorithm, AllocationStatus
@@ -180,6 +181,8 @@ def run_fleet(
     py = sys.executable
     router_port = free_port()
     router = f"tcp/127.0.0.1:{router_port}"
+    # Zenoh users and access control for this run: vessel i publishes only as itself (bridge.zenoh_auth)
+    credentials = write_fleet_credentials(out_dir / "zenoh", fleet, scenario.ids)
     procs = Fleet()
     stopping = [False]
 
@@ -204,6 +207,8 @@ def run_fleet(
                 "--pid-file",
                 str(out_dir / "router.pid"),
                 "--exit-with-parent",
+                "--auth-file",
+                str(credentials.router),
             ],
             logs,
             expected_exit=False,
@@ -215,7 +220,9 @@ def run_fleet(
             shutil.rmtree(keys)
         keys.mkdir(mode=0o700)
         if recording is not None:
-            _spawn_recorder(procs, py, scenario, options, clock, fleet, router, out_dir, logs, rerun_url, rerun_spawn)
+            _spawn_recorder(
+                procs, py, scenario, options, clock, fleet, router, out_dir, logs, rerun_url, rerun_spawn, credentials
+            )
         for entry in scenario.vessels:
             port = free_port(socket.SOCK_DGRAM)
             cfg = agent_config_for(
@@ -267,6 +274,8 @@ def run_fleet(
                     str(clock),
                     "--zenoh-connect",
                     router,
+                    "--zenoh-credentials-file",
+                    str(credentials.for_vessel(entry.id)),
                     "--wait-start",  # both clocks: start-up time is not a message delay
                     "--exit-with-parent",
                     "--signing-key-file",
@@ -279,7 +288,14 @@ def run_fleet(
         if on_start is not None:
             on_start(procs)
         records, died = _observe(
-            zenoh, client_config([router]), fleet, scenario, procs, stopping, progress, status_line
+            zenoh,
+            client_config([router], read_credentials(credentials.users["launcher"])),
+            fleet,
+            scenario,
+            procs,
+            stopping,
+            progress,
+            status_line,
         )
     finally:
         recorder_exit = procs.stop()
@@ -303,7 +319,9 @@ def run_fleet(
     )
 
 
-def _spawn_recorder(procs, py, scenario, options, clock, fleet, router, out_dir, logs, rerun_url, rerun_spawn) -> None:
+def _spawn_recorder(
+    procs, py, scenario, options, clock, fleet, router, out_dir, logs, rerun_url, rerun_spawn, credentials
+) -> None:
     """The recorder subscribes before any vessel exists, so it sees every message of the run."""
     from .recording import recording_metadata, write_metadata_file
 
@@ -330,6 +348,8 @@ def _spawn_recorder(procs, py, scenario, options, clock, fleet, router, out_dir,
         str(ready),
         "--exit-with-parent",
         "--quiet",
+        "--zenoh-credentials-file",
+        str(credentials.users["recorder"]),
     ]
     if rerun_url:
         argv += ["--rerun-url", rerun_url]

@@ -3,6 +3,9 @@
     fleet router --listen tcp/0.0.0.0:7447
 
 Agents on any host then join with ``vehicle-agent --zenoh-connect tcp/<router-host>:7447``.
+With ``--auth-file`` (written by ``fleet up`` or ``fleet credentials``) only sessions with
+valid credentials join, and each may publish and subscribe only as its role allows
+(bridge.zenoh_auth).
 """
 
 from __future__ import annotations
@@ -12,18 +15,34 @@ import sys
 import threading
 
 
-def serve_router(listen: list[str], pid_file: str | None = None, exit_with_parent: bool = False) -> int:
+def serve_router(
+    listen: list[str], pid_file: str | None = None, exit_with_parent: bool = False, auth_file: str | None = None
+) -> int:
     import os
 
     import zenoh
 
     from bridge.process import orphan_check
+    from bridge.zenoh_auth import CredentialsError, read_router_auth
     from bridge.zenoh_bus import router_config
+
+    try:
+        auth = None if auth_file is None else read_router_auth(auth_file)
+    except CredentialsError as exc:
+        print(f"fleet router: error: {exc}", file=sys.stderr)
+        return 2
+    if auth is None:
+        print(
+            "fleet router: WARNING: no --auth-file: any session that reaches this router may join and publish "
+            "as any vessel (fleet up and 'fleet credentials' make one)",
+            file=sys.stderr,
+            flush=True,
+        )
 
     stopped = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stopped.set())
     signal.signal(signal.SIGINT, lambda *_: stopped.set())
-    with zenoh.open(router_config(listen)):
+    with zenoh.open(router_config(listen, auth)):
         if pid_file:
             with open(pid_file, "w") as handle:
                 handle.write(f"{os.getpid()}\n")

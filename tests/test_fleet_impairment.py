@@ -108,16 +108,16 @@ def test_delay_and_loss_on_every_peer_link_and_a_hull_link_that_drops(tmp_path):
 
 
 _INJECTOR = r"""
-import json, struct, sys, time, zenoh
-from bridge.vessel_state import VesselState, encode_state
-from bridge.zenoh_bus import client_config, state_key, vessel_key
-router, fleet, n = sys.argv[1], sys.argv[2], int(sys.argv[3])
-with zenoh.open(client_config([router])) as s:
-    diag = s.declare_subscriber(vessel_key(fleet, 1, "diag"), zenoh.handlers.RingChannel(64))
+import struct, sys, time, zenoh
+from bridge.vessel_state import VesselState, decode_state, encode_state
+from bridge.zenoh_auth import read_credentials
+from bridge.zenoh_bus import client_config, state_key
+router, fleet, n, credentials = sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4]
+with zenoh.open(client_config([router], read_credentials(credentials))) as s:
+    states = s.declare_subscriber(state_key(fleet, 1), zenoh.handlers.RingChannel(64))
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:  # begin once the run is under way
-        sample = diag.recv()
-        if json.loads(sample.payload.to_bytes())["t"] >= 2.0:
+        if decode_state(states.recv().payload.to_bytes()).stamp_s >= 2.0:
             break
     pub = s.declare_publisher(state_key(fleet, 2), congestion_control=zenoh.CongestionControl.BLOCK)
     other = s.declare_publisher(state_key(fleet, 3), congestion_control=zenoh.CongestionControl.BLOCK)
@@ -133,11 +133,12 @@ print("sent", n)
 
 
 def test_rogue_stamps_garbage_and_a_silent_peer_change_nothing_but_the_counters(tmp_path):
-    """While a lockstep drillship crossing runs, another session publishes for vessel 2 states
-    stamped far in the future and the far past, garbage, a NaN stamp, and a state claiming id 2
-    on vessel 3's key; meanwhile vessel 2 goes silent for everyone for 10 s (an outage on its
-    peer links). Every rogue message is counted where it should be, the trajectories equal the
-    simulator's run without the rogue sender, and the silent peer is held, not forgotten: its
+    """While a lockstep drillship crossing runs, a second session with vessel 2's credentials (a
+    vessel gone wrong) publishes under vessel 2's key states stamped far in the future and the far
+    past, garbage and a NaN stamp, and tries a state claiming id 2 under vessel 3's key (the router's
+    access control drops that one); meanwhile vessel 2 goes silent for everyone for 10 s (an outage
+    on its peer links). Every rogue message is counted where it should be, the trajectories equal
+    the simulator's run without the rogue sender, and the silent peer is held, not forgotten: its
     age grows to 10 s and drops back to 0 when it speaks again."""
     n = 200
     sc = load_scenario(short_scenario(tmp_path, "crossing-drillship", 40.0))
@@ -149,7 +150,7 @@ def test_rogue_stamps_garbage_and_a_silent_peer_change_nothing_but_the_counters(
     def on_start(procs):
         router = procs.children[0].proc.args[procs.children[0].proc.args.index("--listen") + 1]
         held["injector"] = subprocess.Popen(
-            [sys.executable, "-c", _INJECTOR, router, fleet, str(n), str(tmp_path)],
+            [sys.executable, "-c", _INJECTOR, router, fleet, str(n), str(tmp_path / "up/zenoh/vessel-2.credentials")],
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
@@ -168,8 +169,8 @@ def test_rogue_stamps_garbage_and_a_silent_peer_change_nothing_but_the_counters(
         final = run.final[vid]
         table, counters = final["peer_table"], final["counters"]
         assert table["future"] == n and table["stale"] == n, (vid, table)
-        # garbage and NaN on 2's key, and (except for vessel 3, which skips its own key) id 2 on 3's key
-        assert counters["peer_rejected"] == (2 * n if vid == 3 else 3 * n), (vid, counters)
+        # garbage and NaN under 2's key; the state under 3's key never got past the router
+        assert counters["peer_rejected"] == 2 * n, (vid, counters)
         assert table["conflict"] == 0 and table["restarts"] == 0
     assert run.final[2]["peer_table"]["future"] == 0  # vessel 2 ignores states published under its own key
     ages = {

@@ -167,8 +167,9 @@ def test_a_recorder_killed_outright_loses_at_most_the_last_second(tmp_path):
     def on_start(procs):
         recorder = next(c for c in procs.children if c.name == "recorder")
         router = recorder.proc.args[recorder.proc.args.index("--zenoh-connect") + 1]
+        credentials = recorder.proc.args[recorder.proc.args.index("--zenoh-credentials-file") + 1]
         ready = tmp_path / "witness.ready"
-        quiet = ["--ready-file", str(ready), "--quiet", "--exit-with-parent"]
+        quiet = ["--ready-file", str(ready), "--quiet", "--exit-with-parent", "--zenoh-credentials-file", credentials]
         proc = subprocess.Popen(
             [*FLEET, "record", "--fleet", "kill", "--zenoh-connect", router, "--out", str(witness_path), *quiet],
             stdout=subprocess.DEVNULL,

@@ -41,6 +41,7 @@ from bridge.clock import Clock, parse_clock
 from bridge.impairment import ImpairedChannel, ImpairmentConfig, link_name
 from bridge.process import orphan_check, stop_flag
 from bridge.vessel_state import StateDecodeError, VesselState, decode_state, encode_state
+from bridge.zenoh_auth import CredentialsError, read_credentials
 from bridge.zenoh_bus import (
     all_states_key,
     client_config,
@@ -534,6 +535,12 @@ def main(argv: list[str] | None = None) -> int:
         f"(default {PEER_TIMEOUT_S:g})",
     )
     parser.add_argument(
+        "--zenoh-credentials-file",
+        type=Path,
+        metavar="PATH",
+        help="user:password (mode 0600) for a router that authenticates; fleet up writes vessel-N.credentials",
+    )
+    parser.add_argument(
         "--signing-key-file",
         type=Path,
         metavar="PATH",
@@ -554,11 +561,12 @@ def main(argv: list[str] | None = None) -> int:
         clock = parse_clock(args.clock)
         links = impairment_cli.from_arguments(args)
         key = None if args.signing_key_file is None else signing.read_key_file(args.signing_key_file)
+        credentials = None if args.zenoh_credentials_file is None else read_credentials(args.zenoh_credentials_file)
         if args.zenoh_mode == "client":
-            zconfig = client_config(args.zenoh_connect)
+            zconfig = client_config(args.zenoh_connect, credentials)
         else:
             zconfig = peer_config(listen=args.zenoh_listen, connect=args.zenoh_connect)
-    except (ConfigError, impairment_cli.ImpairmentError, signing.SigningError, ValueError) as exc:
+    except (ConfigError, impairment_cli.ImpairmentError, signing.SigningError, CredentialsError, ValueError) as exc:
         print(f"vehicle-agent: error: {exc}", file=sys.stderr)
         return 2
     stop = stop_flag()
