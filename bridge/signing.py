@@ -15,13 +15,13 @@ the signature first.
 from __future__ import annotations
 
 import hashlib
-import os
 import secrets
-import stat
 import struct
 import sys
 import types
 from pathlib import Path
+
+from .private_file import read_private, write_private
 
 KEY_BYTES = 32
 _NEW_STREAM_SLACK = 6000 * 1000  # 60 s in signing units (10 us), as pymavlink allows
@@ -33,28 +33,11 @@ class SigningError(ValueError):
 
 def write_key_file(path: str | Path) -> Path:
     """A fresh random key, in a new file created with mode 0600 (fails if the file exists)."""
-    path = Path(path)
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-    with os.fdopen(fd, "w") as handle:
-        handle.write(secrets.token_hex(KEY_BYTES) + "\n")
-    return path
+    return write_private(path, secrets.token_hex(KEY_BYTES) + "\n", exclusive=True)
 
 
 def read_key_file(path: str | Path) -> bytes:
-    path = Path(path)
-    try:
-        info = path.stat()
-    except FileNotFoundError:
-        raise SigningError(f"signing key file {path}: no such file") from None
-    if not stat.S_ISREG(info.st_mode):
-        raise SigningError(f"signing key file {path}: not a regular file")
-    if info.st_mode & 0o077:
-        raise SigningError(
-            f"signing key file {path}: readable by others (mode {stat.S_IMODE(info.st_mode):04o}); chmod 600 {path}"
-        )
-    if hasattr(os, "getuid") and info.st_uid != os.getuid():
-        raise SigningError(f"signing key file {path}: owned by another user")
-    text = path.read_text().strip()
+    text = read_private(path, "signing key file", SigningError).strip()
     try:
         key = bytes.fromhex(text)
     except ValueError:

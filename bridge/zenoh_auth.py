@@ -20,9 +20,10 @@ from __future__ import annotations
 import json
 import os
 import secrets
-import stat
 from dataclasses import dataclass
 from pathlib import Path
+
+from .private_file import read_private, write_private
 
 OBSERVERS = ("recorder", "launcher")
 
@@ -42,27 +43,10 @@ def vessel_user(vessel_id: int) -> str:
 
 
 def read_credentials(path: str | Path) -> Credentials:
-    path = Path(path)
-    try:
-        info = path.stat()
-    except FileNotFoundError:
-        raise CredentialsError(f"credentials file {path}: no such file") from None
-    if info.st_mode & 0o077:
-        raise CredentialsError(
-            f"credentials file {path}: readable by others (mode {stat.S_IMODE(info.st_mode):04o}); chmod 600 {path}"
-        )
-    user, sep, password = path.read_text().strip().partition(":")
+    user, sep, password = read_private(path, "credentials file", CredentialsError).strip().partition(":")
     if not sep or not user or not password:
         raise CredentialsError(f"credentials file {path}: expected one line user:password")
     return Credentials(user, password)
-
-
-def _private(path: Path, text: str) -> Path:
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(fd, "w") as handle:
-        handle.write(text)
-    os.chmod(path, 0o600)
-    return path
 
 
 def access_control(fleet: str, vessel_ids) -> dict:
@@ -153,25 +137,22 @@ def write_fleet_credentials(directory: str | Path, fleet: str, vessel_ids) -> Fl
     os.chmod(directory, 0o700)
     users = [vessel_user(v) for v in vessel_ids] + list(OBSERVERS)
     passwords = {u: secrets.token_urlsafe(24) for u in users}
-    dictionary = _private(directory / "users.txt", "".join(f"{u}:{p}\n" for u, p in passwords.items()))
-    files = {u: _private(directory / f"{u}.credentials", f"{u}:{p}\n") for u, p in passwords.items()}
+    dictionary = write_private(directory / "users.txt", "".join(f"{u}:{p}\n" for u, p in passwords.items()))
+    files = {u: write_private(directory / f"{u}.credentials", f"{u}:{p}\n") for u, p in passwords.items()}
     router = {
         "usrpwd": {"user": "router", "password": secrets.token_urlsafe(24), "dictionary_file": str(dictionary)},
         "access_control": access_control(fleet, vessel_ids),
     }
-    return FleetCredentials(router=_private(directory / "router-auth.json", json.dumps(router, indent=2)), users=files)
+    auth = write_private(directory / "router-auth.json", json.dumps(router, indent=2))
+    return FleetCredentials(router=auth, users=files)
 
 
 def read_router_auth(path: str | Path) -> dict:
-    path = Path(path)
+    text = read_private(path, "router auth file", CredentialsError)
     try:
-        if path.stat().st_mode & 0o077:
-            raise CredentialsError(f"router auth file {path}: readable by others; chmod 600 {path}")
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise CredentialsError(f"router auth file {path}: no such file") from None
+        data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise CredentialsError(f"router auth file {path}: not JSON ({exc})") from None
-    if set(data) - {"usrpwd", "access_control"} or "usrpwd" not in data:
+    if not isinstance(data, dict) or set(data) - {"usrpwd", "access_control"} or "usrpwd" not in data:
         raise CredentialsError(f"router auth file {path}: expected keys usrpwd and access_control")
     return data

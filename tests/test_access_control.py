@@ -91,3 +91,25 @@ def _with_password(client_config, router: str, user: str, password: str):
     from bridge.zenoh_auth import Credentials
 
     return client_config([router], Credentials(user, password))
+
+
+def test_credentials_are_private_and_the_rules_name_each_vessel(tmp_path):
+    import json
+    import os
+
+    from bridge.zenoh_auth import CredentialsError, read_credentials, read_router_auth, write_fleet_credentials
+
+    made = write_fleet_credentials(tmp_path / "z", "demo", [1, 2])
+    assert os.stat(tmp_path / "z").st_mode & 0o777 == 0o700
+    assert all(os.stat(p).st_mode & 0o777 == 0o600 for p in [made.router, *made.users.values()])
+    assert read_credentials(made.for_vessel(2)).user == "vessel-2"
+    acl = read_router_auth(made.router)["access_control"]
+    assert acl["default_permission"] == "deny"
+    own = {r["id"]: r["key_exprs"] for r in acl["rules"] if r["id"].startswith("own-")}
+    assert own == {"own-vessel-1": ["fleet/demo/vessel/1/**"], "own-vessel-2": ["fleet/demo/vessel/2/**"]}
+    passwords = {read_credentials(p).password for p in made.users.values()}
+    assert len(passwords) == len(made.users)  # one each
+    assert all(pw not in json.dumps(acl) for pw in passwords)
+    os.chmod(made.for_vessel(1), 0o644)
+    with pytest.raises(CredentialsError, match="readable by others"):
+        read_credentials(made.for_vessel(1))
