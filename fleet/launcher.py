@@ -81,6 +81,7 @@ class FleetRun:
     final: dict = field(default_factory=dict)  # each agent's last diagnostics record (counters, latencies)
     recording: Path | None = None  # the run's MCAP file (None: not recorded)
     recorder_exit: int | None = None  # the recorder's exit code (0: file finalised)
+    rejected_diagnostics: int = 0  # samples on a diagnostics key that were not an expected vessel's record
 
 
 @dataclass
@@ -185,6 +186,7 @@ def run_fleet(
     credentials = write_fleet_credentials(out_dir / "zenoh", fleet, scenario.ids)
     procs = Fleet()
     stopping = [False]
+    rejected_diagnostics = [0]
 
     def on_signal(signum, frame):
         stopping[0] = True
@@ -296,6 +298,7 @@ def run_fleet(
             stopping,
             progress,
             status_line,
+            rejected_diagnostics,
         )
     finally:
         recorder_exit = procs.stop()
@@ -316,6 +319,7 @@ def run_fleet(
         final=final,
         recording=recording,
         recorder_exit=recorder_exit,
+        rejected_diagnostics=rejected_diagnostics[0],
     )
 
 
@@ -364,8 +368,29 @@ def _spawn_recorder(
         time.sleep(0.02)
 
 
-def _observe(zenoh, config, fleet: str, scenario: Scenario, procs: Fleet, stopping, progress, status_line):
-    """Collect every agent's diagnostics until all are done (or something goes wrong)."""
+def _diagnostics_record(payload: bytes, inputs: int) -> dict | None:
+    """A diagnostics record as an agent writes it (bridge.diagnostics), or None."""
+    try:
+        record = json.loads(payload)
+    except (UnicodeDecodeError, ValueError):
+        return None
+    if not isinstance(record, dict):
+        return None
+    t, x, u = record.get("t"), record.get("x"), record.get("u")
+    numbers = (int, float)
+    if not isinstance(t, numbers) or isinstance(t, bool) or not np.isfinite(t) or t < 0:
+        return None
+    if not (isinstance(x, list) and len(x) == 6 and all(isinstance(v, numbers) for v in x)):
+        return None
+    if not (isinstance(u, list) and len(u) == inputs and all(isinstance(v, numbers) for v in u)):
+        return None
+    return record
+
+
+def _observe(zenoh, config, fleet: str, scenario: Scenario, procs: Fleet, stopping, progress, status_line, rejected):
+    """Collect every agent's diagnostics until all are done (or something goes wrong); ``rejected[0]``
+    counts samples that were not an expected vessel's diagnostics."""
+    inputs = scenario.spec().model.n_inputs
     steps = round(scenario.duration_s / scenario.control_period_s)
     records: dict[int, dict[int, dict]] = {v.id: {} for v in scenario.vessels}
     done: set[int] = set()
@@ -402,9 +427,11 @@ def _observe(zenoh, config, fleet: str, scenario: Scenario, procs: Fleet, stoppi
                 if sample is None:
                     time.sleep(0.002)
                     continue
-                parts = str(sample.key_expr).split("/")
-                vid = int(parts[3])
-                record = json.loads(sample.payload.to_bytes())
+                vid = vessel_id_from_key(sample.key_expr)
+                record = _diagnostics_record(sample.payload.to_bytes(), inputs)
+                if vid not in records or record is None:
+                    rejected[0] += 1  # not one of ours, or not diagnostics: counted, never fatal
+                    continue
                 step = round(record["t"] / scenario.control_period_s)
                 records[vid][step] = record
                 if record.get("done"):

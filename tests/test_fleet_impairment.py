@@ -111,7 +111,7 @@ _INJECTOR = r"""
 import struct, sys, time, zenoh
 from bridge.vessel_state import VesselState, decode_state, encode_state
 from bridge.zenoh_auth import read_credentials
-from bridge.zenoh_bus import client_config, state_key
+from bridge.zenoh_bus import client_config, state_key, vessel_key
 router, fleet, n, credentials = sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4]
 with zenoh.open(client_config([router], read_credentials(credentials))) as s:
     states = s.declare_subscriber(state_key(fleet, 1), zenoh.handlers.RingChannel(64))
@@ -121,12 +121,14 @@ with zenoh.open(client_config([router], read_credentials(credentials))) as s:
             break
     pub = s.declare_publisher(state_key(fleet, 2), congestion_control=zenoh.CongestionControl.BLOCK)
     other = s.declare_publisher(state_key(fleet, 3), congestion_control=zenoh.CongestionControl.BLOCK)
+    diag = s.declare_publisher(vessel_key(fleet, 2, "diag"), congestion_control=zenoh.CongestionControl.BLOCK)
     for k in range(n):
         pub.put(encode_state(VesselState(2, 9000 + k, 5000.0 + k, 0.0, 0.0, 0.0, 0.0)))   # from the future
         pub.put(encode_state(VesselState(2, 9000 + k, -500.0 - k, 0.0, 0.0, 0.0, 0.0)))   # from the far past
         pub.put(b"\x01\x00garbage")                                                        # not a state
         pub.put(struct.pack("<BBHIddddd", 1, 0, 2, k, float("nan"), 0, 0, 0, 0))          # NaN stamp
         other.put(encode_state(VesselState(2, k, 3.0, 0.0, 0.0, 0.0, 0.0)))               # id 2 on 3's key
+        diag.put(b'{"t": "soon", "x": [], "u": []}' if k % 2 else b"\xff not json")        # for the launcher
         time.sleep(0.002)
 print("sent", n)
 """
@@ -135,11 +137,12 @@ print("sent", n)
 def test_rogue_stamps_garbage_and_a_silent_peer_change_nothing_but_the_counters(tmp_path):
     """While a lockstep drillship crossing runs, a second session with vessel 2's credentials (a
     vessel gone wrong) publishes under vessel 2's key states stamped far in the future and the far
-    past, garbage and a NaN stamp, and tries a state claiming id 2 under vessel 3's key (the router's
-    access control drops that one); meanwhile vessel 2 goes silent for everyone for 10 s (an outage
-    on its peer links). Every rogue message is counted where it should be, the trajectories equal
-    the simulator's run without the rogue sender, and the silent peer is held, not forgotten: its
-    age grows to 10 s and drops back to 0 when it speaks again."""
+    past, garbage, a NaN stamp and malformed diagnostics (for the launcher), and tries a state
+    claiming id 2 under vessel 3's key (the router's access control drops that one); meanwhile
+    vessel 2 goes silent for everyone for 10 s (an outage on its peer links). Every rogue message
+    is counted where it should be, the trajectories equal the simulator's run without the rogue
+    sender, and the silent peer is held, not forgotten: its age grows to 10 s and drops back to 0
+    when it speaks again."""
     n = 200
     sc = load_scenario(short_scenario(tmp_path, "crossing-drillship", 40.0))
     impairment = ImpairmentConfig(seed=3, rules=(parse_spec("peer:2>*:outages=10-20"),))
@@ -164,6 +167,7 @@ def test_rogue_stamps_garbage_and_a_silent_peer_change_nothing_but_the_counters(
             held["injector"].kill()
     assert f"sent {n}" in out, err
     assert run.died == [] and run.lockstep_timeouts == 0
+    assert run.rejected_diagnostics == n  # the launcher counted every malformed diagnostics sample
     _reproduces(run, simulate(sc, RunOptions(impairment=impairment, delay_aware=True, wire=True)))
     for vid in (1, 3, 4):
         final = run.final[vid]
