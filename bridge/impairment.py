@@ -105,11 +105,6 @@ class LinkImpairment:
     def is_null(self) -> bool:
         return self == LinkImpairment()
 
-    def expected_loss(self) -> float:
-        """Long-run fraction lost, outages aside (the events are independent)."""
-        keep = (1 - self.loss) * (1 - (self.burst.mean_loss if self.burst else 0.0))
-        return 1 - keep
-
     def to_spec(self) -> str:
         """The ``key=value,...`` text :func:`parse_spec` reads back (only what differs from default)."""
         changed = {f.name: getattr(self, f.name) for f in fields(self) if getattr(self, f.name) != f.default}
@@ -381,13 +376,14 @@ class ImpairedChannel:
         self._last_delivery = -math.inf
         self._bad = False
         self._chain_step: int | None = None
+        self._null = self.spec.is_null  # once, not per message: the unimpaired path stays cheap
 
     def offer(self, stamp_s: float, now: float, item: Any) -> bool:
         """Hand a message to the link; False if it was lost. Receivers drop repeats before this."""
         step = round(stamp_s / self.period_s)
         self.counters.offered += 1
         spec = self.spec
-        if spec.is_null:
+        if self._null:
             self._push(now, item)
             return True
         u = uniforms(self.seed, self.link, step)
@@ -416,10 +412,6 @@ class ImpairedChannel:
             out.append(heapq.heappop(self._queue)[2])
         self.counters.delivered += len(out)
         return out
-
-    @property
-    def pending(self) -> int:
-        return len(self._queue)
 
     def next_due(self) -> float | None:
         return self._queue[0][0] if self._queue else None

@@ -67,10 +67,6 @@ def counts(conn) -> dict[str, int]:
     }
 
 
-def rejected(conn) -> int:
-    return conn.mav.signing.reject_count
-
-
 def warn_unsigned(name: str, endpoint: str) -> None:
     print(
         f"{name}: WARNING: MAVLink link {endpoint} is NOT SIGNED: anyone who can reach it can command this "

@@ -239,12 +239,13 @@ def run_agent(
                 for peer_state in link.due(now_link):
                     verdict = peers.add(peer_state, now_s)
                     if verdict in ("future", "stale", "conflict"):
-                        rate_limited(f"peer {peer_state.id}: {verdict} state stamped {peer_state.stamp_s:.3f} s")
+                        stamp = peer_state.stamp_s
+                        rate_limited(verdict, f"peer {peer_state.id}: {verdict} state stamped {stamp:.3f} s")
 
         warned: dict[str, float] = {}
 
-        def rate_limited(line: str) -> None:
-            kind = line.split(":", 1)[0]
+        def rate_limited(kind: str, line: str) -> None:
+            """At most one line per kind of rejection every 10 s (whichever peer sent it)."""
             now = time.monotonic()
             if now - warned.get(kind, -math.inf) >= 10.0:
                 warned[kind] = now
