@@ -43,7 +43,18 @@ _F32 = np.float32
 
 
 class WireError(ValueError):
-    """A message that cannot be used (non-finite field, wrong frame, too many thrusters)."""
+    """A message that cannot be used (non-finite field, wrong frame, too many thrusters); ``reason``
+    is one word for counters."""
+
+    def __init__(self, message: str, reason: str = "invalid") -> None:
+        super().__init__(message)
+        self.reason = reason
+
+
+# What a hull may report about itself (the agent refuses ODOMETRY beyond these as out of range)
+MAX_POSITION_M = 1.0e6
+MAX_SPEED_M_S = 50.0
+MAX_YAW_RATE_RAD_S = 10.0
 
 
 @dataclass(frozen=True)
@@ -109,7 +120,7 @@ def encode_command(mav: mavlink.MAVLink, cmd: ThrusterCommand, limits: ThrustLim
 def _controls_to_command(controls, k: int, limits: ThrustLimits) -> tuple[np.ndarray, np.ndarray, bool]:
     c = np.asarray(controls[: 2 * k], dtype=float)
     if not np.all(np.isfinite(c)):
-        raise WireError("non-finite control value")
+        raise WireError("non-finite control value", "non_finite")
     clipped = bool(np.any(np.abs(c) > 1.0))
     c = np.clip(c, -1.0, 1.0)
     f = np.where(c[:k] >= 0.0, c[:k] * limits.f_max_n, c[:k] * -limits.f_min_n)
@@ -182,7 +193,7 @@ def encode_odometry(mav: mavlink.MAVLink, state: HullState):
 def _state_from_fields(t_us: int, x, y, q, vx, vy, yawspeed) -> HullState:
     values = (x, y, q[0], q[3], vx, vy, yawspeed)
     if not all(math.isfinite(v) for v in values):
-        raise WireError("non-finite odometry field")
+        raise WireError("non-finite odometry field", "non_finite")
     return HullState(
         sim_time_s=t_us / 1e6,
         north_m=float(x),
@@ -195,9 +206,19 @@ def _state_from_fields(t_us: int, x, y, q, vx, vy, yawspeed) -> HullState:
 
 
 def decode_odometry(msg) -> HullState:
+    """The hull's state; refuses other frames, non-finite fields, a quaternion that is not a unit
+    one and values no hull of this harness reports (:data:`MAX_POSITION_M` and so on)."""
     if msg.frame_id != mavlink.MAV_FRAME_LOCAL_NED or msg.child_frame_id != mavlink.MAV_FRAME_BODY_FRD:
-        raise WireError(f"odometry frames {msg.frame_id}/{msg.child_frame_id}, expected LOCAL_NED/BODY_FRD")
-    return _state_from_fields(msg.time_usec, msg.x, msg.y, msg.q, msg.vx, msg.vy, msg.yawspeed)
+        raise WireError(f"odometry frames {msg.frame_id}/{msg.child_frame_id}, expected LOCAL_NED/BODY_FRD", "frame")
+    state = _state_from_fields(msg.time_usec, msg.x, msg.y, msg.q, msg.vx, msg.vy, msg.yawspeed)
+    norm = math.sqrt(sum(float(v) * float(v) for v in msg.q)) if all(math.isfinite(v) for v in msg.q) else math.nan
+    if not abs(norm - 1.0) <= 1e-3:
+        raise WireError(f"odometry quaternion of norm {norm:.6g}", "out_of_range")
+    if math.hypot(state.north_m, state.east_m) > MAX_POSITION_M or math.hypot(state.u_m_s, state.v_m_s) > MAX_SPEED_M_S:
+        raise WireError("odometry position or speed beyond what a vessel here can have", "out_of_range")
+    if abs(state.r_rad_s) > MAX_YAW_RATE_RAD_S:
+        raise WireError(f"odometry yaw rate {state.r_rad_s:.6g} rad/s", "out_of_range")
+    return state
 
 
 def quantise_state(state: HullState) -> HullState:

@@ -1,8 +1,11 @@
-"""What every process of the fleet does alike: stop cleanly on SIGTERM and SIGINT."""
+"""What every process of the fleet does alike: stop cleanly on SIGTERM and SIGINT, log refusals sparingly."""
 
 from __future__ import annotations
 
+import math
 import signal
+import time
+from collections.abc import Callable
 
 
 def stop_flag() -> list[bool]:
@@ -29,3 +32,22 @@ def orphan_check(enabled: bool):
     if not enabled:
         return lambda: False
     return lambda: os.getppid() != parent
+
+
+LOG_INTERVAL_S = 10.0
+
+
+class RateLimitedLog:
+    """One line per kind every ``interval_s`` seconds; the rest only counted (by the caller)."""
+
+    def __init__(self, log: Callable[[str], None], prefix: str, interval_s: float = LOG_INTERVAL_S) -> None:
+        self.log = log
+        self.prefix = prefix
+        self.interval_s = interval_s
+        self._last: dict[str, float] = {}
+
+    def __call__(self, kind: str, line: str) -> None:
+        now = time.monotonic()
+        if now - self._last.get(kind, -math.inf) >= self.interval_s:
+            self._last[kind] = now
+            self.log(f"{self.prefix}: {line} (rejected as {kind}; for {self.interval_s:g} s more, only counted)")

@@ -66,7 +66,7 @@ def mavlink_tap_key(fleet: str, vessel_id: int, direction: str) -> str:
 def vessel_id_from_key(key: str) -> int | None:
     """The id in ``fleet/<fleet>/vessel/<id>/...``, or None for any other key."""
     parts = str(key).split("/")
-    if len(parts) >= 4 and parts[0] == "fleet" and parts[2] == "vessel" and parts[3].isdigit():
+    if len(parts) >= 4 and parts[0] == "fleet" and parts[2] == "vessel" and parts[3].isascii() and parts[3].isdigit():
         return int(parts[3])
     return None
 

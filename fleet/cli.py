@@ -13,6 +13,7 @@ import sys
 import time
 from pathlib import Path
 
+from bridge import arguments
 from vehicle_agent.config import ConfigError
 from vehicle_agent.core.allocation import Algorithm
 
@@ -28,7 +29,7 @@ def _add_run_options(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--uncontrolled",
-        type=int,
+        type=arguments.vessel_id,
         action="append",
         default=[],
         metavar="ID",
@@ -57,7 +58,9 @@ def _add_run_options(parser: argparse.ArgumentParser) -> None:
         "loss, burst (p_enter/p_exit[/loss_bad[/loss_good]]), reorder (yes|no), outages (FROM-TO[;FROM-TO]); "
         "repeatable",
     )
-    parser.add_argument("--impair-seed", type=int, help="seed of the impairment draws (default: the scenario's, or 0)")
+    parser.add_argument(
+        "--impair-seed", type=arguments.seed, help="seed of the impairment draws (default: the scenario's, or 0)"
+    )
     aware = parser.add_mutually_exclusive_group()
     aware.add_argument(
         "--delay-aware",
@@ -158,7 +161,9 @@ def _parser() -> argparse.ArgumentParser:
     rec.add_argument("--scenario", help="scenario of the run, for the replay's geometry (fleet up passes its own)")
     rec.add_argument("--metadata-file", type=Path, help="JSON {name: {key: value}} written as MCAP metadata")
     rec.add_argument("--attach", type=Path, action="append", default=[], help="file to attach (repeatable)")
-    rec.add_argument("--duration", type=float, help="stop after this many wall seconds (default: until signalled)")
+    rec.add_argument(
+        "--duration", type=arguments.positive_float, help="stop after this many wall seconds (default: until signalled)"
+    )
     rec.add_argument("--ready-file", type=Path, help="write this file once subscribed (fleet up waits for it)")
     rec.add_argument("--exit-with-parent", action="store_true", help="stop (and finalise) when the parent goes away")
     rec.add_argument("--rerun", action="store_true", help="also stream a live view to a spawned Rerun viewer")
@@ -177,8 +182,8 @@ def _parser() -> argparse.ArgumentParser:
     replay.add_argument("--spawn", action="store_true", help="open it in a native Rerun viewer")
     replay.add_argument("--web", action="store_true", help="serve it in Rerun's web viewer")
     replay.add_argument("--bind", default="127.0.0.1", help="--web: address to bind (default 127.0.0.1)")
-    replay.add_argument("--web-port", type=int, default=9090, help="--web: HTTP port (default 9090)")
-    replay.add_argument("--grpc-port", type=int, default=9876, help="--web: gRPC port (default 9876)")
+    replay.add_argument("--web-port", type=arguments.port, default=9090, help="--web: HTTP port (default 9090)")
+    replay.add_argument("--grpc-port", type=arguments.port, default=9876, help="--web: gRPC port (default 9876)")
 
     recs = sub.add_parser("recordings", help="inspect, recover and export recordings")
     recs_sub = recs.add_subparsers(dest="recordings_command", required=True, metavar="ACTION")
@@ -197,7 +202,7 @@ def _parser() -> argparse.ArgumentParser:
         help="one vessel's MAVLink hull link as a .tlog (mavlogdump.py, MAVProxy, QGroundControl read it)",
     )
     tlog.add_argument("file", type=Path)
-    tlog.add_argument("--vessel", type=int, required=True, metavar="ID")
+    tlog.add_argument("--vessel", type=arguments.vessel_id, required=True, metavar="ID")
     tlog.add_argument("--out", type=Path, help="default: <file>-vessel<ID>.tlog")
     tlog.add_argument(
         "--direction", choices=["both", "to_hull", "from_hull"], default="both", help="which side (default both)"
@@ -243,7 +248,7 @@ def _parser() -> argparse.ArgumentParser:
         description="What 'fleet up' writes for each agent; use it to start agents by hand.",
     )
     agent_cfg.add_argument("scenario")
-    agent_cfg.add_argument("--id", type=int, required=True)
+    agent_cfg.add_argument("--id", type=arguments.vessel_id, required=True)
     agent_cfg.add_argument("--fleet", default="up")
     agent_cfg.add_argument("--algorithm", choices=[a.value for a in Algorithm])
     agent_cfg.add_argument(
@@ -258,7 +263,7 @@ def _parser() -> argparse.ArgumentParser:
         "and no-CBF checks; writes figures and Table I.",
     )
     paper.add_argument("--out", type=Path, default=Path("runs/paper"), help="output directory (default: runs/paper)")
-    paper.add_argument("--jobs", type=int, help="worker processes (default: one per core)")
+    paper.add_argument("--jobs", type=arguments.count, help="worker processes (default: one per core)")
 
     ev = sub.add_parser(
         "evaluate",
@@ -269,11 +274,17 @@ def _parser() -> argparse.ArgumentParser:
         "arrival time, QP fallbacks) and writes evaluate.csv, evaluate_summary.csv and evaluate.png.",
     )
     ev.add_argument("--vessel", choices=["milliampere", "drillship", "both"], default="both")
-    ev.add_argument("--random", type=int, default=10, metavar="K", help="random encounters per vessel (default 10)")
-    ev.add_argument("--seed", type=int, default=1, help="seed of the first random encounter (default 1)")
+    ev.add_argument(
+        "--random",
+        type=arguments.int_in(0, 100_000),
+        default=10,
+        metavar="K",
+        help="random encounters per vessel (default 10)",
+    )
+    ev.add_argument("--seed", type=arguments.seed, default=1, help="seed of the first random encounter (default 1)")
     ev.add_argument("--barrier-rows", default="paper,shared", help="comma list of variants (default paper,shared)")
     ev.add_argument("--deadlock-resolution", default="on,off", help="comma list of on/off (default on,off)")
-    ev.add_argument("--jobs", type=int, help="worker processes (default: one per core)")
+    ev.add_argument("--jobs", type=arguments.count, help="worker processes (default: one per core)")
     ev.add_argument("--out", type=Path, default=Path("runs/evaluate"), help="output directory (default runs/evaluate)")
 
     sw = sub.add_parser(
@@ -288,14 +299,16 @@ def _parser() -> argparse.ArgumentParser:
     sw.add_argument("--delays", default="0,0.1,0.2,0.5,1,1.5,2", help="comma list of delays, s (default 0..2)")
     sw.add_argument("--losses", default="0,0.2,0.4,0.6,0.8", help="comma list of loss rates (default 0..0.8)")
     sw.add_argument("--seeds", default="1", help="comma list of impairment seeds (default 1)")
-    sw.add_argument("--jitter", type=float, default=0.0, help="uniform jitter +- s on every link (default 0)")
+    sw.add_argument(
+        "--jitter", type=arguments.non_negative_float, default=0.0, help="uniform jitter +- s on every link (default 0)"
+    )
     sw.add_argument("--barrier", choices=["plain", "delay-aware", "both"], default="both")
     sw.add_argument(
         "--barrier-rows",
         choices=["paper", "shared"],
         help="barrier rows (default: the scenario's; the crossings use paper)",
     )
-    sw.add_argument("--jobs", type=int, help="worker processes (default: one per core)")
+    sw.add_argument("--jobs", type=arguments.count, help="worker processes (default: one per core)")
     sw.add_argument("--out", type=Path, default=Path("runs/sweep"), help="output directory (default runs/sweep)")
 
     enc = sub.add_parser(
@@ -305,8 +318,8 @@ def _parser() -> argparse.ArgumentParser:
         "(at least 2 d_min apart, each travelling at least 40 m at milliAmpere scale), each heading for its goal.",
     )
     enc.add_argument("--vessel", choices=["milliampere", "drillship"], default="milliampere")
-    enc.add_argument("--vessels", type=int, default=6, metavar="N")
-    enc.add_argument("--seed", type=int, default=1)
+    enc.add_argument("--vessels", type=arguments.int_in(2, 64), default=6, metavar="N")
+    enc.add_argument("--seed", type=arguments.seed, default=1)
 
     bench = sub.add_parser(
         "bench",
@@ -318,8 +331,12 @@ def _parser() -> argparse.ArgumentParser:
     )
     bench.add_argument("what", choices=["allocation", "sim", "scale", "recording"])
     bench.add_argument("--sizes", default="4,8,16,32", help="scale: fleet sizes (default 4,8,16,32)")
-    bench.add_argument("--seconds", type=float, default=60.0, help="scale: simulated seconds per size (default 60)")
-    bench.add_argument("--samples", type=int, default=2000, help="allocation: QP instances per case (default 2000)")
+    bench.add_argument(
+        "--seconds", type=arguments.positive_float, default=60.0, help="scale: simulated seconds per size (default 60)"
+    )
+    bench.add_argument(
+        "--samples", type=arguments.count, default=2000, help="allocation: QP instances per case (default 2000)"
+    )
     return parser
 
 

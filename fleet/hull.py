@@ -23,6 +23,7 @@ the HEARTBEAT drops the armed flag.
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import sys
 import time
@@ -31,22 +32,34 @@ from pathlib import Path
 
 import numpy as np
 
+from bridge import arguments, signing
 from bridge import impairment as impairment_cli
 from bridge import mavlink_profile as mp
-from bridge import signing
 from bridge.clock import Clock, parse_clock
 from bridge.impairment import ImpairedChannel, ImpairmentConfig, link_name
-from bridge.process import orphan_check, stop_flag
+from bridge.mavlink_input import MavlinkInput
+from bridge.process import RateLimitedLog, orphan_check, stop_flag
 from vehicle_agent.core.vessel import VesselModel, integrate, thrust_map
 
 
 @dataclass
 class HullCounters:
     commands: int = 0
-    rejected: int = 0
+    rejected: int = 0  # inputs refused: datagrams (bridge.mavlink_input) and commands with unusable content
     stale_commands: int = 0
     failsafe_ticks: int = 0
     signing: dict | None = None  # signed link: frames accepted and rejected (bridge.signing.counts)
+    inputs: dict | None = None  # every datagram's verdict, and the accepted frames refused for their content
+
+
+def check_command(cmd: mp.ThrusterCommand, hull_time_s: float) -> tuple[str, str] | None:
+    """Why a decoded command cannot be used, or None: controls beyond +-1 (the encoder never sends
+    them) or a stamp ahead of the hull's clock (an agent stamps with the state it acted on)."""
+    if cmd.clipped:
+        return "out_of_range", "command with controls beyond +-1"
+    if mp.time_usec(cmd.sim_time_s) > mp.time_usec(hull_time_s):
+        return "future", f"command stamped {cmd.sim_time_s:.3f} s, ahead of the hull's {hull_time_s:.3f} s"
+    return None
 
 
 class Hull:
@@ -137,6 +150,7 @@ def serve(
             print(line, file=sys.stderr, flush=True)
 
     in_failsafe = False
+    link_in = MavlinkInput(conn, {"HEARTBEAT", "HIL_ACTUATOR_CONTROLS"}, RateLimitedLog(log, f"hull-sitl {system_id}"))
     # commands go through the link's impairment (bridge.impairment), applied here at the receiver
     vid = system_id if vessel_id is None else vessel_id
     impairment = impairment or ImpairmentConfig()
@@ -156,19 +170,18 @@ def serve(
             timeout = 0.02 if clock.lockstep else max(0.0, min(0.02, next_tick - time.monotonic()))
             if not clock.lockstep and (pending := link.next_due()) is not None:
                 timeout = max(0.0, min(timeout, pending - time.monotonic()))
-            msg = conn.recv_match(blocking=True, timeout=timeout)
+            frames = link_in.poll(timeout)
             now = time.monotonic()
-            if msg is not None:
-                kind = msg.get_type()
-                if kind == "BAD_DATA":
-                    counters.rejected += 1
-                else:
-                    heard = True
-                if kind == "HIL_ACTUATOR_CONTROLS":
+            for msg in frames:
+                heard = True  # an accepted frame: the address it came from is answered from now on
+                if msg.get_type() == "HIL_ACTUATOR_CONTROLS":
                     try:
                         cmd = mp.decode_command(msg, k, limits)
-                    except mp.WireError:
-                        counters.rejected += 1
+                    except mp.WireError as exc:
+                        link_in.refuse(exc.reason, str(exc))
+                        cmd = None
+                    if cmd is not None and (why := check_command(cmd, hull.time_s)) is not None:
+                        link_in.refuse(*why)
                         cmd = None
                     if cmd is not None:
                         counters.commands += 1
@@ -244,6 +257,8 @@ def serve(
     finally:
         if signing_key is not None:
             counters.signing = signing.counts(conn)
+        counters.inputs = link_in.summary()
+        counters.rejected = link_in.rejected()
         conn.close()
         if gcs is not None:
             gcs.close()
@@ -260,12 +275,14 @@ def main(argv: list[str] | None = None) -> int:
         description="One vessel's hull, simulated, served over MAVLink 2 (see docs/wire.md).",
     )
     parser.add_argument("--scenario", required=True, help="scenario name or .toml path (vessel type, start pose)")
-    parser.add_argument("--id", type=int, required=True, help="which vessel of the scenario this hull is")
+    parser.add_argument(
+        "--id", type=arguments.vessel_id, required=True, help="which vessel of the scenario this hull is"
+    )
     parser.add_argument("--mavlink", required=True, help="pymavlink endpoint to serve, e.g. udpin:127.0.0.1:14550")
     parser.add_argument("--clock", default="lockstep", help="lockstep | realtime[:SPEED] (default lockstep)")
     parser.add_argument(
         "--command-timeout",
-        type=float,
+        type=arguments.positive_float,
         default=mp.COMMAND_TIMEOUT_S,
         help="seconds of simulation time without a (delivered) command before zero thrust "
         f"(default {mp.COMMAND_TIMEOUT_S:g})",
@@ -280,7 +297,7 @@ def main(argv: list[str] | None = None) -> int:
         metavar="ENDPOINT",
         help="second endpoint for a ground station, e.g. udpout:127.0.0.1:14560 (MAVProxy --master=udpin:...)",
     )
-    parser.add_argument("--system-id", type=int, help="MAVLink system id (default: the vessel id)")
+    parser.add_argument("--system-id", type=arguments.system_id, help="MAVLink system id (default: the vessel id)")
     parser.add_argument(
         "--signing-key-file",
         type=Path,
@@ -326,7 +343,8 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"hull-sitl {args.id}: stopped at t = {hull.time_s:.1f} s; commands {counters.commands}, "
         f"rejected {counters.rejected}, stale {counters.stale_commands}, fail-safe ticks {counters.failsafe_ticks}"
-        + ("" if counters.signing is None else f"; signing {counters.signing}"),
+        + ("" if counters.signing is None else f"; signing {counters.signing}")
+        + f"; inputs {json.dumps(counters.inputs, sort_keys=True)}",
         file=sys.stderr,
     )
     return 0

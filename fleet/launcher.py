@@ -16,6 +16,7 @@ written in the same formats.
 from __future__ import annotations
 
 import json
+import math
 import shutil
 import signal
 import socket
@@ -28,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from bridge.clock import Clock
+from bridge.process import RateLimitedLog
 from bridge.signing import write_key_file
 from bridge.zenoh_auth import read_credentials, write_fleet_credentials
 from bridge.zenoh_bus import all_states_key, client_config, clock_key, vessel_id_from_key
@@ -368,23 +370,28 @@ def _spawn_recorder(
         time.sleep(0.02)
 
 
-def _diagnostics_record(payload: bytes, inputs: int) -> dict | None:
-    """A diagnostics record as an agent writes it (bridge.diagnostics), or None."""
+def _diagnostics_record(payload: bytes, inputs: int, end_s: float = math.inf) -> dict | None:
+    """A diagnostics record as an agent writes it (bridge.diagnostics), or None: not JSON, not an
+    object, or ``t``, ``x`` or ``u`` missing, of the wrong type or length, non-finite, or ``t``
+    outside [0, ``end_s``] (the run's end: a stamp from the future)."""
     try:
         record = json.loads(payload)
-    except (UnicodeDecodeError, ValueError):
+    except (UnicodeDecodeError, ValueError, RecursionError):
         return None
     if not isinstance(record, dict):
         return None
     t, x, u = record.get("t"), record.get("x"), record.get("u")
-    numbers = (int, float)
-    if not isinstance(t, numbers) or isinstance(t, bool) or not np.isfinite(t) or t < 0:
+    if not _finite_number(t) or not 0.0 <= t <= end_s:
         return None
-    if not (isinstance(x, list) and len(x) == 6 and all(isinstance(v, numbers) for v in x)):
+    if not (isinstance(x, list) and len(x) == 6 and all(_finite_number(v) for v in x)):
         return None
-    if not (isinstance(u, list) and len(u) == inputs and all(isinstance(v, numbers) for v in u)):
+    if not (isinstance(u, list) and len(u) == inputs and all(_finite_number(v) for v in u)):
         return None
     return record
+
+
+def _finite_number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
 
 def _observe(zenoh, config, fleet: str, scenario: Scenario, procs: Fleet, stopping, progress, status_line, rejected):
@@ -392,10 +399,12 @@ def _observe(zenoh, config, fleet: str, scenario: Scenario, procs: Fleet, stoppi
     counts samples that were not an expected vessel's diagnostics."""
     inputs = scenario.spec().model.n_inputs
     steps = round(scenario.duration_s / scenario.control_period_s)
+    end_s = scenario.duration_s + 0.5 * scenario.control_period_s
     records: dict[int, dict[int, dict]] = {v.id: {} for v in scenario.vessels}
     done: set[int] = set()
     died: list[str] = []
     last_progress = -1
+    refused = RateLimitedLog(lambda line: print(line, file=sys.stderr, flush=True), "fleet up")
     with zenoh.open(config) as session:
         sub = session.declare_subscriber(f"fleet/{fleet}/vessel/*/diag", zenoh.handlers.FifoChannel(1 << 16))
         states = session.declare_subscriber(all_states_key(fleet), zenoh.handlers.RingChannel(1024))
@@ -428,9 +437,11 @@ def _observe(zenoh, config, fleet: str, scenario: Scenario, procs: Fleet, stoppi
                     time.sleep(0.002)
                     continue
                 vid = vessel_id_from_key(sample.key_expr)
-                record = _diagnostics_record(sample.payload.to_bytes(), inputs)
+                record = _diagnostics_record(sample.payload.to_bytes(), inputs, end_s)
                 if vid not in records or record is None:
                     rejected[0] += 1  # not one of ours, or not diagnostics: counted, never fatal
+                    why = "not an expected vessel" if vid not in records else "not a diagnostics record"
+                    refused("diagnostics", f"a sample on {sample.key_expr}: {why}")
                     continue
                 step = round(record["t"] / scenario.control_period_s)
                 records[vid][step] = record

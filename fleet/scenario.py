@@ -17,12 +17,16 @@ import numpy as np
 
 from bridge.impairment import ImpairmentConfig, ImpairmentError
 from bridge.impairment import from_table as impairment_from_table
+from bridge.vessel_state import MAX_ID
 from vehicle_agent.agent_config import AgentConfig, GoalPose
 from vehicle_agent.config import ConfigError, from_mapping, load_toml
 from vehicle_agent.core.allocation import Algorithm
 from vehicle_agent.core.barrier import BarrierParams
 from vehicle_agent.core.deadlock import DeadlockResolution
 from vehicle_agent.models import VesselSpec, load_vessel
+
+SCENARIO_EXTENT_M = 1.0e5  # starts and goals within 100 km of the origin (VesselState allows 1000 km)
+MAX_DURATION_S = 1.0e6  # about 11 days of simulation time
 
 
 @dataclass(frozen=True)
@@ -31,6 +35,10 @@ class Pose:
     east_m: float
     yaw_deg: float | None = None  # goal: None keeps the start heading
 
+    def __post_init__(self) -> None:
+        if math.hypot(self.north_m, self.east_m) > SCENARIO_EXTENT_M:
+            raise ValueError(f"a pose more than {SCENARIO_EXTENT_M:g} m from the origin")
+
 
 @dataclass(frozen=True)
 class VesselEntry:
@@ -38,6 +46,10 @@ class VesselEntry:
     start: Pose
     goal: Pose
     controlled: bool = True  # False: solves its allocation without barrier rows (Fig. 4)
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.id <= MAX_ID:
+            raise ValueError(f"vessel id {self.id}: must be 0..{MAX_ID} (VesselState carries a uint16)")
 
 
 @dataclass(frozen=True)
@@ -99,9 +111,11 @@ class Scenario:
     def __post_init__(self) -> None:
         if self.duration_s <= 0 or self.control_period_s <= 0 or self.physics_step_s <= 0:
             raise ValueError("duration_s, control_period_s and physics_step_s must be positive")
+        if self.duration_s > MAX_DURATION_S or self.control_period_s > 10.0:
+            raise ValueError(f"duration_s at most {MAX_DURATION_S:g} and control_period_s at most 10")
         ratio = self.control_period_s / self.physics_step_s
-        if abs(ratio - round(ratio)) > 1e-9:
-            raise ValueError("physics_step_s must divide control_period_s")
+        if abs(ratio - round(ratio)) > 1e-9 or ratio > 1000:
+            raise ValueError("physics_step_s must divide control_period_s (into at most 1000 steps)")
         Algorithm(self.algorithm)  # raises on an unknown name
         if self.barrier_rows not in ("paper", "shared"):
             raise ValueError(f"barrier_rows {self.barrier_rows!r}: 'paper' or 'shared'")
@@ -166,11 +180,19 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
 def _parse(path: Path) -> Scenario:
     data = load_toml(path)
     data.setdefault("source", str(path))
+    return scenario_from_mapping(data, str(path))
+
+
+def scenario_from_mapping(data: dict, where: str) -> Scenario:
+    """A scenario from a TOML table (``where`` names it in errors); anything wrong is a ConfigError."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where}: expected a table, got {type(data).__name__}")
+    data = dict(data)
     table = data.pop("impairment", None)
-    scenario = from_mapping(Scenario, data, where=str(path))
+    scenario = from_mapping(Scenario, data, where=where)
     if table is not None:
         try:
-            scenario = replace(scenario, impairment=impairment_from_table(table, str(path)))
+            scenario = replace(scenario, impairment=impairment_from_table(table, where))
         except ImpairmentError as exc:
             raise ConfigError(str(exc)) from None
     load_vessel(scenario.vessel)  # fail now, naming the file, if the vessel is unknown

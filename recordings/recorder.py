@@ -192,10 +192,13 @@ class SampleWriter:
             state = vessel_state.decode_state(payload)
         except vessel_state.StateDecodeError as exc:
             raise _Undecodable(str(exc)) from exc
+        if state.id != vid:
+            raise _Undecodable(f"a state of vessel {state.id} under vessel {vid}'s key")
         last = self._state_seq.get(vid)
-        if last is not None and state.seq > last + 1:
+        jump = last is not None and state.seq - last > SEQ_JUMP
+        if last is not None and state.seq > last + 1 and not jump:
             self.stats.missed += state.seq - last - 1
-        if last is None or state.seq > last or state.seq == 0:  # seq 0 again: the agent restarted
+        if last is None or (state.seq > last and not jump) or state.seq == 0:  # seq 0 again: the agent restarted
             self._state_seq[vid] = state.seq
         record = state.to_json()
         self._put(key, STATE_SCHEMA, log_ns, self._sim_ns(vid, state.stamp_s), json.dumps(record).encode())
@@ -204,8 +207,8 @@ class SampleWriter:
     def _diag(self, log_ns, key, vid, payload) -> None:
         try:
             record = json.loads(payload)
-        except (UnicodeDecodeError, ValueError) as exc:
-            raise _Undecodable(f"not JSON: {exc}") from exc
+        except (UnicodeDecodeError, ValueError, RecursionError) as exc:
+            raise _Undecodable(f"not JSON: {type(exc).__name__}") from exc
         if not isinstance(record, dict) or not isinstance(record.get("t"), (int, float)):
             raise _Undecodable("diagnostics without a numeric 't'")
         data = payload
@@ -250,6 +253,9 @@ class SampleWriter:
             text = None
         record = {"key": key, "text": text, "payload_b64": base64.b64encode(payload).decode(), "error": error}
         self._put(key, SAMPLE_SCHEMA, log_ns, self._sim_ns(vid, None), json.dumps(record).encode())
+
+
+SEQ_JUMP = 1000  # a state whose seq leaps further ahead is not a gap in the stream (a replay, a forgery): not counted
 
 
 class _Undecodable(ValueError):

@@ -124,7 +124,7 @@ with zenoh.open(client_config([router], read_credentials(credentials))) as s:
     diag = s.declare_publisher(vessel_key(fleet, 2, "diag"), congestion_control=zenoh.CongestionControl.BLOCK)
     for k in range(n):
         pub.put(encode_state(VesselState(2, 9000 + k, 5000.0 + k, 0.0, 0.0, 0.0, 0.0)))   # from the future
-        pub.put(encode_state(VesselState(2, 9000 + k, -500.0 - k, 0.0, 0.0, 0.0, 0.0)))   # from the far past
+        pub.put(struct.pack("<BBHIddddd", 1, 0, 2, 9000 + k, -500.0 - k, 0, 0, 0, 0))     # before time began
         pub.put(b"\x01\x00garbage")                                                        # not a state
         pub.put(struct.pack("<BBHIddddd", 1, 0, 2, k, float("nan"), 0, 0, 0, 0))          # NaN stamp
         other.put(encode_state(VesselState(2, k, 3.0, 0.0, 0.0, 0.0, 0.0)))               # id 2 on 3's key
@@ -172,9 +172,12 @@ def test_rogue_stamps_garbage_and_a_silent_peer_change_nothing_but_the_counters(
     for vid in (1, 3, 4):
         final = run.final[vid]
         table, counters = final["peer_table"], final["counters"]
-        assert table["future"] == n and table["stale"] == n, (vid, table)
-        # garbage and NaN under 2's key; the state under 3's key never got past the router
-        assert counters["peer_rejected"] == 2 * n, (vid, counters)
+        assert table["future"] == n and table["stale"] == 0, (vid, table)
+        # garbage, NaN and the negative (far-past) stamps under 2's key; the state under 3's key
+        # never got past the router
+        assert counters["peer_rejected"] == 3 * n, (vid, counters)
+        inputs = final["inputs"]["peers"]["2"]
+        assert (inputs["size"], inputs["non_finite"], inputs["out_of_range"], inputs["future"]) == (n, n, n, n)
         assert table["conflict"] == 0 and table["restarts"] == 0
     assert run.final[2]["peer_table"]["future"] == 0  # vessel 2 ignores states published under its own key
     ages = {

@@ -85,7 +85,9 @@ def test_a_second_sender_for_one_id_is_counted_and_the_first_kept():
     peers = PeerTable(ids=(2,))
     genuine, impostor = _state(2, 3, 0.3, north=1.0), _state(2, 3, 0.3, north=80.0)
     assert peers.screen(genuine, 0.3) and peers.add(genuine, 0.3) == "accepted"
-    assert not peers.screen(genuine, 0.3) and peers.counters.duplicate == 1  # a repeat: dropped
+    assert not peers.screen(genuine, 0.3) and peers.counters.duplicate == 1  # a replay: dropped
+    said_again = _state(2, 4, 0.3, north=1.0)  # the same state under a newer seq
+    assert peers.check(said_again, 0.3) == "repeat" and peers.add(said_again, 0.3) == "repeat"
     assert not peers.screen(impostor, 0.3) and peers.counters.conflict == 1  # same stamp, other content
     assert peers.add(impostor, 0.3) == "conflict"
     assert peers.latest[2].north_m == 1.0

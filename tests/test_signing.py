@@ -122,9 +122,11 @@ ROGUE_AZIMUTH = 1.234  # rad: a value this agent never commands holding station 
 
 def _attack(tmp_path: Path, signed: bool) -> tuple[int, int, str]:
     """A hull and its agent (realtime), and a rogue pymavlink sender on the hull's port sending full
-    thrust at a strange azimuth, stamped far ahead so that it always looks newest. Returns how many
-    applied-thrust reports (ACTUATOR_OUTPUT_STATUS, which the rogue receives too) showed the rogue's
-    azimuth, how many frames the rogue sent, and the hull's exit line."""
+    thrust at a strange azimuth, stamped with the hull's latest time so that it looks as new as the
+    agent's. A witness (the rogue itself when the link is unsigned; a key holder with a system id of
+    its own when it is signed: a signed hull answers only senders it accepted) reads the applied
+    thrust (ACTUATOR_OUTPUT_STATUS). Returns how many reports showed the rogue's azimuth, how many
+    frames the rogue sent, and the hull's exit line."""
     from pymavlink import mavutil
 
     from vehicle_agent.models import load_vessel
@@ -142,7 +144,8 @@ def _attack(tmp_path: Path, signed: bool) -> tuple[int, int, str]:
     )
     key_args: list[str] = []
     if signed:
-        key_args = ["--signing-key-file", str(signing.write_key_file(tmp_path / "vessel-1.key"))]
+        key_file = signing.write_key_file(tmp_path / "vessel-1.key")
+        key_args = ["--signing-key-file", str(key_file)]
     clock = ["--clock", "realtime:2"]
     hull = subprocess.Popen(
         [sys.executable, "-m", "fleet.hull", "--scenario", str(solo), "--id", "1", "--mavlink",
@@ -155,31 +158,39 @@ def _attack(tmp_path: Path, signed: bool) -> tuple[int, int, str]:
         stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     rogue = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=66, dialect="common")
+    witness = rogue
+    if signed:
+        witness = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=77, dialect="common")
+        signing.enable(witness, signing.read_key_file(key_file))
     model = load_vessel("milliampere").model
     limits = mp.ThrustLimits(model.limits.f_min_n, model.limits.f_max_n)
     hijacked = sent = 0
+    hull_time = 0.0
     try:
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:  # the agent has the hull moving (armed): the fight starts
-            msg = rogue.recv_match(type="ACTUATOR_OUTPUT_STATUS", blocking=True, timeout=0.2)
+            msg = witness.recv_match(type="ACTUATOR_OUTPUT_STATUS", blocking=True, timeout=0.2)
             if msg is None:
-                rogue.mav.send(mp.heartbeat(rogue.mav, hull=False, armed=True))  # be heard, so the hull writes to us
+                witness.mav.send(mp.heartbeat(witness.mav, hull=False, armed=True))  # be heard, so the hull answers
                 continue
+            hull_time = msg.time_usec / 1e6
             if msg.time_usec > 2_000_000:
                 break
         else:
             raise AssertionError("the hull never got going")
-        cmd = mp.ThrusterCommand(1e5, np.full(2, limits.f_max_n), np.full(2, ROGUE_AZIMUTH), True, False)
         until = time.monotonic() + 6.0
         while time.monotonic() < until:
+            cmd = mp.ThrusterCommand(hull_time, np.full(2, limits.f_max_n), np.full(2, ROGUE_AZIMUTH), True, False)
             rogue.mav.send(mp.encode_command(rogue.mav, cmd, limits))
             sent += 1
-            while (msg := rogue.recv_match(type="ACTUATOR_OUTPUT_STATUS", blocking=False)) is not None:
+            while (msg := witness.recv_match(type="ACTUATOR_OUTPUT_STATUS", blocking=False)) is not None:
+                hull_time = max(hull_time, msg.time_usec / 1e6)
                 _, _, azimuth = mp.decode_actuator_status(msg, 2, limits)
                 hijacked += bool(np.all(np.abs(azimuth - ROGUE_AZIMUTH) < 1e-3))
             time.sleep(0.02)
     finally:
         rogue.close()
+        witness.close()
         for proc in (agent, hull):
             proc.terminate()
         _, hull_err = hull.communicate(timeout=20)

@@ -34,12 +34,13 @@ from pathlib import Path
 
 import numpy as np
 
+from bridge import arguments, signing
 from bridge import impairment as impairment_cli
 from bridge import mavlink_profile as mp
-from bridge import signing
 from bridge.clock import Clock, parse_clock
 from bridge.impairment import ImpairedChannel, ImpairmentConfig, link_name
-from bridge.process import orphan_check, stop_flag
+from bridge.mavlink_input import MavlinkInput
+from bridge.process import RateLimitedLog, orphan_check, stop_flag
 from bridge.vessel_state import StateDecodeError, VesselState, decode_state, encode_state
 from bridge.zenoh_auth import CredentialsError, read_credentials
 from bridge.zenoh_bus import (
@@ -59,13 +60,19 @@ from .core.controller import VesselController
 from .core.vessel import ned_velocity
 from .peers import PEER_TIMEOUT_S, PeerTable
 
+INBOX_LIMIT = 4096  # Zenoh samples of one key waiting for the loop; beyond it the oldest is dropped (counted)
+INBOX_KEYS = 1024  # keys the agent keeps a queue for (peer mode without access control: anyone may invent some)
+
 
 @dataclass
 class AgentCounters:
     ticks: int = 0
-    peer_messages: int = 0
-    peer_rejected: int = 0
+    peer_messages: int = 0  # decoded states of expected peers (then screened by the peer table)
+    peer_rejected: int = 0  # samples under an expected peer's key that are not a valid state of that peer
     peer_unknown_id: int = 0
+    own_key: int = 0  # samples under this vessel's own state key, which it does not read
+    bad_grants: int = 0  # samples on the clock key that are not a start grant
+    inbox_overflow: int = 0  # samples dropped because the loop fell INBOX_LIMIT behind on one key (oldest first)
     lockstep_timeouts: int = 0
     mavlink_rejected: int = 0
     deadline_misses: int = 0  # the command left more than one control period after its state arrived
@@ -152,10 +159,30 @@ def run_agent(
         # The callback only stamps and queues (never blocks, never calls Zenoh); the loop does the
         # work. A bounded deque drops the oldest when full, like a ring channel, but the arrival
         # time is taken when the sample arrives, not when the loop gets round to it.
-        inbox: deque[tuple[float, str, bytes]] = deque(maxlen=4096)
+        # one queue per key, so that a peer that floods us pushes out only its own states
+        inboxes: dict[str, deque[tuple[float, bytes]]] = {}
+        # what became of every sample under each peer's key (docs/entry-points.md): "received",
+        # then one verdict each: why it was refused, "after_end", or "offered" to the peer's link
+        # (whose counters tell lost and delivered) and, once delivered, the peer table's verdict
+        # as "delivered:<verdict>"
+        peer_inputs: dict[int, dict[str, int]] = {pid: {"received": 0} for pid in cfg.peers}
+
+        def tally(pid: int, verdict: str) -> None:
+            row = peer_inputs[pid]
+            row[verdict] = row.get(verdict, 0) + 1
 
         def on_sample(sample) -> None:
-            inbox.append((time.monotonic(), str(sample.key_expr), sample.payload.to_bytes()))
+            key = str(sample.key_expr)
+            box = inboxes.get(key)
+            if box is None:
+                if len(inboxes) >= INBOX_KEYS:  # only without access control can anyone invent keys
+                    counters.inbox_overflow += 1
+                    return
+                box = inboxes.setdefault(key, deque())
+            if len(box) >= INBOX_LIMIT:
+                box.popleft()
+                counters.inbox_overflow += 1
+            box.append((time.monotonic(), sample.payload.to_bytes()))
 
         sub = session.declare_subscriber(all_states_key(cfg.fleet), on_sample)
         # lockstep: nothing may be lost (every observer can count on every message), so a full
@@ -203,53 +230,92 @@ def run_agent(
 
         def drain() -> None:
             """Raw arrivals into the links (applied at the receiver: here)."""
-            while inbox:
-                arrived, key, payload = inbox.popleft()
-                pid = vessel_id_from_key(key)
-                if pid == cfg.id:
-                    continue
-                if pid not in cfg.peers:
-                    counters.peer_unknown_id += 1
-                    continue
-                try:
-                    peer_state = decode_state(payload)
-                except StateDecodeError:
-                    counters.peer_rejected += 1
-                    continue
-                if peer_state.id != pid:
-                    counters.peer_rejected += 1  # a payload claiming another vessel's id
-                    continue
-                counters.peer_messages += 1
-                if not peers.screen(peer_state, now_sim()):
-                    continue
-                if steps is not None and round(peer_state.stamp_s / period) >= steps:
-                    continue  # the run's last instant: no command follows it (and whether it arrives is a race)
-                if clock.lockstep:
-                    arrivals.add(pid, peer_state.stamp_s)
-                    links[pid].offer(peer_state.stamp_s, peer_state.stamp_s, peer_state)  # sim time
-                else:
-                    links[pid].offer(peer_state.stamp_s, arrived, peer_state)  # wall time
-                    if last_odometry is not None and started:
-                        now = last_odometry[0] + (arrived - last_odometry[1]) * clock.speed
-                        latencies.append((now - peer_state.stamp_s) / clock.speed)
+            for key, box in list(inboxes.items()):
+                while box:
+                    arrived, payload = box.popleft()
+                    take(key, arrived, payload)
+
+        def take(key: str, arrived: float, payload: bytes) -> None:
+            """One sample under a state key: into the peer's link, or refused and counted."""
+            pid = vessel_id_from_key(key)
+            if pid == cfg.id:
+                counters.own_key += 1  # our own states (and whatever else a holder of our credentials says)
+                return
+            if pid not in cfg.peers:
+                counters.peer_unknown_id += 1
+                rate_limited("unknown_id", f"a sample under {key}, not a peer of this vessel")
+                return
+            tally(pid, "received")
+            try:
+                peer_state = decode_state(payload)
+            except StateDecodeError as exc:
+                counters.peer_rejected += 1
+                tally(pid, exc.reason)
+                rate_limited(exc.reason, f"peer {pid}: {exc}")
+                return
+            if peer_state.id != pid:
+                counters.peer_rejected += 1
+                tally(pid, "id_mismatch")
+                rate_limited("id_mismatch", f"a state claiming id {peer_state.id} under peer {pid}'s key")
+                return
+            counters.peer_messages += 1
+            verdict = peers.check(peer_state, now_sim())
+            if verdict != "accepted":
+                tally(pid, verdict)
+                if verdict != "repeat":  # said again: harmless, not worth a line
+                    rate_limited(verdict, f"peer {pid}: {verdict} state stamped {peer_state.stamp_s:.3f} s")
+                return
+            if steps is not None and round(peer_state.stamp_s / period) >= steps:
+                tally(pid, "after_end")  # the run's last instant: no command follows it (its arrival is a race)
+                return
+            tally(pid, "offered")
+            if clock.lockstep:
+                arrivals.add(pid, peer_state.stamp_s)
+                links[pid].offer(peer_state.stamp_s, peer_state.stamp_s, peer_state)  # sim time
+            else:
+                links[pid].offer(peer_state.stamp_s, arrived, peer_state)  # wall time
+                if last_odometry is not None and started:
+                    now = last_odometry[0] + (arrived - last_odometry[1]) * clock.speed
+                    latencies.append((now - peer_state.stamp_s) / clock.speed)
 
         def deliver(now_link: float, now_s: float | None) -> None:
             """What the links have delivered by ``now_link`` enters the peer table."""
             for link in links.values():
                 for peer_state in link.due(now_link):
                     verdict = peers.add(peer_state, now_s)
-                    if verdict in ("future", "stale", "conflict"):
+                    tally(peer_state.id, f"delivered:{verdict}")
+                    if verdict in ("future", "stale", "conflict", "older", "duplicate"):
                         stamp = peer_state.stamp_s
                         rate_limited(verdict, f"peer {peer_state.id}: {verdict} state stamped {stamp:.3f} s")
 
-        warned: dict[str, float] = {}
+        # at most one line per kind of rejection every 10 s (whichever peer or frame caused it)
+        rate_limited = RateLimitedLog(log, f"vehicle-agent {cfg.id}")
+        mav_in = MavlinkInput(conn, {"ODOMETRY", "HEARTBEAT", "ACTUATOR_OUTPUT_STATUS"}, rate_limited)
+        frames: deque = deque()
 
-        def rate_limited(kind: str, line: str) -> None:
-            """At most one line per kind of rejection every 10 s (whichever peer sent it)."""
-            now = time.monotonic()
-            if now - warned.get(kind, -math.inf) >= 10.0:
-                warned[kind] = now
-                log(f"vehicle-agent {cfg.id}: {line} (rejected; counted in peer_table)")
+        def next_frame(timeout: float):
+            """The next accepted frame from the hull link, waiting up to ``timeout`` s for one."""
+            if not frames:
+                frames.extend(mav_in.poll(timeout))
+            return frames.popleft() if frames else None
+
+        def own_state(msg) -> mp.HullState | None:
+            """The hull's state from ODOMETRY, or None (refused, counted) if it is unusable or from the future."""
+            try:
+                hull_state = mp.decode_odometry(msg)
+            except mp.WireError as exc:
+                mav_in.refuse(exc.reason, str(exc))
+                return None
+            t_new = hull_state.sim_time_s
+            if last_odometry is not None:
+                if clock.lockstep:  # the hull is never more than the step we are about to command ahead
+                    ahead = round(t_new / period) > counters.ticks + 1
+                else:
+                    ahead = t_new > now_sim() + 1.0
+                if ahead:
+                    mav_in.refuse("future", f"ODOMETRY stamped {t_new:.3f} s, ahead of the hull's clock")
+                    return None
+            return hull_state
 
         try:
             while not stop[0] and not orphaned():
@@ -263,7 +329,10 @@ def run_agent(
                 if not started:
                     while (grant := start_sub.try_recv()) is not None:
                         start_at = _start_instant(grant.payload.to_bytes())
-                        if start_at is not None:
+                        if start_at is None:
+                            counters.bad_grants += 1
+                            rate_limited("bad_grant", "a sample on the clock key that is not 'start [unix seconds]'")
+                        else:
                             _sleep_until(start_at)  # the fleet starts together, not when each agent notices
                             started = True
                 if started and held_start is not None:
@@ -271,38 +340,26 @@ def run_agent(
                     # hull's clock starts within milliseconds of the others
                     msg, held_start = held_start, None
                 else:
-                    msg = conn.recv_match(
-                        type=["ODOMETRY", "HEARTBEAT", "ACTUATOR_OUTPUT_STATUS", "BAD_DATA"],
-                        blocking=True,
-                        timeout=0.005,
-                    )
+                    msg = next_frame(0.005)
                     if not clock.lockstep:
                         # realtime: every ODOMETRY goes through the hull link's impairment (wall
                         # time); act on the newest one delivered
                         while msg is not None:
-                            if msg.get_type() == "ODOMETRY":
-                                try:
-                                    own_link.offer(mp.decode_odometry(msg).sim_time_s, time.monotonic(), msg)
-                                except mp.WireError:
-                                    counters.mavlink_rejected += 1
-                            elif msg.get_type() == "BAD_DATA":
-                                counters.mavlink_rejected += 1
-                            msg = conn.recv_match(type=["ODOMETRY", "BAD_DATA"], blocking=False)
+                            if msg.get_type() == "ODOMETRY" and (checked := own_state(msg)) is not None:
+                                own_link.offer(checked.sim_time_s, time.monotonic(), (msg, checked))
+                            msg = next_frame(0.0)
                         due = own_link.due(time.monotonic())
                         if not due:
                             continue
                         counters.skipped_states += len(due) - 1
-                        msg = max(due, key=lambda m: m.time_usec)
-                if msg is None or msg.get_type() != "ODOMETRY":
-                    if msg is not None and msg.get_type() == "BAD_DATA":
-                        counters.mavlink_rejected += 1
+                        msg = max(due, key=lambda m: m[0].time_usec)
+                if isinstance(msg, tuple):  # realtime: checked when it arrived
+                    msg, hull_state = msg
+                elif msg is None or msg.get_type() != "ODOMETRY":
+                    continue
+                elif (hull_state := own_state(msg)) is None:
                     continue
                 received = time.monotonic()
-                try:
-                    hull_state = mp.decode_odometry(msg)
-                except mp.WireError:
-                    counters.mavlink_rejected += 1
-                    continue
                 t = hull_state.sim_time_s
                 last_odometry = (t, received)
                 step = round(t / cfg.control_period_s)
@@ -334,6 +391,7 @@ def run_agent(
                         )
                     )
                     published["diag"] += 1  # this record counts itself
+                    counters.mavlink_rejected = mav_in.rejected()
                     final = _diag(
                         t,
                         x,
@@ -347,6 +405,7 @@ def run_agent(
                         links={ch.link: asdict(ch.counters) for ch in (*links.values(), own_link)},
                         peer_table=asdict(peers.counters),
                         signing=None if signing_key is None else signing.counts(conn),
+                        inputs={"peers": {str(p): row for p, row in peer_inputs.items()}, "mavlink": mav_in.summary()},
                     )
                     published["diag"] -= 1
                     put_diag(final)
@@ -394,19 +453,21 @@ def run_agent(
             start_sub.undeclare()
             for put in (put_state, put_diag, *taps):
                 put.undeclare()
+            counters.mavlink_rejected = mav_in.rejected()
     conn.close()
     return counters
 
 
 def _start_instant(payload: bytes) -> float | None:
     """The system time in a start grant ``b"start <unix seconds>"``; a bare ``b"start"`` means now."""
-    text = payload.decode("ascii", errors="replace").split()
-    if not text or text[0] != "start":
+    text = payload[:64].decode("ascii", errors="replace").split()
+    if not text or text[0] != "start" or len(text) > 2 or len(payload) > 64:
         return None
     try:
-        return float(text[1]) if len(text) > 1 else time.time()
+        at = float(text[1]) if len(text) > 1 else time.time()
     except ValueError:
         return None
+    return at if math.isfinite(at) else None
 
 
 def _sleep_until(unix_time: float) -> None:
@@ -435,6 +496,7 @@ def _diag(
     peer_table: dict | None = None,
     status: str | None = None,
     signing: dict | None = None,
+    inputs: dict | None = None,
 ) -> bytes:
     """Diagnostics for observers (JSON, schema in bridge.diagnostics): what the vessel saw, decided and why."""
     record = {"t": t, "x": [float(v) for v in x], "u": [float(v) for v in u], "done": done, "late": late}
@@ -446,6 +508,8 @@ def _diag(
         record["peer_table"] = peer_table
     if done:
         record["signing"] = signing  # null: the hull link was not signed
+    if inputs is not None:
+        record["inputs"] = inputs
     if reference is not None:
         record["eta_ref"] = [float(v) for v in reference]
     if peers is not None:
@@ -514,7 +578,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument(
         "--peer-wait",
-        type=float,
+        type=arguments.positive_float,
         default=10.0,
         help="lockstep: wall seconds to wait for peers' states before going on without (default 10)",
     )
@@ -530,7 +594,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument(
         "--peer-timeout",
-        type=float,
+        type=arguments.positive_float,
         default=PEER_TIMEOUT_S,
         help="simulation seconds after a peer's newest state before it is held still where last believed to be "
         f"(default {PEER_TIMEOUT_S:g})",

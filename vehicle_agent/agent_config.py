@@ -72,6 +72,10 @@ class AgentConfig:
             raise ValueError(f"peers {list(self.peers)} must be unique and exclude the vessel's own id {self.id}")
         if self.control_period_s <= 0 or self.duration_s < 0:
             raise ValueError("control_period_s must be positive and duration_s >= 0")
+        if not all(0 <= v <= 0xFFFF for v in (self.id, *self.peers)):
+            raise ValueError("vessel ids must be 0..65535 (VesselState carries a uint16)")
+        if not 1 <= len(self.fleet) <= 64 or not all(c.isascii() and (c.isalnum() or c in "-_") for c in self.fleet):
+            raise ValueError(f"fleet name {self.fleet!r}: use 1-64 letters, digits, '-' or '_'")
 
     def controller_config(self) -> ControllerConfig:
         spec = load_vessel(self.vessel)

@@ -17,7 +17,9 @@ believed to be. What is not accepted, with a counter for each:
   table to a state nobody is in);
 - ``stale``: a stamp more than ``max_age_s`` behind the present (a far-past replay);
 - ``older``: older than what is held (overtaken under reordering: normal, and ignored);
-- ``duplicate``: the same stamp and content again;
+- ``repeat``: the same stamp and content under a newer seq: the peer said it again (an agent
+  repeats its t_0 state until the fleet starts, so that late joiners hear it); harmless;
+- ``duplicate``: the same stamp and content again under a seq that is not newer (a replay);
 - ``conflict``: the same stamp with different content, i.e. two senders for one id; the
   first one is kept;
 - an older stamp whose seq is small (< ``RESTART_SEQ``) and far below the held one (by more
@@ -47,6 +49,7 @@ class PeerCounters:
     future: int = 0
     stale: int = 0
     older: int = 0
+    repeat: int = 0
     duplicate: int = 0
     conflict: int = 0
     restarts: int = 0
@@ -70,16 +73,20 @@ class PeerTable:
     def screen(self, state: VesselState, now_s: float | None) -> bool:
         """Before the link: drop (and count) future and far-past stamps, and a repeat of the
         stamp last screened for that peer (``duplicate`` if the same, ``conflict`` if not)."""
+        return self.check(state, now_s) == "accepted"
+
+    def check(self, state: VesselState, now_s: float | None) -> str:
+        """:meth:`screen`, returning "accepted" or the name of the counter the message went to."""
         verdict = self._judge_time(state, now_s)
         if verdict is None:
             last = self._screened.get(state.id)
             if last is not None and last.stamp_s == state.stamp_s:
-                verdict = "duplicate" if last.as_peer_row() == state.as_peer_row() else "conflict"
+                verdict = _same_stamp(last, state)
         if verdict is not None:
             setattr(self.counters, verdict, getattr(self.counters, verdict) + 1)
-            return False
+            return verdict
         self._screened[state.id] = state
-        return True
+        return "accepted"
 
     def add(self, state: VesselState, now_s: float | None = None) -> str:
         """Take a delivered message; returns what became of it ("accepted" or the counter's name)."""
@@ -107,7 +114,7 @@ class PeerTable:
         if old is None or state.stamp_s > old.stamp_s:
             return "accepted"
         if state.stamp_s == old.stamp_s:
-            return "duplicate" if state.as_peer_row() == old.as_peer_row() else "conflict"
+            return _same_stamp(old, state)
         if state.seq < RESTART_SEQ and old.seq - state.seq > RESTART_GAP:
             return "restarts"
         return "older"
@@ -133,3 +140,10 @@ class PeerTable:
                 row = (row[0], row[1], 0.0, 0.0)
             rows.append(row)
         return ids, np.array(rows, dtype=float).reshape(-1, 4), np.array(ages, dtype=float)
+
+
+def _same_stamp(held: VesselState, new: VesselState) -> str:
+    """A second state with the stamp of one already seen: said again, replayed, or a second sender."""
+    if new.as_peer_row() != held.as_peer_row():
+        return "conflict"
+    return "repeat" if new.seq > held.seq else "duplicate"
