@@ -3,6 +3,7 @@
 # make test  - lint (ruff) and the test suite
 # make bench - allocation QP against CVXPY, and the simulator's real-time factor
 # make bench-scale - 4 to 32 vessels as processes at 1x (about 6 minutes)
+# make fuzz  - 10 000 malformed inputs (hypothesis) + 2 000 random ones at every entry point of a running fleet
 # make bench-recording - recorder throughput (32 vessels at 1x), replay speed (10 min, 16 vessels)
 # Each target creates or reuses .venv and installs the project into it from pyproject.toml.
 
@@ -12,7 +13,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-dev
 BENCH_STAMP := $(VENV)/.installed-bench
 
-.PHONY: demo test lint bench bench-scale bench-recording clean
+.PHONY: demo test lint fuzz bench bench-scale bench-recording clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -39,6 +40,9 @@ lint: $(STAMP)
 
 test: lint
 	$(BIN)/python -m pytest
+
+fuzz: $(STAMP)
+	$(BIN)/python -m pytest -m fuzz -s tests/test_fuzz.py
 
 bench: $(BENCH_STAMP)
 	$(BIN)/fleet bench allocation
