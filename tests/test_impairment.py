@@ -92,11 +92,12 @@ def test_jitter_has_its_stated_distribution_and_can_reorder(dist):
     spec = LinkImpairment(delay_s=0.5, jitter_s=0.1, jitter=dist)
     ch = ImpairedChannel(spec, 2, "peer:2>1", PERIOD)
     n = 20_000
-    delays = []
+    delays, got = [], []
     for k in range(n):
         ch.offer(k * PERIOD, k * PERIOD, k)
         (due, _, _item) = max(ch._queue, key=lambda e: e[1])  # the entry just pushed
         delays.append(due - k * PERIOD)
+        got += ch.due(k * PERIOD)  # keeps the queue short (and the test fast)
     delays = np.array(delays)
     if dist == "uniform":
         assert delays.min() >= 0.4 - 1e-12 and delays.max() <= 0.6 + 1e-12
@@ -104,8 +105,8 @@ def test_jitter_has_its_stated_distribution_and_can_reorder(dist):
     else:
         assert abs(delays.std() - 0.1) < 0.003
     assert abs(delays.mean() - 0.5) < Z999 * delays.std() / math.sqrt(n)
-    got = ch.due(n * PERIOD + 10)
-    assert got != sorted(got)  # some messages overtook others
+    got += ch.due(n * PERIOD + 10)
+    assert sorted(got) == list(range(n)) and got != sorted(got)  # all delivered, some overtook others
 
 
 def test_without_reorder_the_link_is_first_in_first_out():

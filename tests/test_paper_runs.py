@@ -126,7 +126,7 @@ REQUIRED_KEYS = {
 }
 
 
-def test_cli_json_exit_code_and_figure_of_a_deadlocked_run(tmp_path):
+def test_cli_json_exit_code_and_figure_of_a_deadlocked_run(tmp_path, run_case):
     proc = subprocess.run(
         [
             sys.executable,
@@ -152,9 +152,9 @@ def test_cli_json_exit_code_and_figure_of_a_deadlocked_run(tmp_path):
     assert "sim crossing-drillship" in proc.stderr  # progress went to stderr
     # the figure title carries the verdict: build it the same way and read the title back
     from fleet.plots import draw_run
-    from fleet.sim import simulate
 
-    result = simulate(load_scenario("crossing-drillship"), RunOptions(deadlock_resolution=False))
+    # the same run in-process (shared with the test above: the session caches it)
+    result, _ = run_case("crossing-drillship", RunOptions(algorithm=Algorithm.MODIFIED, deadlock_resolution=False))
     fig, (a, b) = matplotlib.pyplot.subplots(1, 2)
     draw_run(a, b, result, summary)
     assert "DEADLOCK" in a.get_title() and "SUCCESS" not in a.get_title()
