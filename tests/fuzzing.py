@@ -39,7 +39,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from hypothesis import HealthCheck, Phase, given, settings
+from hypothesis import HealthCheck, Phase, given, seed, settings
 from hypothesis import strategies as st
 
 from bridge import mavlink_profile as mp
@@ -445,22 +445,25 @@ def generate(cfg: dict) -> dict:
         max_examples=n, database=None, deadline=None, phases=[Phase.generate], suppress_health_check=list(HealthCheck)
     )
 
-    @fuzz_settings
+    def fuzz_settings_seeded(test):  # the same seed draws the same inputs: a failing run can be repeated
+        return seed(cfg["seed"])(fuzz_settings(test))
+
+    @fuzz_settings_seeded
     @given(state_inputs(vid, end_s))
     def states(item):
         drawn["state"].append(item)
 
-    @fuzz_settings
+    @fuzz_settings_seeded
     @given(diag_inputs(cfg["inputs"], end_s))
     def diags(item):
         drawn["diag"].append(item)
 
-    @fuzz_settings
+    @fuzz_settings_seeded
     @given(st.sampled_from(FRAME_KINDS), st.data())
     def taps(kind, data):
         drawn["tap"].append(draw_recipe(kind, data, "hull", thrusters))
 
-    @fuzz_settings
+    @fuzz_settings_seeded
     @given(st.sampled_from(FRAME_KINDS), st.data())
     def frames(kind, data):
         drawn["mavlink"].append({k: draw_recipe(kind, data, k, thrusters) for k in ("hull", "agent")})
