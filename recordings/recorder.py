@@ -83,7 +83,7 @@ def mavlink_schema(msg_type: str) -> Schema:
 class RecorderStats:
     received: int = 0  # samples taken from Zenoh
     dropped: int = 0  # samples the recorder itself discarded (none: Zenoh's queue pushes back instead)
-    missed: int = 0  # messages lost before the recorder, seen as gaps in VesselState seq / MAVLink seq
+    missed: int = 0  # messages lost before the recorder: gaps in VesselState / MAVLink seq of in-order streams
     written: int = 0  # MCAP messages written (a MAVLink sample gives two or more)
     undecodable: int = 0  # samples kept as raw bytes because their payload did not decode
     max_batch: int = 0  # most samples waiting at one time (how far behind the writer fell)
@@ -194,12 +194,7 @@ class SampleWriter:
             raise _Undecodable(str(exc)) from exc
         if state.id != vid:
             raise _Undecodable(f"a state of vessel {state.id} under vessel {vid}'s key")
-        last = self._state_seq.get(vid)
-        jump = last is not None and state.seq - last > SEQ_JUMP
-        if last is not None and state.seq > last + 1 and not jump:
-            self.stats.missed += state.seq - last - 1
-        if last is None or (state.seq > last and not jump) or state.seq == 0:  # seq 0 again: the agent restarted
-            self._state_seq[vid] = state.seq
+        self._sequence(self._state_seq, vid, state.seq, None)
         record = state.to_json()
         self._put(key, STATE_SCHEMA, log_ns, self._sim_ns(vid, state.stamp_s), json.dumps(record).encode())
         self._live("state", vid, record)
@@ -234,17 +229,36 @@ class SampleWriter:
             return
         for msg in messages:
             header = msg.get_header()
-            link = (key, header.srcSystem, header.srcComponent)
-            last = self._link_seq.get(link)
-            if last is not None:
-                self.stats.missed += (header.seq - last - 1) % 256
-            self._link_seq[link] = header.seq
+            self._sequence(self._link_seq, (key, header.srcSystem, header.srcComponent), header.seq, 256)
             name = msg.get_type()
             try:
                 schema = mavlink_schema(name)
             except KeyError:
                 continue
             self._put(f"{key}/{name}", schema, log_ns, sim_ns, mp.message_to_json_bytes(msg))
+
+    def _sequence(self, streams: dict, stream, seq: int, modulo: int | None) -> None:
+        """Count the messages a stream's sequence numbers say were lost before the recorder.
+
+        A gap counts only on a stream that has run in order for IN_ORDER messages and only if it
+        is at most MAX_GAP (VesselState) or MAX_LINK_GAP (MAVLink, seq modulo 256): anything else
+        under the same key (a replay, a second sender, garbage that parses) is not a loss. A
+        VesselState stream takes up again at seq 0 (a restarted agent); a MAVLink stream at any
+        leap (a restarted process), while a VesselState leap leaves the stream where it was.
+        """
+        held = streams.get(stream)
+        if held is None:
+            streams[stream] = [seq, 0]
+            return
+        last, run = held
+        step = seq - last if modulo is None else (seq - last) % modulo
+        limit = MAX_GAP if modulo is None else MAX_LINK_GAP
+        if 1 <= step <= limit:
+            if run >= IN_ORDER:
+                self.stats.missed += step - 1
+            held[0], held[1] = seq, (run + 1 if step == 1 or run >= IN_ORDER else 0)
+        elif modulo is not None or seq == 0:
+            held[0], held[1] = seq, 0
 
     def _sample(self, log_ns, key, vid, payload, error) -> None:
         try:
@@ -255,7 +269,9 @@ class SampleWriter:
         self._put(key, SAMPLE_SCHEMA, log_ns, self._sim_ns(vid, None), json.dumps(record).encode())
 
 
-SEQ_JUMP = 1000  # a state whose seq leaps further ahead is not a gap in the stream (a replay, a forgery): not counted
+IN_ORDER = 3  # messages in order on a stream before a gap in it counts as lost messages
+MAX_GAP = 1000  # VesselState: a larger leap is not a gap (a replay, a forgery)
+MAX_LINK_GAP = 64  # MAVLink (seq modulo 256)
 
 
 class _Undecodable(ValueError):

@@ -184,5 +184,6 @@ def test_malformed_input_at_every_entry_point_moves_nothing_and_is_counted(tmp_p
         assert kept == published[topic] + report["zenoh"][name]["sent"], (topic, kept, published[topic])
     stats = read_metadata(run.recording)["recorder"]
     assert stats["dropped"] == "0", stats
+    assert int(stats["missed"]) < 0.01 * int(stats["received"]), stats  # the fuzzer's numbers are not losses
     assert re.fullmatch(r"\d+", stats["undecodable"]) and int(stats["undecodable"]) > 0
     assert leftovers(str(tmp_path)) == []

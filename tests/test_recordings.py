@@ -136,3 +136,28 @@ def test_tlog_export_is_read_by_mavlogdump(tmp_path):
     assert mavlogdump_types(tlog) == {"HIL_ACTUATOR_CONTROLS": 25, "ODOMETRY": 25}
     with pytest.raises(LookupError):
         export_tlog(path, 7, tmp_path / "none.tlog")
+
+
+def test_missed_counts_gaps_in_running_streams_not_what_others_say_under_the_key():
+    """The recorder's ``missed``: a gap in a stream that runs in order is lost messages; replays,
+    a second sender's numbers and random sequence numbers under the same key are not."""
+    from recordings.recorder import SampleWriter
+
+    rec = SampleWriter(None, "f")
+    states = {}
+    for seq in [0, 1, 2, 3, 5, 6, 7]:  # 4 lost
+        rec._sequence(states, 2, seq, None)
+    assert rec.stats.missed == 1
+    rng = np.random.default_rng(3)
+    for seq in rng.integers(0, 2**32, 500):  # forged states with random seq
+        rec._sequence(states, 2, int(seq), None)
+    for seq in [3, 4, 5]:  # replays
+        rec._sequence(states, 2, seq, None)
+    rec._sequence(states, 2, 8, None)  # the genuine stream goes on
+    assert rec.stats.missed == 1
+    links = {}
+    for seq in [250, 251, 252, 253, 254, 255, 0, 2]:  # wraps at 256; 1 lost
+        rec._sequence(links, ("k", 1, 1), seq, 256)
+    for seq in rng.integers(0, 256, 500):  # random frames of some other sender
+        rec._sequence(links, ("k", 251, 1), int(seq), 256)
+    assert rec.stats.missed == 2  # the stranger's numbers never ran in order for long (seeded draw)
