@@ -104,23 +104,21 @@ class MavlinkInput:
         if len(data) > MAX_DATAGRAM_BYTES:
             return self._reject("oversized", f"datagram of {len(data)} bytes (at most {MAX_DATAGRAM_BYTES})")
         mav = self.conn.mav
+        frames, first = [], None
         before = _signing_state(mav)
-        try:
-            parsed = mav.parse_buffer(data) or []
+        try:  # one frame at a time, as parse_buffer does, so each frame's signing verdict is its own
+            msg = mav.parse_char(data)
+            while msg is not None:
+                verdict = self._frame_verdict(msg, before)
+                before = _signing_state(mav)
+                if verdict is None:
+                    frames.append(msg)
+                elif first is None:
+                    first = (verdict, _describe(msg))
+                msg = mav.parse_char(b"")
         except Exception as exc:  # robust parsing should not raise; if pymavlink does, the input is bad
-            parsed = []
-            first = ("malformed", f"frame pymavlink could not parse ({exc})")
-        else:
-            first = None
+            first = first or ("malformed", f"frame pymavlink could not parse ({exc})")
         _reset_parser(mav)
-        frames = []
-        for msg in parsed:
-            verdict = self._frame_verdict(msg, before)
-            before = _signing_state(mav)
-            if verdict is None:
-                frames.append(msg)
-            elif first is None:
-                first = (verdict, _describe(msg))
         if frames:
             self.counts["accepted"] += 1
             for msg in frames:

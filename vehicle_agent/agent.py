@@ -290,7 +290,11 @@ def run_agent(
 
         # at most one line per kind of rejection every 10 s (whichever peer or frame caused it)
         rate_limited = RateLimitedLog(log, f"vehicle-agent {cfg.id}")
-        mav_in = MavlinkInput(conn, {"ODOMETRY", "HEARTBEAT", "ACTUATOR_OUTPUT_STATUS"}, rate_limited)
+        mav_in = MavlinkInput(
+            conn,
+            {"ODOMETRY", "HEARTBEAT", "ACTUATOR_OUTPUT_STATUS"},
+            RateLimitedLog(log, f"vehicle-agent {cfg.id} MAVLink"),
+        )
         frames: deque = deque()
 
         def next_frame(timeout: float):
