@@ -370,6 +370,10 @@ def _spawn_recorder(
         time.sleep(0.02)
 
 
+DIAG_END_SLACK_S = 60.0
+FINAL_RECORD_WAIT_S = 5.0
+
+
 def _diagnostics_record(payload: bytes, inputs: int, end_s: float = math.inf) -> dict | None:
     """A diagnostics record as an agent writes it (bridge.diagnostics), or None: not JSON, not an
     object, or ``t``, ``x`` or ``u`` missing, of the wrong type or length, non-finite, or ``t``
@@ -394,15 +398,31 @@ def _finite_number(value) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
 
+def _finished_silently(procs: Fleet, done: set[int], exited_at: dict[int, float], now: float) -> list[int]:
+    """Agents that exited normally FINAL_RECORD_WAIT_S ago and whose final record has not come (lost
+    on the way, or refused): without this, fleet up would wait for it for ever."""
+    out = []
+    for child in procs.children:
+        if not child.name.startswith("agent-") or child.proc.poll() != 0:
+            continue
+        vid = int(child.name.split("-")[1])
+        if vid not in done and now - exited_at.setdefault(vid, now) > FINAL_RECORD_WAIT_S:
+            out.append(vid)
+    return out
+
+
 def _observe(zenoh, config, fleet: str, scenario: Scenario, procs: Fleet, stopping, progress, status_line, rejected):
     """Collect every agent's diagnostics until all are done (or something goes wrong); ``rejected[0]``
     counts samples that were not an expected vessel's diagnostics."""
     inputs = scenario.spec().model.n_inputs
     steps = round(scenario.duration_s / scenario.control_period_s)
-    end_s = scenario.duration_s + 0.5 * scenario.control_period_s
+    # a realtime agent may act on a state past the end (skipped states); more than a minute past
+    # it is a stamp from the future
+    end_s = scenario.duration_s + DIAG_END_SLACK_S
     records: dict[int, dict[int, dict]] = {v.id: {} for v in scenario.vessels}
     done: set[int] = set()
     died: list[str] = []
+    exited_at: dict[int, float] = {}
     last_progress = -1
     refused = RateLimitedLog(lambda line: print(line, file=sys.stderr, flush=True), "fleet up")
     with zenoh.open(config) as session:
@@ -425,6 +445,9 @@ def _observe(zenoh, config, fleet: str, scenario: Scenario, procs: Fleet, stoppi
                     if reason not in died:
                         died.append(reason)
                         done.add(int(child.name.split("-")[1]))  # the others go on without it
+                for vid in _finished_silently(procs, done, exited_at, time.monotonic()):
+                    died.append(f"agent-{vid} exited, but its final record never reached fleet up")
+                    done.add(vid)
                 while (st := states.try_recv()) is not None:
                     ready.add(vessel_id_from_key(st.key_expr))
                 if ready >= set(records) and not any(records.values()):

@@ -138,7 +138,7 @@ def diag_inputs(inputs: int, end_s: float):
     bad_number = st.one_of(
         st.sampled_from([math.nan, math.inf, -math.inf, True, False, None, "1.0", [], {}]),
     )
-    bad_t = st.one_of(bad_number, st.floats(-1e9, -1e-6), st.floats(end_s + 1.0, 1e12))
+    bad_t = st.one_of(bad_number, st.floats(-1e9, -1e-6), st.floats(end_s + 61.0, 1e12))  # fleet up allows 60 s past
 
     def bad_vector(size):
         return st.one_of(

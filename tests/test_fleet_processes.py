@@ -332,3 +332,17 @@ def test_a_launcher_killed_outright_leaves_nothing_behind(tmp_path):
         if proc.poll() is None:
             proc.kill()
     assert _leftovers(str(tmp_path), wait_s=10.0) == []
+
+
+def test_an_agent_that_exits_without_its_final_record_does_not_keep_fleet_up_waiting(tmp_path):
+    """In realtime a final record can be lost (publishers drop when congested) or refused; fleet up
+    then counts the agent as died after a grace period instead of waiting for ever."""
+    from fleet.launcher import FINAL_RECORD_WAIT_S, Child, Fleet, _finished_silently
+
+    quiet = subprocess.Popen([sys.executable, "-c", "pass"])
+    quiet.wait()
+    procs = Fleet([Child("agent-3", quiet, tmp_path / "agent-3.log", True)])
+    exited_at: dict[int, float] = {}
+    assert _finished_silently(procs, set(), exited_at, 100.0) == []  # just noticed: give it time
+    assert _finished_silently(procs, {3}, exited_at, 200.0) == []  # its record came
+    assert _finished_silently(procs, set(), exited_at, 100.0 + FINAL_RECORD_WAIT_S + 0.1) == [3]

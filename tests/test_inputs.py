@@ -77,21 +77,21 @@ def test_encoding_refuses_what_decoding_refuses():
 @FAST
 @given(diag_inputs(4, 400.0))
 def test_malformed_diagnostics_are_refused(item):
-    assert _diagnostics_record(item[1], 4, 400.05) is None
+    assert _diagnostics_record(item[1], 4, 460.0) is None
 
 
 @FAST
 @given(st.one_of(st.binary(max_size=200), st.recursive(st.none() | st.floats() | st.text(), st.lists).map(
     lambda v: json.dumps(v).encode())))  # fmt: skip
 def test_any_bytes_are_a_record_or_refused(payload):
-    record = _diagnostics_record(payload, 4, 400.05)
+    record = _diagnostics_record(payload, 4, 460.0)
     assert record is None or isinstance(record, dict)
 
 
 def test_a_genuine_record_passes_and_one_beyond_the_run_does_not():
     good = {"t": 1.0, "x": [0.0] * 6, "u": [0.0] * 4, "done": False}
-    assert _diagnostics_record(json.dumps(good).encode(), 4, 400.05) == good
-    assert _diagnostics_record(json.dumps({**good, "t": 500.0}).encode(), 4, 400.05) is None
+    assert _diagnostics_record(json.dumps(good).encode(), 4, 460.0) == good
+    assert _diagnostics_record(json.dumps({**good, "t": 500.0}).encode(), 4, 460.0) is None
     assert _diagnostics_record(json.dumps({**good, "x": [True] * 6}).encode(), 4) is None
     assert _diagnostics_record(b"[" * 100_000, 4) is None
 
