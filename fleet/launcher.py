@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import math
+import random
 import shutil
 import signal
 import socket
@@ -48,9 +49,29 @@ class ChildDied(RuntimeError):
 
 
 def free_port(kind: int = socket.SOCK_STREAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
+    """A port nobody holds now. A port the kernel hands out itself (port 0) can be handed out again
+    to any process's unbound socket before our child binds it (it happened: an agent's MAVLink
+    socket took a hull's port), so pick from below the ephemeral range where the kernel never does."""
+    low = _ephemeral_low()
+    rng = random.SystemRandom()
+    for _ in range(200):
+        port = rng.randrange(max(1024, low - 12000), low)
+        with socket.socket(socket.AF_INET, kind) as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+            return port
+    with socket.socket(socket.AF_INET, kind) as s:  # a crowded machine: let the kernel choose
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def _ephemeral_low() -> int:
+    try:
+        return int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768  # Linux's default; elsewhere the ports below it are as good a guess
 
 
 def wait_for_tcp(port: int, deadline: float) -> None:
