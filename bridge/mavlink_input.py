@@ -31,6 +31,7 @@ import select
 import time
 from collections import Counter
 
+from . import mavlink_profile as mp
 from .process import RateLimitedLog
 
 MAX_DATAGRAM_BYTES = 2048
@@ -59,8 +60,7 @@ class MavlinkInput:
         self.invalid: Counter[str] = Counter()  # accepted frames whose content the caller refused
         self._udp = isinstance(conn, mavutil.mavudp)
         self._server = self._udp and conn.udp_server
-        self._trusted: set = set()
-        if self._server:
+        if self._server:  # pymavlink answers every address in clients: only those we accepted a frame from
             conn.clients.clear()
 
     def refuse(self, kind: str, line: str) -> None:
@@ -87,13 +87,10 @@ class MavlinkInput:
         for _ in range(256):  # a burst, bounded so the caller gets its turn
             try:
                 data, addr = sock.recvfrom(65535)
-            except BlockingIOError:
-                break
-            except OSError:  # e.g. ECONNREFUSED from an earlier send to a closed port
+            except OSError:  # nothing more (EAGAIN), or ECONNREFUSED from an earlier send to a closed port
                 break
             frames = self._datagram(data)
-            if frames and self._server and addr not in self._trusted:
-                self._trusted.add(addr)
+            if frames and self._server and addr not in self.conn.clients:
                 self.conn.clients.add(addr)
                 self.conn.clients_last_alive[addr] = time.time()
             out.extend(frames)
@@ -118,7 +115,7 @@ class MavlinkInput:
                 msg = mav.parse_char(b"")
         except Exception as exc:  # robust parsing should not raise; if pymavlink does, the input is bad
             first = first or ("malformed", f"frame pymavlink could not parse ({exc})")
-        _reset_parser(mav)
+        mp.reset_parser(mav)
         if frames:
             self.counts["accepted"] += 1
             for msg in frames:
@@ -170,16 +167,6 @@ class MavlinkInput:
 
 def _signing_state(mav) -> tuple[int, int]:
     return mav.signing.badsig_count, getattr(mav, "replayed_count", 0)
-
-
-def _reset_parser(mav) -> None:
-    """Forget a partial frame left at the end of a datagram: the next datagram starts afresh."""
-    from pymavlink.dialects.v20 import common as mavlink
-
-    mav.buf = bytearray()
-    mav.buf_index = 0
-    mav.expected_length = mavlink.HEADER_LEN_V1 + 2
-    mav.have_prefix_error = False
 
 
 def _describe(msg) -> str:

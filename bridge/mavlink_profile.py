@@ -401,8 +401,13 @@ def parse_frames(data: bytes, parser: mavlink.MAVLink | None = None) -> list:
     for msg in parser.parse_buffer(data) or []:
         if msg.get_type() != "BAD_DATA":
             out.append(msg)
+    reset_parser(parser)
+    return out
+
+
+def reset_parser(parser: mavlink.MAVLink) -> None:
+    """Forget a partial frame left at the end of a sample or datagram: the next one starts afresh."""
     parser.buf = bytearray()
     parser.buf_index = 0
     parser.expected_length = mavlink.HEADER_LEN_V1 + 2
     parser.have_prefix_error = False
-    return out

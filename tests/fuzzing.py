@@ -379,15 +379,16 @@ def random_payloads(rng: np.random.Generator, n: int, oversized: int) -> list[by
 # --- UDP pacing --------------------------------------------------------------------------
 
 
-def udp_queues() -> dict[int, tuple[int, int]]:
-    """Local UDP port -> (bytes queued for reading, datagrams the kernel dropped), from /proc/net/udp."""
-    out = {}
+def _udp_sockets():
+    """(local port, bytes queued for reading, datagrams the kernel dropped, inode) of every UDP socket."""
     for line in Path("/proc/net/udp").read_text().splitlines()[1:]:
         cols = line.split()
-        port = int(cols[1].split(":")[1], 16)
-        rx = int(cols[4].split(":")[1], 16)
-        out[port] = (rx, int(cols[-1]))
-    return out
+        yield int(cols[1].split(":")[1], 16), int(cols[4].split(":")[1], 16), int(cols[-1]), cols[9]
+
+
+def udp_queues() -> dict[int, tuple[int, int]]:
+    """Local UDP port -> (bytes queued for reading, datagrams the kernel dropped)."""
+    return {port: (rx, drops) for port, rx, drops, _ in _udp_sockets()}
 
 
 def udp_port_of(pid: int) -> int:
@@ -400,11 +401,7 @@ def udp_port_of(pid: int) -> int:
             continue
         if target.startswith("socket:["):
             inodes.add(target[8:-1])
-    ports = []
-    for line in Path("/proc/net/udp").read_text().splitlines()[1:]:
-        cols = line.split()
-        if cols[9] in inodes:
-            ports.append(int(cols[1].split(":")[1], 16))
+    ports = [port for port, _, _, inode in _udp_sockets() if inode in inodes]
     if len(ports) != 1:
         raise SystemExit(f"process {pid} has UDP sockets on {ports}, expected exactly one")
     return ports[0]

@@ -42,3 +42,26 @@ def mavlogdump_types(tlog: Path) -> Counter[str]:
         check=True,
     ).stdout
     return Counter(json.loads(line)["meta"]["type"] for line in out.splitlines() if line.startswith("{"))
+
+
+def run_fleet_beside(companion, timeout_s: float, scenario, options, clock, out_dir: Path, fleet: str):
+    """``fleet.launcher.run_fleet`` with a companion process (an impostor, an injector, a fuzzer)
+    started once the fleet is up: ``companion(procs, router)`` returns its argv (and may do more).
+    Returns the run and the companion's (stdout, stderr, exit code); it never outlives the call."""
+    from fleet.launcher import run_fleet
+
+    held: dict = {}
+
+    def on_start(procs):
+        router_args = next(c for c in procs.children if c.name == "router").proc.args
+        argv = companion(procs, router_args[router_args.index("--listen") + 1])
+        held["proc"] = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    try:
+        run = run_fleet(scenario, options, clock, out_dir, fleet=fleet, on_start=on_start)
+        out, err = held["proc"].communicate(timeout=timeout_s)
+    finally:
+        if "proc" in held and held["proc"].poll() is None:
+            held["proc"].kill()
+            held["proc"].communicate()
+    return run, (out, err, held["proc"].returncode)

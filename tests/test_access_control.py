@@ -3,15 +3,13 @@ speaks for itself, and a session without valid credentials cannot join."""
 
 from __future__ import annotations
 
-import subprocess
 import sys
 
 import numpy as np
 import pytest
-from helpers import leftovers, short_scenario
+from helpers import leftovers, run_fleet_beside, short_scenario
 
 from bridge.clock import parse_clock
-from fleet.launcher import run_fleet
 from fleet.scenario import load_scenario
 from fleet.sim import RunOptions, simulate
 
@@ -52,27 +50,17 @@ def test_an_impostor_cannot_speak_for_vessel_2(tmp_path, who):
     fleet = f"a{tmp_path.name[-8:]}"
     held: dict = {}
 
-    def on_start(procs):
-        router_args = procs.children[0].proc.args
-        router = router_args[router_args.index("--listen") + 1]
-        held["impostor"] = subprocess.Popen(
-            [sys.executable, "-c", _IMPOSTOR, router, fleet, str(tmp_path / "up" / "zenoh" / f"{who}.credentials")],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
+    def impostor(procs, router):
         # no credentials, or a wrong password: the router does not let the session in
         for config in (client_config([router]), _with_password(client_config, router, "vessel-1", "guess")):
             with pytest.raises(zenoh.ZError):
                 zenoh.open(config).close()
         held["refused"] = True
+        return [sys.executable, "-c", _IMPOSTOR, router, fleet, str(tmp_path / "up" / "zenoh" / f"{who}.credentials")]
 
-    try:
-        run = run_fleet(sc, RunOptions(), parse_clock("lockstep"), tmp_path / "up", fleet=fleet, on_start=on_start)
-        out, err = held["impostor"].communicate(timeout=60)
-    finally:
-        if "impostor" in held and held["impostor"].poll() is None:
-            held["impostor"].kill()
+    run, (out, err, _) = run_fleet_beside(
+        impostor, 60, sc, RunOptions(), parse_clock("lockstep"), tmp_path / "up", fleet
+    )
     assert held.get("refused") and int(out.split()[1]) > 100, err
     reference = simulate(sc, RunOptions(wire=True))
     same = np.array_equal(run.result.u, reference.u)

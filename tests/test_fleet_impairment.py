@@ -10,12 +10,11 @@ from __future__ import annotations
 import json
 import math
 import re
-import subprocess
 import sys
 from collections import defaultdict
 
 import numpy as np
-from helpers import leftovers, short_scenario
+from helpers import leftovers, run_fleet_beside, short_scenario
 
 from bridge.clock import parse_clock
 from bridge.impairment import ImpairmentConfig, parse_spec
@@ -148,23 +147,11 @@ def test_rogue_stamps_garbage_and_a_silent_peer_change_nothing_but_the_counters(
     impairment = ImpairmentConfig(seed=3, rules=(parse_spec("peer:2>*:outages=10-20"),))
     options = RunOptions(impairment=impairment, delay_aware=True)
     fleet = f"r{tmp_path.name[-8:]}"
-    held = {}
 
-    def on_start(procs):
-        router = procs.children[0].proc.args[procs.children[0].proc.args.index("--listen") + 1]
-        held["injector"] = subprocess.Popen(
-            [sys.executable, "-c", _INJECTOR, router, fleet, str(n), str(tmp_path / "up/zenoh/vessel-2.credentials")],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
+    def injector(procs, router):
+        return [sys.executable, "-c", _INJECTOR, router, fleet, str(n), str(tmp_path / "up/zenoh/vessel-2.credentials")]
 
-    try:
-        run = run_fleet(sc, options, parse_clock("lockstep"), tmp_path / "up", fleet=fleet, on_start=on_start)
-        out, err = held["injector"].communicate(timeout=60)
-    finally:
-        if "injector" in held and held["injector"].poll() is None:
-            held["injector"].kill()
+    run, (out, err, _) = run_fleet_beside(injector, 60, sc, options, parse_clock("lockstep"), tmp_path / "up", fleet)
     assert f"sent {n}" in out, err
     assert run.died == [] and run.lockstep_timeouts == 0
     assert run.rejected_diagnostics == n  # the launcher counted every malformed diagnostics sample

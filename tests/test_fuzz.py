@@ -26,11 +26,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import leftovers, short_scenario
+from helpers import leftovers, run_fleet_beside, short_scenario
 
 from bridge.clock import parse_clock
 from bridge.mavlink_input import REJECTIONS
-from fleet.launcher import run_fleet
 from fleet.metrics import summarize
 from fleet.scenario import load_scenario
 from fleet.sim import RunOptions, simulate
@@ -62,7 +61,6 @@ def test_malformed_input_at_every_entry_point_moves_nothing_and_is_counted(tmp_p
     sc_path = short_scenario(tmp_path, "crossing-milliampere", duration_s)
     sc = load_scenario(sc_path)
     fleet = f"z{tmp_path.name[-8:]}"
-    held: dict = {}
     inputs = sc.spec().model.n_inputs
 
     # draw the inputs first, on an idle machine: during the run only sending is left
@@ -78,9 +76,8 @@ def test_malformed_input_at_every_entry_point_moves_nothing_and_is_counted(tmp_p
     assert made.returncode == 0, made.stderr[-3000:]
     print("\ndrawn:", made.stdout.strip())
 
-    def on_start(procs):
+    def fuzzer(procs, router):
         args = {c.name: c.proc.args for c in procs.children}
-        router = args["router"][args["router"].index("--listen") + 1]
         out = tmp_path / "up"
         targets = []
         for entry in sc.vessels:
@@ -104,17 +101,11 @@ def test_malformed_input_at_every_entry_point_moves_nothing_and_is_counted(tmp_p
         }
         path = tmp_path / "fuzz.json"
         path.write_text(json.dumps(send))
-        held["fuzzer"] = subprocess.Popen(
-            [sys.executable, str(FUZZER), "send", str(path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
-        )
+        return [sys.executable, str(FUZZER), "send", str(path)]
 
-    try:
-        run = run_fleet(sc, RunOptions(), parse_clock("lockstep"), tmp_path / "up", fleet=fleet, on_start=on_start)
-        out, err = held["fuzzer"].communicate(timeout=600)
-    finally:
-        if "fuzzer" in held and held["fuzzer"].poll() is None:
-            held["fuzzer"].kill()
-    assert held["fuzzer"].returncode == 0, err[-3000:]
+    clock = parse_clock("lockstep")
+    run, (out, err, code) = run_fleet_beside(fuzzer, 600, sc, RunOptions(), clock, tmp_path / "up", fleet)
+    assert code == 0, err[-3000:]
     report = json.loads(out.strip().splitlines()[-1])
     print("\nfuzz report:", json.dumps(report, indent=1))
     assert report["finished_before_end"], "the run ended before the fuzzer was done: make the scenario longer"
