@@ -35,6 +35,8 @@ os.environ.setdefault("MAVLINK20", "1")  # pymavlink picks MAVLink 1 otherwise; 
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from .vessel_state import MAX_POSITION_M, MAX_SPEED_M_S
+
 LOCKSTEP_FLAG = 1
 ARMED_FLAG = mavlink.MAV_MODE_FLAG_SAFETY_ARMED
 MAX_THRUSTERS = 8  # 2 * 8 = 16 controls in HIL_ACTUATOR_CONTROLS
@@ -51,9 +53,8 @@ class WireError(ValueError):
         self.reason = reason
 
 
-# What a hull may report about itself (the agent refuses ODOMETRY beyond these as out of range)
-MAX_POSITION_M = 1.0e6
-MAX_SPEED_M_S = 50.0
+# What a hull may report about itself (the agent refuses ODOMETRY beyond these as out of range):
+# the position and speed a VesselState may carry, and a yaw rate
 MAX_YAW_RATE_RAD_S = 10.0
 
 

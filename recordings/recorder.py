@@ -145,8 +145,8 @@ class SampleWriter:
         self.on_record = on_record  # live view: on_record(kind, vessel_id, record dict)
         self.live_error: str | None = None
         self._parsers: dict[str, object] = {}  # one MAVLink parser per link direction (they are costly to make)
-        self._state_seq: dict[int, int] = {}
-        self._link_seq: dict[tuple[str, int, int], int] = {}
+        self._state_seq: dict[int, list[int]] = {}  # [last seq, messages in order] per stream (_sequence)
+        self._link_seq: dict[tuple[str, int, int], list[int]] = {}
 
     def write(self, log_ns: int, key: str, payload: bytes) -> None:
         parts = key.split("/")
