@@ -1,11 +1,14 @@
 # make demo  - the milliAmpere crossing as a fleet of processes, recorded and replayed into Rerun
 #              (runs/up/), then every case of the paper with Table I and Figs. 2-4 (runs/paper/)
-# make test  - lint (ruff) and the test suite
+# make test  - lint (ruff) and the whole default test suite (what CI runs, about 11 minutes on 2 cores)
+# make check - lint and the fast lane: every test that starts no process and runs no full scenario (< 2 min)
 # make bench - allocation QP against CVXPY, and the simulator's real-time factor
 # make bench-scale - 4 to 32 vessels as processes at 1x (about 6 minutes)
 # make fuzz  - 10 000 malformed inputs (hypothesis) + 2 000 random ones at every entry point of a running fleet
 # make bench-recording - recorder throughput (32 vessels at 1x), replay speed (10 min, 16 vessels)
-# Each target creates or reuses .venv and installs the project into it from pyproject.toml.
+# make lock  - renew the lock files (requirements/*.lock) from pyproject.toml's ranges
+# Each target creates or reuses .venv and installs into it the exact tested set from the lock file
+# (requirements/dev.lock), then the project itself from pyproject.toml.
 
 PYTHON ?= python3
 VENV   ?= .venv
@@ -13,16 +16,17 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-dev
 BENCH_STAMP := $(VENV)/.installed-bench
 
-.PHONY: demo test lint fuzz bench bench-scale bench-recording clean
+.PHONY: demo test check lint lock fuzz bench bench-scale bench-recording clean
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml requirements/dev.lock
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	$(BIN)/python -m pip install --quiet -r requirements/dev.lock
+	$(BIN)/python -m pip install --quiet --no-deps -e .
 	touch $(STAMP)
 
-$(BENCH_STAMP): $(STAMP)
-	$(BIN)/python -m pip install --quiet -e '.[dev,bench]'
+$(BENCH_STAMP): $(STAMP) requirements/bench.lock
+	$(BIN)/python -m pip install --quiet -r requirements/bench.lock
 	touch $(BENCH_STAMP)
 
 demo: $(STAMP)
@@ -40,6 +44,16 @@ lint: $(STAMP)
 
 test: lint
 	$(BIN)/python -m pytest
+
+check: lint
+	$(BIN)/python -m pytest -m 'not slow and not process'
+
+lock: $(STAMP)
+	$(BIN)/python -m pip install --quiet pip-tools
+	$(BIN)/pip-compile --quiet --extra dev --strip-extras --no-emit-index-url --no-emit-find-links \
+		--output-file requirements/dev.lock pyproject.toml
+	$(BIN)/pip-compile --quiet --extra dev --extra bench --strip-extras --no-emit-index-url --no-emit-find-links \
+		--constraint requirements/dev.lock --output-file requirements/bench.lock pyproject.toml
 
 fuzz: $(STAMP)
 	$(BIN)/python -m pytest -m fuzz -s tests/test_fuzz.py

@@ -1,12 +1,20 @@
-"""The diagnostics record an agent publishes each control period (JSON), and its schema.
+"""The diagnostics record an agent publishes each control period (JSON): encoder, decoder, schema.
 
 Key: ``fleet/<fleet>/vessel/<id>/diag``. One record per control tick, stamped with the tick's
-simulation time ``t``; the last record of a run has ``done: true`` and carries the agent's
-counters. Observers (``fleet up``, the recorder, the live view) read these; nothing in the
-control loop of another vessel does: vessels exchange only :mod:`bridge.vessel_state`.
+simulation time ``t`` (:func:`encode_tick`); the last record of a run has ``done: true`` and
+carries the agent's counters (:func:`encode_final`). Observers (``fleet up``, the recorder, the
+live view) read them with :func:`decode`; nothing in the control loop of another vessel does:
+vessels exchange only :mod:`bridge.vessel_state`. :data:`JSON_SCHEMA` describes a record; a
+test validates real records of a fleet run against it.
 """
 
 from __future__ import annotations
+
+import json
+import math
+from typing import Any
+
+import numpy as np
 
 _NUMBERS = {"type": "array", "items": {"type": "number"}}
 _NULLABLE = {"type": ["number", "null"]}
@@ -52,6 +60,114 @@ JSON_SCHEMA = {
             "type": ["object", "null"],
             "description": "final record: hull-link frames accepted and rejected by signature (null: unsigned)",
         },
+        "inputs": {
+            "type": "object",
+            "description": "final record: every input's verdict, per peer key and for the MAVLink link",
+        },
     },
-    "required": ["t", "x", "u", "done"],
+    "required": ["t", "x", "u", "done", "late"],
+    "additionalProperties": False,
 }
+
+
+def _floats(values) -> list[float]:
+    return [float(v) for v in values]
+
+
+def encode_tick(
+    t: float,
+    x: np.ndarray,
+    u: np.ndarray,
+    out=None,
+    *,
+    late: bool = False,
+    status: str | None = None,
+    peers: tuple[list[int], np.ndarray] | None = None,
+    reference: np.ndarray | None = None,
+) -> bytes:
+    """One control period's record: the state acted on, the command, and (``out``: the controller's
+    ControlOutput) what the allocation decided and why; ``status`` overrides it ("waiting")."""
+    record: dict[str, Any] = {"t": t, "x": _floats(x), "u": _floats(u), "done": False, "late": late}
+    if status is not None:
+        record["status"] = status
+    if reference is not None:
+        record["eta_ref"] = _floats(reference)
+    if peers is not None:
+        record["peers"] = list(peers[0])
+        record["peer_age_s"] = _floats(peers[1])
+    if out is not None:
+        a = out.allocation
+        record.update(
+            {
+                "tau_d": _floats(out.tau_d),
+                "status": a.status.value,
+                "active": bool(a.any_active),
+                "min_h": float(np.min(a.h)) if a.h.size else None,
+                "max_slack": float(np.max(a.slack)) if a.slack.size else 0.0,
+                "solver_time_us": a.solver_time_s * 1e6,
+                "iterations": a.iterations,
+                "h": _floats(a.h),
+            }
+        )
+    return json.dumps(record).encode()
+
+
+def encode_final(
+    t: float,
+    x: np.ndarray,
+    u: np.ndarray,
+    *,
+    latencies: list[float],
+    published: dict[str, int],
+    counters: dict[str, int],
+    links: dict,
+    peer_table: dict,
+    signing: dict | None,
+    inputs: dict,
+) -> bytes:
+    """The run's last record: the agent's counters, what it published and what became of its inputs."""
+    record: dict[str, Any] = {"t": t, "x": _floats(x), "u": _floats(u), "done": True, "late": False}
+    record.update(
+        links=links,
+        peer_table=peer_table,
+        signing=signing,  # null: the hull link was not signed
+        inputs=inputs,
+        lockstep_timeouts=counters["lockstep_timeouts"],
+        published=dict(published),
+        counters=dict(counters),
+    )
+    if latencies:
+        ms = np.asarray(latencies) * 1e3
+        record["peer_latency_ms"] = {
+            "p50": float(np.percentile(ms, 50)),
+            "p99": float(np.percentile(ms, 99)),
+            "n": len(ms),
+        }
+    return json.dumps(record).encode()
+
+
+def decode(payload: bytes, inputs: int, end_s: float = math.inf) -> dict | None:
+    """A record as :func:`encode_tick` / :func:`encode_final` write it, or None: not JSON, not an
+    object, or ``t``, ``x`` or ``u`` missing, of the wrong type or length (``inputs`` values of
+    ``u``), non-finite, or ``t`` outside [0, ``end_s``] (the run's end: a stamp from the future).
+
+    This is the cheap check an observer makes on every sample; the full schema is for tests and
+    for tools that read recordings."""
+    try:
+        record = json.loads(payload)
+    except (UnicodeDecodeError, ValueError, RecursionError):
+        return None
+    if not isinstance(record, dict):
+        return None
+    t, x, u = record.get("t"), record.get("x"), record.get("u")
+    if not _finite_number(t) or not 0.0 <= t <= end_s:
+        return None
+    if not (isinstance(x, list) and len(x) == 6 and all(_finite_number(v) for v in x)):
+        return None
+    if not (isinstance(u, list) and len(u) == inputs and all(_finite_number(v) for v in u)):
+        return None
+    return record
+
+
+def _finite_number(value) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)

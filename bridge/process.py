@@ -2,35 +2,49 @@
 
 from __future__ import annotations
 
+import ctypes
 import math
+import os
 import signal
+import sys
+import threading
 import time
 from collections.abc import Callable
 
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
-def stop_flag() -> list[bool]:
-    """A one-element flag that SIGTERM and SIGINT set; event loops poll ``flag[0]``."""
-    flag = [False]
+
+def stop_flag() -> threading.Event:
+    """An event that SIGTERM and SIGINT set; event loops poll ``is_set()``."""
+    flag = threading.Event()
 
     def on_signal(signum, frame):
-        flag[0] = True
+        flag.set()
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     return flag
 
 
-def orphan_check(enabled: bool):
+def orphan_check(enabled: bool) -> Callable[[], bool]:
     """A function that is True once the process that started us has gone (we were re-parented).
 
     ``fleet up`` starts its children with this on, so a launcher killed outright (SIGKILL, a
     crash) cannot leave hulls and agents running; processes started by hand keep their own life.
+    Where Linux offers it, the kernel also sends SIGTERM when the parent dies
+    (``PR_SET_PDEATHSIG``), which the stop flag turns into a clean shutdown at once; the poll
+    of the parent's pid stays as the fallback everywhere else.
     """
-    import os
-
-    parent = os.getppid()
     if not enabled:
         return lambda: False
+    parent = os.getppid()
+    if sys.platform.startswith("linux"):
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+        except (OSError, AttributeError):
+            pass  # no prctl here: the poll below is all there is
+        if os.getppid() != parent:  # the parent died before the request took effect
+            os.kill(os.getpid(), signal.SIGTERM)
     return lambda: os.getppid() != parent
 
 

@@ -23,8 +23,8 @@ import numpy as np
 
 from vehicle_agent.core.allocation import Algorithm, AllocationStatus, Allocator, allocation_objective
 from vehicle_agent.core.barrier import barrier_constraint_rows, own_acceleration
-from vehicle_agent.core.vessel import thrust_map_and_jacobian
-from vehicle_agent.models import VesselSpec, load_vessel
+from vehicle_agent.vessel_spec import VesselSpec, load_vessel
+from vessel_models.model import thrust_map_and_jacobian
 
 TARGET_RATIO = 10.0
 TARGET_DS3_P50_US = 150.0

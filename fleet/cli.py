@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 from bridge import arguments
-from vehicle_agent.config import ConfigError
+from bridge.config import ConfigError
 from vehicle_agent.core.allocation import Algorithm
 
 EXIT_OK, EXIT_FAILED_RUN, EXIT_USAGE = 0, 1, 2
@@ -255,6 +255,14 @@ def _parser() -> argparse.ArgumentParser:
         "--delay-aware", action="store_true", default=None, help="the delay-aware barrier (default: the scenario's)"
     )
 
+    plant_cfg = sub.add_parser(
+        "plant-config",
+        help="print the hull SITL TOML for one vessel of a scenario",
+        description="What 'fleet up' writes for each hull-sitl; use it to start hulls by hand.",
+    )
+    plant_cfg.add_argument("scenario")
+    plant_cfg.add_argument("--id", type=arguments.vessel_id, required=True)
+
     paper = sub.add_parser(
         "paper",
         help="run all the paper's cases: Table I beside the paper's, Figs. 2-4",
@@ -412,6 +420,13 @@ def main(argv: list[str] | None = None) -> int:
                 ),
                 end="",
             )
+            return EXIT_OK
+        if args.command == "plant-config":
+            from plant.config import plant_config_toml
+
+            from .scenario import load_scenario
+
+            print(plant_config_toml(load_scenario(args.scenario).plant_config(args.id)), end="")
             return EXIT_OK
         if args.command == "paper":
             from .paper import run_paper

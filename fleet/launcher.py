@@ -15,8 +15,6 @@ written in the same formats.
 
 from __future__ import annotations
 
-import json
-import math
 import random
 import shutil
 import signal
@@ -29,11 +27,13 @@ from pathlib import Path
 
 import numpy as np
 
+from bridge import diagnostics
 from bridge.clock import Clock
 from bridge.process import RateLimitedLog
 from bridge.signing import write_key_file
 from bridge.zenoh_auth import read_credentials, write_fleet_credentials
 from bridge.zenoh_bus import all_states_key, client_config, clock_key, vessel_id_from_key
+from plant.config import plant_config_toml
 from vehicle_agent.agent_config import agent_config_toml
 from vehicle_agent.core.allocation import Algorithm, AllocationStatus
 
@@ -262,17 +262,17 @@ def run_fleet(
             )
             cfg_path = out_dir / f"agent-{entry.id}.toml"
             cfg_path.write_text(agent_config_toml(cfg))
+            hull_path = out_dir / f"hull-{entry.id}.toml"
+            hull_path.write_text(plant_config_toml(scenario.plant_config(entry.id)))
             key_file = str(write_key_file(keys / f"vessel-{entry.id}.key"))
             procs.spawn(
                 f"hull-{entry.id}",
                 [
                     py,
                     "-m",
-                    "fleet.hull",
-                    "--scenario",
-                    str(scenario_copy),
-                    "--id",
-                    str(entry.id),
+                    "plant.sitl",
+                    "--config",
+                    str(hull_path),
                     "--mavlink",
                     f"udpin:127.0.0.1:{port}",
                     "--clock",
@@ -395,30 +395,6 @@ DIAG_END_SLACK_S = 60.0
 FINAL_RECORD_WAIT_S = 5.0
 
 
-def _diagnostics_record(payload: bytes, inputs: int, end_s: float = math.inf) -> dict | None:
-    """A diagnostics record as an agent writes it (bridge.diagnostics), or None: not JSON, not an
-    object, or ``t``, ``x`` or ``u`` missing, of the wrong type or length, non-finite, or ``t``
-    outside [0, ``end_s``] (the run's end: a stamp from the future)."""
-    try:
-        record = json.loads(payload)
-    except (UnicodeDecodeError, ValueError, RecursionError):
-        return None
-    if not isinstance(record, dict):
-        return None
-    t, x, u = record.get("t"), record.get("x"), record.get("u")
-    if not _finite_number(t) or not 0.0 <= t <= end_s:
-        return None
-    if not (isinstance(x, list) and len(x) == 6 and all(_finite_number(v) for v in x)):
-        return None
-    if not (isinstance(u, list) and len(u) == inputs and all(_finite_number(v) for v in u)):
-        return None
-    return record
-
-
-def _finite_number(value) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-
-
 def _finished_silently(procs: Fleet, done: set[int], exited_at: dict[int, float], now: float) -> list[int]:
     """Agents that exited normally FINAL_RECORD_WAIT_S ago and whose final record has not come (lost
     on the way, or refused): without this, fleet up would wait for it for ever."""
@@ -481,7 +457,7 @@ def _observe(zenoh, config, fleet: str, scenario: Scenario, procs: Fleet, stoppi
                     time.sleep(0.002)
                     continue
                 vid = vessel_id_from_key(sample.key_expr)
-                record = _diagnostics_record(sample.payload.to_bytes(), inputs, end_s)
+                record = diagnostics.decode(sample.payload.to_bytes(), inputs, end_s)
                 if vid not in records or record is None:
                     rejected[0] += 1  # not one of ours, or not diagnostics: counted, never fatal
                     why = "not an expected vessel" if vid not in records else "not a diagnostics record"

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from vehicle_agent.core.vessel import ned_velocity, utilization_percent
+from vessel_models.model import ned_velocity, utilization_percent
 
 from .sim import STATUS_BY_CODE, SimResult
 

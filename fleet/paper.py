@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from vehicle_agent.core.allocation import Algorithm
-from vehicle_agent.models import load_vessel
+from vehicle_agent.vessel_spec import load_vessel
 
 from .metrics import summarize, verdict
 from .output import write_run

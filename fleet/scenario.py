@@ -3,7 +3,7 @@
 A scenario names the vessel type, the start pose and goal of every vessel, the run's
 timing, optional overrides of the paper's barrier parameters, the deadlock-resolution
 setting and the thresholds used to judge the run. Unknown keys are errors naming the key
-and the file (see ``vehicle_agent.config``).
+and the file (see ``bridge.config``).
 """
 
 from __future__ import annotations
@@ -15,15 +15,18 @@ from pathlib import Path
 
 import numpy as np
 
+from bridge.config import ConfigError, from_mapping, load_toml
 from bridge.impairment import ImpairmentConfig, ImpairmentError
 from bridge.impairment import from_table as impairment_from_table
 from bridge.vessel_state import MAX_ID
+from plant.config import ExternalForce, PlantConfig, StartPose
 from vehicle_agent.agent_config import AgentConfig, GoalPose
-from vehicle_agent.config import ConfigError, from_mapping, load_toml
 from vehicle_agent.core.allocation import Algorithm
 from vehicle_agent.core.barrier import BarrierParams
 from vehicle_agent.core.deadlock import DeadlockResolution
-from vehicle_agent.models import VesselSpec, load_vessel
+from vehicle_agent.vessel_spec import VesselSpec, load_vessel
+from vessel_models.loader import load_model
+from vessel_models.model import VesselModel
 
 SCENARIO_EXTENT_M = 1.0e5  # starts and goals within 100 km of the origin (VesselState allows 1000 km)
 MAX_DURATION_S = 1.0e6  # about 11 days of simulation time
@@ -88,7 +91,7 @@ class Evaluation:
 class Scenario:
     name: str
     description: str
-    vessel: str
+    vessel: str  # the vessel the controllers plan with (name or vessel TOML path)
     duration_s: float
     vessels: tuple[VesselEntry, ...]
     evaluation: Evaluation
@@ -106,6 +109,8 @@ class Scenario:
     deadlock_resolution: DeadlockResolution = field(default_factory=DeadlockResolution)
     environment: Environment = field(default_factory=Environment)
     source: str = ""
+    # the simulated hull's vessel, if it is not the one the controllers plan with (model mismatch)
+    plant_vessel: str | None = None
     impairment: ImpairmentConfig = field(default_factory=ImpairmentConfig)  # the [impairment] table
 
     def __post_init__(self) -> None:
@@ -129,6 +134,29 @@ class Scenario:
 
     def spec(self) -> VesselSpec:
         return load_vessel(self.vessel)
+
+    def plant_model(self) -> VesselModel:
+        """The model the simulated hulls integrate (the controllers' own unless ``plant_vessel`` is set)."""
+        return load_model(self.plant_vessel or self.vessel).model
+
+    def plant_config(self, vessel_id: int) -> PlantConfig:
+        """What the hull SITL of ``vessel_id`` must be told to run this scenario (as ``fleet sim`` does)."""
+        entry = self.entry(vessel_id)
+        env = self.environment
+        return PlantConfig(
+            vessel=self.plant_vessel or self.vessel,
+            id=vessel_id,
+            start=StartPose(entry.start.north_m, entry.start.east_m, entry.start.yaw_deg or 0.0),
+            control_period_s=self.control_period_s,
+            physics_step_s=self.physics_step_s,
+            external_force=ExternalForce(env.force_north_n, env.force_east_n),
+        )
+
+    def entry(self, vessel_id: int) -> VesselEntry:
+        entry = next((v for v in self.vessels if v.id == vessel_id), None)
+        if entry is None:
+            raise ConfigError(f"{self.name}: no vessel with id {vessel_id}")
+        return entry
 
     def barrier_params(self, spec: VesselSpec) -> BarrierParams:
         base = spec.barrier
@@ -196,6 +224,8 @@ def scenario_from_mapping(data: dict, where: str) -> Scenario:
         except ImpairmentError as exc:
             raise ConfigError(str(exc)) from None
     load_vessel(scenario.vessel)  # fail now, naming the file, if the vessel is unknown
+    if scenario.plant_vessel is not None:
+        load_model(scenario.plant_vessel)
     return scenario
 
 
@@ -212,9 +242,7 @@ def agent_config_for(
     delay_aware: bool | None = None,
 ) -> AgentConfig:
     """What the agent of ``vessel_id`` must be told to run this scenario (as ``fleet sim`` would)."""
-    entry = next((v for v in scenario.vessels if v.id == vessel_id), None)
-    if entry is None:
-        raise ConfigError(f"{scenario.name}: no vessel with id {vessel_id}")
+    entry = scenario.entry(vessel_id)
     spec = scenario.spec()
     goal = goal_pose(entry)
     # the scenario's own degrees, so the agent's radians() is bit-identical to the simulator's

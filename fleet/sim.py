@@ -4,7 +4,8 @@
         each vessel i sees its own full state and, of every other vessel, only
         position and velocity (NED) at t_k
         VesselController.step  ->  u_i(t_k)                  (reference, PID, allocation)
-        each hull integrates eq. (4) with tau = b(u_i) over [t_k, t_k+1)  (RK4, physics step)
+        each vessel's plant.hull.Hull (the hull-sitl's own plant step) integrates eq. (4)
+        with tau = b(u_i) over [t_k, t_k+1)  (RK4, physics step; thrust clamped to its limits)
 
 No processes, no transport: this is the fast path for batch runs, sweeps and tests, and
 the reference that a lockstep run of the distributed fleet must reproduce.
@@ -37,12 +38,13 @@ from bridge.mavlink_profile import (
     time_usec,
 )
 from bridge.vessel_state import VesselState
+from plant.hull import CommandHold, Hull
 from vehicle_agent.core.allocation import Algorithm, AllocationStatus
 from vehicle_agent.core.controller import ControllerConfig, VesselController
 from vehicle_agent.core.deadlock import DeadlockResolution
-from vehicle_agent.core.vessel import integrate, ned_velocity, thrust_map
-from vehicle_agent.models import VesselSpec
 from vehicle_agent.peers import PEER_TIMEOUT_S, PeerTable
+from vehicle_agent.vessel_spec import VesselSpec
+from vessel_models.model import ned_velocity
 
 from .scenario import Environment, Scenario, goal_pose, start_state
 
@@ -138,9 +140,11 @@ def simulate(
             age_cap_s=PEER_TIMEOUT_S,
         )
         controllers.append(VesselController(config, goal_pose(entry), max_neighbours=N - 1))
-    xs = [start_state(e) for e in scenario.vessels]
+    external = (scenario.environment.force_north_n, scenario.environment.force_east_n)
+    plant_model = scenario.plant_model()
+    hulls = [Hull(plant_model, start_state(e), period, scenario.physics_step_s, external) for e in scenario.vessels]
     # an agent starts its controller from the first state it receives; with the wire, quantised
-    first_seen = [quantise_state(HullState(0.0, *x0)).as_array() if options.wire else x0 for x0 in xs]
+    first_seen = [quantise_state(HullState(0.0, *h.x)).as_array() if options.wire else np.array(h.x) for h in hulls]
     states = [c.initial_state(x0) for c, x0 in zip(controllers, first_seen, strict=True)]
 
     steps = round(scenario.duration_s / period)
@@ -158,14 +162,13 @@ def simulate(
     # which of each vessel's peers run the same avoidance (the shared rows split only with those)
     avoiding = np.array([options.cbf and e.controlled for e in scenario.vessels])
     cooperative = [avoiding[o] for o in others]
-    external = (scenario.environment.force_north_n, scenario.environment.force_east_n)
     report_every = max(1, steps // 100)
 
     limits = ThrustLimits(model.limits.f_min_n, model.limits.f_max_n)
     k_thr = model.n_thrusters
     links = None if impairment.is_null else _Links(scenario, impairment, delay_aware)
     for k in range(steps + 1):
-        X = np.array(xs)
+        X = np.array([h.x for h in hulls])
         out_x[k] = X
         if k == steps:
             out_u[k] = out_u[k - 1] if k else 0.0
@@ -184,13 +187,10 @@ def simulate(
                 if own is None:  # nothing delivered from the hull yet: hold the last command
                     held = out_u[k - 1, i] if k else np.zeros(K)
                     sent = quantise_command(held[:k_thr], held[k_thr:], limits) if options.wire else held
-                    applied = links.command(i, t, sent)
+                    hulls[i].apply(links.command(i, t, sent))
+                    hulls[i].advance()
                     out_u[k, i] = held
                     out_status[k, i] = STATUS_CODES[AllocationStatus.WAITING]
-                    tau = tuple(float(v) for v in thrust_map(model, applied))
-                    xs[i] = np.array(
-                        integrate(model, tuple(float(v) for v in X[i]), tau, period, scenario.physics_step_s, external)
-                    )
                     continue
                 if links.fresh_start[i]:
                     states[i] = controllers[i].initial_state(own)
@@ -208,13 +208,9 @@ def simulate(
                 out_slack[k, i] = float(np.max(a.slack))
             out_time[k, i] = a.solver_time_s
             out_iter[k, i] = a.iterations
-            applied = quantise_command(out.u[:k_thr], out.u[k_thr:], limits) if options.wire else out.u
-            if links is not None:
-                applied = links.command(i, t, applied)
-            tau = tuple(float(v) for v in thrust_map(model, applied))
-            xs[i] = np.array(
-                integrate(model, tuple(float(v) for v in X[i]), tau, period, scenario.physics_step_s, external)
-            )
+            sent = quantise_command(out.u[:k_thr], out.u[k_thr:], limits) if options.wire else out.u
+            hulls[i].apply(sent if links is None else links.command(i, t, sent))
+            hulls[i].advance()
         if progress is not None and (k % report_every == 0):
             progress(k / steps)
     if progress is not None:
@@ -252,7 +248,6 @@ class _Links:
         ids = scenario.ids
         period = scenario.control_period_s
         self.ids = ids
-        self.k = scenario.spec().model.n_thrusters
 
         def channel(kind: str, sender: int | None, receiver: int) -> ImpairedChannel:
             spec = impairment.link(kind, sender, receiver)
@@ -267,9 +262,7 @@ class _Links:
         ]
         self.own: list[tuple[float, np.ndarray] | None] = [None] * len(ids)
         self.fresh_start = [True] * len(ids)
-        self.held: list[tuple[float, np.ndarray] | None] = [None] * len(ids)  # the hull's newest command
-        self.applied = [np.zeros(2 * self.k) for _ in ids]
-        self.failsafe_ticks = [0] * len(ids)  # as each hull counts them
+        self.holds = [CommandHold(COMMAND_TIMEOUT_S) for _ in ids]  # each hull's newest command (plant.hull)
         self.seq = 0
 
     def publish(self, t: float, published: np.ndarray) -> None:
@@ -292,27 +285,19 @@ class _Links:
                 self.own[i] = (stamp, state)
         return None if self.own[i] is None else self.own[i][1]
 
-    def command(self, i: int, t: float, u: np.ndarray) -> np.ndarray:
-        """What hull i applies over [t, t + period) after agent i sent ``u`` stamped t."""
+    def command(self, i: int, t: float, u: np.ndarray) -> np.ndarray | None:
+        """What hull i applies over [t, t + period) after agent i sent ``u`` stamped t (None: fail-safe)."""
         ch = self.to_hull[i]
         ch.offer(t, t, (t, np.array(u, dtype=float)))
         for stamp, cmd in ch.due(t):
-            if self.held[i] is None or stamp > self.held[i][0]:
-                self.held[i] = (stamp, cmd)
-        k = self.k
-        held = self.held[i]
-        if held is not None and t - held[0] <= COMMAND_TIMEOUT_S + 1e-9:
-            self.applied[i] = held[1]
-        else:  # fail-safe: zero thrust, azimuths where they are (as fleet.hull.Hull.apply(None))
-            self.applied[i] = np.concatenate([np.zeros(k), self.applied[i][k:]])
-            self.failsafe_ticks[i] += held is not None
-        return self.applied[i]
+            self.holds[i].offer(cmd, stamp, stamp)
+        return self.holds[i].decide(t).command
 
     def counters(self) -> dict:
         from dataclasses import asdict
 
         out = {ch.link: asdict(ch.counters) for ch in self.peer.values()}
         out.update({ch.link: asdict(ch.counters) for ch in self.from_hull})
-        for ch, failsafe in zip(self.to_hull, self.failsafe_ticks, strict=True):
-            out[ch.link] = {**asdict(ch.counters), "failsafe_ticks": failsafe}
+        for ch, hold in zip(self.to_hull, self.holds, strict=True):
+            out[ch.link] = {**asdict(ch.counters), "failsafe_ticks": hold.failsafe_ticks}
         return out

@@ -33,6 +33,7 @@ import json
 import math
 import platform
 import socket
+import threading
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -283,7 +284,7 @@ def record(
     fleet: str,
     path: str | Path,
     *,
-    stop: list[bool],
+    stop: threading.Event,
     metadata: dict[str, dict[str, str]] | None = None,
     attachments: dict[str, bytes] | None = None,
     ready_file: Path | None = None,
@@ -294,7 +295,7 @@ def record(
     flush_interval_s: float = 0.5,
     drain_s: float = 0.3,
 ) -> RecorderStats:
-    """Record until ``stop[0]`` (or ``duration_s`` of wall time); the file is finalised on every way out.
+    """Record until ``stop`` is set (or ``duration_s`` of wall time); the file is finalised on every way out.
 
     On the way out the recorder keeps writing until no sample has arrived for ``drain_s`` (at
     most 2 s), so the last messages of a run that just ended are not cut off.
@@ -335,7 +336,7 @@ def record(
                 while True:
                     now = time.monotonic()
                     if stop_began is None and (
-                        stop[0] or orphaned() or (duration_s is not None and now - started > duration_s)
+                        stop.is_set() or orphaned() or (duration_s is not None and now - started > duration_s)
                     ):
                         stop_began = now
                     if take():

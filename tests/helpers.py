@@ -65,3 +65,13 @@ def run_fleet_beside(companion, timeout_s: float, scenario, options, clock, out_
             held["proc"].kill()
             held["proc"].communicate()
     return run, (out, err, held["proc"].returncode)
+
+
+def write_plant_config(scenario: str | Path, vessel_id: int, directory: Path) -> Path:
+    """The hull-sitl TOML of one vessel of ``scenario`` (what ``fleet plant-config`` prints), in ``directory``."""
+    from fleet.scenario import load_scenario
+    from plant.config import plant_config_toml
+
+    path = directory / f"hull-{vessel_id}.toml"
+    path.write_text(plant_config_toml(load_scenario(scenario).plant_config(vessel_id)))
+    return path

@@ -6,10 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bridge import mavlink_profile as mp
-from fleet.hull import Hull
-from vehicle_agent.agent import ArrivalLog
-from vehicle_agent.models import load_vessel
+from plant.hull import Hull
+from plant.sitl import hull_state
+from vehicle_agent.node import ArrivalLog
+from vehicle_agent.vessel_spec import load_vessel
 
 
 def test_lockstep_waits_only_for_present_peers():
@@ -26,14 +26,13 @@ def test_lockstep_waits_only_for_present_peers():
 def test_hull_fails_safe_and_clamps_commands():
     model = load_vessel("milliampere").model
     hull = Hull(model, np.zeros(6), 0.1, 0.05)
-    armed = mp.ThrusterCommand(0.0, np.array([900.0, -900.0]), np.array([0.3, -0.2]), armed=True, lockstep=True)
-    hull.apply(armed)
+    hull.apply(np.array([900.0, -900.0, 0.3, -0.2]))
     np.testing.assert_allclose(hull.applied, [500.0, -350.0, 0.3, -0.2])  # within the vessel's limits
     assert hull.armed
     hull.apply(None)  # no command (timeout) or disarmed: zero thrust, azimuths where they were
     np.testing.assert_allclose(hull.applied, [0.0, 0.0, 0.3, -0.2])
     assert not hull.armed
-    hull.apply(mp.ThrusterCommand(0.0, np.array([100.0, 100.0]), np.zeros(2), armed=False, lockstep=True))
+    hull.apply(np.array([100.0, 100.0, 0.0, 0.0]), armed=False)
     assert hull.applied[0] == 0.0 and not hull.armed
     hull.advance()
-    assert hull.step == 1 and hull.time_s == pytest.approx(0.1) and hull.state().u_m_s == 0.0
+    assert hull.step == 1 and hull.time_s == pytest.approx(0.1) and hull_state(hull).u_m_s == 0.0

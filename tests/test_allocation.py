@@ -17,8 +17,8 @@ from vehicle_agent.core.allocation import (
     allocation_objective,
 )
 from vehicle_agent.core.barrier import barrier_constraint_rows, own_acceleration
-from vehicle_agent.core.vessel import thrust_map_and_jacobian
-from vehicle_agent.models import VESSEL_NAMES, load_vessel
+from vehicle_agent.vessel_spec import VESSEL_NAMES, load_vessel
+from vessel_models.model import thrust_map_and_jacobian
 
 
 def _instance(vessel: str, seed: int):

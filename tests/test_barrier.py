@@ -7,9 +7,10 @@ import math
 import numpy as np
 import pytest
 
+from plant.dynamics import integrate
 from vehicle_agent.core.barrier import BarrierParams, barrier_constraint_rows, barrier_values, own_acceleration
-from vehicle_agent.core.vessel import integrate, thrust_map_and_jacobian
-from vehicle_agent.models import VESSEL_NAMES, load_vessel
+from vehicle_agent.vessel_spec import VESSEL_NAMES, load_vessel
+from vessel_models.model import thrust_map_and_jacobian
 
 
 def test_barrier_value_analytic():

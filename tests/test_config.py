@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 
+from bridge.config import ConfigError
 from fleet.scenario import load_scenario, shipped_scenarios
-from vehicle_agent.config import ConfigError
-from vehicle_agent.models import load_vessel
+from vehicle_agent.vessel_spec import load_vessel
 
 SHIPPED = Path(__file__).resolve().parents[1] / "fleet" / "scenarios"
 
@@ -105,7 +105,7 @@ def test_broken_toml_and_missing_file(tmp_path):
 
 
 def test_vessel_file_with_a_typo_is_rejected(tmp_path):
-    text = (Path(__file__).resolve().parents[1] / "vehicle_agent" / "models" / "csad.toml").read_text()
+    text = (Path(__file__).resolve().parents[1] / "vessel_models" / "data" / "csad.toml").read_text()
     path = tmp_path / "boat.toml"
     path.write_text(text.replace("X_uuu = -8.557", "X_uuuu = -8.557"))
     with pytest.raises(ConfigError, match=r"boat\.toml\.damping: unknown key 'X_uuuu'"):

@@ -8,6 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from plant.dynamics import integrate
 from vehicle_agent.core.control import (
     make_reference_filter,
     natural_frequency,
@@ -17,8 +18,7 @@ from vehicle_agent.core.control import (
     reference_start,
     reference_step,
 )
-from vehicle_agent.core.vessel import integrate
-from vehicle_agent.models import VESSEL_NAMES, load_vessel
+from vehicle_agent.vessel_spec import VESSEL_NAMES, load_vessel
 
 
 def test_bandwidth_relation_value_from_vessel_parameters():

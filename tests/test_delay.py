@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 from helpers import SHIPPED, short_scenario
 
+from bridge.config import ConfigError
 from bridge.impairment import ImpairmentConfig, parse_spec
 from fleet import cli
 from fleet.metrics import summarize
 from fleet.scenario import load_scenario
 from fleet.sim import RunOptions, simulate
 from fleet.sweep import envelope_sentence, format_table, read_csv
-from vehicle_agent.config import ConfigError
 
 RULES = (
     "peer:delay_s=0.3,jitter_s=0.1,jitter=normal,loss=0.2",

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import SHIPPED
+from helpers import SHIPPED, write_plant_config
 from helpers import leftovers as _leftovers
 from helpers import short_scenario as _short
 
@@ -82,11 +82,9 @@ def _drive_solo(tmp_path: Path, hull_extra: tuple[str, ...] = ()) -> list[dict]:
     hull_argv = [
         sys.executable,
         "-m",
-        "fleet.hull",
-        "--scenario",
-        str(solo),
-        "--id",
-        "1",
+        "plant.sitl",
+        "--config",
+        str(write_plant_config(solo, 1, tmp_path)),
         "--mavlink",
         f"udpin:127.0.0.1:{mav_port}",
         *hull_extra,
@@ -258,9 +256,10 @@ def test_killing_an_agent_mid_run(tmp_path):
     assert len(run.died) == 1 and run.died[0].startswith("agent-2 exited with code -9")
     hull_log = (tmp_path / "up" / "logs" / "hull-2.log").read_text()
     line = next(ln for ln in hull_log.splitlines() if "fail-safe from" in ln)
-    # "fail-safe from t = A s: last command at t = B s (timeout 1 s)": A - B within timeout + a period
-    a = float(line.split("from t = ")[1].split(" s")[0])
-    b = float(line.split("last command at t = ")[1].split(" s")[0])
+    # "fail-safe from t = A s: newest delivered command from t = B s (timeout 1 s)" (B: when it arrived):
+    # A - B within the timeout + a period
+    a = float(line.split("fail-safe from t = ")[1].split(" s")[0])
+    b = float(line.split("command from t = ")[1].split(" s")[0])
     assert 0.0 < a - b <= 1.0 + 0.1 + 1e-9
     assert 20.0 < b < 60.0  # it died mid-run (at 35 % of 80 s), not at the start or the end
     summary = summarize(run.result)

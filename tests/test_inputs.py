@@ -21,21 +21,21 @@ from fuzzing import (
     random_payloads,
     state_inputs,
 )
-from helpers import SHIPPED
+from helpers import SHIPPED, write_plant_config
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from bridge import arguments, signing
+from bridge.config import ConfigError, from_mapping
+from bridge.diagnostics import decode as decode_diagnostics
 from bridge.impairment import ImpairmentError, parse_spec
 from bridge.mavlink_input import REJECTIONS, MavlinkInput
 from bridge.process import RateLimitedLog
 from bridge.vessel_state import StateDecodeError, VesselState, decode_state, encode_state
-from fleet.hull import check_command
-from fleet.launcher import _diagnostics_record
 from fleet.scenario import agent_config_for, scenario_from_mapping
+from plant.sitl import check_command
 from vehicle_agent.agent import _start_instant
 from vehicle_agent.agent_config import AgentConfig, agent_config_toml
-from vehicle_agent.config import ConfigError, from_mapping
 
 FAST = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 REASONS = {"size", "version", "non_finite", "out_of_range"}
@@ -77,23 +77,23 @@ def test_encoding_refuses_what_decoding_refuses():
 @FAST
 @given(diag_inputs(4, 400.0))
 def test_malformed_diagnostics_are_refused(item):
-    assert _diagnostics_record(item[1], 4, 460.0) is None
+    assert decode_diagnostics(item[1], 4, 460.0) is None
 
 
 @FAST
 @given(st.one_of(st.binary(max_size=200), st.recursive(st.none() | st.floats() | st.text(), st.lists).map(
     lambda v: json.dumps(v).encode())))  # fmt: skip
 def test_any_bytes_are_a_record_or_refused(payload):
-    record = _diagnostics_record(payload, 4, 460.0)
+    record = decode_diagnostics(payload, 4, 460.0)
     assert record is None or isinstance(record, dict)
 
 
 def test_a_genuine_record_passes_and_one_beyond_the_run_does_not():
     good = {"t": 1.0, "x": [0.0] * 6, "u": [0.0] * 4, "done": False}
-    assert _diagnostics_record(json.dumps(good).encode(), 4, 460.0) == good
-    assert _diagnostics_record(json.dumps({**good, "t": 500.0}).encode(), 4, 460.0) is None
-    assert _diagnostics_record(json.dumps({**good, "x": [True] * 6}).encode(), 4) is None
-    assert _diagnostics_record(b"[" * 100_000, 4) is None
+    assert decode_diagnostics(json.dumps(good).encode(), 4, 460.0) == good
+    assert decode_diagnostics(json.dumps({**good, "t": 500.0}).encode(), 4, 460.0) is None
+    assert decode_diagnostics(json.dumps({**good, "x": [True] * 6}).encode(), 4) is None
+    assert decode_diagnostics(b"[" * 100_000, 4) is None
 
 
 @FAST
@@ -131,16 +131,14 @@ def test_numeric_options_are_a_value_or_an_argparse_error(text):
 
 
 @pytest.mark.parametrize("bad", ["nan", "inf", "-1", "0", "x"])
-def test_the_hull_refuses_a_bad_command_timeout(bad, capsys):
-    from fleet import hull
+def test_the_hull_refuses_a_bad_command_timeout(bad, capsys, tmp_path):
+    from plant import sitl
 
     with pytest.raises(SystemExit) as exc:
-        hull.main(
+        sitl.main(
             [
-                "--scenario",
-                "crossing-milliampere",
-                "--id",
-                "1",
+                "--config",
+                str(write_plant_config("crossing-milliampere", 1, tmp_path)),
                 "--mavlink",
                 "udpin:127.0.0.1:1",
                 "--command-timeout",

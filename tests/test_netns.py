@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import leftovers, short_scenario
+from helpers import leftovers, short_scenario, write_plant_config
 
 from fleet.launcher import free_port
 
@@ -163,11 +163,9 @@ def _run_fleet_in_namespaces(tmp_path: Path, netem: list[str] | None, clock: str
                     *inside,
                     py,
                     "-m",
-                    "fleet.hull",
-                    "--scenario",
-                    str(scenario),
-                    "--id",
-                    str(vid),
+                    "plant.sitl",
+                    "--config",
+                    str(write_plant_config(scenario, vid, tmp_path)),
                     "--mavlink",
                     "udpin:127.0.0.1:14550",
                     "--clock",

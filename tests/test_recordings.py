@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 from helpers import mavlogdump_types
 
+from bridge import diagnostics
 from bridge import mavlink_profile as mp
 from bridge.vessel_state import VesselState, encode_state
 from recordings.mcap_file import RecordingWriter, has_summary, iter_messages, read_metadata, recover
@@ -29,8 +30,8 @@ def _tick(sink: SampleWriter, mav, vid: int, k: int) -> None:
     t = k * 0.1
     now = time.time_ns()
     sink.write(now, f"fleet/t/vessel/{vid}/state", encode_state(VesselState(vid, k, t, k * 1.0, 2.0, 0.5, 0.0)))
-    diag = {"t": t, "x": [k * 1.0, 2.0, 0.0, 0.5, 0.0, 0.0], "u": [10.0, 20.0, 0.1, 0.2], "done": False}
-    sink.write(now, f"fleet/t/vessel/{vid}/diag", json.dumps(diag).encode())
+    diag = diagnostics.encode_tick(t, [k * 1.0, 2.0, 0.0, 0.5, 0.0, 0.0], [10.0, 20.0, 0.1, 0.2])
+    sink.write(now, f"fleet/t/vessel/{vid}/diag", diag)
     cmd = mp.encode_command(
         mav, mp.ThrusterCommand(t, np.array([10.0, 20.0]), np.array([0.1, 0.2]), True, True), LIMITS
     )

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import SHIPPED, leftovers
+from helpers import SHIPPED, leftovers, write_plant_config
 
 from bridge import mavlink_profile as mp
 from bridge import signing
@@ -129,7 +129,7 @@ def _attack(tmp_path: Path, signed: bool) -> tuple[int, int, str]:
     frames the rogue sent, and the hull's exit line."""
     from pymavlink import mavutil
 
-    from vehicle_agent.models import load_vessel
+    from vehicle_agent.vessel_spec import load_vessel
 
     solo = _solo(tmp_path)
     port = free_port()
@@ -148,7 +148,7 @@ def _attack(tmp_path: Path, signed: bool) -> tuple[int, int, str]:
         key_args = ["--signing-key-file", str(key_file)]
     clock = ["--clock", "realtime:2"]
     hull = subprocess.Popen(
-        [sys.executable, "-m", "fleet.hull", "--scenario", str(solo), "--id", "1", "--mavlink",
+        [sys.executable, "-m", "plant.sitl", "--config", str(write_plant_config(solo, 1, tmp_path)), "--mavlink",
          f"udpin:127.0.0.1:{port}", *clock, *key_args],
         stderr=subprocess.PIPE, text=True,
     )  # fmt: skip

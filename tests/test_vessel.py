@@ -7,17 +7,16 @@ import math
 import numpy as np
 import pytest
 
-from vehicle_agent.core.vessel import (
+from plant.dynamics import integrate, state_derivative
+from vehicle_agent.vessel_spec import VESSEL_NAMES, load_vessel
+from vessel_models.model import (
     coriolis_matrix,
     damping_matrix,
-    integrate,
     kinetic_energy,
     rotation,
-    state_derivative,
     thrust_jacobian,
     thrust_map,
 )
-from vehicle_agent.models import VESSEL_NAMES, load_vessel
 
 RNG = np.random.default_rng(20261212)
 

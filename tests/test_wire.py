@@ -12,7 +12,7 @@ import pytest
 from bridge import mavlink_profile as mp
 from bridge.vessel_state import SIZE, StateDecodeError, VesselState, decode_state, encode_state
 from bridge.zenoh_bus import all_states_key, loopback_config, state_key, vessel_id_from_key, vessel_key
-from vehicle_agent.models import load_vessel
+from vehicle_agent.vessel_spec import load_vessel
 
 RNG = np.random.default_rng(7)
 LIMITS = {

@@ -10,38 +10,31 @@ lockstep: for each ODOMETRY(t_k) the agent publishes its own state, waits (bound
 ``--peer-wait``) for every peer's state stamped t_k, then commands. Deterministic.
 realtime: it acts on each ODOMETRY with whatever peer states have arrived.
 
-Peers go through ``vehicle_agent.peers.PeerTable``: the newest delivered state of each, as it
-is (the paper) or, with the delay-aware barrier, extrapolated to now; a peer that goes quiet
-is held still where last believed to be after ``--peer-timeout`` seconds of simulation time.
-Malformed peer payloads, unknown ids, non-finite values, stamps from the future or the far
-past, repeats and a second sender for one id are counted and dropped.
-
-Link impairment (``--impair``, bridge.impairment) is applied here, at the receiver: on every
-peer link into this agent and on the hull link's ODOMETRY. In lockstep the ODOMETRY frame is
-still the clock; the impairment decides which own state the controller gets.
+What the agent believes and decides lives in ``vehicle_agent.node.AgentNode`` (no transport);
+this module is its process: a Zenoh session, a MAVLink connection, the fleet-wide start, the
+lockstep wait, and ``main()``. Link impairment (``--impair``, bridge.impairment) is applied in
+the node, at the receiver: on every peer link into this agent and on the hull link's ODOMETRY
+(in realtime this loop puts each ODOMETRY through that link in wall time).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
+import threading
 import time
 from collections import deque
-from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-
-import numpy as np
 
 from bridge import arguments, signing
 from bridge import impairment as impairment_cli
 from bridge import mavlink_profile as mp
 from bridge.clock import Clock, parse_clock
-from bridge.impairment import ImpairedChannel, ImpairmentConfig, link_name
+from bridge.config import ConfigError
+from bridge.impairment import ImpairmentConfig
 from bridge.mavlink_input import MavlinkInput
 from bridge.process import RateLimitedLog, orphan_check, stop_flag
-from bridge.vessel_state import StateDecodeError, VesselState, decode_state, encode_state
 from bridge.zenoh_auth import CredentialsError, read_credentials
 from bridge.zenoh_bus import (
     all_states_key,
@@ -50,58 +43,15 @@ from bridge.zenoh_bus import (
     mavlink_tap_key,
     peer_config,
     state_key,
-    vessel_id_from_key,
     vessel_key,
 )
 
 from .agent_config import AgentConfig, load_agent_config
-from .config import ConfigError
-from .core.controller import VesselController
-from .core.vessel import ned_velocity
-from .peers import PEER_TIMEOUT_S, PeerTable
+from .node import AgentCounters, AgentNode
+from .peers import PEER_TIMEOUT_S
 
 INBOX_LIMIT = 4096  # Zenoh samples of one key waiting for the loop; beyond it the oldest is dropped (counted)
 INBOX_KEYS = 1024  # keys the agent keeps a queue for (peer mode without access control: anyone may invent some)
-
-
-@dataclass
-class AgentCounters:
-    ticks: int = 0
-    peer_messages: int = 0  # decoded states of expected peers (then screened by the peer table)
-    peer_rejected: int = 0  # samples under an expected peer's key that are not a valid state of that peer
-    peer_unknown_id: int = 0
-    own_key: int = 0  # samples under this vessel's own state key, which it does not read
-    bad_grants: int = 0  # samples on the clock key that are not a start grant
-    inbox_overflow: int = 0  # samples dropped because the loop fell INBOX_LIMIT behind on one key (oldest first)
-    lockstep_timeouts: int = 0
-    mavlink_rejected: int = 0
-    deadline_misses: int = 0  # the command left more than one control period after its state arrived
-    skipped_states: int = 0  # realtime: states overtaken by a newer one before we could act
-
-
-class ArrivalLog:
-    """Lockstep: which control steps each peer's raw (not yet impaired) states have reached us for.
-
-    The agent waits until every peer it still waits for has sent its state of step k; only then
-    are the links' deliveries up to t_k known, whatever delay and loss the links add.
-    """
-
-    def __init__(self, ids: tuple[int, ...], period_s: float) -> None:
-        self.ids = ids
-        self.period_s = period_s
-        self.steps: dict[int, set[int]] = {pid: set() for pid in ids}
-        self.absent: set[int] = set()  # peers we stopped waiting for, until they speak again
-
-    def add(self, pid: int, stamp_s: float) -> None:
-        self.absent.discard(pid)
-        steps = self.steps[pid]
-        steps.add(round(stamp_s / self.period_s))
-        if len(steps) > 16:
-            steps.discard(min(steps))
-
-    def missing_at(self, t_s: float) -> list[int]:
-        step = round(t_s / self.period_s)
-        return [pid for pid in self.ids if pid not in self.absent and step not in self.steps[pid]]
 
 
 def run_agent(
@@ -112,7 +62,7 @@ def run_agent(
     *,
     peer_wait_s: float,
     peer_timeout_s: float,
-    stop: list[bool],
+    stop: threading.Event,
     wait_start: bool = False,
     mavlink_tap: bool = True,
     impairment: ImpairmentConfig | None = None,
@@ -120,33 +70,10 @@ def run_agent(
     orphaned=lambda: False,
     log=lambda line: print(line, file=sys.stderr),
 ) -> AgentCounters:
+    """The agent process's event loop: a Zenoh session and a MAVLink connection wired to an AgentNode."""
     import zenoh
     from pymavlink import mavutil
 
-    controller_cfg = replace(cfg.controller_config(), age_cap_s=peer_timeout_s)
-    model = controller_cfg.model
-    k = model.n_thrusters
-    limits = mp.ThrustLimits(model.limits.f_min_n, model.limits.f_max_n)
-    controller = VesselController(controller_cfg, cfg.goal_eta(), max_neighbours=len(cfg.peers))
-    period = cfg.control_period_s
-    model_name = "extrapolate" if cfg.delay_aware else "plain"
-    peers = PeerTable(ids=cfg.peers, timeout_s=peer_timeout_s, model=model_name)
-    arrivals = ArrivalLog(cfg.peers, period)
-    impairment = impairment or ImpairmentConfig()
-    links = {
-        pid: ImpairedChannel(
-            impairment.link("peer", pid, cfg.id), impairment.seed, link_name("peer", pid, cfg.id), period
-        )
-        for pid in cfg.peers
-    }
-    own_link = ImpairedChannel(
-        impairment.link("from_hull", None, cfg.id), impairment.seed, link_name("from_hull", None, cfg.id), period
-    )
-    own_known: tuple[float, np.ndarray] | None = None  # the newest own state delivered (lockstep impairment)
-    own_offered: int | None = None  # the last step offered to the hull link (the t_0 state repeats)
-    cooperative_ids = set(cfg.cooperative_peers)
-    counters = AgentCounters()
-    steps = round(cfg.duration_s / cfg.control_period_s) if cfg.duration_s > 0 else None
     conn = mavutil.mavlink_connection(
         mavlink_endpoint, source_system=200 + cfg.id % 50, source_component=1, dialect="common"
     )
@@ -160,136 +87,57 @@ def run_agent(
         # work. A bounded deque drops the oldest when full, like a ring channel, but the arrival
         # time is taken when the sample arrives, not when the loop gets round to it.
         # one queue per key, so that a peer that floods us pushes out only its own states
+        # lockstep: nothing may be lost (every observer can count on every message), so a full
+        # queue waits instead of dropping; realtime keeps Zenoh's default of dropping
+        congestion = zenoh.CongestionControl.BLOCK if clock.lockstep else zenoh.CongestionControl.DROP
+        publishers = {
+            "state": session.declare_publisher(state_key(cfg.fleet, cfg.id), congestion_control=congestion),
+            "diag": session.declare_publisher(vessel_key(cfg.fleet, cfg.id, "diag"), congestion_control=congestion),
+        }
+        node = AgentNode(
+            cfg,
+            clock,
+            lambda topic, payload: publishers[topic].put(payload),
+            peer_timeout_s=peer_timeout_s,
+            impairment=impairment,
+            log=log,
+        )
         inboxes: dict[str, deque[tuple[float, bytes]]] = {}
-        # what became of every sample under each peer's key (docs/entry-points.md): "received",
-        # then one verdict each: why it was refused, "after_end", or "offered" to the peer's link
-        # (whose counters tell lost and delivered) and, once delivered, the peer table's verdict
-        # as "delivered:<verdict>"
-        peer_inputs: dict[int, dict[str, int]] = {pid: {"received": 0} for pid in cfg.peers}
-
-        def tally(pid: int, verdict: str) -> None:
-            row = peer_inputs[pid]
-            row[verdict] = row.get(verdict, 0) + 1
 
         def on_sample(sample) -> None:
             key = str(sample.key_expr)
             box = inboxes.get(key)
             if box is None:
                 if len(inboxes) >= INBOX_KEYS:  # only without access control can anyone invent keys
-                    counters.inbox_overflow += 1
+                    node.counters.inbox_overflow += 1
                     return
                 box = inboxes.setdefault(key, deque())
             if len(box) >= INBOX_LIMIT:
                 box.popleft()
-                counters.inbox_overflow += 1
+                node.counters.inbox_overflow += 1
             box.append((time.monotonic(), sample.payload.to_bytes()))
 
         sub = session.declare_subscriber(all_states_key(cfg.fleet), on_sample)
-        # lockstep: nothing may be lost (every observer can count on every message), so a full
-        # queue waits instead of dropping; realtime keeps Zenoh's default of dropping
-        congestion = zenoh.CongestionControl.BLOCK if clock.lockstep else zenoh.CongestionControl.DROP
-        published: dict[str, int] = {}
-
-        def publisher(topic: str, key: str):
-            pub = session.declare_publisher(key, congestion_control=congestion)
-            published[topic] = 0
-
-            def put(payload: bytes) -> None:
-                pub.put(payload)
-                published[topic] += 1
-
-            put.undeclare = pub.undeclare
-            return put
-
-        put_state = publisher("state", state_key(cfg.fleet, cfg.id))
-        put_diag = publisher("diag", vessel_key(cfg.fleet, cfg.id, "diag"))
-        taps = []
         if mavlink_tap:  # every frame of the hull link, both directions, for recorders (docs/recordings.md)
-            put_to_hull = publisher("mavlink/to_hull", mavlink_tap_key(cfg.fleet, cfg.id, "to_hull"))
-            put_from_hull = publisher("mavlink/from_hull", mavlink_tap_key(cfg.fleet, cfg.id, "from_hull"))
-            mav.set_send_callback(lambda msg: put_to_hull(msg.get_msgbuf()))
-            conn.message_hooks.append(lambda _conn, msg: put_from_hull(bytes(msg.get_msgbuf())))
-            taps = [put_to_hull, put_from_hull]
+            for direction in ("to_hull", "from_hull"):
+                publishers[f"mavlink/{direction}"] = session.declare_publisher(
+                    mavlink_tap_key(cfg.fleet, cfg.id, direction), congestion_control=congestion
+                )
+                node.published[f"mavlink/{direction}"] = 0
+            mav.set_send_callback(lambda msg: node.publish("mavlink/to_hull", msg.get_msgbuf()))
+            conn.message_hooks.append(lambda _conn, msg: node.publish("mavlink/from_hull", bytes(msg.get_msgbuf())))
         start_sub = session.declare_subscriber(clock_key(cfg.fleet), zenoh.handlers.RingChannel(16))
-        latencies: list[float] = []  # realtime: wall seconds from a peer state's stamp to its arrival
-        last_odometry = None  # (sim time, wall time) of the newest own state
-        started = not wait_start  # under fleet up: command only after the fleet-wide start
+        node.started = not wait_start  # under fleet up: command only after the fleet-wide start
         held_start = None
-        state = None
-        seq = 0
         next_beat = 0.0
-        u_last = np.zeros(2 * k)
-
-        def now_sim() -> float | None:
-            """Our best idea of the present simulation time (realtime: from the newest own state)."""
-            if last_odometry is None:
-                return None
-            if clock.lockstep:
-                return last_odometry[0]
-            return last_odometry[0] + (time.monotonic() - last_odometry[1]) * clock.speed
 
         def drain() -> None:
-            """Raw arrivals into the links (applied at the receiver: here)."""
+            """Raw arrivals into the node (its links apply the impairment: here, at the receiver)."""
             for key, box in list(inboxes.items()):
                 while box:
                     arrived, payload = box.popleft()
-                    take(key, arrived, payload)
+                    node.on_peer_sample(key, payload, arrived)
 
-        def take(key: str, arrived: float, payload: bytes) -> None:
-            """One sample under a state key: into the peer's link, or refused and counted."""
-            pid = vessel_id_from_key(key)
-            if pid == cfg.id:
-                counters.own_key += 1  # our own states (and whatever else a holder of our credentials says)
-                return
-            if pid not in cfg.peers:
-                counters.peer_unknown_id += 1
-                rate_limited("unknown_id", f"a sample under {key}, not a peer of this vessel")
-                return
-            tally(pid, "received")
-            try:
-                peer_state = decode_state(payload)
-            except StateDecodeError as exc:
-                counters.peer_rejected += 1
-                tally(pid, exc.reason)
-                rate_limited(exc.reason, f"peer {pid}: {exc}")
-                return
-            if peer_state.id != pid:
-                counters.peer_rejected += 1
-                tally(pid, "id_mismatch")
-                rate_limited("id_mismatch", f"a state claiming id {peer_state.id} under peer {pid}'s key")
-                return
-            counters.peer_messages += 1
-            verdict = peers.check(peer_state, now_sim())
-            if verdict != "accepted":
-                tally(pid, verdict)
-                if verdict != "repeat":  # said again: harmless, not worth a line
-                    rate_limited(verdict, f"peer {pid}: {verdict} state stamped {peer_state.stamp_s:.3f} s")
-                return
-            if steps is not None and round(peer_state.stamp_s / period) >= steps:
-                tally(pid, "after_end")  # the run's last instant: no command follows it (its arrival is a race)
-                return
-            tally(pid, "offered")
-            if clock.lockstep:
-                arrivals.add(pid, peer_state.stamp_s)
-                links[pid].offer(peer_state.stamp_s, peer_state.stamp_s, peer_state)  # sim time
-            else:
-                links[pid].offer(peer_state.stamp_s, arrived, peer_state)  # wall time
-                if last_odometry is not None and started:
-                    now = last_odometry[0] + (arrived - last_odometry[1]) * clock.speed
-                    latencies.append((now - peer_state.stamp_s) / clock.speed)
-
-        def deliver(now_link: float, now_s: float | None) -> None:
-            """What the links have delivered by ``now_link`` enters the peer table."""
-            for link in links.values():
-                for peer_state in link.due(now_link):
-                    verdict = peers.add(peer_state, now_s)
-                    tally(peer_state.id, f"delivered:{verdict}")
-                    if verdict in ("future", "stale", "conflict", "older", "duplicate"):
-                        stamp = peer_state.stamp_s
-                        rate_limited(verdict, f"peer {peer_state.id}: {verdict} state stamped {stamp:.3f} s")
-
-        # at most one line per kind of rejection every 10 s (whichever peer or frame caused it)
-        rate_limited = RateLimitedLog(log, f"vehicle-agent {cfg.id}")
         mav_in = MavlinkInput(
             conn,
             {"ODOMETRY", "HEARTBEAT", "ACTUATOR_OUTPUT_STATUS"},
@@ -310,156 +158,94 @@ def run_agent(
             except mp.WireError as exc:
                 mav_in.refuse(exc.reason, str(exc))
                 return None
-            t_new = hull_state.sim_time_s
-            if last_odometry is not None:
-                if clock.lockstep:  # the hull is never more than the step we are about to command ahead
-                    ahead = round(t_new / period) > counters.ticks + 1
-                else:
-                    ahead = t_new > now_sim() + 1.0
-                if ahead:
-                    mav_in.refuse("future", f"ODOMETRY stamped {t_new:.3f} s, ahead of the hull's clock")
-                    return None
+            if (why := node.refuse_own_state(hull_state)) is not None:
+                mav_in.refuse("future", why)
+                return None
             return hull_state
 
+        def send(command: mp.ThrusterCommand) -> None:
+            mav.send(mp.encode_command(mav, command, node_limits))
+
+        node_limits = mp.ThrustLimits(node.model.limits.f_min_n, node.model.limits.f_max_n)
         try:
-            while not stop[0] and not orphaned():
+            while not stop.is_set() and not orphaned():
                 now = time.monotonic()
                 if now >= next_beat:
                     mav.send(mp.heartbeat(mav, hull=False, armed=True))
-                    next_beat = now + (1.0 if state is not None else 0.2)
+                    next_beat = now + (1.0 if node.state is not None else 0.2)
                 drain()
                 if not clock.lockstep:
-                    deliver(time.monotonic(), now_sim())
-                if not started:
+                    node.deliver(time.monotonic(), node.now_sim())
+                if not node.started:
                     while (grant := start_sub.try_recv()) is not None:
                         start_at = _start_instant(grant.payload.to_bytes())
                         if start_at is None:
-                            counters.bad_grants += 1
-                            rate_limited("bad_grant", "a sample on the clock key that is not 'start [unix seconds]'")
+                            node.counters.bad_grants += 1
+                            node.rate_limited(
+                                "bad_grant", "a sample on the clock key that is not 'start [unix seconds]'"
+                            )
                         else:
                             _sleep_until(start_at)  # the fleet starts together, not when each agent notices
-                            started = True
-                if started and held_start is not None:
+                            node.started = True
+                if node.started and held_start is not None:
                     # the fleet-wide start: act at once on the t_0 state already in hand, so every
                     # hull's clock starts within milliseconds of the others
-                    msg, held_start = held_start, None
+                    hull_state, held_start = held_start, None
                 else:
                     msg = next_frame(0.005)
-                    if not clock.lockstep:
+                    if clock.lockstep:
+                        if msg is None or msg.get_type() != "ODOMETRY" or (hull_state := own_state(msg)) is None:
+                            continue
+                    else:
                         # realtime: every ODOMETRY goes through the hull link's impairment (wall
                         # time); act on the newest one delivered
                         while msg is not None:
                             if msg.get_type() == "ODOMETRY" and (checked := own_state(msg)) is not None:
-                                own_link.offer(checked.sim_time_s, time.monotonic(), (msg, checked))
+                                node.own_link.offer(checked.sim_time_s, time.monotonic(), checked)
                             msg = next_frame(0.0)
-                        due = own_link.due(time.monotonic())
+                        due = node.own_link.due(time.monotonic())
                         if not due:
                             continue
-                        counters.skipped_states += len(due) - 1
-                        msg = max(due, key=lambda m: m[0].time_usec)
-                if isinstance(msg, tuple):  # realtime: checked when it arrived
-                    msg, hull_state = msg
-                elif msg is None or msg.get_type() != "ODOMETRY":
+                        node.counters.skipped_states += len(due) - 1
+                        hull_state = max(due, key=lambda s: mp.time_usec(s.sim_time_s))
+                tick = node.on_own_state(hull_state, time.monotonic())
+                if tick is None:
                     continue
-                elif (hull_state := own_state(msg)) is None:
-                    continue
-                received = time.monotonic()
-                t = hull_state.sim_time_s
-                last_odometry = (t, received)
-                step = round(t / cfg.control_period_s)
-                if state is not None and step < counters.ticks:
-                    continue  # a repeat of a state we already acted on
-                x = hull_state.as_array()
-                if clock.lockstep:
-                    # the frame is the fleet's clock and always counts; the link's impairment decides
-                    # which own state the controller has (the newest delivered by t)
-                    if (own_offered is None or step > own_offered) and (steps is None or step < steps):
-                        own_link.offer(t, t, (t, x))
-                        own_offered = step
-                    for stamp, x_own in own_link.due(t):
-                        if own_known is None or stamp > own_known[0]:
-                            own_known = (stamp, x_own)
-                else:
-                    own_known = (t, x)
-                if state is None and own_known is not None:
-                    state = controller.initial_state(own_known[1])
-                vel = ned_velocity(x)
-                put_state(
-                    encode_state(VesselState(cfg.id, seq, t, float(x[0]), float(x[1]), float(vel[0]), float(vel[1])))
-                )
-                seq += 1
-                if steps is not None and step >= steps:
-                    mav.send(
-                        mp.encode_command(
-                            mav, mp.ThrusterCommand(t, np.zeros(k), u_last[k:], False, clock.lockstep), limits
+                if tick.final:
+                    node.counters.mavlink_rejected = mav_in.rejected()
+                    send(
+                        node.finish(
+                            tick,
+                            signing=None if signing_key is None else signing.counts(conn),
+                            mavlink=mav_in.summary(),
                         )
                     )
-                    published["diag"] += 1  # this record counts itself
-                    counters.mavlink_rejected = mav_in.rejected()
-                    final = _diag(
-                        t,
-                        x,
-                        u_last,
-                        None,
-                        done=True,
-                        lockstep_timeouts=counters.lockstep_timeouts,
-                        latencies=latencies,
-                        published=published,
-                        counters=counters,
-                        links={ch.link: asdict(ch.counters) for ch in (*links.values(), own_link)},
-                        peer_table=asdict(peers.counters),
-                        signing=None if signing_key is None else signing.counts(conn),
-                        inputs={"peers": {str(p): row for p, row in peer_inputs.items()}, "mavlink": mav_in.summary()},
-                    )
-                    published["diag"] -= 1
-                    put_diag(final)
                     break
-                if not started:
-                    held_start = msg  # the hull holds t_0 until our first command
-                    state = None  # initialise from the state held at the start
+                if not node.started:
+                    held_start = hull_state  # the hull holds t_0 until our first command
+                    node.restart_controller()  # initialise from the state held at the start
                     continue
                 if clock.lockstep:
                     deadline = time.monotonic() + peer_wait_s
-                    while arrivals.missing_at(t) and time.monotonic() < deadline and not stop[0] and not orphaned():
+                    while node.missing_peers(tick.t) and time.monotonic() < deadline:
+                        if stop.is_set() or orphaned():
+                            break
                         drain()
                         time.sleep(0.0005)
-                    if stop[0] or orphaned():
+                    if stop.is_set() or orphaned():
                         break  # told to stop, or fleet up is gone: not a peer's fault
-                    if missing := arrivals.missing_at(t):
-                        counters.lockstep_timeouts += 1
-                        arrivals.absent.update(missing)  # go on without them until they speak again
-                        log(f"vehicle-agent {cfg.id}: no state from {missing} at t = {t:.1f} s; going on without")
-                    deliver(t, t)
-                if state is None:  # the hull link has delivered no own state yet: hold the last command
-                    mav.send(
-                        mp.encode_command(
-                            mav, mp.ThrusterCommand(t, u_last[:k], u_last[k:], True, clock.lockstep), limits
-                        )
-                    )
-                    put_diag(_diag(t, x, u_last, None, done=False, status="waiting"))
-                    counters.ticks = step + 1
-                    continue
-                x_own = own_known[1]
-                peer_ids, rows, ages = peers.snapshot(t)
-                reference = state.reference.eta_d
-                cooperative = np.array([pid in cooperative_ids for pid in peer_ids], dtype=bool)
-                state, out = controller.step(state, x_own, rows, cooperative, ages)
-                u_last = out.u
-                mav.send(
-                    mp.encode_command(mav, mp.ThrusterCommand(t, out.u[:k], out.u[k:], True, clock.lockstep), limits)
-                )
-                late = not clock.lockstep and time.monotonic() - received > clock.period_wall(cfg.control_period_s)
-                counters.deadline_misses += late
-                put_diag(_diag(t, x, out.u, out, done=False, late=late, peers=(peer_ids, ages), reference=reference))
-                counters.ticks = step + 1
+                    if missing := node.missing_peers(tick.t):
+                        node.go_on_without(missing, tick.t, log)
+                    node.deliver(tick.t, tick.t)
+                send(node.act(tick))
         finally:
             sub.undeclare()
             start_sub.undeclare()
-            for put in (put_state, put_diag, *taps):
-                put.undeclare()
-            counters.mavlink_rejected = mav_in.rejected()
+            for pub in publishers.values():
+                pub.undeclare()
+            node.counters.mavlink_rejected = mav_in.rejected()
     conn.close()
-    return counters
+    return node.counters
 
 
 def _start_instant(payload: bytes) -> float | None:
@@ -481,72 +267,6 @@ def _sleep_until(unix_time: float) -> None:
         time.sleep(left - 0.001)
     while time.monotonic() < deadline:
         pass
-
-
-def _diag(
-    t: float,
-    x: np.ndarray,
-    u: np.ndarray,
-    out,
-    done: bool,
-    late: bool = False,
-    lockstep_timeouts: int = 0,
-    latencies: list[float] | None = None,
-    peers: tuple[list[int], list[float]] | None = None,
-    reference: np.ndarray | None = None,
-    published: dict[str, int] | None = None,
-    counters: AgentCounters | None = None,
-    links: dict | None = None,
-    peer_table: dict | None = None,
-    status: str | None = None,
-    signing: dict | None = None,
-    inputs: dict | None = None,
-) -> bytes:
-    """Diagnostics for observers (JSON, schema in bridge.diagnostics): what the vessel saw, decided and why."""
-    record = {"t": t, "x": [float(v) for v in x], "u": [float(v) for v in u], "done": done, "late": late}
-    if status is not None:
-        record["status"] = status
-    if links is not None:
-        record["links"] = links
-    if peer_table is not None:
-        record["peer_table"] = peer_table
-    if done:
-        record["signing"] = signing  # null: the hull link was not signed
-    if inputs is not None:
-        record["inputs"] = inputs
-    if reference is not None:
-        record["eta_ref"] = [float(v) for v in reference]
-    if peers is not None:
-        record["peers"] = list(peers[0])
-        record["peer_age_s"] = [float(a) for a in peers[1]]
-    if done:
-        record["lockstep_timeouts"] = lockstep_timeouts
-        if published is not None:
-            record["published"] = dict(published)
-        if counters is not None:
-            record["counters"] = asdict(counters)
-        if latencies:
-            ms = np.asarray(latencies) * 1e3
-            record["peer_latency_ms"] = {
-                "p50": float(np.percentile(ms, 50)),
-                "p99": float(np.percentile(ms, 99)),
-                "n": len(ms),
-            }
-    if out is not None:
-        a = out.allocation
-        record.update(
-            {
-                "tau_d": [float(v) for v in out.tau_d],
-                "status": a.status.value,
-                "active": bool(a.any_active),
-                "min_h": float(np.min(a.h)) if a.h.size else None,
-                "max_slack": float(np.max(a.slack)) if a.slack.size else 0.0,
-                "solver_time_us": a.solver_time_s * 1e6,
-                "iterations": a.iterations,
-                "h": [float(v) for v in a.h],
-            }
-        )
-    return json.dumps(record).encode()
 
 
 def main(argv: list[str] | None = None) -> int:

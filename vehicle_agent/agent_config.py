@@ -29,12 +29,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import ConfigError, from_mapping, load_toml
+from bridge.config import ConfigError, from_mapping, load_toml
+
 from .core.allocation import Algorithm
 from .core.barrier import BarrierParams
 from .core.controller import BARRIER_ROWS, ControllerConfig
 from .core.deadlock import DeadlockResolution
-from .models import load_vessel
+from .vessel_spec import load_vessel
 
 
 @dataclass(frozen=True)

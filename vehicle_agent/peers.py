@@ -32,6 +32,7 @@ believed to be. What is not accepted, with a counter for each:
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import StrEnum
 
 import numpy as np
 
@@ -43,8 +44,23 @@ RESTART_GAP = 64  # a restart's seq is this far below the held one (reordering m
 PEER_TIMEOUT_S = 5.0  # the agent's --peer-timeout default
 
 
+class Verdict(StrEnum):
+    """What became of a peer state (the module docstring says when each applies)."""
+
+    ACCEPTED = "accepted"
+    FUTURE = "future"
+    STALE = "stale"
+    OLDER = "older"
+    REPEAT = "repeat"
+    DUPLICATE = "duplicate"
+    CONFLICT = "conflict"
+    RESTART = "restarts"
+
+
 @dataclass
 class PeerCounters:
+    """One count per verdict (the field names are the verdicts' values, as the diagnostics carry them)."""
+
     accepted: int = 0
     future: int = 0
     stale: int = 0
@@ -53,6 +69,9 @@ class PeerCounters:
     duplicate: int = 0
     conflict: int = 0
     restarts: int = 0
+
+    def count(self, verdict: Verdict) -> None:
+        setattr(self, verdict.value, getattr(self, verdict.value) + 1)
 
 
 @dataclass
@@ -73,51 +92,51 @@ class PeerTable:
     def screen(self, state: VesselState, now_s: float | None) -> bool:
         """Before the link: drop (and count) future and far-past stamps, and a repeat of the
         stamp last screened for that peer (``duplicate`` if the same, ``conflict`` if not)."""
-        return self.check(state, now_s) == "accepted"
+        return self.check(state, now_s) is Verdict.ACCEPTED
 
-    def check(self, state: VesselState, now_s: float | None) -> str:
-        """:meth:`screen`, returning "accepted" or the name of the counter the message went to."""
+    def check(self, state: VesselState, now_s: float | None) -> Verdict:
+        """:meth:`screen`, returning the verdict (ACCEPTED or the counter the message went to)."""
         verdict = self._judge_time(state, now_s)
         if verdict is None:
             last = self._screened.get(state.id)
             if last is not None and last.stamp_s == state.stamp_s:
                 verdict = _same_stamp(last, state)
         if verdict is not None:
-            setattr(self.counters, verdict, getattr(self.counters, verdict) + 1)
+            self.counters.count(verdict)
             return verdict
         self._screened[state.id] = state
-        return "accepted"
+        return Verdict.ACCEPTED
 
-    def add(self, state: VesselState, now_s: float | None = None) -> str:
-        """Take a delivered message; returns what became of it ("accepted" or the counter's name)."""
+    def add(self, state: VesselState, now_s: float | None = None) -> Verdict:
+        """Take a delivered message; returns what became of it."""
         verdict = self._judge(state, now_s)
-        if verdict in ("accepted", "restarts"):
+        if verdict in (Verdict.ACCEPTED, Verdict.RESTART):
             self.latest[state.id] = state
-            self.counters.accepted += 1
-        if verdict != "accepted":
-            setattr(self.counters, verdict, getattr(self.counters, verdict) + 1)
+            self.counters.count(Verdict.ACCEPTED)
+        if verdict is not Verdict.ACCEPTED:
+            self.counters.count(verdict)
         return verdict
 
-    def _judge_time(self, state: VesselState, now_s: float | None) -> str | None:
+    def _judge_time(self, state: VesselState, now_s: float | None) -> Verdict | None:
         if now_s is not None:
             if state.stamp_s > now_s + self.future_tolerance_s:
-                return "future"
+                return Verdict.FUTURE
             if state.stamp_s < now_s - self.max_age_s:
-                return "stale"
+                return Verdict.STALE
         return None
 
-    def _judge(self, state: VesselState, now_s: float | None) -> str:
+    def _judge(self, state: VesselState, now_s: float | None) -> Verdict:
         verdict = self._judge_time(state, now_s)
         if verdict is not None:
             return verdict
         old = self.latest.get(state.id)
         if old is None or state.stamp_s > old.stamp_s:
-            return "accepted"
+            return Verdict.ACCEPTED
         if state.stamp_s == old.stamp_s:
             return _same_stamp(old, state)
         if state.seq < RESTART_SEQ and old.seq - state.seq > RESTART_GAP:
-            return "restarts"
-        return "older"
+            return Verdict.RESTART
+        return Verdict.OLDER
 
     def snapshot(self, t_s: float) -> tuple[list[int], np.ndarray, np.ndarray]:
         """Peers heard of, their rows (n, 4) north/east/v_north/v_east for time t, and each one's age.
@@ -142,8 +161,8 @@ class PeerTable:
         return ids, np.array(rows, dtype=float).reshape(-1, 4), np.array(ages, dtype=float)
 
 
-def _same_stamp(held: VesselState, new: VesselState) -> str:
+def _same_stamp(held: VesselState, new: VesselState) -> Verdict:
     """A second state with the stamp of one already seen: said again, replayed, or a second sender."""
     if new.as_peer_row() != held.as_peer_row():
-        return "conflict"
-    return "repeat" if new.seq > held.seq else "duplicate"
+        return Verdict.CONFLICT
+    return Verdict.REPEAT if new.seq > held.seq else Verdict.DUPLICATE

@@ -62,8 +62,9 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
+from vessel_models.model import VesselModel, thrust_map_and_jacobian
+
 from .barrier import BarrierParams, barrier_constraint_rows, own_acceleration
-from .vessel import VesselModel, thrust_map_and_jacobian
 
 _EMPTY = np.zeros(0)
 _EMPTY_BOOL = np.zeros(0, dtype=bool)

@@ -55,7 +55,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .vessel import VesselModel, hydrodynamic_force
+from vessel_models.model import VesselModel, hydrodynamic_force
 
 # Below this separation the direction n is undefined; the row then uses n along the
 # relative velocity (or north when both are zero). Vessels are never this close in practice.

@@ -42,7 +42,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .vessel import VesselModel, hydrodynamic_force, wrap_angle
+from vessel_models.model import VesselModel, hydrodynamic_force, wrap_angle
 
 
 @dataclass(frozen=True)

@@ -19,6 +19,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from vessel_models.model import VesselModel, hydrodynamic_force
+
 from .allocation import Algorithm, AllocationResult, AllocationWeights, Allocator, SolverSettings
 from .barrier import BarrierParams
 from .control import (
@@ -34,7 +36,6 @@ from .control import (
     reference_step,
 )
 from .deadlock import DeadlockResolution, starboard_bias
-from .vessel import VesselModel, hydrodynamic_force
 
 BARRIER_ROWS = ("paper", "shared")
 

@@ -24,8 +24,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,7 +39,9 @@ from bridge.clock import Clock, parse_clock
 from bridge.impairment import ImpairedChannel, ImpairmentConfig, link_name
 from bridge.mavlink_input import MavlinkInput
 from bridge.process import RateLimitedLog, orphan_check, stop_flag
-from vehicle_agent.core.vessel import VesselModel, integrate, thrust_map
+
+from .config import PlantConfig, load_plant_config
+from .hull import CommandHold, Hull
 
 
 @dataclass
@@ -62,49 +64,9 @@ def check_command(cmd: mp.ThrusterCommand, hull_time_s: float) -> tuple[str, str
     return None
 
 
-class Hull:
-    """The simulation side, without I/O: state, applied input, one-period integration."""
-
-    def __init__(
-        self,
-        model: VesselModel,
-        x0: np.ndarray,
-        period_s: float,
-        physics_step_s: float,
-        external_ned_n: tuple[float, float] = (0.0, 0.0),
-    ) -> None:
-        self.model = model
-        self.x = tuple(float(v) for v in x0)
-        self.period_s = period_s
-        self.physics_step_s = physics_step_s
-        self.external = external_ned_n
-        self.step = 0
-        k = model.n_thrusters
-        self.applied = np.zeros(2 * k)
-        self.armed = False
-
-    @property
-    def time_s(self) -> float:
-        return self.step * self.period_s
-
-    def state(self) -> mp.HullState:
-        return mp.HullState(self.time_s, *self.x)
-
-    def apply(self, cmd: mp.ThrusterCommand | None) -> None:
-        k = self.model.n_thrusters
-        if cmd is None or not cmd.armed:
-            self.applied = np.concatenate([np.zeros(k), self.applied[k:]])  # zero thrust, azimuths stay
-            self.armed = False
-        else:
-            lim = self.model.limits
-            f = np.clip(cmd.thrust_n, lim.f_min_n, lim.f_max_n)
-            self.applied = np.concatenate([f, cmd.azimuth_rad])
-            self.armed = True
-
-    def advance(self) -> None:
-        tau = tuple(float(v) for v in thrust_map(self.model, self.applied))
-        self.x = integrate(self.model, self.x, tau, self.period_s, self.physics_step_s, self.external)
-        self.step += 1
+def hull_state(hull: Hull) -> mp.HullState:
+    """What ODOMETRY carries of the hull at its present time."""
+    return mp.HullState(hull.time_s, *hull.x)
 
 
 def serve(
@@ -114,7 +76,7 @@ def serve(
     *,
     command_timeout_s: float,
     system_id: int,
-    stop: list[bool],
+    stop: threading.Event,
     gcs_endpoint: str | None = None,
     orphaned=lambda: False,
     log=None,
@@ -122,7 +84,7 @@ def serve(
     vessel_id: int | None = None,
     signing_key: bytes | None = None,
 ) -> HullCounters:
-    """Run the hull on ``endpoint`` until ``stop[0]`` is set."""
+    """Run the hull on ``endpoint`` until ``stop`` is set."""
     from pymavlink import mavutil
 
     conn = mavutil.mavlink_connection(endpoint, source_system=system_id, source_component=1, dialect="common")
@@ -142,14 +104,11 @@ def serve(
     started = False  # lockstep: a first command has arrived
     heard = False  # the peer's address is known (udpin learns it from the first packet)
     next_beat = 0.0
-    last_command: mp.ThrusterCommand | None = None
-    last_command_sim = -math.inf
     if log is None:
 
         def log(line: str) -> None:
             print(line, file=sys.stderr, flush=True)
 
-    in_failsafe = False
     link_in = MavlinkInput(conn, {"HEARTBEAT", "HIL_ACTUATOR_CONTROLS"}, RateLimitedLog(log, f"hull-sitl {system_id}"))
     # commands go through the link's impairment (bridge.impairment), applied here at the receiver
     vid = system_id if vessel_id is None else vessel_id
@@ -157,16 +116,33 @@ def serve(
     link = ImpairedChannel(
         impairment.link("to_hull", None, vid), impairment.seed, link_name("to_hull", None, vid), hull.period_s
     )
-    held: mp.ThrusterCommand | None = None  # lockstep: the newest command the link has delivered
-    wall0 = time.monotonic()
-    next_tick = wall0 + clock.period_wall(hull.period_s)
+    # the newest delivered command; zero thrust once it is older than the timeout (plant.hull)
+    hold = CommandHold(command_timeout_s)
+    next_tick = time.monotonic() + clock.period_wall(hull.period_s)
 
     def report() -> None:
-        mav.send(mp.encode_odometry(mav, hull.state()))
+        mav.send(mp.encode_odometry(mav, hull_state(hull)))
         mav.send(mp.encode_actuator_status(mav, hull.time_s, hull.applied[:k], hull.applied[k:], limits))
 
+    def step(t: float) -> None:
+        """One control period with the command the hold decides on (the same in both clocks)."""
+        decision = hold.decide(t)
+        if decision.entered_failsafe:
+            log(
+                f"hull-sitl: fail-safe from t = {t:.2f} s: newest delivered command from "
+                f"t = {hold.newest_stamp_s:.2f} s (timeout {command_timeout_s:g} s), zero thrust"
+            )
+        elif decision.left_failsafe:
+            log(f"hull-sitl: commands again from t = {t:.2f} s")
+        cmd = decision.command
+        if cmd is None:
+            hull.apply(None)
+        else:
+            hull.apply(np.concatenate([cmd.thrust_n, cmd.azimuth_rad]), armed=cmd.armed)
+        hull.advance()
+
     try:
-        while not stop[0] and not orphaned():
+        while not stop.is_set() and not orphaned():
             timeout = 0.02 if clock.lockstep else max(0.0, min(0.02, next_tick - time.monotonic()))
             if not clock.lockstep and (pending := link.next_due()) is not None:
                 timeout = max(0.0, min(timeout, pending - time.monotonic()))
@@ -192,25 +168,10 @@ def serve(
                                 # command is applied: the newest delivered, zero thrust once that is
                                 # older than the command timeout (as in realtime)
                                 started = True
-                                t = hull.time_s
                                 link.offer(cmd.sim_time_s, cmd.sim_time_s, cmd)
-                                for got in link.due(t):
-                                    if held is None or got.sim_time_s > held.sim_time_s:
-                                        held = got
-                                fresh = held is not None and t - held.sim_time_s <= command_timeout_s + 1e-9
-                                if not fresh and held is not None:
-                                    counters.failsafe_ticks += 1
-                                    if not in_failsafe:
-                                        log(
-                                            f"hull-sitl: fail-safe from t = {t:.2f} s: newest delivered command "
-                                            f"from t = {held.sim_time_s:.2f} s (timeout {command_timeout_s:g} s), "
-                                            "zero thrust"
-                                        )
-                                elif fresh and in_failsafe:
-                                    log(f"hull-sitl: commands again from t = {t:.2f} s")
-                                in_failsafe = not fresh and held is not None
-                                hull.apply(held if fresh else None)
-                                hull.advance()
+                                for got in link.due(hull.time_s):
+                                    hold.offer(got, got.sim_time_s, got.sim_time_s)
+                                step(hull.time_s)
                                 report()
                             elif stamp < mp.time_usec(hull.time_s):
                                 counters.stale_commands += 1
@@ -222,14 +183,13 @@ def serve(
                     if not started and cmd.armed:
                         started = True  # the wall clock starts with the first armed command
                         next_tick = time.monotonic() + clock.period_wall(hull.period_s)
-                    if last_command is None or cmd.sim_time_s >= last_command.sim_time_s:
-                        last_command, last_command_sim = cmd, hull.time_s
+                    hold.offer(cmd, cmd.sim_time_s, hull.time_s)  # fresh from its arrival
             if gcs is not None:
                 if now >= next_gcs_beat:
                     gcs.mav.send(mp.heartbeat(gcs.mav, hull=True, armed=hull.armed))
                     next_gcs_beat = now + 1.0
                 if now >= next_gcs:
-                    for gcs_msg in mp.gcs_messages(gcs.mav, hull.state()):
+                    for gcs_msg in mp.gcs_messages(gcs.mav, hull_state(hull)):
                         gcs.mav.send(gcs_msg)
                     next_gcs = now + 0.1
             if heard and now >= next_beat:
@@ -238,23 +198,14 @@ def serve(
                     report()
                 next_beat = now + (0.2 if not started else 1.0)
             if not clock.lockstep and started and now >= next_tick:
-                fresh = last_command is not None and hull.time_s - last_command_sim <= command_timeout_s
-                if not fresh:
-                    counters.failsafe_ticks += 1
-                    if not in_failsafe:
-                        log(
-                            f"hull-sitl: fail-safe from t = {hull.time_s:.2f} s: last command at "
-                            f"t = {last_command_sim:.2f} s (timeout {command_timeout_s:g} s), zero thrust"
-                        )
-                in_failsafe = not fresh
-                hull.apply(last_command if fresh else None)
-                hull.advance()
+                step(hull.time_s)
                 if heard:
                     report()
                 next_tick += clock.period_wall(hull.period_s)
                 if next_tick < now:  # fell behind by more than a period: do not try to catch up
                     next_tick = now + clock.period_wall(hull.period_s)
     finally:
+        counters.failsafe_ticks = hold.failsafe_ticks
         if signing_key is not None:
             counters.signing = signing.counts(conn)
         counters.inputs = link_in.summary()
@@ -266,17 +217,17 @@ def serve(
 
 
 def main(argv: list[str] | None = None) -> int:
-    from vehicle_agent.config import ConfigError
-
-    from .scenario import load_scenario, start_state
+    from bridge.config import ConfigError
 
     parser = argparse.ArgumentParser(
         prog="hull-sitl",
         description="One vessel's hull, simulated, served over MAVLink 2 (see docs/wire.md).",
     )
-    parser.add_argument("--scenario", required=True, help="scenario name or .toml path (vessel type, start pose)")
     parser.add_argument(
-        "--id", type=arguments.vessel_id, required=True, help="which vessel of the scenario this hull is"
+        "--config",
+        required=True,
+        type=Path,
+        help="hull TOML: vessel, id, start pose, timing (fleet plant-config SCENARIO --id N writes one)",
     )
     parser.add_argument("--mavlink", required=True, help="pymavlink endpoint to serve, e.g. udpin:127.0.0.1:14550")
     parser.add_argument("--clock", default="lockstep", help="lockstep | realtime[:SPEED] (default lockstep)")
@@ -308,40 +259,31 @@ def main(argv: list[str] | None = None) -> int:
     impairment_cli.add_arguments(parser, "to_hull:delay_s=0.2,loss=0.1 | to_hull:outages=20-25 (drops and comes back)")
     args = parser.parse_args(argv)
     try:
-        scenario = load_scenario(args.scenario)
-        entry = next((v for v in scenario.vessels if v.id == args.id), None)
-        if entry is None:
-            raise ConfigError(f"{scenario.name}: no vessel with id {args.id}")
+        cfg: PlantConfig = load_plant_config(args.config)
         clock = parse_clock(args.clock)
         links = impairment_cli.from_arguments(args)
         key = None if args.signing_key_file is None else signing.read_key_file(args.signing_key_file)
     except (ConfigError, impairment_cli.ImpairmentError, signing.SigningError, ValueError) as exc:
         print(f"hull-sitl: error: {exc}", file=sys.stderr)
         return 2
-    spec = scenario.spec()
-    hull = Hull(
-        spec.model,
-        start_state(entry),
-        scenario.control_period_s,
-        scenario.physics_step_s,
-        (scenario.environment.force_north_n, scenario.environment.force_east_n),
-    )
+    force = cfg.external_force
+    hull = Hull(cfg.model(), cfg.start_state(), cfg.control_period_s, cfg.physics_step_s, (force.north_n, force.east_n))
     stop = stop_flag()
     counters = serve(
         hull,
         args.mavlink,
         clock,
         command_timeout_s=args.command_timeout,
-        system_id=args.system_id or args.id,
+        system_id=args.system_id or cfg.id,
         stop=stop,
         gcs_endpoint=args.gcs,
         orphaned=orphan_check(args.exit_with_parent),
         impairment=links,
-        vessel_id=args.id,
+        vessel_id=cfg.id,
         signing_key=key,
     )
     print(
-        f"hull-sitl {args.id}: stopped at t = {hull.time_s:.1f} s; commands {counters.commands}, "
+        f"hull-sitl {cfg.id}: stopped at t = {hull.time_s:.1f} s; commands {counters.commands}, "
         f"rejected {counters.rejected}, stale {counters.stale_commands}, fail-safe ticks {counters.failsafe_ticks}"
         + ("" if counters.signing is None else f"; signing {counters.signing}")
         + f"; inputs {json.dumps(counters.inputs, sort_keys=True)}",

@@ -1,0 +1,122 @@
+"""The simulated hull without I/O: its state, the input it applies, one control period at a time.
+
+    command (or none) --CommandHold--> applied u --clamp to [f_min, f_max]--> b(u) --RK4--> x(t_k+1)
+
+``fleet sim`` steps one :class:`Hull` per vessel and ``hull-sitl`` serves one over MAVLink, so
+both run the very same plant step (:func:`plant_step`). The fail-safe (zero thrust once the
+newest command is older than the command timeout) is :class:`CommandHold`, shared the same way.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from vessel_models.model import VesselModel, thrust_map
+
+from .dynamics import State, integrate
+
+
+def plant_step(
+    model: VesselModel,
+    x: State,
+    u: np.ndarray,
+    period_s: float,
+    physics_step_s: float,
+    external_ned_n: tuple[float, float],
+) -> State:
+    """x(t_k+1) from x(t_k) with the thruster input ``u`` (already clamped) held over the period."""
+    tau = tuple(float(v) for v in thrust_map(model, u))
+    return integrate(model, x, tau, period_s, physics_step_s, external_ned_n)
+
+
+class Hull:
+    """One simulated vessel: state x = [north, east, yaw, u, v, r], applied input, step counter."""
+
+    def __init__(
+        self,
+        model: VesselModel,
+        x0: np.ndarray,
+        period_s: float,
+        physics_step_s: float,
+        external_ned_n: tuple[float, float] = (0.0, 0.0),
+    ) -> None:
+        self.model = model
+        self.x: State = tuple(float(v) for v in x0)
+        self.period_s = period_s
+        self.physics_step_s = physics_step_s
+        self.external = (float(external_ned_n[0]), float(external_ned_n[1]))
+        self.step = 0
+        self.applied = np.zeros(model.n_inputs)
+        self.armed = False
+
+    @property
+    def time_s(self) -> float:
+        return self.step * self.period_s
+
+    def apply(self, u: np.ndarray | None, armed: bool = True) -> None:
+        """Take thruster input ``u`` = [f_1..f_k, alpha_1..alpha_k], thrust clamped to the hull's limits.
+
+        ``None`` or ``armed=False`` is the fail-safe: zero thrust, the azimuths stay where they are.
+        """
+        k = self.model.n_thrusters
+        if u is None or not armed:
+            self.applied = np.concatenate([np.zeros(k), self.applied[k:]])
+            self.armed = False
+        else:
+            lim = self.model.limits
+            u = np.asarray(u, dtype=float)
+            self.applied = np.concatenate([np.clip(u[:k], lim.f_min_n, lim.f_max_n), u[k:]])
+            self.armed = True
+
+    def advance(self) -> None:
+        """Integrate one control period with the applied input."""
+        self.x = plant_step(self.model, self.x, self.applied, self.period_s, self.physics_step_s, self.external)
+        self.step += 1
+
+
+@dataclass
+class HoldDecision:
+    command: object | None  # the command to apply, or None: fail-safe
+    entered_failsafe: bool  # this tick is the first without a fresh command
+    left_failsafe: bool  # this tick is the first with a fresh command again
+
+
+class CommandHold:
+    """The newest command a hull has been given, and whether it is still fresh enough to apply.
+
+    ``offer`` takes a command with its stamp (which one is newest) and the simulation time its
+    freshness is measured from: the lockstep hull and the simulator measure from the command's own
+    stamp, the realtime hull from when it arrived (a realtime agent's stamp is the state it acted
+    on, which can lag by the link's delay). ``decide`` is asked once per control period.
+    Before any command, nothing is applied and nothing is counted as a fail-safe tick.
+    """
+
+    def __init__(self, timeout_s: float) -> None:
+        self.timeout_s = timeout_s
+        self.command = None
+        self._stamp = -np.inf
+        self._fresh_from = -np.inf
+        self.failsafe_ticks = 0
+        self.in_failsafe = False
+
+    def offer(self, command, stamp_s: float, fresh_from_s: float) -> None:
+        if self.command is None or stamp_s >= self._stamp:
+            self.command, self._stamp, self._fresh_from = command, stamp_s, fresh_from_s
+
+    @property
+    def newest_stamp_s(self) -> float:
+        return self._fresh_from
+
+    def decide(self, now_s: float) -> HoldDecision:
+        fresh = self.command is not None and now_s - self._fresh_from <= self.timeout_s + 1e-9
+        failsafe = not fresh and self.command is not None
+        self.failsafe_ticks += failsafe
+        decision = HoldDecision(
+            self.command if fresh else None,
+            entered_failsafe=failsafe and not self.in_failsafe,
+            left_failsafe=fresh and self.in_failsafe,
+        )
+        self.in_failsafe = failsafe
+        return decision

@@ -1,0 +1,103 @@
+"""The simulated hull: one plant step for fleet sim and hull-sitl, thrust clamped, the fail-safe hold."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from helpers import short_scenario
+
+from bridge.config import ConfigError
+from fleet.scenario import load_scenario
+from fleet.sim import simulate
+from plant import hull as plant_hull
+from plant.config import load_plant_config, plant_config_toml
+from plant.hull import CommandHold, Hull
+from vessel_models.loader import load_model
+
+
+def test_fleet_sim_steps_its_vessels_through_the_plant_hull(tmp_path, monkeypatch):
+    """Replaying the simulator's commands through fresh Hull objects gives its trajectories bit for bit,
+    and every vessel-period of the run went through plant.hull.plant_step (the SITL's step)."""
+    calls = []
+    real_step = plant_hull.plant_step
+
+    def counting_step(*args):
+        calls.append(1)
+        return real_step(*args)
+
+    monkeypatch.setattr(plant_hull, "plant_step", counting_step)
+    scenario = load_scenario(short_scenario(tmp_path, "crossing-milliampere", 20.0))
+    result = simulate(scenario)
+    steps, n = result.x.shape[0] - 1, len(scenario.vessels)
+    assert len(calls) == steps * n  # 200 periods x 4 vessels
+    for i, vid in enumerate(scenario.ids):
+        cfg = scenario.plant_config(vid)
+        hull = Hull(cfg.model(), cfg.start_state(), cfg.control_period_s, cfg.physics_step_s)
+        for k in range(steps):
+            assert hull.x == tuple(result.x[k, i])
+            hull.apply(result.u[k, i])
+            hull.advance()
+        assert hull.x == tuple(result.x[steps, i])
+
+
+def test_thrust_is_clamped_to_the_hull_limits_and_azimuths_pass():
+    model = load_model("csad").model
+    hull = Hull(model, np.zeros(6), 0.1, 0.05)
+    lim = model.limits
+    k = model.n_thrusters
+    u = np.concatenate([np.full(k, 10 * lim.f_max_n), np.linspace(-3.0, 3.0, k)])
+    u[0] = 10 * lim.f_min_n
+    hull.apply(u)
+    assert hull.applied[0] == lim.f_min_n and np.all(hull.applied[1:k] == lim.f_max_n)
+    np.testing.assert_array_equal(hull.applied[k:], u[k:])
+    clamped = Hull(model, np.zeros(6), 0.1, 0.05)
+    clamped.apply(np.clip(u, [lim.f_min_n] * k + [-9] * k, [lim.f_max_n] * k + [9] * k))
+    hull.advance()
+    clamped.advance()
+    assert hull.x == clamped.x  # the plant never integrates more thrust than the hull has
+
+
+def test_command_hold_applies_the_newest_until_the_timeout_then_fails_safe():
+    hold = CommandHold(timeout_s=0.5)
+    assert hold.decide(0.0).command is None and hold.failsafe_ticks == 0  # nothing yet: not a fail-safe tick
+    hold.offer("a", 0.0, 0.0)
+    hold.offer("old", -0.1, -0.1)  # overtaken under reordering: not taken
+    assert hold.decide(0.5).command == "a"  # 0.5 s old: still fresh (the timeout is inclusive)
+    late = hold.decide(0.6)
+    assert late.command is None and late.entered_failsafe and hold.failsafe_ticks == 1
+    assert not hold.decide(0.7).entered_failsafe and hold.failsafe_ticks == 2
+    hold.offer("b", 0.7, 0.7)
+    back = hold.decide(0.8)
+    assert back.command == "b" and back.left_failsafe and hold.failsafe_ticks == 2
+
+
+def test_plant_config_round_trips_and_matches_the_scenario(tmp_path):
+    scenario = load_scenario("crossing-drillship")
+    cfg = scenario.plant_config(3)
+    path = tmp_path / "hull-3.toml"
+    path.write_text(plant_config_toml(cfg))
+    assert load_plant_config(path) == cfg
+    entry = scenario.entry(3)
+    np.testing.assert_array_equal(cfg.start_state()[:2], [entry.start.north_m, entry.start.east_m])
+
+
+def test_the_plant_model_is_its_own_object_and_can_differ(tmp_path):
+    """Model mismatch is a setting: the simulated hulls integrate plant_vessel, the controllers plan with vessel."""
+    scenario = load_scenario("crossing-milliampere")
+    assert scenario.plant_model() is not scenario.spec().model
+    heavy = tmp_path / "heavy.toml"
+    heavy.write_text(Path(load_model("milliampere").source).read_text().replace("m11 = 2389.657", "m11 = 3000.0"))
+    text = short_scenario(tmp_path, "crossing-milliampere", 10.0).read_text()
+    mismatch = tmp_path / "mismatch.toml"
+    mismatch.write_text(text.replace('vessel = "milliampere"', f'vessel = "milliampere"\nplant_vessel = "{heavy}"', 1))
+    same = simulate(load_scenario(short_scenario(tmp_path, "crossing-milliampere", 10.0)))
+    other = simulate(load_scenario(mismatch))
+    assert load_scenario(mismatch).plant_config(1).vessel == str(heavy)
+    assert np.all(np.isfinite(other.x)) and not np.array_equal(same.x, other.x)
+    mismatch.write_text(
+        text.replace('vessel = "milliampere"', 'vessel = "milliampere"\nplant_vessel = "nowhere.toml"', 1)
+    )
+    with pytest.raises(ConfigError, match=r"nowhere\.toml"):
+        load_scenario(mismatch)
