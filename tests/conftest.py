@@ -20,3 +20,23 @@ def cached_run(scenario: str, options: RunOptions):
 @pytest.fixture(scope="session")
 def run_case():
     return cached_run
+
+
+# --- lanes -------------------------------------------------------------------------------
+# ``process``: the test starts a process (a fleet, a hull, a router, a worker pool, a python -c);
+# ``slow``: it runs a full-length scenario. ``make check`` runs neither. A test that starts a
+# process without saying so fails here, so the fast lane cannot drift into spawning.
+
+
+def _refuse_to_spawn(*args, **kwargs):
+    raise RuntimeError("this test starts a process: mark it @pytest.mark.process (see tests/conftest.py)")
+
+
+@pytest.fixture(autouse=True)
+def _processes_only_where_marked(request, monkeypatch):
+    if request.node.get_closest_marker("process") is None:
+        import multiprocessing.process
+        import subprocess
+
+        monkeypatch.setattr(subprocess.Popen, "__init__", _refuse_to_spawn)
+        monkeypatch.setattr(multiprocessing.process.BaseProcess, "start", _refuse_to_spawn)

@@ -13,6 +13,8 @@ from bridge.clock import parse_clock
 from fleet.scenario import load_scenario
 from fleet.sim import RunOptions, simulate
 
+pytestmark = pytest.mark.process  # every test here starts processes
+
 _IMPOSTOR = r"""
 import sys, time, zenoh
 from bridge.vessel_state import VesselState, decode_state, encode_state

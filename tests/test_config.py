@@ -112,6 +112,7 @@ def test_vessel_file_with_a_typo_is_rejected(tmp_path):
         load_vessel(path)
 
 
+@pytest.mark.process
 def test_cli_reports_a_bad_scenario_with_exit_code_2(tmp_path):
     path = _write(tmp_path, _base_text().replace("square_side_m", "square_size_m"))
     proc = subprocess.run(
@@ -121,6 +122,7 @@ def test_cli_reports_a_bad_scenario_with_exit_code_2(tmp_path):
     assert "unknown key 'square_size_m'" in proc.stderr and "Traceback" not in proc.stderr
 
 
+@pytest.mark.process
 def test_cli_rejects_an_unknown_uncontrolled_id():
     proc = subprocess.run(
         [sys.executable, "-m", "fleet.cli", "sim", "crossing-drillship", "--uncontrolled", "9", "--quiet"],

@@ -38,6 +38,7 @@ PURE = {
 }
 
 
+@pytest.mark.process
 @pytest.mark.parametrize("modules", list(PURE))
 def test_cores_import_nothing_with_io(modules):
     own = {m.strip().split(".")[0] for m in modules.split(",")}
@@ -77,6 +78,7 @@ def test_no_package_imports_one_above_it():
     assert wrong == []
 
 
+@pytest.mark.process
 def test_the_hull_process_does_not_import_the_launcher():
     code = (
         "import sys, plant.sitl\n"

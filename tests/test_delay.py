@@ -29,6 +29,7 @@ def _impaired(seed: int) -> ImpairmentConfig:
     return ImpairmentConfig(seed=seed, rules=tuple(parse_spec(r) for r in RULES))
 
 
+@pytest.mark.slow
 def test_same_seed_same_run_and_another_seed_another(tmp_path):
     sc = load_scenario(short_scenario(tmp_path, "crossing-milliampere", 80.0))
     a = simulate(sc, RunOptions(impairment=_impaired(5), delay_aware=True))
@@ -41,6 +42,7 @@ def test_same_seed_same_run_and_another_seed_another(tmp_path):
     assert a.link_counters["peer:2>1"]["lost_burst"] > 0 and a.link_counters["to_hull:1"]["lost"] > 0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["crossing-milliampere", "crossing-drillship"])
 def test_200_ms_and_20_percent_loss_the_delay_aware_barrier_keeps_the_distance(name):
     impairment = ImpairmentConfig(seed=1, rules=(parse_spec("peer:delay_s=0.2,loss=0.2"),))
@@ -72,6 +74,7 @@ def test_a_scenario_carries_its_impairment_and_the_command_line_adds_to_it(tmp_p
     assert "probability" in capsys.readouterr().err
 
 
+@pytest.mark.process
 def test_fleet_sweep_writes_its_table_plot_and_envelope(tmp_path, capsys):
     out = tmp_path / "sweep"
     argv = ["sweep", "--vessel", "drillship", "--delays", "0,1", "--losses", "0,0.5", "--barrier", "plain"]

@@ -48,6 +48,7 @@ def test_random_encounters_are_seeded_and_keep_their_separations(tmp_path, vesse
     assert tomllib.loads(text)["name"] == name
 
 
+@pytest.mark.slow
 def test_ninety_degree_crossing_paper_row_violates_shared_row_holds():
     """The independent finding (0.87 d_min with the paper's row, plain method). With the basic
     algorithm (22) the paper's row comes to 0.83 d_min here, while the QP was solved: a limit of
@@ -87,6 +88,7 @@ def test_evaluation_table_never_counts_a_deadlock_as_success():
     assert line["mean_arrival_time_s"] == pytest.approx(210.0) and line["qp_fallbacks"] == 3
 
 
+@pytest.mark.process
 def test_fleet_encounter_and_scenarios_commands():
     out = subprocess.run(
         [sys.executable, "-m", "fleet.cli", "encounter", "--vessel", "drillship", "--vessels", "5", "--seed", "3"],

@@ -14,6 +14,7 @@ import sys
 from collections import defaultdict
 
 import numpy as np
+import pytest
 from helpers import leftovers, run_fleet_beside, short_scenario
 
 from bridge.clock import parse_clock
@@ -23,6 +24,8 @@ from fleet.metrics import summarize
 from fleet.scenario import load_scenario
 from fleet.sim import RunOptions, simulate
 from recordings.mcap_file import iter_messages
+
+pytestmark = pytest.mark.process  # every test here starts processes
 
 Z999 = 3.2905  # two-sided 99.9 % normal quantile: the confidence of the loss-rate bounds
 

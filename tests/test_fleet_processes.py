@@ -25,6 +25,8 @@ from fleet.metrics import summarize
 from fleet.scenario import load_scenario
 from fleet.sim import RunOptions, simulate
 
+pytestmark = pytest.mark.process  # every test here starts processes
+
 
 @pytest.mark.parametrize("scenario", ["crossing-drillship", "crossing-90-milliampere"])
 def test_lockstep_fleet_reproduces_the_simulator(tmp_path, scenario):

@@ -35,6 +35,8 @@ from fleet.scenario import load_scenario
 from fleet.sim import RunOptions, simulate
 from recordings.mcap_file import iter_messages, read_metadata
 
+pytestmark = pytest.mark.process  # every test here starts processes
+
 FUZZER = Path(__file__).with_name("fuzzing.py")
 VICTIM = 2  # the vessel whose credentials the fuzzer holds
 

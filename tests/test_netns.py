@@ -31,7 +31,7 @@ from helpers import leftovers, short_scenario, write_plant_config
 
 from fleet.launcher import free_port
 
-pytestmark = pytest.mark.netns
+pytestmark = [pytest.mark.netns, pytest.mark.process]
 
 SUBNET = "10.231"
 IDS = (1, 2, 3, 4)

@@ -21,6 +21,8 @@ from vehicle_agent.core.allocation import Algorithm
 
 matplotlib.use("Agg")
 
+pytestmark = pytest.mark.slow  # every test here judges full-length runs
+
 SCENARIOS = ("crossing-milliampere", "crossing-drillship")
 
 
@@ -126,6 +128,7 @@ REQUIRED_KEYS = {
 }
 
 
+@pytest.mark.process
 def test_cli_json_exit_code_and_figure_of_a_deadlocked_run(tmp_path, run_case):
     proc = subprocess.run(
         [

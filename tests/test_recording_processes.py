@@ -27,6 +27,8 @@ from fleet.scenario import load_scenario
 from fleet.sim import RunOptions
 from recordings.mcap_file import has_summary, iter_messages, read_metadata, recover
 
+pytestmark = pytest.mark.process  # every test here starts processes
+
 RERUN = BIN / "rerun"
 FLEET = (sys.executable, "-m", "fleet.cli")
 DURATION_S = 30.0

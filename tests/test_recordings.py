@@ -81,6 +81,7 @@ def test_each_kind_of_sample_gets_its_channel_schema_and_times(tmp_path):
     assert read_metadata(path)["run"] == {"scenario": "unit"}
 
 
+@pytest.mark.process
 def test_bad_payloads_are_kept_counted_and_never_break_the_file(tmp_path):
     path = tmp_path / "bad.mcap"
     sink = _write(path, 3)
@@ -103,6 +104,7 @@ def test_bad_payloads_are_kept_counted_and_never_break_the_file(tmp_path):
     assert subprocess.run([RERUN, "mcap", "check", str(path)], capture_output=True).returncode == 0
 
 
+@pytest.mark.process
 def test_a_torn_file_is_readable_to_its_last_chunk_and_recovers(tmp_path):
     """What SIGKILL leaves: no summary and half a chunk at the end. Every flushed chunk reads back,
     and `recover` writes a complete file that rerun's own checker accepts."""
@@ -129,6 +131,7 @@ def test_a_torn_file_is_readable_to_its_last_chunk_and_recovers(tmp_path):
     sink.writer.close()
 
 
+@pytest.mark.process
 def test_tlog_export_is_read_by_mavlogdump(tmp_path):
     path = tmp_path / "r.mcap"
     _write(path, 25).writer.close()

@@ -199,6 +199,7 @@ def _attack(tmp_path: Path, signed: bool) -> tuple[int, int, str]:
     return hijacked, sent, line
 
 
+@pytest.mark.process
 def test_a_rogue_sender_commands_an_unsigned_hull(tmp_path):
     hijacked, sent, line = _attack(tmp_path, signed=False)
     print(f"\nunsigned: {hijacked} applied-thrust reports showed the rogue's command; {sent} rogue frames; {line}")
@@ -206,6 +207,7 @@ def test_a_rogue_sender_commands_an_unsigned_hull(tmp_path):
     assert leftovers(str(tmp_path)) == []
 
 
+@pytest.mark.process
 def test_a_rogue_sender_changes_nothing_on_a_signed_hull(tmp_path):
     hijacked, sent, line = _attack(tmp_path, signed=True)
     print(f"\nsigned: {hijacked} applied-thrust reports showed the rogue's command; {sent} rogue frames; {line}")
