@@ -63,6 +63,7 @@ def _step_all(nodes, hulls, bus) -> bool:
     ticks = {vid: nodes[vid].on_own_state(hull_state(hulls[vid]), bus.wall) for vid in nodes}
     if any(t.final for t in ticks.values()):
         for vid, tick in ticks.items():
+            nodes[vid].final_command(tick)
             nodes[vid].finish(tick, signing=None, mavlink={})
         return False
     for vid, node in nodes.items():
@@ -189,6 +190,6 @@ def test_a_command_is_the_controllers_output_and_the_final_one_is_disarmed(tmp_p
     cmd = node.act(tick)
     assert cmd.armed and cmd.lockstep and cmd.sim_time_s == 0.0
     np.testing.assert_array_equal(np.concatenate([cmd.thrust_n, cmd.azimuth_rad]), node.u_last)
-    last = node.finish(tick, signing=None, mavlink={})
+    last = node.final_command(tick)
     assert not last.armed and np.all(last.thrust_n == 0.0)
     np.testing.assert_array_equal(last.azimuth_rad, node.u_last[2:])

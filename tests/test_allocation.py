@@ -166,22 +166,33 @@ def test_active_barrier_is_satisfied_and_optimal(vessel, algorithm):
     assert J == pytest.approx(J_ref, rel=1e-4)
 
 
-@pytest.mark.parametrize("vessel", VESSEL_NAMES)
-@pytest.mark.parametrize("seed", range(6))
-def test_random_barrier_instances_match_the_reference(vessel, seed):
-    """Neighbours all around at random margins: objective equal to Clarabel's when solved."""
+def _random_neighbours(vessel: str, seed: int, closing_m_s: float):
+    """Three neighbours all around at 1.5-4 d_min (plus the k_v margin), closing at ``closing_m_s``."""
     spec, m, _, u0, tau_d, x = _instance(vessel, 40 + seed)
     rng = np.random.default_rng(seed)
     tau_d = tau_d + rng.normal(0, 0.5 * m.limits.f_max_n, 3)
     angles = rng.uniform(-math.pi, math.pi, 3)
     dist = spec.barrier.d_min_m * rng.uniform(1.5, 4.0, 3) + spec.barrier.k_v_s * x[3]
-    peers = np.column_stack([dist * np.cos(angles), dist * np.sin(angles), np.zeros(3), np.zeros(3)])
+    toward = -closing_m_s * np.column_stack([np.cos(angles), np.sin(angles)])
+    peers = np.column_stack([dist * np.cos(angles), dist * np.sin(angles), toward])
+    return spec, m, u0, tau_d, x, peers
+
+
+@pytest.mark.parametrize(
+    ("vessel", "seed", "closing_m_s", "binding"),
+    # at rest: every instance is feasible and no row binds; closing at 0.6 m/s, these two milliAmpere
+    # draws bind one row each and stay feasible (found by scanning seeds 0-5 of both hulls)
+    [*((v, s, 0.0, 0) for v in VESSEL_NAMES for s in range(6)), ("milliampere", 3, 0.6, 1), ("milliampere", 5, 0.6, 1)],
+)
+def test_random_barrier_instances_match_the_reference(vessel, seed, closing_m_s, binding):
+    """Neighbours all around: solved, the rows that bind as expected, objective equal to Clarabel's."""
+    spec, m, u0, tau_d, x, peers = _random_neighbours(vessel, seed, closing_m_s)
     res = Allocator(m, Algorithm.MODIFIED, spec.weights, 3).solve(u0, tau_d, x, peers, spec.barrier)
-    assert res.status in (AllocationStatus.SOLVED, AllocationStatus.RELAXED)
-    if res.status is AllocationStatus.SOLVED:
-        _, J_ref = reference_allocation(spec, Algorithm.MODIFIED, u0, tau_d, _rows(spec, m, x, u0, peers))
-        J = allocation_objective(m, Algorithm.MODIFIED, spec.weights, u0, tau_d, res.delta_u)
-        assert J == pytest.approx(J_ref, rel=1e-4)
+    assert res.status is AllocationStatus.SOLVED
+    assert int(res.active.sum()) == binding
+    _, J_ref = reference_allocation(spec, Algorithm.MODIFIED, u0, tau_d, _rows(spec, m, x, u0, peers))
+    J = allocation_objective(m, Algorithm.MODIFIED, spec.weights, u0, tau_d, res.delta_u)
+    assert J == pytest.approx(J_ref, rel=1e-4)
 
 
 @pytest.mark.parametrize("vessel", VESSEL_NAMES)
@@ -246,6 +257,10 @@ def test_azimuths_are_wrapped_and_rates_hold():
     u0 = np.array([300.0, 300.0, math.pi - 0.05, -math.pi + 0.05])
     tau_d = np.array([0.0, 400.0, 0.0])
     res = Allocator(m, Algorithm.MODIFIED, spec.weights, 0).solve(u0, tau_d, x, np.zeros((0, 4)), None)
+    unwrapped = u0[k:] + res.delta_u[k:]
+    # a sway force turns both azimuths through +-pi: thruster 2 from -pi + 0.05 past -pi (measured -3.48)
+    assert np.any(np.abs(unwrapped) > math.pi)
+    np.testing.assert_allclose(res.u[k:], (unwrapped + math.pi) % (2 * math.pi) - math.pi, atol=1e-12)
     assert np.all(res.u[k:] >= -math.pi) and np.all(res.u[k:] < math.pi)
     assert np.all(np.abs(res.delta_u[k:]) <= m.limits.delta_alpha_max_rad + 1e-12)
     assert np.all(np.abs(res.delta_u[:k]) <= m.limits.delta_f_max_n + 1e-9)

@@ -62,7 +62,7 @@ def test_a_scenario_carries_its_impairment_and_the_command_line_adds_to_it(tmp_p
     assert sc.impairment.seed == 4 and sc.impairment.link("peer", 1, 2).delay_s == 0.5
     code = cli.main(["sim", str(path), "--impair", "peer:1>2:loss=0.5", "--delay-aware", "--json", "--quiet"])
     summary = json.loads(capsys.readouterr().out)
-    assert code in (0, 1)
+    assert code == 1 and not summary["arrived"]  # 30 s is too short to arrive: a failed run, exit 1
     assert summary["impairment"]["seed"] == 4 and summary["delay_aware"]
     assert summary["impairment"]["specs"] == ["peer:delay_s=0.5", "peer:1>2:loss=0.5"]
     assert summary["link_counters"]["peer:1>2"]["lost"] > 0 and summary["link_counters"]["peer:2>1"]["lost"] == 0

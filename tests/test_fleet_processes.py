@@ -71,7 +71,7 @@ def _drive_solo(tmp_path: Path, hull_extra: tuple[str, ...] = ()) -> list[dict]:
     from bridge.zenoh_bus import loopback_config, vessel_key
 
     solo = _solo(tmp_path)
-    mav_port, zenoh_port = free_port(), free_port()
+    mav_port, zenoh_port = free_port(socket.SOCK_DGRAM), free_port()  # MAVLink over UDP, Zenoh over TCP
     cfg = tmp_path / "agent-1.toml"
     made = subprocess.run(
         [sys.executable, "-m", "fleet.cli", "agent-config", str(solo), "--id", "1", "--fleet", "solo"],
@@ -218,7 +218,11 @@ def test_realtime_fleet_is_safe_and_reports_deadline_misses(tmp_path):
     summary = summarize(run.result)
     assert run.died == []
     assert summary["min_distance_m"] >= 0.98 * summary["d_min_m"]
-    assert run.deadline_misses >= 0 and run.carried_ticks < 0.2 * run.result.x.shape[0] * 4
+    # two tallies of the same misses: the agents' own counters, and the 'late' flags of the records
+    # fleet up received; the second can fall short only by records that never reached it
+    counted = sum(final["counters"]["deadline_misses"] for final in run.final.values())
+    assert run.deadline_misses <= counted <= run.deadline_misses + run.carried_ticks
+    assert run.carried_ticks < 0.2 * run.result.x.shape[0] * 4
     # the realtime run approximates the lockstep one: same encounter, the same places at 60 s
     # give or take the timing (measured 0.02-0.64 m at 5x on a loaded 2-core machine; at 10x,
     # on a day this machine ran 40 % slower, up to 2.3 m: that is why this runs at 5x)

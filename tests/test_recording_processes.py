@@ -52,8 +52,9 @@ def recorded(tmp_path_factory):
         timeout=300,
     )
     # exit 1 is expected: 30 s is too short to arrive; what matters is that every process ran
-    assert proc.returncode in (0, 1) and proc.stdout, proc.stderr[-2000:]
+    assert proc.returncode == 1 and proc.stdout, proc.stderr[-2000:]
     summary = json.loads(proc.stdout)
+    assert not summary["arrived"] and summary["safe"]
     assert summary["died"] == [] and summary["carried_ticks"] == 0 and summary["lockstep_timeouts"] == 0
     assert leftovers(str(base)) == []
     return out, summary
@@ -254,7 +255,8 @@ def test_live_view_streams_to_a_rerun_server(tmp_path):
             text=True,
             timeout=300,
         )
-        assert proc.returncode in (0, 1) and "recording" not in proc.stderr, proc.stderr[-2000:]
+        # exit 1: the run is cut short of arrival, a failed run; a recording problem would be an error line
+        assert proc.returncode == 1 and "recording" not in proc.stderr, proc.stderr[-2000:]
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
             frame = _live_frame(saved)

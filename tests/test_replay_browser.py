@@ -92,15 +92,15 @@ def test_replay_in_the_web_viewer_shows_the_map(tmp_path):
                     if time.monotonic() > deadline:
                         raise
                     time.sleep(0.5)
-            lit = seen = 0
+            # poll the picture until it shows the map and has stopped changing (two shots alike)
+            previous = None
             while time.monotonic() < deadline:
-                time.sleep(3.0)
                 page.screenshot(path=str(shot))
-                lit, seen = _map_pixels(shot)
-                if lit > 5000 and seen >= 3:
-                    time.sleep(3.0)  # let the last frames land, then keep that picture
-                    page.screenshot(path=str(shot))
+                counts = _map_pixels(shot)
+                if counts[0] > 5000 and counts[1] >= 3 and counts == previous:
                     break
+                previous = counts
+                page.wait_for_timeout(500)  # the poll interval, not a wait for something to happen
             browser.close()
     finally:
         server.terminate()

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import os
 import re
+import socket
 import subprocess
 import sys
 import time
@@ -65,7 +66,7 @@ def test_key_files_are_private_and_well_formed(tmp_path):
 
 def test_signed_frames_pass_and_unsigned_wrong_key_and_replayed_ones_do_not():
     key, other = os.urandom(32), os.urandom(32)
-    rx, tx = _pair(free_port())
+    rx, tx = _pair(free_port(socket.SOCK_DGRAM))
     try:
         signing.enable(rx, key)
         assert "BAD_DATA" in _deliver(rx, tx)  # unsigned
@@ -88,7 +89,7 @@ def test_signed_frames_pass_and_unsigned_wrong_key_and_replayed_ones_do_not():
 def test_a_forged_far_future_timestamp_does_not_lock_the_sender_out():
     """pymavlink alone would record a forged frame's timestamp before checking its signature."""
     key = os.urandom(32)
-    rx, tx = _pair(free_port())
+    rx, tx = _pair(free_port(socket.SOCK_DGRAM))
     forger = None
     try:
         from pymavlink import mavutil
@@ -132,7 +133,7 @@ def _attack(tmp_path: Path, signed: bool) -> tuple[int, int, str]:
     from vehicle_agent.vessel_spec import load_vessel
 
     solo = _solo(tmp_path)
-    port = free_port()
+    port = free_port(socket.SOCK_DGRAM)  # the hull's MAVLink endpoint (UDP)
     cfg = tmp_path / "agent-1.toml"
     cfg.write_text(
         subprocess.run(

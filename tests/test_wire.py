@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import socket
 import time
 
 import numpy as np
@@ -12,6 +11,7 @@ import pytest
 from bridge import mavlink_profile as mp
 from bridge.vessel_state import SIZE, StateDecodeError, VesselState, decode_state, encode_state
 from bridge.zenoh_bus import all_states_key, loopback_config, state_key, vessel_id_from_key, vessel_key
+from fleet.launcher import free_port
 from vehicle_agent.vessel_spec import load_vessel
 
 RNG = np.random.default_rng(7)
@@ -195,17 +195,11 @@ def test_key_space():
         vessel_key("demo", 1, "a/b")
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def test_vessel_state_over_zenoh_loopback():
     """Two sessions pinned to loopback with an explicit port: what one publishes, the other decodes."""
     import zenoh
 
-    port = _free_port()
+    port = free_port()  # below the ephemeral range (fleet.launcher.free_port says why)
     sent = [
         VesselState(id=7, seq=i, stamp_s=0.1 * i, north_m=float(i), east_m=-1.0, v_north_m_s=0.5, v_east_m_s=0.0)
         for i in range(20)
@@ -235,4 +229,4 @@ def test_vessel_state_over_zenoh_loopback():
                 received.append(state)
         sub.undeclare()
         pub.undeclare()
-    assert [s.seq for s in received][-1] == 19 and received[-1] == sent[-1]
+    assert received == sent  # all 20, in order, each decoded to exactly what was sent

@@ -212,13 +212,10 @@ def run_agent(
                 if tick is None:
                     continue
                 if tick.final:
+                    send(node.final_command(tick))
                     node.counters.mavlink_rejected = mav_in.rejected()
-                    send(
-                        node.finish(
-                            tick,
-                            signing=None if signing_key is None else signing.counts(conn),
-                            mavlink=mav_in.summary(),
-                        )
+                    node.finish(
+                        tick, signing=None if signing_key is None else signing.counts(conn), mavlink=mav_in.summary()
                     )
                     break
                 if not node.started:

@@ -3,7 +3,7 @@
     inputs                                   outputs
     on_peer_sample(key, payload, arrived)    publish("state", VesselState bytes)   (to peers)
     on_own_state(HullState, received)  --->  publish("diag", diagnostics record)   (to observers)
-    act(tick) / finish(tick)                 ThrusterCommand                        (to the hull)
+    act(tick) / final_command(tick)          ThrusterCommand                        (to the hull)
 
 The process (``vehicle_agent.agent``) wires a Zenoh session and a MAVLink connection to it; a
 test wires an in-memory bus and a ``plant.hull.Hull`` (``tests/test_agent_node.py``) and gets
@@ -319,8 +319,14 @@ class AgentNode:
         self.counters.ticks = tick.step + 1
         return command
 
-    def finish(self, tick: Tick, *, signing: dict | None, mavlink: dict) -> mp.ThrusterCommand:
-        """The run's end: a disarmed command (zero thrust) and the final diagnostics record."""
+    def final_command(self, tick: Tick) -> mp.ThrusterCommand:
+        """The run's end: a disarmed command (zero thrust, the azimuths where they are). Send it
+        before :meth:`finish`, whose record counts what was sent."""
+        k = self.model.n_thrusters
+        return self._command(tick.t, np.concatenate([np.zeros(k), self.u_last[k:]]), False)
+
+    def finish(self, tick: Tick, *, signing: dict | None, mavlink: dict) -> None:
+        """Publish the final diagnostics record: the counters, what was published, every input's verdict."""
         self.published["diag"] = self.published.get("diag", 0) + 1  # this record counts itself
         record = diagnostics.encode_final(
             tick.t,
@@ -336,6 +342,3 @@ class AgentNode:
         )
         self.published["diag"] -= 1
         self.publish("diag", record)
-        return self._command(
-            tick.t, np.concatenate([np.zeros(self.model.n_thrusters), self.u_last[self.model.n_thrusters :]]), False
-        )
