@@ -5,15 +5,17 @@ table into one. It is strict on purpose: an unknown key, a missing key or a valu
 wrong type raises :class:`ConfigError` naming the file, the table and the key, with the
 closest valid key suggested. Defaults live on the dataclasses, nowhere else.
 
-Supported field types: ``float``, ``int``, ``str``, ``bool``, ``tuple[float, ...]``,
-``tuple[str, ...]``, ``X | None``, nested dataclasses and ``tuple[Dataclass, ...]``
-(a TOML array of tables).
+Supported field types: ``float``, ``int``, ``str``, ``bool``, an ``enum.Enum`` (by value), ``tuple[float, ...]``,
+``tuple[str, ...]``, ``X | None``, ``dict[str, X]`` (a table of named entries), nested
+dataclasses (a table, or an array of the dataclass's fields in order) and
+``tuple[Dataclass, ...]`` (a TOML array of tables).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import difflib
+import enum
 import math
 import tomllib
 import types
@@ -75,7 +77,16 @@ def _convert(hint: Any, value: Any, where: str) -> Any:
             return None
         return _convert(inner[0], value, where)
     if dataclasses.is_dataclass(hint):
+        if isinstance(value, list):  # the fields in order, e.g. burst = [0.05, 0.5]
+            names = [f.name for f in dataclasses.fields(hint) if f.init]
+            if len(value) > len(names):
+                raise ConfigError(f"{where}: at most {len(names)} values ({', '.join(names)}), got {len(value)}")
+            value = dict(zip(names, value, strict=False))
         return from_mapping(hint, value, where)
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise ConfigError(f"{where}: expected a table, got {type(value).__name__}")
+        return {key: _convert(args[1], item, f"{where}.{key}") for key, item in value.items()}
     if origin is tuple:
         if not isinstance(value, list):
             raise ConfigError(f"{where}: expected an array, got {type(value).__name__}")
@@ -85,6 +96,11 @@ def _convert(hint: Any, value: Any, where: str) -> Any:
                 raise ConfigError(f"{where}: expected {len(args)} values, got {len(value)}")
             return tuple(_convert(a, v, f"{where}[{i}]") for i, (a, v) in enumerate(zip(args, value, strict=True)))
         return tuple(_convert(item_type, v, f"{where}[{i}]") for i, v in enumerate(value))
+    if isinstance(hint, type) and issubclass(hint, enum.Enum):
+        choices = [member.value for member in hint]
+        if value not in choices:
+            raise ConfigError(f"{where}: {value!r} is not one of {', '.join(map(str, choices))}")
+        return hint(value)
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(f"{where}: expected a number, got {value!r}")

@@ -44,6 +44,8 @@ from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
 
+from .config import ConfigError, from_mapping
+
 KINDS = ("peer", "to_hull", "from_hull")
 JITTER_DISTRIBUTIONS = ("uniform", "normal")
 _EPS_S = 1e-9  # a delivery due "at" t is due at t despite float rounding
@@ -289,8 +291,18 @@ def _parse_value(key: str, raw: str, text: str) -> Any:
         raise ImpairmentError(f"--impair {text!r}: cannot read {key}={raw!r}") from None
 
 
+@dataclass(frozen=True)
+class _ImpairmentTable:
+    seed: int = 0
+    links: dict[str, LinkImpairment] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.seed < 0:
+            raise ImpairmentError("seed must be an integer >= 0")
+
+
 def from_table(table: Mapping[str, Any], where: str) -> ImpairmentConfig:
-    """The ``[impairment]`` table of a scenario::
+    """The ``[impairment]`` table of a scenario, read strictly (bridge.config)::
 
     [impairment]
     seed = 7
@@ -299,42 +311,18 @@ def from_table(table: Mapping[str, Any], where: str) -> ImpairmentConfig:
     "peer:1>2" = { jitter_s = 0.05, jitter = "normal" }
     "to_hull:3" = { outages = [[20.0, 25.0]] }
     "from_hull" = { burst = [0.05, 0.5] }
+
+    A rule sets only the settings it names (a later rule for the same link changes those alone).
     """
-    unknown = set(table) - {"seed", "links"}
-    if unknown:
-        raise ImpairmentError(f"{where}: unknown key {sorted(unknown)[0]!r} in [impairment]; keys: seed, links")
-    seed = table.get("seed", 0)
-    if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
-        raise ImpairmentError(f"{where}: impairment.seed must be an integer >= 0")
-    links = table.get("links", {})
-    if not isinstance(links, Mapping):
-        raise ImpairmentError(f"{where}: impairment.links must be a table of TARGET = {{ settings }}")
+    try:
+        raw = from_mapping(_ImpairmentTable, dict(table), where=f"{where}: impairment")
+    except ConfigError as exc:
+        raise ImpairmentError(str(exc)) from None
     rules = []
-    for name, values in links.items():
-        target = parse_target(name)
-        if not isinstance(values, Mapping):
-            raise ImpairmentError(f"{where}: impairment.links.{name!r} must be a table of settings")
-        settings = {}
-        for key, value in values.items():
-            if key not in _FIELDS:
-                raise ImpairmentError(
-                    f"{where}: impairment.links.{name!r}: unknown setting {key!r}; known: {', '.join(sorted(_FIELDS))}"
-                )
-            if key == "burst":
-                if not isinstance(value, list) or not 2 <= len(value) <= 4:
-                    raise ImpairmentError(f"{where}: {name}.burst must be [p_enter, p_exit(, loss_bad, loss_good)]")
-                value = Burst(*value)
-            elif key == "outages":
-                if not isinstance(value, list) or not all(isinstance(w, list) and len(w) == 2 for w in value):
-                    raise ImpairmentError(f"{where}: {name}.outages must be a list of [from_s, to_s]")
-                value = tuple((float(a), float(b)) for a, b in value)
-            settings[key] = value
-        try:
-            LinkImpairment(**settings)
-        except (ImpairmentError, TypeError) as exc:
-            raise ImpairmentError(f"{where}: impairment.links.{name!r}: {exc}") from None
-        rules.append((target, settings))
-    return ImpairmentConfig(seed=seed, rules=tuple(rules))
+    for name, spec in raw.links.items():
+        given = table["links"][name]
+        rules.append((parse_target(name), {key: getattr(spec, key) for key in given}))
+    return ImpairmentConfig(seed=raw.seed, rules=tuple(rules))
 
 
 # ---------------------------------------------------------------------------------------

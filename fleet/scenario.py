@@ -20,9 +20,8 @@ from bridge.impairment import ImpairmentConfig, ImpairmentError
 from bridge.impairment import from_table as impairment_from_table
 from bridge.vessel_state import MAX_ID
 from plant.config import ExternalForce, PlantConfig, StartPose
-from vehicle_agent.agent_config import AgentConfig, GoalPose
 from vehicle_agent.core.allocation import Algorithm
-from vehicle_agent.core.barrier import BarrierParams
+from vehicle_agent.core.barrier import BarrierParams, RowVariant
 from vehicle_agent.core.deadlock import DeadlockResolution
 from vehicle_agent.vessel_spec import VesselSpec, load_vessel
 from vessel_models.loader import load_model
@@ -98,8 +97,8 @@ class Scenario:
     square_side_m: float | None = None
     control_period_s: float = 0.1
     physics_step_s: float = 0.05
-    algorithm: str = "modified"
-    barrier_rows: str = "paper"  # "paper" (eq. 22b as printed) or "shared" (vehicle_agent/core/barrier.py)
+    algorithm: Algorithm = Algorithm.MODIFIED
+    barrier_rows: RowVariant = RowVariant.PAPER  # eq. 22b as printed, or shared (vehicle_agent/core/barrier.py)
     # the delay-aware barrier (docs/design.md "Delay and loss"): peers extrapolated to now and a
     # staleness margin on d_min for a neighbour accelerating at most staleness_accel_m_s2
     # (unset: the hull's thrust-limited maximum)
@@ -121,9 +120,8 @@ class Scenario:
         ratio = self.control_period_s / self.physics_step_s
         if abs(ratio - round(ratio)) > 1e-9 or ratio > 1000:
             raise ValueError("physics_step_s must divide control_period_s (into at most 1000 steps)")
-        Algorithm(self.algorithm)  # raises on an unknown name
-        if self.barrier_rows not in ("paper", "shared"):
-            raise ValueError(f"barrier_rows {self.barrier_rows!r}: 'paper' or 'shared'")
+        object.__setattr__(self, "algorithm", Algorithm(self.algorithm))
+        object.__setattr__(self, "barrier_rows", RowVariant(self.barrier_rows))
         ids = [v.id for v in self.vessels]
         if len(ids) < 1 or len(set(ids)) != len(ids):
             raise ValueError(f"vessel ids must be unique and at least one vessel given, got {ids}")
@@ -227,44 +225,3 @@ def scenario_from_mapping(data: dict, where: str) -> Scenario:
     if scenario.plant_vessel is not None:
         load_model(scenario.plant_vessel)
     return scenario
-
-
-def agent_config_for(
-    scenario: Scenario,
-    vessel_id: int,
-    fleet: str,
-    *,
-    algorithm: str | None = None,
-    uncontrolled: tuple[int, ...] = (),
-    cbf: bool = True,
-    deadlock_resolution: bool | None = None,
-    barrier_rows: str | None = None,
-    delay_aware: bool | None = None,
-) -> AgentConfig:
-    """What the agent of ``vessel_id`` must be told to run this scenario (as ``fleet sim`` would)."""
-    entry = scenario.entry(vessel_id)
-    spec = scenario.spec()
-    goal = goal_pose(entry)
-    # the scenario's own degrees, so the agent's radians() is bit-identical to the simulator's
-    yaw_deg = entry.goal.yaw_deg if entry.goal.yaw_deg is not None else (entry.start.yaw_deg or 0.0)
-    dl = scenario.deadlock_resolution
-    enabled = dl.enabled if deadlock_resolution is None else deadlock_resolution
-    return AgentConfig(
-        vessel=scenario.vessel,
-        id=vessel_id,
-        fleet=fleet,
-        peers=tuple(v.id for v in scenario.vessels if v.id != vessel_id),
-        goal=GoalPose(north_m=float(goal[0]), east_m=float(goal[1]), yaw_deg=yaw_deg),
-        barrier=scenario.barrier_params(spec),
-        algorithm=algorithm or scenario.algorithm,
-        use_barrier=cbf and entry.controlled and vessel_id not in uncontrolled,
-        control_period_s=scenario.control_period_s,
-        duration_s=scenario.duration_s,
-        deadlock=DeadlockResolution(enabled=enabled, accel_m_s2=dl.accel_m_s2, range_m=dl.range_m),
-        barrier_rows=barrier_rows or scenario.barrier_rows,
-        cooperative_peers=tuple(
-            v.id for v in scenario.vessels if v.id != vessel_id and cbf and v.controlled and v.id not in uncontrolled
-        ),
-        delay_aware=scenario.delay_aware if delay_aware is None else delay_aware,
-        staleness_accel_m_s2=scenario.staleness_accel_m_s2,
-    )

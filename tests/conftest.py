@@ -6,9 +6,10 @@ import functools
 
 import pytest
 
-from fleet.metrics import summarize
+from fleet.options import RunOptions
+from fleet.results.metrics import summarize
 from fleet.scenario import load_scenario
-from fleet.sim import RunOptions, simulate
+from fleet.sim import simulate
 
 
 @functools.cache

@@ -45,10 +45,10 @@ def mavlogdump_types(tlog: Path) -> Counter[str]:
 
 
 def run_fleet_beside(companion, timeout_s: float, scenario, options, clock, out_dir: Path, fleet: str):
-    """``fleet.launcher.run_fleet`` with a companion process (an impostor, an injector, a fuzzer)
+    """``fleet.launch.launcher.run_fleet`` with a companion process (an impostor, an injector, a fuzzer)
     started once the fleet is up: ``companion(procs, router)`` returns its argv (and may do more).
     Returns the run and the companion's (stdout, stderr, exit code); it never outlives the call."""
-    from fleet.launcher import run_fleet
+    from fleet.launch.launcher import run_fleet
 
     held: dict = {}
 

@@ -10,8 +10,9 @@ import pytest
 from helpers import leftovers, run_fleet_beside, short_scenario
 
 from bridge.clock import parse_clock
+from fleet.options import RunOptions
 from fleet.scenario import load_scenario
-from fleet.sim import RunOptions, simulate
+from fleet.sim import simulate
 
 pytestmark = pytest.mark.process  # every test here starts processes
 

@@ -14,7 +14,8 @@ from bridge import mavlink_profile as mp
 from bridge.clock import Clock
 from bridge.vessel_state import VesselState, encode_state
 from bridge.zenoh_bus import state_key
-from fleet.scenario import agent_config_for, load_scenario
+from fleet.options import resolve
+from fleet.scenario import load_scenario
 from fleet.sim import simulate
 from plant.hull import Hull
 from plant.sitl import hull_state
@@ -49,8 +50,9 @@ class MemoryBus:
 def _fleet(scenario, bus: MemoryBus, lockstep: bool = True):
     clock = Clock(lockstep=lockstep)
     nodes, hulls = {}, {}
+    run = resolve(scenario)
     for vid in scenario.ids:
-        cfg = agent_config_for(scenario, vid, FLEET)
+        cfg = run.agent_config(vid, FLEET)
         nodes[vid] = AgentNode(cfg, clock, bus.publisher(vid), wall=lambda: bus.wall)
         plant = scenario.plant_config(vid)
         hulls[vid] = Hull(plant.model(), plant.start_state(), plant.control_period_s, plant.physics_step_s)

@@ -78,7 +78,8 @@ def test_unknown_key_in_an_array_of_tables(tmp_path):
         ("duration_s = 400.0", 'duration_s = "long"', "duration_s: expected a number"),
         ("duration_s = 400.0", "duration_s = nan", "duration_s: expected a finite number"),
         ('vessel = "milliampere"', 'vessel = "titanic"', "unknown vessel 'titanic'"),
-        ('algorithm = "modified"', 'algorithm = "clever"', "clever"),
+        ('algorithm = "modified"', 'algorithm = "clever"', "algorithm: 'clever' is not one of basic, modified"),
+        ('algorithm = "modified"', 'barrier_rows = "half"', "barrier_rows: 'half' is not one of paper, shared"),
         ("id = 2", "id = 1", "vessel ids must be unique"),
         ("physics_step_s = 0.05", "physics_step_s = 0.03", "must divide control_period_s"),
     ],
@@ -131,3 +132,23 @@ def test_cli_rejects_an_unknown_uncontrolled_id():
         timeout=120,
     )
     assert proc.returncode == 2 and "no vessel with id [9]" in proc.stderr
+
+
+@pytest.mark.parametrize("delay_aware", [False, True])
+def test_agent_and_plant_configs_round_trip_through_their_toml(tmp_path, delay_aware):
+    """What fleet up writes for each agent and hull loads back equal, for every vessel of a scenario."""
+    from dataclasses import replace
+
+    from fleet.options import RunOptions, resolve
+    from plant.config import load_plant_config, plant_config_toml
+    from vehicle_agent.agent_config import agent_config_toml, load_agent_config
+
+    scenario = replace(load_scenario("crossing-drillship"), staleness_accel_m_s2=0.05 if delay_aware else None)
+    run = resolve(scenario, RunOptions(delay_aware=delay_aware, uncontrolled=(3,)))
+    for vid in scenario.ids:
+        agent, plant = run.agent_config(vid, "rt"), run.plant_config(vid)
+        (tmp_path / "a.toml").write_text(agent_config_toml(agent))
+        (tmp_path / "p.toml").write_text(plant_config_toml(plant))
+        assert load_agent_config(tmp_path / "a.toml") == agent
+        assert load_plant_config(tmp_path / "p.toml") == plant
+        assert agent.use_barrier == (vid != 3) and 3 not in agent.cooperative_peers

@@ -12,10 +12,11 @@ from helpers import SHIPPED, short_scenario
 from bridge.config import ConfigError
 from bridge.impairment import ImpairmentConfig, parse_spec
 from fleet import cli
-from fleet.metrics import summarize
+from fleet.options import RunOptions
+from fleet.results.metrics import summarize
 from fleet.scenario import load_scenario
-from fleet.sim import RunOptions, simulate
-from fleet.sweep import envelope_sentence, format_table, read_csv
+from fleet.sim import simulate
+from fleet.studies.sweep import envelope_sentence, format_table, read_csv
 
 RULES = (
     "peer:delay_s=0.3,jitter_s=0.1,jitter=normal,loss=0.2",
@@ -68,7 +69,7 @@ def test_a_scenario_carries_its_impairment_and_the_command_line_adds_to_it(tmp_p
     assert summary["link_counters"]["peer:1>2"]["lost"] > 0 and summary["link_counters"]["peer:2>1"]["lost"] == 0
     bad = tmp_path / "bad.toml"
     bad.write_text(text + '\n[impairment.links]\n"peer" = { delay = 0.5 }\n')
-    with pytest.raises(ConfigError, match=r"bad\.toml.*unknown setting 'delay'"):
+    with pytest.raises(ConfigError, match=r"bad\.toml.*unknown key 'delay'"):
         load_scenario(bad)
     assert cli.main(["sim", str(path), "--impair", "peer:loss=3"]) == 2
     assert "probability" in capsys.readouterr().err

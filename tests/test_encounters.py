@@ -10,11 +10,12 @@ from pathlib import Path
 
 import pytest
 
-from fleet import encounters
-from fleet.evaluate import table
-from fleet.metrics import summarize
+from fleet.options import RunOptions
+from fleet.results.metrics import summarize
 from fleet.scenario import load_scenario, shipped_scenarios
-from fleet.sim import RunOptions, simulate
+from fleet.sim import simulate
+from fleet.studies import encounters
+from fleet.studies.evaluate import table
 
 SHIPPED = Path(__file__).resolve().parents[1] / "fleet" / "scenarios"
 
@@ -24,7 +25,7 @@ def test_shipped_library_is_what_the_generator_writes(vessel):
     names = shipped_scenarios()
     for name, text in encounters.library(vessel):
         assert name in names
-        assert (SHIPPED / f"{name}.toml").read_text() == text, f"{name}: run fleet.encounters.write_library"
+        assert (SHIPPED / f"{name}.toml").read_text() == text, f"{name}: run fleet.studies.encounters.write_library"
         load_scenario(name)  # and it loads, strictly
 
 

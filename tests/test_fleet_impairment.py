@@ -19,10 +19,11 @@ from helpers import leftovers, run_fleet_beside, short_scenario
 
 from bridge.clock import parse_clock
 from bridge.impairment import ImpairmentConfig, parse_spec
-from fleet.launcher import run_fleet
-from fleet.metrics import summarize
+from fleet.launch.launcher import run_fleet
+from fleet.options import RunOptions
+from fleet.results.metrics import summarize
 from fleet.scenario import load_scenario
-from fleet.sim import RunOptions, simulate
+from fleet.sim import simulate
 from recordings.mcap_file import iter_messages
 
 pytestmark = pytest.mark.process  # every test here starts processes

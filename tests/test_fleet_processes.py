@@ -20,10 +20,11 @@ from helpers import leftovers as _leftovers
 from helpers import short_scenario as _short
 
 from bridge.clock import parse_clock
-from fleet.launcher import free_port, run_fleet
-from fleet.metrics import summarize
+from fleet.launch.launcher import free_port, run_fleet
+from fleet.options import RunOptions
+from fleet.results.metrics import summarize
 from fleet.scenario import load_scenario
-from fleet.sim import RunOptions, simulate
+from fleet.sim import simulate
 
 pytestmark = pytest.mark.process  # every test here starts processes
 
@@ -342,7 +343,7 @@ def test_a_launcher_killed_outright_leaves_nothing_behind(tmp_path):
 def test_an_agent_that_exits_without_its_final_record_does_not_keep_fleet_up_waiting(tmp_path):
     """In realtime a final record can be lost (publishers drop when congested) or refused; fleet up
     then counts the agent as died after a grace period instead of waiting for ever."""
-    from fleet.launcher import FINAL_RECORD_WAIT_S, Child, Fleet, _finished_silently
+    from fleet.launch.launcher import FINAL_RECORD_WAIT_S, Child, Fleet, _finished_silently
 
     quiet = subprocess.Popen([sys.executable, "-c", "pass"])
     quiet.wait()

@@ -30,9 +30,10 @@ from helpers import leftovers, run_fleet_beside, short_scenario
 
 from bridge.clock import parse_clock
 from bridge.mavlink_input import REJECTIONS
-from fleet.metrics import summarize
+from fleet.options import RunOptions
+from fleet.results.metrics import summarize
 from fleet.scenario import load_scenario
-from fleet.sim import RunOptions, simulate
+from fleet.sim import simulate
 from recordings.mcap_file import iter_messages, read_metadata
 
 pytestmark = pytest.mark.process  # every test here starts processes

@@ -165,7 +165,7 @@ def test_bad_specifications_say_what_is_wrong(spec, message):
 def test_the_scenario_table_is_strict():
     cfg = from_table({"seed": 3, "links": {"peer": {"delay_s": 0.2, "burst": [0.1, 0.5]}}}, "x.toml")
     assert cfg.link("peer", 1, 2).burst == Burst(0.1, 0.5)
-    with pytest.raises(ImpairmentError, match="unknown setting 'los'"):
+    with pytest.raises(ImpairmentError, match="unknown key 'los'"):
         from_table({"links": {"peer": {"los": 0.2}}}, "x.toml")
     with pytest.raises(ImpairmentError, match="unknown key 'seeds'"):
         from_table({"seeds": 1}, "x.toml")

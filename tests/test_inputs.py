@@ -32,7 +32,8 @@ from bridge.impairment import ImpairmentError, parse_spec
 from bridge.mavlink_input import REJECTIONS, MavlinkInput
 from bridge.process import RateLimitedLog
 from bridge.vessel_state import StateDecodeError, VesselState, decode_state, encode_state
-from fleet.scenario import agent_config_for, scenario_from_mapping
+from fleet.options import resolve
+from fleet.scenario import scenario_from_mapping
 from plant.sitl import check_command
 from vehicle_agent.agent import _start_instant
 from vehicle_agent.agent_config import AgentConfig, agent_config_toml
@@ -198,10 +199,10 @@ def test_a_mutated_scenario_loads_or_says_why(path, how, value):
         return
     scenario.spec()  # what it says can be built
     for entry in scenario.vessels:  # and every vessel of it can be configured
-        agent_config_for(scenario, entry.id, "fuzzed")
+        resolve(scenario).agent_config(entry.id, "fuzzed")
 
 
-_AGENT = tomllib.loads(agent_config_toml(agent_config_for(scenario_from_mapping(_SCENARIO, "x"), 1, "f")))
+_AGENT = tomllib.loads(agent_config_toml(resolve(scenario_from_mapping(_SCENARIO, "x")).agent_config(1, "f")))
 _AGENT_PATHS = [p for p in _paths(_AGENT) if p]
 
 

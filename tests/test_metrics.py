@@ -7,7 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from fleet.metrics import arrival_times, detect_deadlock, summarize, thruster_utilization
+from fleet.results.metrics import arrival_times, detect_deadlock, summarize, thruster_utilization
 from fleet.scenario import load_scenario
 from fleet.sim import simulate
 

@@ -29,7 +29,7 @@ import numpy as np
 import pytest
 from helpers import leftovers, short_scenario, write_plant_config
 
-from fleet.launcher import free_port
+from fleet.launch.launcher import free_port
 
 pytestmark = [pytest.mark.netns, pytest.mark.process]
 

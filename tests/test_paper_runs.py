@@ -13,10 +13,10 @@ import matplotlib
 import numpy as np
 import pytest
 
-from fleet.metrics import verdict
-from fleet.output import load_timeseries, write_run
+from fleet.options import RunOptions
+from fleet.results.metrics import verdict
+from fleet.results.output import load_timeseries, write_run
 from fleet.scenario import load_scenario
-from fleet.sim import RunOptions
 from vehicle_agent.core.allocation import Algorithm
 
 matplotlib.use("Agg")
@@ -64,7 +64,7 @@ def test_without_barrier_the_crossing_is_a_real_conflict(run_case, scenario):
 
 
 def _utilisation(run_case, scenario, algorithm, current: bool):
-    from fleet.paper import CURRENT_FRACTION
+    from fleet.studies.paper import CURRENT_FRACTION
 
     force = CURRENT_FRACTION * load_scenario(scenario).spec().model.limits.f_max_n if current else 0.0
     _, s = run_case(scenario, RunOptions(algorithm=algorithm, external_force_ned_n=(force, 0.0) if current else None))
@@ -154,7 +154,7 @@ def test_cli_json_exit_code_and_figure_of_a_deadlocked_run(tmp_path, run_case):
     assert summary["deadlock"] is True and summary["success"] is False
     assert "sim crossing-drillship" in proc.stderr  # progress went to stderr
     # the figure title carries the verdict: build it the same way and read the title back
-    from fleet.plots import draw_run
+    from fleet.results.plots import draw_run
 
     # the same run in-process (shared with the test above: the session caches it)
     result, _ = run_case("crossing-drillship", RunOptions(algorithm=Algorithm.MODIFIED, deadlock_resolution=False))

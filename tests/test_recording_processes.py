@@ -21,10 +21,10 @@ import pytest
 from helpers import BIN, leftovers, mavlogdump_types, short_scenario
 
 from bridge.clock import parse_clock
-from fleet.launcher import free_port, run_fleet, wait_for_tcp
-from fleet.metrics import summarize
+from fleet.launch.launcher import free_port, run_fleet, wait_for_tcp
+from fleet.options import RunOptions
+from fleet.results.metrics import summarize
 from fleet.scenario import load_scenario
-from fleet.sim import RunOptions
 from recordings.mcap_file import has_summary, iter_messages, read_metadata, recover
 
 pytestmark = pytest.mark.process  # every test here starts processes

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 from helpers import short_scenario
 
-from fleet.launcher import free_port
+from fleet.launch.launcher import free_port
 
 pytestmark = [pytest.mark.browser, pytest.mark.process]
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"

@@ -18,7 +18,7 @@ from helpers import SHIPPED, leftovers, write_plant_config
 
 from bridge import mavlink_profile as mp
 from bridge import signing
-from fleet.launcher import free_port
+from fleet.launch.launcher import free_port
 
 
 def _pair(port: int):

@@ -11,7 +11,7 @@ import pytest
 from bridge import mavlink_profile as mp
 from bridge.vessel_state import SIZE, StateDecodeError, VesselState, decode_state, encode_state
 from bridge.zenoh_bus import all_states_key, loopback_config, state_key, vessel_id_from_key, vessel_key
-from fleet.launcher import free_port
+from fleet.launch.launcher import free_port
 from vehicle_agent.vessel_spec import load_vessel
 
 RNG = np.random.default_rng(7)
@@ -199,7 +199,7 @@ def test_vessel_state_over_zenoh_loopback():
     """Two sessions pinned to loopback with an explicit port: what one publishes, the other decodes."""
     import zenoh
 
-    port = free_port()  # below the ephemeral range (fleet.launcher.free_port says why)
+    port = free_port()  # below the ephemeral range (fleet.launch.launcher.free_port says why)
     sent = [
         VesselState(id=7, seq=i, stamp_s=0.1 * i, north_m=float(i), east_m=-1.0, v_north_m_s=0.5, v_east_m_s=0.0)
         for i in range(20)

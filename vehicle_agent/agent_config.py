@@ -24,16 +24,17 @@ Example (``fleet agent-config crossing-milliampere --id 2`` prints one):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+import tomli_w
 
 from bridge.config import ConfigError, from_mapping, load_toml
 
 from .core.allocation import Algorithm
-from .core.barrier import BarrierParams
-from .core.controller import BARRIER_ROWS, ControllerConfig
+from .core.barrier import BarrierParams, RowVariant
+from .core.controller import ControllerConfig
 from .core.deadlock import DeadlockResolution
 from .vessel_spec import load_vessel
 
@@ -53,20 +54,19 @@ class AgentConfig:
     peers: tuple[int, ...]
     goal: GoalPose
     barrier: BarrierParams
-    algorithm: str = "modified"
+    algorithm: Algorithm = Algorithm.MODIFIED
     use_barrier: bool = True
     control_period_s: float = 0.1
     duration_s: float = 0.0  # 0: run until stopped
     deadlock: DeadlockResolution = field(default_factory=lambda: DeadlockResolution(enabled=False))
-    barrier_rows: str = "paper"  # "paper" or "shared" (vehicle_agent/core/barrier.py)
+    barrier_rows: RowVariant = RowVariant.PAPER  # vehicle_agent/core/barrier.py
     cooperative_peers: tuple[int, ...] = ()  # peers that run the same avoidance (shared rows split with these)
     delay_aware: bool = False  # extrapolate peers to now and widen d_min with their age (core/barrier.py)
     staleness_accel_m_s2: float | None = None  # the neighbour acceleration bound of that margin (None: hull's max)
 
     def __post_init__(self) -> None:
-        Algorithm(self.algorithm)
-        if self.barrier_rows not in BARRIER_ROWS:
-            raise ValueError(f"barrier_rows {self.barrier_rows!r}: one of {list(BARRIER_ROWS)}")
+        object.__setattr__(self, "algorithm", Algorithm(self.algorithm))
+        object.__setattr__(self, "barrier_rows", RowVariant(self.barrier_rows))
         if not set(self.cooperative_peers) <= set(self.peers):
             raise ValueError(f"cooperative_peers {list(self.cooperative_peers)} must be among peers")
         if self.id in self.peers or len(set(self.peers)) != len(self.peers):
@@ -85,7 +85,7 @@ class AgentConfig:
             pid=spec.pid,
             weights=spec.weights,
             barrier=self.barrier,
-            algorithm=Algorithm(self.algorithm),
+            algorithm=self.algorithm,
             control_period_s=self.control_period_s,
             use_barrier=self.use_barrier,
             deadlock=self.deadlock,
@@ -105,34 +105,10 @@ def load_agent_config(path: str | Path) -> AgentConfig:
 
 
 def agent_config_toml(cfg: AgentConfig) -> str:
-    """The TOML text of a config (what ``fleet up`` writes for each agent)."""
+    """The TOML text of a config (what ``fleet up`` writes for each agent); loads back equal."""
     if not isinstance(cfg, AgentConfig):
         raise ConfigError("expected an AgentConfig")
-    d, b = cfg.deadlock, cfg.barrier
-    return "\n".join(
-        [
-            f'vessel = "{cfg.vessel}"',
-            f"id = {cfg.id}",
-            f'fleet = "{cfg.fleet}"',
-            f"peers = [{', '.join(str(p) for p in cfg.peers)}]",
-            f"goal = {{ north_m = {cfg.goal.north_m!r}, east_m = {cfg.goal.east_m!r}, "
-            f"yaw_deg = {cfg.goal.yaw_deg!r} }}",
-            f'algorithm = "{cfg.algorithm}"',
-            f"use_barrier = {str(cfg.use_barrier).lower()}",
-            f"control_period_s = {cfg.control_period_s!r}",
-            f"duration_s = {cfg.duration_s!r}",
-            f'barrier_rows = "{cfg.barrier_rows}"',
-            f"cooperative_peers = [{', '.join(str(p) for p in cfg.cooperative_peers)}]",
-            f"delay_aware = {str(cfg.delay_aware).lower()}",
-            *([] if cfg.staleness_accel_m_s2 is None else [f"staleness_accel_m_s2 = {cfg.staleness_accel_m_s2!r}"]),
-            "[barrier]",
-            f"d_min_m = {b.d_min_m!r}",
-            f"k_v_s = {b.k_v_s!r}",
-            f"gamma_per_s = {b.gamma_per_s!r}",
-            "[deadlock]",
-            f"enabled = {str(d.enabled).lower()}",
-            f"accel_m_s2 = {d.accel_m_s2!r}",
-            f"range_m = {d.range_m!r}",
-            "",
-        ]
-    )
+    table = asdict(cfg)
+    if table["staleness_accel_m_s2"] is None:  # TOML has no null: an absent key is the default
+        del table["staleness_accel_m_s2"]
+    return tomli_w.dumps(table)

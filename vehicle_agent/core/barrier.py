@@ -50,6 +50,7 @@ period); it drops back when a fresh message arrives.
 
 from __future__ import annotations
 
+import enum
 import math
 from dataclasses import dataclass
 
@@ -60,6 +61,13 @@ from vessel_models.model import VesselModel, hydrodynamic_force
 # Below this separation the direction n is undefined; the row then uses n along the
 # relative velocity (or north when both are zero). Vessels are never this close in practice.
 _MIN_SEPARATION_M = 1e-9
+
+
+class RowVariant(enum.StrEnum):
+    """Which barrier row a vessel puts in its QP for each neighbour (``barrier_rows`` in configs)."""
+
+    PAPER = "paper"  # eq. (22b) as printed: each vessel takes the whole constraint
+    SHARED = "shared"  # half of each pair's constraint when the peer runs the same avoidance (below)
 
 
 @dataclass(frozen=True)

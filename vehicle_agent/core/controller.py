@@ -22,7 +22,7 @@ import numpy as np
 from vessel_models.model import VesselModel, hydrodynamic_force
 
 from .allocation import Algorithm, AllocationResult, AllocationWeights, Allocator, SolverSettings
-from .barrier import BarrierParams
+from .barrier import BarrierParams, RowVariant
 from .control import (
     PidParams,
     ReferenceState,
@@ -36,8 +36,6 @@ from .control import (
     reference_step,
 )
 from .deadlock import DeadlockResolution, starboard_bias
-
-BARRIER_ROWS = ("paper", "shared")
 
 
 @dataclass(frozen=True)
@@ -53,7 +51,7 @@ class ControllerConfig:
     solver: SolverSettings = field(default_factory=SolverSettings)
     # "paper": row (22b) as printed; "shared": half of each pair's constraint when the peer is
     # controlled too (barrier.py has the derivation and its condition)
-    barrier_rows: str = "paper"
+    barrier_rows: RowVariant = RowVariant.PAPER
     # delay-aware barrier (barrier.py "Staleness"): peers' ages widen d_min by a margin for a
     # neighbour accelerating at most staleness_accel_m_s2 (None: this hull's thrust-limited
     # maximum); ages beyond age_cap_s (a peer gone quiet, held still) count as age_cap_s
@@ -62,8 +60,8 @@ class ControllerConfig:
     age_cap_s: float = 5.0
 
     def __post_init__(self) -> None:
-        if self.barrier_rows not in BARRIER_ROWS:
-            raise ValueError(f"barrier_rows {self.barrier_rows!r}: one of {BARRIER_ROWS}")
+        object.__setattr__(self, "barrier_rows", RowVariant(self.barrier_rows))
+        object.__setattr__(self, "algorithm", Algorithm(self.algorithm))
         if self.staleness_accel_m_s2 is not None and not self.staleness_accel_m_s2 >= 0:
             raise ValueError("staleness_accel_m_s2 must be >= 0")
 
@@ -150,7 +148,7 @@ class VesselController:
             cfg.model, self.gains, eta, nu, ref.eta_d, ref.eta_d_dot, eta_d_ddot, state.integral, bias, hydro
         )
         share = None
-        if cfg.barrier_rows == "shared" and cooperative is not None:
+        if cfg.barrier_rows is RowVariant.SHARED and cooperative is not None:
             share = np.where(np.asarray(cooperative, dtype=bool), 0.5, 1.0)
         accel_bound = cfg.accel_bound_m_s2
         if ages is not None and accel_bound > 0:

@@ -33,12 +33,12 @@ from bridge.process import RateLimitedLog
 from bridge.signing import write_key_file
 from bridge.zenoh_auth import read_credentials, write_fleet_credentials
 from bridge.zenoh_bus import all_states_key, client_config, clock_key, vessel_id_from_key
+from fleet.options import ResolvedRun, RunOptions, resolve
+from fleet.scenario import Scenario
+from fleet.sim import STATUS_CODES, SimResult
 from plant.config import plant_config_toml
 from vehicle_agent.agent_config import agent_config_toml
-from vehicle_agent.core.allocation import Algorithm, AllocationStatus
-
-from .scenario import Scenario, agent_config_for, goal_pose
-from .sim import STATUS_CODES, RunOptions, SimResult
+from vehicle_agent.core.allocation import AllocationStatus
 
 GRACE_S = 3.0
 START_LEAD_S = 0.5  # how far ahead of the grant the fleet-wide start instant lies
@@ -191,14 +191,12 @@ def run_fleet(
     """
     import zenoh
 
-    if options.uncontrolled:
-        scenario = scenario.with_uncontrolled(tuple(options.uncontrolled))
-    spec = scenario.spec()
+    run = resolve(scenario, options)
+    scenario = run.scenario
     out_dir.mkdir(parents=True, exist_ok=True)
     logs = out_dir / "logs"
     logs.mkdir(exist_ok=True)
-    algorithm = Algorithm(options.algorithm or scenario.algorithm)
-    impairment = scenario.impairment if options.impairment is None else options.impairment
+    impairment = run.impairment
     impair_argv = ["--impair-seed", str(impairment.seed)]
     for rule in impairment.to_specs():
         impair_argv += ["--impair", rule]
@@ -250,20 +248,11 @@ def run_fleet(
             )
         for entry in scenario.vessels:
             port = free_port(socket.SOCK_DGRAM)
-            cfg = agent_config_for(
-                scenario,
-                entry.id,
-                fleet,
-                algorithm=algorithm.value,
-                cbf=options.cbf,
-                deadlock_resolution=options.deadlock_resolution,
-                barrier_rows=options.barrier_rows,
-                delay_aware=options.delay_aware,
-            )
+            cfg = run.agent_config(entry.id, fleet)
             cfg_path = out_dir / f"agent-{entry.id}.toml"
             cfg_path.write_text(agent_config_toml(cfg))
             hull_path = out_dir / f"hull-{entry.id}.toml"
-            hull_path.write_text(plant_config_toml(scenario.plant_config(entry.id)))
+            hull_path.write_text(plant_config_toml(run.plant_config(entry.id)))
             key_file = str(write_key_file(keys / f"vessel-{entry.id}.key"))
             procs.spawn(
                 f"hull-{entry.id}",
@@ -327,7 +316,7 @@ def run_fleet(
         recorder_exit = procs.stop()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-    result, carried = _assemble(scenario, spec, algorithm, options, records)
+    result, carried = _assemble(run, records)
     misses = sum(bool(r.get("late")) for per_vessel in records.values() for r in per_vessel.values())
     timeouts = sum(
         r.get("lockstep_timeouts", 0) for per_vessel in records.values() for r in per_vessel.values() if r.get("done")
@@ -350,7 +339,7 @@ def _spawn_recorder(
     procs, py, scenario, options, clock, fleet, router, out_dir, logs, rerun_url, rerun_spawn, credentials
 ) -> None:
     """The recorder subscribes before any vessel exists, so it sees every message of the run."""
-    from .recording import recording_metadata, write_metadata_file
+    from fleet.launch.recording import recording_metadata, write_metadata_file
 
     meta_path = out_dir / "recording-metadata.json"
     write_metadata_file(meta_path, recording_metadata(scenario, options, clock, fleet))
@@ -480,15 +469,16 @@ def _observe(zenoh, config, fleet: str, scenario: Scenario, procs: Fleet, stoppi
     return records, died
 
 
-def _assemble(scenario: Scenario, spec, algorithm: Algorithm, options: RunOptions, records) -> tuple[SimResult, int]:
+def _assemble(run: ResolvedRun, records) -> tuple[SimResult, int]:
     """The SimResult of the run, and how many vessel-steps were carried forward.
 
     A vessel-step without diagnostics (a realtime agent that acted only on a newer state,
     or an agent that died) repeats the vessel's last known record: exact for a dead agent in
     lockstep, where its hull does not move without commands; an approximation otherwise.
     """
+    scenario = run.scenario
     steps = round(scenario.duration_s / scenario.control_period_s)
-    T, N, K = steps + 1, len(scenario.vessels), spec.model.n_inputs
+    T, N, K = steps + 1, len(scenario.vessels), run.spec.model.n_inputs
     x = np.full((T, N, 6), np.nan)
     u = np.zeros((T, N, K))
     tau = np.zeros((T, N, 3))
@@ -521,19 +511,18 @@ def _assemble(scenario: Scenario, spec, algorithm: Algorithm, options: RunOption
                 slack[k, i] = rec["max_slack"]
                 solver[k, i] = rec["solver_time_us"] * 1e-6
                 iters[k, i] = rec["iterations"]
-    dl = scenario.deadlock_resolution
     return SimResult(
         scenario=scenario,
-        spec=spec,
-        algorithm=algorithm,
-        cbf=options.cbf,
-        deadlock_resolution=dl.enabled if options.deadlock_resolution is None else options.deadlock_resolution,
-        barrier_rows=options.barrier_rows or scenario.barrier_rows,
-        delay_aware=scenario.delay_aware if options.delay_aware is None else options.delay_aware,
-        impairment=scenario.impairment if options.impairment is None else options.impairment,
+        spec=run.spec,
+        algorithm=run.algorithm,
+        cbf=run.cbf,
+        deadlock_resolution=run.deadlock.enabled,
+        barrier_rows=run.barrier_rows,
+        delay_aware=run.delay_aware,
+        impairment=run.impairment,
         ids=scenario.ids,
         controlled=np.array([e.controlled for e in scenario.vessels]),
-        goals=np.array([goal_pose(e) for e in scenario.vessels]),
+        goals=run.goals(),
         t=np.arange(T) * scenario.control_period_s,
         x=x,
         u=u,

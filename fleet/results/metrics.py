@@ -22,9 +22,8 @@ from typing import Any
 
 import numpy as np
 
+from fleet.sim import STATUS_BY_CODE, SimResult
 from vessel_models.model import ned_velocity, utilization_percent
-
-from .sim import STATUS_BY_CODE, SimResult
 
 _ACTIVE_MEMORY_S = 1.0
 

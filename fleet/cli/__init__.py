@@ -372,7 +372,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "sweep":
             return _sweep(args)
         if args.command == "encounter":
-            from .encounters import random_encounter
+            from fleet.studies.encounters import random_encounter
 
             try:
                 print(random_encounter(args.vessel, args.vessels, args.seed)[1], end="")
@@ -386,7 +386,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "recordings":
             return _recordings(args)
         if args.command == "router":
-            from .router import serve_router
+            from fleet.launch.router import serve_router
 
             return serve_router(
                 args.listen or ["tcp/0.0.0.0:7447"], args.pid_file, args.exit_with_parent, args.auth_file
@@ -404,36 +404,26 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{user}: {path}")
             return EXIT_OK
         if args.command == "agent-config":
+            from fleet.options import RunOptions, resolve
+            from fleet.scenario import load_scenario
             from vehicle_agent.agent_config import agent_config_toml
 
-            from .scenario import agent_config_for, load_scenario
-
-            print(
-                agent_config_toml(
-                    agent_config_for(
-                        load_scenario(args.scenario),
-                        args.id,
-                        args.fleet,
-                        algorithm=args.algorithm,
-                        delay_aware=args.delay_aware,
-                    )
-                ),
-                end="",
-            )
+            options = RunOptions(algorithm=args.algorithm, delay_aware=args.delay_aware)
+            run = resolve(load_scenario(args.scenario), options)
+            print(agent_config_toml(run.agent_config(args.id, args.fleet)), end="")
             return EXIT_OK
         if args.command == "plant-config":
+            from fleet.scenario import load_scenario
             from plant.config import plant_config_toml
-
-            from .scenario import load_scenario
 
             print(plant_config_toml(load_scenario(args.scenario).plant_config(args.id)), end="")
             return EXIT_OK
         if args.command == "paper":
-            from .paper import run_paper
+            from fleet.studies.paper import run_paper
 
             return run_paper(args.out, jobs=args.jobs, log=lambda line: print(line, flush=True))
         if args.command == "bench":
-            from . import bench
+            from fleet.studies import bench
 
             sizes = tuple(int(v) for v in args.sizes.split(","))
             return bench.main(args.what, samples=args.samples, sizes=sizes, seconds=args.seconds)
@@ -447,7 +437,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _scenarios() -> int:
-    from .scenario import load_scenario, shipped_scenarios
+    from fleet.scenario import load_scenario, shipped_scenarios
 
     for name in shipped_scenarios():
         sc = load_scenario(name)
@@ -459,8 +449,7 @@ def _options(args: argparse.Namespace, scenario):
     from dataclasses import replace
 
     from bridge.impairment import ImpairmentError, parse_spec
-
-    from .sim import RunOptions
+    from fleet.options import RunOptions
 
     impairment = None
     if args.impair or args.impair_seed is not None:
@@ -493,7 +482,7 @@ def _floats(text: str, name: str, low: float, high: float) -> tuple[float, ...]:
 
 
 def _sweep(args: argparse.Namespace) -> int:
-    from .sweep import BARRIERS, envelope_sentence, format_table, sweep
+    from fleet.studies.sweep import BARRIERS, envelope_sentence, format_table, sweep
 
     delays = _floats(args.delays, "--delays", 0.0, 60.0)
     losses = _floats(args.losses, "--losses", 0.0, 1.0)
@@ -529,7 +518,7 @@ def _sweep(args: argparse.Namespace) -> int:
 
 
 def _report(summary: dict, scenario, wall: float, out: Path | None, as_json: bool) -> int:
-    from .metrics import verdict
+    from fleet.results.metrics import verdict
 
     summary["wall_time_s"] = wall
     summary["real_time_factor"] = scenario.duration_s / wall if wall > 0 else None
@@ -575,12 +564,11 @@ def _report(summary: dict, scenario, wall: float, out: Path | None, as_json: boo
 
 def _up(args: argparse.Namespace) -> int:
     from bridge.clock import parse_clock
-
-    from .launcher import ChildDied, run_fleet
-    from .metrics import summarize
-    from .output import write_run
-    from .progress import FleetStatus
-    from .scenario import load_scenario
+    from fleet.cli.progress import FleetStatus
+    from fleet.launch.launcher import ChildDied, run_fleet
+    from fleet.results.metrics import summarize
+    from fleet.results.output import write_run
+    from fleet.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
     options = _options(args, scenario)
@@ -644,7 +632,7 @@ def _up(args: argparse.Namespace) -> int:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from .evaluate import evaluate, format_table
+    from fleet.studies.evaluate import evaluate, format_table
 
     rows = tuple(v.strip() for v in args.barrier_rows.split(","))
     if not rows or any(r not in ("paper", "shared") for r in rows):
@@ -679,9 +667,8 @@ def _evaluate(args: argparse.Namespace) -> int:
 def _record(args: argparse.Namespace) -> int:
     from bridge.process import orphan_check, stop_flag
     from bridge.zenoh_bus import client_config, peer_config
+    from fleet.launch.recording import load_metadata_file, vessels_metadata
     from recordings.recorder import record, run_metadata_base
-
-    from .recording import load_metadata_file, vessels_metadata
 
     if not args.zenoh_connect and not args.zenoh_listen:
         raise ConfigError("fleet record: give --zenoh-connect ROUTER (or --zenoh-listen for peer mode)")
@@ -690,7 +677,7 @@ def _record(args: argparse.Namespace) -> int:
     except (OSError, ValueError) as exc:
         raise ConfigError(f"--metadata-file: {exc}") from None
     if args.scenario and "vessels" not in metadata:
-        from .scenario import load_scenario
+        from fleet.scenario import load_scenario
 
         metadata["vessels"] = vessels_metadata(load_scenario(args.scenario))
     attachments = {}
@@ -828,11 +815,11 @@ def _recordings(args: argparse.Namespace) -> int:
 def _sim(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    from .metrics import summarize
-    from .output import write_run
-    from .progress import Progress
-    from .scenario import load_scenario
-    from .sim import simulate
+    from fleet.cli.progress import Progress
+    from fleet.results.metrics import summarize
+    from fleet.results.output import write_run
+    from fleet.scenario import load_scenario
+    from fleet.sim import simulate
 
     scenario = load_scenario(args.scenario)
     options = replace(_options(args, scenario), external_force_ned_n=args.external_force, wire=args.wire_quantisation)

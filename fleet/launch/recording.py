@@ -11,9 +11,8 @@ import json
 from dataclasses import asdict
 from pathlib import Path
 
+from fleet.scenario import Scenario, goal_pose, start_state
 from recordings.recorder import run_metadata_base
-
-from .scenario import Scenario, goal_pose, start_state
 
 
 def vessels_metadata(scenario: Scenario) -> dict[str, str]:

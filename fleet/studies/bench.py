@@ -191,8 +191,8 @@ def bench_allocation(samples: int, out=print) -> bool:
 
 
 def bench_sim(out=print, repeats: int = 3) -> bool:
-    from .scenario import load_scenario
-    from .sim import simulate
+    from fleet.scenario import load_scenario
+    from fleet.sim import simulate
 
     out(f"in-process simulator, modified algorithm, median of {repeats} runs")
     header = f"{'scenario':24s} {'simulated':>9s} {'wall p50':>9s} {'real-time factor':>16s}"
@@ -310,11 +310,10 @@ def bench_scale(sizes: tuple[int, ...], seconds: float, out=print) -> bool:
     from pathlib import Path
 
     from bridge.clock import parse_clock
-
-    from .launcher import run_fleet
-    from .metrics import summarize
-    from .scenario import load_scenario
-    from .sim import RunOptions
+    from fleet.launch.launcher import run_fleet
+    from fleet.options import RunOptions
+    from fleet.results.metrics import summarize
+    from fleet.scenario import load_scenario
 
     out(f"fleet of processes, realtime at 1x, 10 Hz control, {seconds:g} s per size; then lockstep, 4 vessels")
     header = (
@@ -402,12 +401,11 @@ def bench_recording(
     from pathlib import Path
 
     from bridge.clock import parse_clock
+    from fleet.launch.launcher import run_fleet
+    from fleet.options import RunOptions
+    from fleet.scenario import load_scenario
     from recordings import replay as rp
     from recordings.mcap_file import has_summary, read_metadata
-
-    from .launcher import run_fleet
-    from .scenario import load_scenario
-    from .sim import RunOptions
 
     ok = True
     with tempfile.TemporaryDirectory(prefix="fleet-bench-rec-") as tmp:

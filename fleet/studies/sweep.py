@@ -20,11 +20,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from bridge.impairment import ImpairmentConfig, Target
-
-from .metrics import summarize
-from .parallel import run_logged, write_csv
-from .scenario import load_scenario
-from .sim import RunOptions, simulate
+from fleet.options import RunOptions
+from fleet.results.metrics import summarize
+from fleet.scenario import load_scenario
+from fleet.sim import simulate
+from fleet.studies.parallel import run_logged, write_csv
 
 DELAYS = (0.0, 0.1, 0.2, 0.5, 1.0, 1.5, 2.0)
 LOSSES = (0.0, 0.2, 0.4, 0.6, 0.8)

@@ -17,8 +17,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from .metrics import min_distance_series, verdict
-from .sim import SimResult
+from fleet.results.metrics import min_distance_series, verdict
+from fleet.sim import SimResult
 
 _COLOURS = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:olive"]
 _SNAPSHOTS = 9

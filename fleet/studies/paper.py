@@ -16,13 +16,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from fleet.options import RunOptions
+from fleet.results.metrics import summarize, verdict
+from fleet.results.output import write_run
+from fleet.scenario import load_scenario
+from fleet.sim import SimResult, simulate
 from vehicle_agent.core.allocation import Algorithm
 from vehicle_agent.vessel_spec import load_vessel
-
-from .metrics import summarize, verdict
-from .output import write_run
-from .scenario import load_scenario
-from .sim import RunOptions, SimResult, simulate
 
 # Table I of the paper: steady-state thruster utilisation [%] (max, min, mean)
 PAPER_TABLE_I = {
@@ -96,7 +96,7 @@ def _run_case(case: Case) -> tuple[Case, SimResult, dict[str, Any]]:
 
 def run_paper(out_dir: Path, jobs: int | None = None, log=print) -> int:
     """Run every case, write figures and tables under ``out_dir``; 0 if every reproduction succeeded."""
-    from .plots import paper_figure
+    from fleet.results.plots import paper_figure
 
     out_dir.mkdir(parents=True, exist_ok=True)
     cases = paper_cases()

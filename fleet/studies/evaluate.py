@@ -13,11 +13,12 @@ import statistics
 from dataclasses import dataclass
 from pathlib import Path
 
-from . import encounters
-from .metrics import summarize
-from .parallel import run_logged, write_csv
-from .scenario import load_scenario
-from .sim import RunOptions, simulate
+from fleet.options import RunOptions
+from fleet.results.metrics import summarize
+from fleet.scenario import load_scenario
+from fleet.sim import simulate
+from fleet.studies import encounters
+from fleet.studies.parallel import run_logged, write_csv
 
 ROWS = ("paper", "shared")
 DEADLOCK = (True, False)

@@ -26,8 +26,8 @@ from typing import Any
 
 import numpy as np
 
-from .metrics import thruster_utilization
-from .sim import STATUS_BY_CODE, SimResult
+from fleet.results.metrics import thruster_utilization
+from fleet.sim import STATUS_BY_CODE, SimResult
 
 
 def timeseries_columns(k: int) -> list[str]:
@@ -112,7 +112,7 @@ def write_run(result: SimResult, summary: dict[str, Any], out_dir: str | Path, f
     write_timeseries(result, out / "timeseries.csv")
     write_utilization(result, out / "utilization.csv")
     if figure:
-        from .plots import run_figure  # matplotlib only when a figure is wanted
+        from fleet.results.plots import run_figure  # matplotlib only when a figure is wanted
 
         run_figure(result, summary, out / "run.png")
     return out

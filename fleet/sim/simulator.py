@@ -24,7 +24,7 @@ with the same seed, so a lockstep fleet run reproduces an impaired run too:
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -38,33 +38,18 @@ from bridge.mavlink_profile import (
     time_usec,
 )
 from bridge.vessel_state import VesselState
+from fleet.options import RunOptions, resolve
+from fleet.scenario import Scenario, goal_pose, start_state
 from plant.hull import CommandHold, Hull
 from vehicle_agent.core.allocation import Algorithm, AllocationStatus
-from vehicle_agent.core.controller import ControllerConfig, VesselController
-from vehicle_agent.core.deadlock import DeadlockResolution
+from vehicle_agent.core.barrier import RowVariant
+from vehicle_agent.core.controller import VesselController
 from vehicle_agent.peers import PEER_TIMEOUT_S, PeerTable
 from vehicle_agent.vessel_spec import VesselSpec
 from vessel_models.model import ned_velocity
 
-from .scenario import Environment, Scenario, goal_pose, start_state
-
 STATUS_BY_CODE = tuple(AllocationStatus)  # SimResult.status holds indices into this
 STATUS_CODES = {status: i for i, status in enumerate(STATUS_BY_CODE)}
-
-
-@dataclass(frozen=True)
-class RunOptions:
-    """What a run changes relative to the scenario file (the CLI's switches)."""
-
-    algorithm: Algorithm | None = None  # None: the scenario's
-    uncontrolled: tuple[int, ...] = ()  # ids that solve without barrier rows
-    cbf: bool = True  # False: no barrier rows for anyone
-    deadlock_resolution: bool | None = None  # None: the scenario's setting
-    external_force_ned_n: tuple[float, float] | None = None  # None: the scenario's environment
-    wire: bool = False  # round states and commands exactly as the MAVLink wire does (float32)
-    barrier_rows: str | None = None  # None: the scenario's ("paper" or "shared")
-    impairment: ImpairmentConfig | None = None  # None: the scenario's
-    delay_aware: bool | None = None  # None: the scenario's
 
 
 @dataclass(frozen=True, eq=False)
@@ -89,7 +74,7 @@ class SimResult:
     max_slack: np.ndarray  # (T, N) largest barrier shortfall, m/s
     solver_time_s: np.ndarray  # (T, N)
     iterations: np.ndarray  # (T, N)
-    barrier_rows: str = "paper"
+    barrier_rows: RowVariant = RowVariant.PAPER
     delay_aware: bool = False
     impairment: ImpairmentConfig = field(default_factory=ImpairmentConfig)
     link_counters: dict | None = None  # impaired runs: each link's ChannelCounters, by link name
@@ -105,46 +90,19 @@ def simulate(
     progress: Callable[[float], None] | None = None,
 ) -> SimResult:
     """Run ``scenario`` to its end. ``progress`` is called with the completed fraction."""
-    options = options or RunOptions()
-    if options.uncontrolled:
-        scenario = scenario.with_uncontrolled(tuple(options.uncontrolled))
-    if options.external_force_ned_n is not None:
-        north, east = options.external_force_ned_n
-        scenario = replace(scenario, environment=Environment(force_north_n=north, force_east_n=east))
-    spec = scenario.spec()
+    run = resolve(scenario, options)
+    scenario, spec, wire = run.scenario, run.spec, run.wire
     model = spec.model
-    algorithm = Algorithm(options.algorithm or scenario.algorithm)
-    dl = scenario.deadlock_resolution
-    dl_on = dl.enabled if options.deadlock_resolution is None else options.deadlock_resolution
-    deadlock = DeadlockResolution(enabled=dl_on, accel_m_s2=dl.accel_m_s2, range_m=dl.range_m)
-    barrier = scenario.barrier_params(spec)
-    rows = options.barrier_rows or scenario.barrier_rows
-    delay_aware = scenario.delay_aware if options.delay_aware is None else options.delay_aware
-    impairment = scenario.impairment if options.impairment is None else options.impairment
     period = scenario.control_period_s
     N = len(scenario.vessels)
-    controllers: list[VesselController] = []
-    for entry in scenario.vessels:
-        config = ControllerConfig(
-            model=model,
-            pid=spec.pid,
-            weights=spec.weights,
-            barrier=barrier,
-            algorithm=algorithm,
-            control_period_s=period,
-            use_barrier=options.cbf and entry.controlled,
-            deadlock=deadlock,
-            barrier_rows=rows,
-            delay_aware=delay_aware,
-            staleness_accel_m_s2=scenario.staleness_accel_m_s2,
-            age_cap_s=PEER_TIMEOUT_S,
-        )
-        controllers.append(VesselController(config, goal_pose(entry), max_neighbours=N - 1))
+    controllers = [
+        VesselController(run.controller_config(e.id), goal_pose(e), max_neighbours=N - 1) for e in scenario.vessels
+    ]
     external = (scenario.environment.force_north_n, scenario.environment.force_east_n)
     plant_model = scenario.plant_model()
     hulls = [Hull(plant_model, start_state(e), period, scenario.physics_step_s, external) for e in scenario.vessels]
     # an agent starts its controller from the first state it receives; with the wire, quantised
-    first_seen = [quantise_state(HullState(0.0, *h.x)).as_array() if options.wire else np.array(h.x) for h in hulls]
+    first_seen = [quantise_state(HullState(0.0, *h.x)).as_array() if wire else np.array(h.x) for h in hulls]
     states = [c.initial_state(x0) for c, x0 in zip(controllers, first_seen, strict=True)]
 
     steps = round(scenario.duration_s / period)
@@ -160,13 +118,13 @@ def simulate(
     out_iter = np.zeros((T, N), dtype=np.int32)
     others = [np.array([j for j in range(N) if j != i], dtype=int) for i in range(N)]
     # which of each vessel's peers run the same avoidance (the shared rows split only with those)
-    avoiding = np.array([options.cbf and e.controlled for e in scenario.vessels])
+    avoiding = np.array([run.avoiding[v] for v in scenario.ids])
     cooperative = [avoiding[o] for o in others]
     report_every = max(1, steps // 100)
 
     limits = ThrustLimits(model.limits.f_min_n, model.limits.f_max_n)
     k_thr = model.n_thrusters
-    links = None if impairment.is_null else _Links(scenario, impairment, delay_aware)
+    links = None if run.impairment.is_null else _Links(scenario, run.impairment, run.delay_aware)
     for k in range(steps + 1):
         X = np.array([h.x for h in hulls])
         out_x[k] = X
@@ -174,7 +132,7 @@ def simulate(
             out_u[k] = out_u[k - 1] if k else 0.0
             break
         # what each agent sees of its own hull (ODOMETRY) and publishes (position, NED velocity)
-        seen = np.array([quantise_state(HullState(k * period, *row)).as_array() for row in X]) if options.wire else X
+        seen = np.array([quantise_state(HullState(k * period, *row)).as_array() for row in X]) if wire else X
         published = np.column_stack([seen[:, :2], ned_velocity(seen)])
         t = time_usec(k * period) / 1e6  # the instant as the wire carries it, bit for bit (stamps, ages)
         if links is not None:
@@ -186,7 +144,7 @@ def simulate(
                 own = links.own_state(i, t, seen[i])
                 if own is None:  # nothing delivered from the hull yet: hold the last command
                     held = out_u[k - 1, i] if k else np.zeros(K)
-                    sent = quantise_command(held[:k_thr], held[k_thr:], limits) if options.wire else held
+                    sent = quantise_command(held[:k_thr], held[k_thr:], limits) if wire else held
                     hulls[i].apply(links.command(i, t, sent))
                     hulls[i].advance()
                     out_u[k, i] = held
@@ -208,7 +166,7 @@ def simulate(
                 out_slack[k, i] = float(np.max(a.slack))
             out_time[k, i] = a.solver_time_s
             out_iter[k, i] = a.iterations
-            sent = quantise_command(out.u[:k_thr], out.u[k_thr:], limits) if options.wire else out.u
+            sent = quantise_command(out.u[:k_thr], out.u[k_thr:], limits) if wire else out.u
             hulls[i].apply(sent if links is None else links.command(i, t, sent))
             hulls[i].advance()
         if progress is not None and (k % report_every == 0):
@@ -218,9 +176,9 @@ def simulate(
     return SimResult(
         scenario=scenario,
         spec=spec,
-        algorithm=algorithm,
-        cbf=options.cbf,
-        deadlock_resolution=dl_on,
+        algorithm=run.algorithm,
+        cbf=run.cbf,
+        deadlock_resolution=run.deadlock.enabled,
         ids=scenario.ids,
         controlled=np.array([e.controlled for e in scenario.vessels]),
         goals=np.array([goal_pose(e) for e in scenario.vessels]),
@@ -234,9 +192,9 @@ def simulate(
         max_slack=out_slack,
         solver_time_s=out_time,
         iterations=out_iter,
-        barrier_rows=rows,
-        delay_aware=delay_aware,
-        impairment=impairment,
+        barrier_rows=run.barrier_rows,
+        delay_aware=run.delay_aware,
+        impairment=run.impairment,
         link_counters=None if links is None else links.counters(),
     )
 

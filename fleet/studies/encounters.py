@@ -47,7 +47,9 @@ def _toml(
     k = SCALE[vessel]
     accel, rng = DEADLOCK[vessel]
     tol, rest = TOLERANCE[vessel]
-    lines = [f"# {note}" if note else "# Written by fleet.encounters.write_library; edit the generator, not this file."]
+    lines = [
+        f"# {note}" if note else "# Written by fleet.studies.encounters.write_library: edit the generator, not this."
+    ]
     lines += [
         f'name = "{name}"',
         f'description = "{description}"',
@@ -178,7 +180,7 @@ def random_encounter(
         goals.append(draw(goals, far_from=s))
     poses = [(s[0], s[1], _heading(*s, *g), g[0], g[1]) for s, g in zip(starts, goals, strict=True)]
     name = f"random-{vessel}-n{n}-s{seed}"
-    note = f"fleet.encounters.random_encounter({vessel!r}, {n}, {seed}): starts and goals {sep:g} m apart"
+    note = f"fleet.studies.encounters.random_encounter({vessel!r}, {n}, {seed}): starts and goals {sep:g} m apart"
     text = _toml(
         name,
         f"{n} vessels, random starts and goals (seed {seed})",
