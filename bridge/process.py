@@ -1,8 +1,11 @@
-"""What every process of the fleet does alike: stop cleanly on SIGTERM and SIGINT, log refusals sparingly."""
+"""What every process of the fleet does alike: stop cleanly on SIGTERM and SIGINT, go when its
+parent goes, and log through ``logging``, refusals at most once per kind every 10 s."""
 
 from __future__ import annotations
 
 import ctypes
+import json
+import logging
 import math
 import os
 import signal
@@ -51,17 +54,75 @@ def orphan_check(enabled: bool) -> Callable[[], bool]:
 LOG_INTERVAL_S = 10.0
 
 
-class RateLimitedLog:
-    """One line per kind every ``interval_s`` seconds; the rest only counted (by the caller)."""
+class RateLimitFilter(logging.Filter):
+    """Lets a record that carries a ``kind`` (``extra={"kind": ...}``) through at most once per
+    logger and kind every ``interval_s`` seconds; the others are dropped here and only counted by
+    whoever logged them. Records without a kind pass untouched."""
 
-    def __init__(self, log: Callable[[str], None], prefix: str, interval_s: float = LOG_INTERVAL_S) -> None:
-        self.log = log
-        self.prefix = prefix
+    def __init__(self, interval_s: float = LOG_INTERVAL_S) -> None:
+        super().__init__()
         self.interval_s = interval_s
-        self._last: dict[str, float] = {}
+        self._last: dict[tuple[str, str], float] = {}
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        kind = getattr(record, "kind", None)
+        if kind is None:
+            return True
+        now = time.monotonic()
+        key = (record.name, kind)
+        if now - self._last.get(key, -math.inf) < self.interval_s:
+            return False
+        self._last[key] = now
+        record.msg = f"{record.msg} (rejected as {kind}; for {self.interval_s:g} s more, only counted)"
+        return True
+
+
+def rate_limited_logger(name: str, interval_s: float = LOG_INTERVAL_S) -> logging.Logger:
+    """``logging.getLogger(name)`` with a :class:`RateLimitFilter` on it (added once)."""
+    logger = logging.getLogger(name)
+    if not any(isinstance(f, RateLimitFilter) for f in logger.filters):
+        logger.addFilter(RateLimitFilter(interval_s))
+    return logger
+
+
+class RateLimitedLog:
+    """``refuse(kind, line)``: a warning on a rate-limited logger, ``prefix: line``, tagged with ``kind``.
+
+    ``log`` is a logger name (the usual way: route, silence or raise it with ``logging``) or, for
+    tests, a function taking the finished line.
+    """
+
+    def __init__(self, log: str | Callable[[str], None], prefix: str, interval_s: float = LOG_INTERVAL_S) -> None:
+        if isinstance(log, str):
+            self.logger = rate_limited_logger(log, interval_s)
+        else:
+            self.logger = logging.getLogger(f"{__name__}.{id(self)}")
+            self.logger.propagate = False
+            self.logger.addFilter(RateLimitFilter(interval_s))
+            handler = logging.Handler()
+            handler.emit = lambda record: log(record.getMessage())
+            self.logger.addHandler(handler)
+        self.prefix = prefix
 
     def __call__(self, kind: str, line: str) -> None:
-        now = time.monotonic()
-        if now - self._last.get(kind, -math.inf) >= self.interval_s:
-            self._last[kind] = now
-            self.log(f"{self.prefix}: {line} (rejected as {kind}; for {self.interval_s:g} s more, only counted)")
+        self.logger.warning("%s: %s", self.prefix, line, extra={"kind": kind})
+
+
+class JsonLines(logging.Formatter):
+    """One JSON object per record: time (unix s), level, logger, message, and the kind if any."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        out = {"time": record.created, "level": record.levelname.lower(), "logger": record.name}
+        out["message"] = record.getMessage()
+        if hasattr(record, "kind"):
+            out["kind"] = record.kind
+        return json.dumps(out)
+
+
+def setup_logging(level: str = "info", json_lines: bool = False) -> None:
+    """A process's logging: records at ``level`` and above to stderr, as plain lines or JSON lines."""
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(JsonLines() if json_lines else logging.Formatter("%(message)s"))
+    root = logging.getLogger()
+    root.handlers[:] = [handler]
+    root.setLevel(level.upper())

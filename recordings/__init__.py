@@ -1,1 +1,1 @@
-"""MCAP recording and Rerun replay of fleet traffic. Filled in by the recording work (issue 4)."""
+"""MCAP recording of fleet traffic, its Rerun replay and live view, and tlog export (docs/recordings.md)."""

@@ -123,7 +123,7 @@ def test_a_peer_that_goes_quiet_is_held_still_where_last_believed(tmp_path):
             missing = node.missing_peers(ticks[vid].t)
             assert missing == ([quiet] if k == 0 else [])  # waited for once, then not until it speaks
             if missing:
-                node.go_on_without(missing, ticks[vid].t, log=lambda line: None)
+                node.go_on_without(missing, ticks[vid].t)
         for vid, node in nodes.items():
             node.deliver(ticks[vid].t, ticks[vid].t)
             cmd = node.act(ticks[vid])

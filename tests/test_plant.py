@@ -101,3 +101,57 @@ def test_the_plant_model_is_its_own_object_and_can_differ(tmp_path):
     )
     with pytest.raises(ConfigError, match=r"nowhere\.toml"):
         load_scenario(mismatch)
+
+
+def _server(clock: str, **kwargs):
+    from bridge.clock import parse_clock
+    from plant.server import HullServer
+
+    model = load_model("milliampere").model
+    hull = Hull(model, np.zeros(6), 0.1, 0.05)
+    return hull, HullServer(hull, parse_clock(clock), command_timeout_s=1.0, vessel_id=1, **kwargs)
+
+
+def _command(t: float, thrust: float, lockstep: bool, armed: bool = True):
+    from bridge import mavlink_profile as mp
+
+    return mp.ThrusterCommand(t, np.array([thrust, thrust]), np.zeros(2), armed, lockstep)
+
+
+def test_lockstep_server_steps_once_per_command_of_its_instant_and_repeats_for_a_stale_one():
+    hull, server = _server("lockstep")
+    assert server.on_command(_command(0.0, 200.0, True), now=0.0)  # step to t = 0.1, report
+    assert hull.step == 1 and hull.applied[0] == 200.0
+    assert server.on_command(_command(0.0, 200.0, True), now=0.0)  # a retry: report again, no step
+    assert hull.step == 1 and server.counters.stale_commands == 1
+    assert not server.on_command(_command(5.0, 200.0, True), now=0.0)  # not its instant: nothing
+    assert hull.step == 1 and server.counters.commands == 3
+
+
+def test_lockstep_server_fails_safe_when_the_link_delivers_nothing_fresh():
+    from bridge.impairment import ImpairmentConfig, parse_spec
+
+    # every command from 1 s on is lost: the newest delivered one ages past the 1 s timeout
+    outage = ImpairmentConfig(seed=0, rules=(parse_spec("to_hull:outages=1-100"),))
+    hull, server = _server("lockstep", impairment=outage)
+    for _ in range(30):
+        server.on_command(_command(hull.time_s, 300.0, True), now=0.0)
+    # the outage window is closed: the last command delivered is that of t = 0.9 s, so from
+    # t = 2.0 s (step 20) on the newest is over 1 s old: steps 20-29 fail safe
+    assert server.hold.failsafe_ticks == 10 and hull.applied[0] == 0.0 and not hull.armed
+
+
+def test_realtime_server_starts_on_the_first_armed_command_and_ticks_on_the_wall_clock():
+    hull, server = _server("realtime:10")  # a period is 0.01 wall seconds
+    server.on_command(_command(0.0, 100.0, False, armed=False), now=0.0)
+    server.deliver(0.0)
+    assert not server.started and not server.tick_due(1.0)  # disarmed: the clock has not started
+    server.on_command(_command(0.0, 100.0, False), now=1.0)
+    server.deliver(1.0)
+    assert server.started and not server.tick_due(1.005)
+    assert server.tick_due(1.010) and hull.step == 1 and hull.applied[0] == 100.0
+    wall, stepped = 1.010, 1
+    while stepped < 20:  # no command after the first: fresh for 1 s of simulation time (10 periods)
+        wall += 0.01
+        stepped += server.tick_due(wall + 1e-9)
+    assert hull.step == 20 and server.hold.failsafe_ticks == 20 - 11 and hull.applied[0] == 0.0

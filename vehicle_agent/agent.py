@@ -20,35 +20,34 @@ the node, at the receiver: on every peer link into this agent and on the hull li
 from __future__ import annotations
 
 import argparse
+import logging
 import math
 import sys
 import threading
 import time
 from collections import deque
-from pathlib import Path
 
-from bridge import arguments, signing
+from bridge import arguments, options, signing
 from bridge import impairment as impairment_cli
 from bridge import mavlink_profile as mp
 from bridge.clock import Clock, parse_clock
 from bridge.config import ConfigError
 from bridge.impairment import ImpairmentConfig
 from bridge.mavlink_input import MavlinkInput
-from bridge.process import RateLimitedLog, orphan_check, stop_flag
-from bridge.zenoh_auth import CredentialsError, read_credentials
+from bridge.process import RateLimitedLog, orphan_check, setup_logging, stop_flag
 from bridge.zenoh_bus import (
     all_states_key,
-    client_config,
     clock_key,
     mavlink_tap_key,
-    peer_config,
     state_key,
     vessel_key,
 )
 
 from .agent_config import AgentConfig, load_agent_config
-from .node import AgentCounters, AgentNode
+from .node import LOGGER, AgentCounters, AgentNode
 from .peers import PEER_TIMEOUT_S
+
+log = logging.getLogger(LOGGER)
 
 INBOX_LIMIT = 4096  # Zenoh samples of one key waiting for the loop; beyond it the oldest is dropped (counted)
 INBOX_KEYS = 1024  # keys the agent keeps a queue for (peer mode without access control: anyone may invent some)
@@ -68,7 +67,6 @@ def run_agent(
     impairment: ImpairmentConfig | None = None,
     signing_key: bytes | None = None,
     orphaned=lambda: False,
-    log=lambda line: print(line, file=sys.stderr),
 ) -> AgentCounters:
     """The agent process's event loop: a Zenoh session and a MAVLink connection wired to an AgentNode."""
     import zenoh
@@ -100,7 +98,6 @@ def run_agent(
             lambda topic, payload: publishers[topic].put(payload),
             peer_timeout_s=peer_timeout_s,
             impairment=impairment,
-            log=log,
         )
         inboxes: dict[str, deque[tuple[float, bytes]]] = {}
 
@@ -141,7 +138,7 @@ def run_agent(
         mav_in = MavlinkInput(
             conn,
             {"ODOMETRY", "HEARTBEAT", "ACTUATOR_OUTPUT_STATUS"},
-            RateLimitedLog(log, f"vehicle-agent {cfg.id} MAVLink"),
+            RateLimitedLog(LOGGER, f"vehicle-agent {cfg.id} MAVLink"),
         )
         frames: deque = deque()
 
@@ -232,7 +229,7 @@ def run_agent(
                     if stop.is_set() or orphaned():
                         break  # told to stop, or fleet up is gone: not a peer's fault
                     if missing := node.missing_peers(tick.t):
-                        node.go_on_without(missing, tick.t, log)
+                        node.go_on_without(missing, tick.t)
                     node.deliver(tick.t, tick.t)
                 send(node.act(tick))
         finally:
@@ -266,11 +263,19 @@ def _sleep_until(unix_time: float) -> None:
         pass
 
 
-def main(argv: list[str] | None = None) -> int:
+def parser() -> argparse.ArgumentParser:
+    """The command line (fleet up builds its argv with fleet.launch.argv; a test parses it with this)."""
     parser = argparse.ArgumentParser(
         prog="vehicle-agent",
         description="One vessel's agent: PID + CBF allocation computed locally; own state and commands over "
         "MAVLink 2, peers' position and velocity over Zenoh.",
+        parents=[
+            options.clock_options(),
+            options.zenoh_options(),
+            options.signing_options("agent and its hull"),
+            options.lifetime_options(),
+            options.logging_options(),
+        ],
     )
     parser.add_argument("--config", required=True, help="agent TOML (fleet agent-config SCENARIO --id N writes one)")
     parser.add_argument(
@@ -279,34 +284,11 @@ def main(argv: list[str] | None = None) -> int:
         help="the hull's MAVLink endpoint, any pymavlink string: udpout:127.0.0.1:14550, tcp:host:5760, "
         "/dev/ttyUSB0,57600",
     )
-    parser.add_argument("--clock", default="lockstep", help="lockstep | realtime[:SPEED] (default lockstep)")
-    parser.add_argument(
-        "--zenoh-connect",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="Zenoh endpoint to connect to (router or peer), e.g. tcp/127.0.0.1:7447; repeatable",
-    )
-    parser.add_argument(
-        "--zenoh-listen",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="Zenoh endpoint to listen on (peer mode); repeatable",
-    )
-    parser.add_argument(
-        "--zenoh-mode", choices=["client", "peer"], default="client", help="client (through a router, default) or peer"
-    )
     parser.add_argument(
         "--peer-wait",
         type=arguments.positive_float,
         default=10.0,
         help="lockstep: wall seconds to wait for peers' states before going on without (default 10)",
-    )
-    parser.add_argument(
-        "--exit-with-parent",
-        action="store_true",
-        help="stop when the process that started this one goes away (fleet up sets it)",
     )
     parser.add_argument(
         "--wait-start",
@@ -320,19 +302,6 @@ def main(argv: list[str] | None = None) -> int:
         help="simulation seconds after a peer's newest state before it is held still where last believed to be "
         f"(default {PEER_TIMEOUT_S:g})",
     )
-    parser.add_argument(
-        "--zenoh-credentials-file",
-        type=Path,
-        metavar="PATH",
-        help="user:password (mode 0600) for a router that authenticates; fleet up writes vessel-N.credentials",
-    )
-    parser.add_argument(
-        "--signing-key-file",
-        type=Path,
-        metavar="PATH",
-        help="MAVLink 2 signing key shared with the hull (64 hex digits, mode 0600; fleet up writes one per vessel); "
-        "without it the link is unsigned, for endpoints that cannot sign, and the agent says so loudly",
-    )
     impairment_cli.add_arguments(
         parser, "peer:delay_s=0.2,loss=0.2 | peer:3>*:jitter_s=0.05,jitter=normal | from_hull:burst=0.05/0.5"
     )
@@ -341,21 +310,21 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="do not republish the hull link's MAVLink frames on Zenoh (recorders then see no MAVLink)",
     )
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    setup_logging(args.log_level, args.log_json)
     try:
         cfg = load_agent_config(args.config)
         clock = parse_clock(args.clock)
         links = impairment_cli.from_arguments(args)
-        key = None if args.signing_key_file is None else signing.read_key_file(args.signing_key_file)
-        credentials = None if args.zenoh_credentials_file is None else read_credentials(args.zenoh_credentials_file)
-        if args.zenoh_mode == "client":
-            zconfig = client_config(args.zenoh_connect, credentials)
-        else:
-            zconfig = peer_config(listen=args.zenoh_listen, connect=args.zenoh_connect)
-    except (ConfigError, impairment_cli.ImpairmentError, signing.SigningError, CredentialsError, ValueError) as exc:
-        print(f"vehicle-agent: error: {exc}", file=sys.stderr)
+        key = options.signing_key(args)
+        zconfig = options.zenoh_config(args)
+    except (ConfigError, impairment_cli.ImpairmentError, signing.SigningError, ValueError) as exc:
+        log.error("vehicle-agent: error: %s", exc)
         return 2
-    stop = stop_flag()
     counters = run_agent(
         cfg,
         args.mavlink,
@@ -363,19 +332,18 @@ def main(argv: list[str] | None = None) -> int:
         clock,
         peer_wait_s=args.peer_wait,
         peer_timeout_s=args.peer_timeout,
-        stop=stop,
+        stop=stop_flag(),
         wait_start=args.wait_start,
         mavlink_tap=not args.no_mavlink_tap,
         impairment=links,
         signing_key=key,
         orphaned=orphan_check(args.exit_with_parent),
     )
-    print(
+    log.info(
         f"vehicle-agent {cfg.id}: {counters.ticks} ticks, peer messages {counters.peer_messages}, "
         f"rejected {counters.peer_rejected}, unknown ids {counters.peer_unknown_id}, "
         f"lockstep timeouts {counters.lockstep_timeouts}, MAVLink rejected {counters.mavlink_rejected}, "
-        f"deadline misses {counters.deadline_misses}, skipped states {counters.skipped_states}",
-        file=sys.stderr,
+        f"deadline misses {counters.deadline_misses}, skipped states {counters.skipped_states}"
     )
     return 0
 

@@ -21,6 +21,7 @@ on the hull link's own states.
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
@@ -92,6 +93,8 @@ class Tick:
     final: bool  # the run's last instant: no command follows but the final one
 
 
+LOGGER = "vehicle_agent"  # the logger of every agent line (bridge.process.setup_logging routes it)
+
 # verdicts of the peer table that are worth a (rate-limited) line when a delivered state gets them
 _LOUD_ON_DELIVERY = {Verdict.FUTURE, Verdict.STALE, Verdict.CONFLICT, Verdict.OLDER, Verdict.DUPLICATE}
 
@@ -107,7 +110,6 @@ class AgentNode:
         *,
         peer_timeout_s: float = PEER_TIMEOUT_S,
         impairment: ImpairmentConfig | None = None,
-        log: Callable[[str], None] = lambda line: None,
         wall: Callable[[], float] = time.monotonic,
     ) -> None:
         self.cfg = cfg
@@ -142,7 +144,7 @@ class AgentNode:
         # as "delivered:<verdict>"
         self.peer_inputs: dict[int, dict[str, int]] = {pid: {"received": 0} for pid in cfg.peers}
         # at most one line per kind of rejection every 10 s (whichever peer or frame caused it)
-        self.rate_limited = RateLimitedLog(log, f"vehicle-agent {cfg.id}")
+        self.rate_limited = RateLimitedLog(LOGGER, f"vehicle-agent {cfg.id}")
         self.latencies: list[float] = []  # realtime: wall seconds from a peer state's stamp to its arrival
         self.last_odometry: tuple[float, float] | None = None  # (sim time, wall time) of the newest own state
         self.started = True  # the process holds this False until the fleet-wide start
@@ -240,11 +242,13 @@ class AgentNode:
         """Lockstep: peers whose state of instant t has not arrived (and that we still wait for)."""
         return self.arrivals.missing_at(t)
 
-    def go_on_without(self, missing: list[int], t: float, log: Callable[[str], None]) -> None:
+    def go_on_without(self, missing: list[int], t: float) -> None:
         """Lockstep: stop waiting for ``missing`` until they speak again."""
         self.counters.lockstep_timeouts += 1
         self.arrivals.absent.update(missing)
-        log(f"vehicle-agent {self.cfg.id}: no state from {missing} at t = {t:.1f} s; going on without")
+        logging.getLogger(LOGGER).warning(
+            "vehicle-agent %d: no state from %s at t = %.1f s; going on without", self.cfg.id, missing, t
+        )
 
     # --- own state -------------------------------------------------------------------------
 

@@ -33,6 +33,7 @@ from bridge.process import RateLimitedLog
 from bridge.signing import write_key_file
 from bridge.zenoh_auth import read_credentials, write_fleet_credentials
 from bridge.zenoh_bus import all_states_key, client_config, clock_key, vessel_id_from_key
+from fleet.launch import argv
 from fleet.options import ResolvedRun, RunOptions, resolve
 from fleet.scenario import Scenario
 from fleet.sim import STATUS_CODES, SimResult
@@ -112,8 +113,15 @@ class Fleet:
     """The running processes; stopping it is idempotent."""
 
     children: list[Child] = field(default_factory=list)
+    recorder_exit: int | None = None  # set by stop(): 0 means the recording was finalised
 
-    def spawn(self, name: str, argv: list[str], log_dir: Path, expected_exit: bool) -> Child:
+    def __enter__(self) -> Fleet:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    def spawn(self, name: str, argv: list[str], log_dir: Path, expected_exit: bool = False) -> Child:
         log_path = log_dir / f"{name}.log"
         handle = log_path.open("w")
         proc = subprocess.Popen(
@@ -152,6 +160,7 @@ class Fleet:
             self._terminate(recorder, recorder_timeout_s)
             code = recorder[0].proc.returncode
         self._terminate(router, GRACE_S)
+        self.recorder_exit = code
         return code
 
     @staticmethod
@@ -197,15 +206,11 @@ def run_fleet(
     logs = out_dir / "logs"
     logs.mkdir(exist_ok=True)
     impairment = run.impairment
-    impair_argv = ["--impair-seed", str(impairment.seed)]
-    for rule in impairment.to_specs():
-        impair_argv += ["--impair", rule]
     py = sys.executable
     router_port = free_port()
     router = f"tcp/127.0.0.1:{router_port}"
     # Zenoh users and access control for this run: vessel i publishes only as itself (bridge.zenoh_auth)
     credentials = write_fleet_credentials(out_dir / "zenoh", fleet, scenario.ids)
-    procs = Fleet()
     stopping = [False]
     rejected_diagnostics = [0]
 
@@ -214,108 +219,76 @@ def run_fleet(
 
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM, signal.SIGINT)}
     try:
-        # every child's command line names this run's directory (a copy of the scenario, a pid file),
-        # so what belongs to a run can always be found, and tests can prove nothing is left behind
-        scenario_copy = out_dir / "scenario.toml"
-        scenario_copy.write_bytes(Path(scenario.source).read_bytes())
-        procs.spawn(
-            "router",
-            [
-                py,
-                "-m",
-                "fleet.cli",
-                "router",
-                "--listen",
-                router,
-                "--pid-file",
-                str(out_dir / "router.pid"),
-                "--exit-with-parent",
-                "--auth-file",
-                str(credentials.router),
-            ],
-            logs,
-            expected_exit=False,
-        )
-        wait_for_tcp(router_port, time.monotonic() + 15.0)
-        recording = out_dir / "run.mcap" if record else None
-        keys = out_dir / "keys"  # one MAVLink signing key per vessel, for this run only
-        if keys.exists():
-            shutil.rmtree(keys)
-        keys.mkdir(mode=0o700)
-        if recording is not None:
-            _spawn_recorder(
-                procs, py, scenario, options, clock, fleet, router, out_dir, logs, rerun_url, rerun_spawn, credentials
-            )
-        for entry in scenario.vessels:
-            port = free_port(socket.SOCK_DGRAM)
-            cfg = run.agent_config(entry.id, fleet)
-            cfg_path = out_dir / f"agent-{entry.id}.toml"
-            cfg_path.write_text(agent_config_toml(cfg))
-            hull_path = out_dir / f"hull-{entry.id}.toml"
-            hull_path.write_text(plant_config_toml(run.plant_config(entry.id)))
-            key_file = str(write_key_file(keys / f"vessel-{entry.id}.key"))
-            procs.spawn(
-                f"hull-{entry.id}",
-                [
+        with Fleet() as procs:  # every child is stopped on every way out of this block
+            # every child's command line names this run's directory (a copy of the scenario, a pid file),
+            # so what belongs to a run can always be found, and tests can prove nothing is left behind
+            scenario_copy = out_dir / "scenario.toml"
+            scenario_copy.write_bytes(Path(scenario.source).read_bytes())
+            procs.spawn("router", argv.router_argv(py, router, out_dir / "router.pid", credentials.router), logs)
+            wait_for_tcp(router_port, time.monotonic() + 15.0)
+            recording = out_dir / "run.mcap" if record else None
+            keys = out_dir / "keys"  # one MAVLink signing key per vessel, for this run only
+            if keys.exists():
+                shutil.rmtree(keys)
+            keys.mkdir(mode=0o700)
+            if recording is not None:
+                _spawn_recorder(
+                    procs,
                     py,
-                    "-m",
-                    "plant.sitl",
-                    "--config",
-                    str(hull_path),
-                    "--mavlink",
-                    f"udpin:127.0.0.1:{port}",
-                    "--clock",
-                    str(clock),
-                    "--exit-with-parent",
-                    "--signing-key-file",
-                    key_file,
-                    *impair_argv,
-                ],
-                logs,
-                expected_exit=False,
-            )
-            procs.spawn(
-                f"agent-{entry.id}",
-                [
-                    py,
-                    "-m",
-                    "vehicle_agent.agent",
-                    "--config",
-                    str(cfg_path),
-                    "--mavlink",
-                    f"udpout:127.0.0.1:{port}",
-                    "--clock",
-                    str(clock),
-                    "--zenoh-connect",
+                    scenario,
+                    options,
+                    clock,
+                    fleet,
                     router,
-                    "--zenoh-credentials-file",
-                    str(credentials.for_vessel(entry.id)),
-                    "--wait-start",  # both clocks: start-up time is not a message delay
-                    "--exit-with-parent",
-                    "--signing-key-file",
-                    key_file,
-                    *impair_argv,
-                ],
-                logs,
-                expected_exit=True,
+                    out_dir,
+                    logs,
+                    rerun_url,
+                    rerun_spawn,
+                    credentials,
+                )
+            for entry in scenario.vessels:
+                port = free_port(socket.SOCK_DGRAM)
+                cfg = run.agent_config(entry.id, fleet)
+                cfg_path = out_dir / f"agent-{entry.id}.toml"
+                cfg_path.write_text(agent_config_toml(cfg))
+                hull_path = out_dir / f"hull-{entry.id}.toml"
+                hull_path.write_text(plant_config_toml(run.plant_config(entry.id)))
+                key_file = write_key_file(keys / f"vessel-{entry.id}.key")
+                procs.spawn(
+                    f"hull-{entry.id}",
+                    argv.hull_argv(
+                        py, config=hull_path, port=port, clock=clock, key_file=key_file, impairment=impairment
+                    ),
+                    logs,
+                )
+                agent = argv.agent_argv(
+                    py,
+                    config=cfg_path,
+                    port=port,
+                    clock=clock,
+                    router=router,
+                    credentials_file=credentials.for_vessel(entry.id),
+                    key_file=key_file,
+                    impairment=impairment,
+                )
+                procs.spawn(f"agent-{entry.id}", agent, logs, expected_exit=True)
+            if on_start is not None:
+                on_start(procs)
+            records, died = _observe(
+                zenoh,
+                client_config([router], read_credentials(credentials.users["launcher"])),
+                fleet,
+                scenario,
+                procs,
+                stopping,
+                progress,
+                status_line,
+                rejected_diagnostics,
             )
-        if on_start is not None:
-            on_start(procs)
-        records, died = _observe(
-            zenoh,
-            client_config([router], read_credentials(credentials.users["launcher"])),
-            fleet,
-            scenario,
-            procs,
-            stopping,
-            progress,
-            status_line,
-            rejected_diagnostics,
-        )
     finally:
-        recorder_exit = procs.stop()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+    recorder_exit = procs.recorder_exit
     result, carried = _assemble(run, records)
     misses = sum(bool(r.get("late")) for per_vessel in records.values() for r in per_vessel.values())
     timeouts = sum(
@@ -345,33 +318,19 @@ def _spawn_recorder(
     write_metadata_file(meta_path, recording_metadata(scenario, options, clock, fleet))
     ready = out_dir / "recorder.ready"
     ready.unlink(missing_ok=True)
-    argv = [
+    command = argv.recorder_argv(
         py,
-        "-m",
-        "fleet.cli",
-        "record",
-        "--fleet",
-        fleet,
-        "--zenoh-connect",
-        router,
-        "--out",
-        str(out_dir / "run.mcap"),
-        "--metadata-file",
-        str(meta_path),
-        "--attach",
-        str(out_dir / "scenario.toml"),
-        "--ready-file",
-        str(ready),
-        "--exit-with-parent",
-        "--quiet",
-        "--zenoh-credentials-file",
-        str(credentials.users["recorder"]),
-    ]
-    if rerun_url:
-        argv += ["--rerun-url", rerun_url]
-    elif rerun_spawn:
-        argv += ["--rerun"]
-    child = procs.spawn("recorder", argv, logs, expected_exit=False)
+        fleet=fleet,
+        router=router,
+        out=out_dir / "run.mcap",
+        metadata_file=meta_path,
+        attach=out_dir / "scenario.toml",
+        ready_file=ready,
+        credentials_file=credentials.users["recorder"],
+        rerun_url=rerun_url,
+        rerun_spawn=rerun_spawn,
+    )
+    child = procs.spawn("recorder", command, logs)
     deadline = time.monotonic() + 30.0
     while not ready.exists():
         if child.proc.poll() is not None or time.monotonic() > deadline:
@@ -410,7 +369,7 @@ def _observe(zenoh, config, fleet: str, scenario: Scenario, procs: Fleet, stoppi
     died: list[str] = []
     exited_at: dict[int, float] = {}
     last_progress = -1
-    refused = RateLimitedLog(lambda line: print(line, file=sys.stderr, flush=True), "fleet up")
+    refused = RateLimitedLog("fleet.launch", "fleet up")
     with zenoh.open(config) as session:
         sub = session.declare_subscriber(f"fleet/{fleet}/vessel/*/diag", zenoh.handlers.FifoChannel(1 << 16))
         states = session.declare_subscriber(all_states_key(fleet), zenoh.handlers.RingChannel(1024))

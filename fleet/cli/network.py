@@ -1,0 +1,65 @@
+"""fleet router and credentials: the Zenoh router and its users, for fleets on several hosts."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from bridge import options
+from bridge.config import ConfigError
+from fleet.cli.common import EXIT_OK
+
+
+def register(sub) -> None:
+    router = sub.add_parser(
+        "router", help="run a Zenoh router (for agents on several hosts)", parents=[options.lifetime_options()]
+    )
+    router.add_argument(
+        "--listen",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="e.g. tcp/0.0.0.0:7447 (repeatable; default tcp/0.0.0.0:7447)",
+    )
+    router.add_argument("--pid-file", help="write the router's process id to this file once it listens")
+    router.add_argument(
+        "--auth-file",
+        metavar="PATH",
+        help="users and access control (router-auth.json from 'fleet credentials' or fleet up); without it, "
+        "anyone may join",
+    )
+
+    creds = sub.add_parser(
+        "credentials",
+        help="write Zenoh users and access control for a fleet spread over several hosts",
+        description="Writes, into OUT (mode 0700): router-auth.json for 'fleet router --auth-file', and one "
+        "user:password file (0600) per vessel (vessel-N.credentials, for 'vehicle-agent --zenoh-credentials-file') "
+        "and per observer (recorder, launcher). Vessel N may publish only under fleet/FLEET/vessel/N/ and subscribe "
+        "to peers' states and the clock; the recorder may only subscribe; everything else is denied. Copy each file "
+        "to the host that needs it, and only there (docs/deployment.md).",
+    )
+    creds.add_argument("--fleet", required=True)
+    creds.add_argument("--vessels", required=True, help="comma list of vessel ids, e.g. 1,2,3,4")
+    creds.add_argument("--out", type=Path, required=True)
+    router.set_defaults(run=run_router)
+    creds.set_defaults(run=run_credentials)
+
+
+def run_router(args: argparse.Namespace) -> int:
+    from fleet.launch.router import serve_router
+
+    return serve_router(args.listen or ["tcp/0.0.0.0:7447"], args.pid_file, args.exit_with_parent, args.auth_file)
+
+
+def run_credentials(args: argparse.Namespace) -> int:
+    from bridge.zenoh_auth import write_fleet_credentials
+
+    try:
+        ids = [int(v) for v in args.vessels.split(",")]
+    except ValueError:
+        raise ConfigError(f"--vessels {args.vessels!r}: a comma list of integers") from None
+    made = write_fleet_credentials(args.out, args.fleet, ids)
+    print(f"router: {made.router}")
+    for user, path in made.users.items():
+        print(f"{user}: {path}")
+    return EXIT_OK

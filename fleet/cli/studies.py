@@ -1,0 +1,178 @@
+"""fleet paper, evaluate, sweep and bench: studies over many runs."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from bridge import arguments
+from bridge.config import ConfigError
+from fleet.cli.common import EXIT_OK, floats
+from vehicle_agent.core.barrier import RowVariant
+
+
+def register(sub) -> None:
+    paper = sub.add_parser(
+        "paper",
+        help="run all the paper's cases: Table I beside the paper's, Figs. 2-4",
+        description="Runs both crossings with the basic and modified algorithms, with and "
+        "without an uncontrolled vessel (8 runs that must succeed), plus the plain-method "
+        "and no-CBF checks; writes figures and Table I.",
+    )
+    paper.add_argument("--out", type=Path, default=Path("runs/paper"), help="output directory (default: runs/paper)")
+    paper.add_argument("--jobs", type=arguments.count, help="worker processes (default: one per core)")
+
+    ev = sub.add_parser(
+        "evaluate",
+        help="run the encounter library and seeded random encounters; a table per vessel",
+        description="Runs head-on, 90-degree crossing, overtaking and circles of 3-8 vessels, plus K seeded random "
+        "encounters of 4-8 vessels, for each barrier-row variant and deadlock-resolution setting, in parallel. "
+        "Prints a table per vessel (share arrived without violation, worst smallest distance, deadlocks, mean "
+        "arrival time, QP fallbacks) and writes evaluate.csv, evaluate_summary.csv and evaluate.png.",
+    )
+    ev.add_argument("--vessel", choices=["milliampere", "drillship", "both"], default="both")
+    ev.add_argument(
+        "--random",
+        type=arguments.int_in(0, 100_000),
+        default=10,
+        metavar="K",
+        help="random encounters per vessel (default 10)",
+    )
+    ev.add_argument("--seed", type=arguments.seed, default=1, help="seed of the first random encounter (default 1)")
+    ev.add_argument("--barrier-rows", default="paper,shared", help="comma list of variants (default paper,shared)")
+    ev.add_argument("--deadlock-resolution", default="on,off", help="comma list of on/off (default on,off)")
+    ev.add_argument("--jobs", type=arguments.count, help="worker processes (default: one per core)")
+    ev.add_argument("--out", type=Path, default=Path("runs/evaluate"), help="output directory (default runs/evaluate)")
+
+    sw = sub.add_parser(
+        "sweep",
+        help="smallest distance, arrival and QP fallbacks against peer-link delay and loss; the safe envelope",
+        description="Runs each hull's four-vessel crossing with the same delay and independent loss on every "
+        "peer link, over a grid, with the plain and the delay-aware barrier, in parallel. Prints a table per hull "
+        "and barrier and one sentence per hull stating where the fleet stayed >= 0.98 d_min; writes sweep.csv and "
+        "sweep.png.",
+    )
+    sw.add_argument("--vessel", choices=["milliampere", "drillship", "both"], default="both")
+    sw.add_argument("--delays", default="0,0.1,0.2,0.5,1,1.5,2", help="comma list of delays, s (default 0..2)")
+    sw.add_argument("--losses", default="0,0.2,0.4,0.6,0.8", help="comma list of loss rates (default 0..0.8)")
+    sw.add_argument("--seeds", default="1", help="comma list of impairment seeds (default 1)")
+    sw.add_argument(
+        "--jitter", type=arguments.non_negative_float, default=0.0, help="uniform jitter +- s on every link (default 0)"
+    )
+    sw.add_argument("--barrier", choices=["plain", "delay-aware", "both"], default="both")
+    sw.add_argument(
+        "--barrier-rows",
+        choices=[v.value for v in RowVariant],
+        help="barrier rows (default: the scenario's; the crossings use paper)",
+    )
+    sw.add_argument("--jobs", type=arguments.count, help="worker processes (default: one per core)")
+    sw.add_argument("--out", type=Path, default=Path("runs/sweep"), help="output directory (default runs/sweep)")
+
+    bench = sub.add_parser(
+        "bench",
+        help="benchmarks (print a table; CVXPY needed for 'allocation')",
+        description="allocation: QP step time against the same QP in CVXPY+OSQP; "
+        "sim: in-process real-time factor of the crossing scenarios; scale: N vessels as processes at 1x "
+        "(CPU, late ticks, peer latency, memory) and the lockstep real-time factor; recording: recorder "
+        "throughput with 32 vessels at 1x and replay speed of a 10-minute 16-vessel recording.",
+    )
+    bench.add_argument("what", choices=["allocation", "sim", "scale", "recording"])
+    bench.add_argument("--sizes", default="4,8,16,32", help="scale: fleet sizes (default 4,8,16,32)")
+    bench.add_argument(
+        "--seconds", type=arguments.positive_float, default=60.0, help="scale: simulated seconds per size (default 60)"
+    )
+    bench.add_argument(
+        "--samples", type=arguments.count, default=2000, help="allocation: QP instances per case (default 2000)"
+    )
+    paper.set_defaults(run=run_paper)
+    ev.set_defaults(run=run_evaluate)
+    sw.set_defaults(run=run_sweep)
+    bench.set_defaults(run=run_bench)
+
+
+def run_evaluate(args: argparse.Namespace) -> int:
+    from fleet.studies.evaluate import evaluate, format_table
+
+    rows = tuple(v.strip() for v in args.barrier_rows.split(","))
+    variants = [v.value for v in RowVariant]
+    if not rows or any(r not in variants for r in rows):
+        raise ConfigError(f"--barrier-rows {args.barrier_rows!r}: a comma list of {', '.join(variants)}")
+    dl_words = [v.strip() for v in args.deadlock_resolution.split(",")]
+    if not dl_words or any(w not in ("on", "off") for w in dl_words):
+        raise ConfigError(f"--deadlock-resolution {args.deadlock_resolution!r}: a comma list of on, off")
+    if args.random < 0:
+        raise ConfigError("--random must be >= 0")
+    vessels = ("milliampere", "drillship") if args.vessel == "both" else (args.vessel,)
+    start = time.perf_counter()
+    summary = evaluate(
+        vessels,
+        args.random,
+        args.seed,
+        args.out,
+        rows=rows,
+        deadlock=tuple(w == "on" for w in dl_words),
+        jobs=args.jobs,
+        log=lambda line: print(line, file=sys.stderr, flush=True),
+    )
+    print()
+    for line in format_table(summary):
+        print(line)
+    print(
+        f"\n{time.perf_counter() - start:.0f} s; evaluate.csv (every run), evaluate_summary.csv and evaluate.png "
+        f"in {args.out}/"
+    )
+    return EXIT_OK
+
+
+def run_sweep(args: argparse.Namespace) -> int:
+    from fleet.studies.sweep import BARRIERS, envelope_sentence, format_table, sweep
+
+    delays = floats(args.delays, "--delays", 0.0, 60.0)
+    losses = floats(args.losses, "--losses", 0.0, 1.0)
+    try:
+        seeds = tuple(int(v) for v in args.seeds.split(","))
+    except ValueError:
+        raise ConfigError(f"--seeds {args.seeds!r}: a comma list of integers") from None
+    if not 0.0 <= args.jitter <= 10.0:
+        raise ConfigError("--jitter must be in [0, 10] s")
+    vessels = ("milliampere", "drillship") if args.vessel == "both" else (args.vessel,)
+    barriers = BARRIERS if args.barrier == "both" else (args.barrier,)
+    start = time.perf_counter()
+    rows = sweep(
+        vessels,
+        args.out,
+        delays=delays,
+        losses=losses,
+        seeds=seeds,
+        barriers=barriers,
+        jitter_s=args.jitter,
+        rows=args.barrier_rows,
+        jobs=args.jobs,
+        log=lambda line: print(line, file=sys.stderr, flush=True),
+    )
+    print()
+    for line in format_table(rows):
+        print(line)
+    print()
+    for vessel in vessels:
+        print(envelope_sentence(rows, vessel))
+    print(f"\n{time.perf_counter() - start:.0f} s; sweep.csv (every run) and sweep.png in {args.out}/")
+    return EXIT_OK
+
+
+def run_paper(args: argparse.Namespace) -> int:
+    from fleet.studies.paper import run_paper as paper
+
+    return paper(args.out, jobs=args.jobs, log=lambda line: print(line, flush=True))
+
+
+def run_bench(args: argparse.Namespace) -> int:
+    from fleet.studies import bench
+
+    try:
+        sizes = tuple(int(v) for v in args.sizes.split(","))
+    except ValueError:
+        raise ConfigError(f"--sizes {args.sizes!r}: a comma list of integers") from None
+    return bench.main(args.what, samples=args.samples, sizes=sizes, seconds=args.seconds)

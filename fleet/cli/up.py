@@ -1,0 +1,109 @@
+"""fleet up: a scenario as a fleet of processes."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from bridge import options
+from bridge.config import ConfigError
+from fleet.cli.common import EXIT_FAILED_RUN, options_from, report, run_options
+
+
+def register(sub) -> None:
+    up = sub.add_parser(
+        "up",
+        parents=[run_options(), options.clock_options()],
+        help="run a scenario as a fleet of processes (agents, hulls, a Zenoh router)",
+        description="Spawns a Zenoh router, one hull-sitl and one vehicle-agent per vessel; agents share only "
+        "position and velocity over Zenoh and command their hull over MAVLink 2. Writes the same outputs and "
+        "summary as 'fleet sim'. Ctrl-C or SIGTERM stops every child.",
+    )
+    up.add_argument("scenario", help="shipped scenario name or path to a .toml file")
+    up.add_argument("--fleet", default="up", help="Zenoh key prefix fleet/<FLEET>/... (default 'up')")
+    up.add_argument("--out", type=Path, default=Path("runs/up"), help="outputs and child logs (default runs/up)")
+    up.add_argument("--json", action="store_true", help="print the summary as one JSON object on stdout")
+    up.add_argument("--quiet", action="store_true", help="no progress output")
+    up.add_argument(
+        "--no-record", action="store_true", help="do not record the run (default: OUT/run.mcap, every message)"
+    )
+    up.add_argument(
+        "--rerun", action="store_true", help="stream a live view to a Rerun viewer (spawns one unless --rerun-url)"
+    )
+    up.add_argument(
+        "--rerun-url",
+        metavar="URL",
+        help="live view to this Rerun gRPC endpoint, e.g. rerun+http://127.0.0.1:9876/proxy (implies --rerun)",
+    )
+    up.set_defaults(run=run_up)
+
+
+def run_up(args: argparse.Namespace) -> int:
+    from bridge.clock import parse_clock
+    from fleet.cli.progress import FleetStatus
+    from fleet.launch.launcher import ChildDied, run_fleet
+    from fleet.results.metrics import summarize
+    from fleet.results.output import write_run
+    from fleet.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    options = options_from(args, scenario)
+    if options.uncontrolled:
+        scenario.with_uncontrolled(options.uncontrolled)
+    try:
+        clock = parse_clock(args.clock)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    if not args.quiet:
+        print(
+            f"fleet up {scenario.name}: {len(scenario.vessels)} hulls, {len(scenario.vessels)} agents and a Zenoh "
+            f"router, clock {clock}; logs in {args.out}/logs",
+            file=sys.stderr,
+        )
+    start = time.perf_counter()
+    try:
+        status = FleetStatus(round(scenario.duration_s / scenario.control_period_s), enabled=not args.quiet)
+        run = run_fleet(
+            scenario,
+            options,
+            clock,
+            args.out,
+            fleet=args.fleet,
+            status_line=status,
+            record=not args.no_record,
+            rerun_url=args.rerun_url,
+            rerun_spawn=args.rerun,
+        )
+    except ChildDied as exc:
+        print(
+            f"fleet up: a process died: {exc}; every other process was stopped (logs in {args.out}/logs)",
+            file=sys.stderr,
+        )
+        return EXIT_FAILED_RUN
+    wall = time.perf_counter() - start
+    summary = summarize(run.result)
+    summary.update(
+        clock=str(clock),
+        deadline_misses=run.deadline_misses,
+        carried_ticks=run.carried_ticks,
+        lockstep_timeouts=run.lockstep_timeouts,
+        died=run.died,
+        recording=None if run.recording is None else {"path": str(run.recording), "recorder_exit": run.recorder_exit},
+    )
+    if run.died:
+        summary["success"] = False
+    write_run(run.result, summary, args.out)
+    code = report(summary, scenario, wall, args.out, args.json)
+    for reason in run.died:
+        print(f"fleet up: {reason}; the run went on without it", file=sys.stderr)
+    if run.recording is not None and not args.json:
+        state = "finalised" if run.recorder_exit == 0 else f"recorder exit {run.recorder_exit}"
+        print(
+            f"  recording {run.recording} ({state}); look at it with\n"
+            f"    fleet replay {run.recording} --spawn        (native viewer)\n"
+            f"    fleet replay {run.recording} --web          (browser, http://127.0.0.1:9090)\n"
+            f"    fleet replay {run.recording} --save run.rrd (headless; open later with 'rerun run.rrd')"
+        )
+    return EXIT_FAILED_RUN if run.died else code
