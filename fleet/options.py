@@ -69,21 +69,9 @@ class ResolvedRun:
         return tuple(v for v in self.ids if v != vessel_id and self.avoiding[v])
 
     def controller_config(self, vessel_id: int) -> ControllerConfig:
-        spec = self.spec
-        return ControllerConfig(
-            model=spec.model,
-            pid=spec.pid,
-            weights=spec.weights,
-            barrier=self.barrier,
-            algorithm=self.algorithm,
-            control_period_s=self.scenario.control_period_s,
-            use_barrier=self.avoiding[vessel_id],
-            deadlock=self.deadlock,
-            barrier_rows=self.barrier_rows,
-            delay_aware=self.delay_aware,
-            staleness_accel_m_s2=self.scenario.staleness_accel_m_s2,
-            age_cap_s=PEER_TIMEOUT_S,
-        )
+        """The controller of ``vessel_id``: the one its agent builds from :meth:`agent_config`, by the same code."""
+        config = self.agent_config(vessel_id, fleet="sim").controller_config(self.spec)
+        return replace(config, age_cap_s=PEER_TIMEOUT_S)  # the agent's --peer-timeout default
 
     def agent_config(self, vessel_id: int, fleet: str) -> AgentConfig:
         """What the agent of ``vessel_id`` is told (its controller equals :meth:`controller_config`)."""

@@ -36,7 +36,7 @@ from .core.allocation import Algorithm
 from .core.barrier import BarrierParams, RowVariant
 from .core.controller import ControllerConfig
 from .core.deadlock import DeadlockResolution
-from .vessel_spec import load_vessel
+from .vessel_spec import VesselSpec, load_vessel
 
 
 @dataclass(frozen=True)
@@ -78,8 +78,9 @@ class AgentConfig:
         if not 1 <= len(self.fleet) <= 64 or not all(c.isascii() and (c.isalnum() or c in "-_") for c in self.fleet):
             raise ValueError(f"fleet name {self.fleet!r}: use 1-64 letters, digits, '-' or '_'")
 
-    def controller_config(self) -> ControllerConfig:
-        spec = load_vessel(self.vessel)
+    def controller_config(self, spec: VesselSpec | None = None) -> ControllerConfig:
+        """The controller this agent runs; ``spec`` is its vessel if already loaded (else read from ``vessel``)."""
+        spec = spec or load_vessel(self.vessel)
         return ControllerConfig(
             model=spec.model,
             pid=spec.pid,

@@ -132,8 +132,7 @@ def bench_allocation(samples: int, out=print) -> bool:
         f"{'vessel':12s} {'nbrs':>4s} {'ours p50':>9s} {'ours p99':>9s} {'cvxpy p50':>10s} {'cvxpy p99':>10s} "
         f"{'ratio p50':>9s} {'max rel dJ':>11s} {'compared':>8s} {'relaxed':>7s}"
     )
-    out(header)
-    out("-" * len(header))
+    _table_header(out, header)
     ok = True
     results = {}
     import warnings
@@ -196,8 +195,7 @@ def bench_sim(out=print, repeats: int = 3) -> bool:
 
     out(f"in-process simulator, modified algorithm, median of {repeats} runs")
     header = f"{'scenario':24s} {'simulated':>9s} {'wall p50':>9s} {'real-time factor':>16s}"
-    out(header)
-    out("-" * len(header))
+    _table_header(out, header)
     ok = True
     for name in ("crossing-milliampere", "crossing-drillship"):
         sc = load_scenario(name)
@@ -320,8 +318,7 @@ def bench_scale(sizes: tuple[int, ...], seconds: float, out=print) -> bool:
         f"{'vessels':>7} {'procs':>5} {'CPU [cores]':>11} {'late ticks':>10} {'latency p50':>11} "
         f"{'latency p99':>11} {'RSS/proc':>9} {'min dist/d_min':>14}"
     )
-    out(header)
-    out("-" * len(header))
+    _table_header(out, header)
     ok = True
     with tempfile.TemporaryDirectory(prefix="fleet-bench-") as tmp:
         for n in sizes:
@@ -424,8 +421,7 @@ def bench_recording(
             f"{'published':>10} {'received':>10} {'missed':>7} {'dropped':>8} {'MCAP msgs':>10} {'samples/s':>10} "
             f"{'msgs/s':>9} {'batch max':>9}"
         )
-        out(header)
-        out("-" * len(header))
+        _table_header(out, header)
         out(
             f"{published:10d} {received:10d} {missed:7d} {dropped:8d} {written:10d} {received / wall:10.0f} "
             f"{written / wall:9.0f} {int(stats['max_batch']):9d}"
@@ -462,8 +458,7 @@ def bench_recording(
         header = (
             f"{'messages':>9} {'MCAP MB':>8} {'read only':>10} {'replay':>8} {'replay/read':>11} {'x real time':>11}"
         )
-        out(header)
-        out("-" * len(header))
+        _table_header(out, header)
         out(
             f"{rec.messages:9d} {size_mb:8.1f} {read_s:9.2f}s {replay_s:7.2f}s {replay_s / read_s:11.2f} "
             f"{replay_seconds / replay_s:11.1f}"
@@ -489,3 +484,9 @@ def main(what: str, samples: int = 2000, sizes: tuple[int, ...] = (4, 8, 16, 32)
 
 if __name__ == "__main__":
     sys.exit(main(sys.argv[1] if len(sys.argv) > 1 else "allocation"))
+
+
+def _table_header(out, header: str) -> None:
+    """A table's column names and a rule under them."""
+    out(header)
+    out("-" * len(header))
