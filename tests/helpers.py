@@ -75,3 +75,14 @@ def write_plant_config(scenario: str | Path, vessel_id: int, directory: Path) ->
     path = directory / f"hull-{vessel_id}.toml"
     path.write_text(plant_config_toml(load_scenario(scenario).plant_config(vessel_id)))
     return path
+
+
+def as_the_wire_carries(result):
+    """The simulator's states as an agent decodes them from ODOMETRY (float32), step by step: what a
+    lockstep fleet's diagnostics record, so the two can be compared to the last bit."""
+    import numpy as np
+
+    from bridge.mavlink_profile import HullState, quantise_state
+
+    steps = zip(result.t, result.x, strict=True)
+    return np.array([[quantise_state(HullState(t, *row)).as_array() for row in frame] for t, frame in steps])

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import SHIPPED, write_plant_config
+from helpers import SHIPPED, as_the_wire_carries, write_plant_config
 from helpers import leftovers as _leftovers
 from helpers import short_scenario as _short
 
@@ -32,8 +32,9 @@ pytestmark = pytest.mark.process  # every test here starts processes
 @pytest.mark.parametrize("scenario", ["crossing-drillship", "crossing-90-milliampere"])
 def test_lockstep_fleet_reproduces_the_simulator(tmp_path, scenario):
     """fleet up --clock lockstep is the same computation as fleet sim with the wire's rounding:
-    every vessel's position within 1 mm at every step (measured: 7e-7 m, the float32 of the
-    recorded odometry) and the same commands, over the full 400 s crossing. The 90-degree
+    every vessel's position within 1e-6 m at every step of the simulator's states as ODOMETRY
+    carries them (float32; the raw float64 states differ from those by up to 7e-7 m) and the same
+    commands, over the full 400 s crossing. The 90-degree
     crossing uses the shared barrier rows, so the agents' cooperative-peer lists are tested too.
     The milliAmpere crossing is reproduced the same way, under fuzzing, in test_fuzz.py."""
     sc = load_scenario(scenario)
@@ -42,8 +43,8 @@ def test_lockstep_fleet_reproduces_the_simulator(tmp_path, scenario):
     assert run.died == [] and run.carried_ticks == 0 and run.deadline_misses == 0 and run.lockstep_timeouts == 0
     distributed = run.result
     reference = simulate(sc, RunOptions(wire=True))
-    gap = np.linalg.norm(distributed.x[:, :, :2] - reference.x[:, :, :2], axis=-1)
-    assert gap.max() < 1e-3
+    gap = np.linalg.norm(distributed.x[:, :, :2] - as_the_wire_carries(reference)[:, :, :2], axis=-1)
+    assert gap.max() < 1e-6
     np.testing.assert_allclose(distributed.u, reference.u, atol=1e-9 * sc.spec().model.limits.f_max_n)
     summary = summarize(distributed)
     assert summary["min_distance_m"] >= 0.98 * summary["d_min_m"] and summary["success"]

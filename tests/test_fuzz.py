@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import leftovers, run_fleet_beside, short_scenario
+from helpers import as_the_wire_carries, leftovers, run_fleet_beside, short_scenario
 
 from bridge.clock import parse_clock
 from bridge.mavlink_input import REJECTIONS
@@ -124,8 +124,8 @@ def test_malformed_input_at_every_entry_point_moves_nothing_and_is_counted(tmp_p
         assert line is not None, f"hull {entry.id} did not stop cleanly: {text[-2000:]}"
         hull_lines[entry.id] = json.loads(line.split("; inputs ", 1)[1])
     reference = simulate(sc, RunOptions(wire=True))
-    gap = np.linalg.norm(run.result.x[:, :, :2] - reference.x[:, :, :2], axis=-1)
-    assert gap.max() < 1e-3, f"the fuzzed fleet left the undisturbed trajectory by {gap.max():.2e} m"
+    gap = np.linalg.norm(run.result.x[:, :, :2] - as_the_wire_carries(reference)[:, :, :2], axis=-1)
+    assert gap.max() < 1e-6, f"the fuzzed fleet left the undisturbed trajectory by {gap.max():.2e} m"
     np.testing.assert_allclose(run.result.u, reference.u, atol=1e-6 * reference.spec.model.limits.f_max_n)
     summary = summarize(run.result)
     assert summary["min_distance_m"] >= 0.98 * summary["d_min_m"] and summary["success"], summary

@@ -16,10 +16,12 @@ import time
 from collections import Counter
 from pathlib import Path
 
+import jsonschema
 import numpy as np
 import pytest
 from helpers import BIN, leftovers, mavlogdump_types, short_scenario
 
+from bridge import diagnostics
 from bridge.clock import parse_clock
 from fleet.launch.launcher import free_port, run_fleet, wait_for_tcp
 from fleet.options import RunOptions
@@ -66,11 +68,13 @@ def test_recording_holds_exactly_what_the_run_sent(recorded):
     assert has_summary(path)
     counts: Counter[str] = Counter()
     published = {}
+    validator = jsonschema.Draft202012Validator(diagnostics.JSON_SCHEMA)
     for channel, schema, message in iter_messages(path, allow_torn=False):
         counts[channel.topic] += 1
         assert channel.schema_id != 0 and schema is not None and schema.data, channel.topic
         if channel.topic.endswith("/diag"):
             record = json.loads(message.data)
+            validator.validate(record)  # every record of the run, the final ones included
             if record["done"]:
                 published[int(channel.topic.split("/")[3])] = record["published"]
     assert sorted(published) == [1, 2, 3, 4]
