@@ -91,3 +91,16 @@ def test_a_second_sender_for_one_id_is_counted_and_the_first_kept():
     assert not peers.screen(impostor, 0.3) and peers.counters.conflict == 1  # same stamp, other content
     assert peers.add(impostor, 0.3) == "conflict"
     assert peers.latest[2].north_m == 1.0
+
+
+def test_every_verdict_has_its_counter():
+    """The diagnostics' peer_table has one count per verdict, under the verdict's own name."""
+    from dataclasses import asdict
+
+    from vehicle_agent.peers import PeerCounters, Verdict
+
+    counters = PeerCounters()
+    assert set(asdict(counters)) == {v.value for v in Verdict}
+    for verdict in Verdict:
+        counters.count(verdict)
+    assert set(asdict(counters).values()) == {1}
