@@ -81,10 +81,6 @@ def run_agent(
         signing.warn_unsigned(f"vehicle-agent {cfg.id}", mavlink_endpoint)
     mav = conn.mav
     with zenoh.open(zenoh_config) as session:
-        # The callback only stamps and queues (never blocks, never calls Zenoh); the loop does the
-        # work. A bounded deque drops the oldest when full, like a ring channel, but the arrival
-        # time is taken when the sample arrives, not when the loop gets round to it.
-        # one queue per key, so that a peer that floods us pushes out only its own states
         # lockstep: nothing may be lost (every observer can count on every message), so a full
         # queue waits instead of dropping; realtime keeps Zenoh's default of dropping
         congestion = zenoh.CongestionControl.BLOCK if clock.lockstep else zenoh.CongestionControl.DROP
@@ -99,6 +95,10 @@ def run_agent(
             peer_timeout_s=peer_timeout_s,
             impairment=impairment,
         )
+        # The callback only stamps and queues (never blocks, never calls Zenoh); the loop does the
+        # work. A bounded deque drops the oldest when full, like a ring channel, but the arrival
+        # time is taken when the sample arrives, not when the loop gets round to it.
+        # one queue per key, so that a peer that floods us pushes out only its own states
         inboxes: dict[str, deque[tuple[float, bytes]]] = {}
 
         def on_sample(sample) -> None:
@@ -160,10 +160,11 @@ def run_agent(
                 return None
             return hull_state
 
-        def send(command: mp.ThrusterCommand) -> None:
-            mav.send(mp.encode_command(mav, command, node_limits))
+        limits = mp.ThrustLimits(node.model.limits.f_min_n, node.model.limits.f_max_n)
 
-        node_limits = mp.ThrustLimits(node.model.limits.f_min_n, node.model.limits.f_max_n)
+        def send(command: mp.ThrusterCommand) -> None:
+            mav.send(mp.encode_command(mav, command, limits))
+
         try:
             while not stop.is_set() and not orphaned():
                 now = time.monotonic()
