@@ -1,7 +1,10 @@
-"""One vessel's side of the harness.
+"""One vessel's controller, and the agent that runs it.
 
-``vehicle_agent.core`` is the pure control stack of the paper (models, PID, barrier
-functions, allocation QP): no I/O, no clocks, no transport. ``vehicle_agent.vessel_spec`` holds
-the vessel data files. The agent process that wraps the core comes with the fleet of
-processes.
+``core``          the pure control stack of the paper: reference filter and PID, barrier rows,
+                  allocation QP (no I/O, no clocks, no transport)
+``vessel_spec``   a vessel as the controller sees it: the model plus its Table II tuning
+``peers``         what the vessel believes of its neighbours
+``node``          the agent as an object: peer samples and own states in, commands out
+``agent``         the ``vehicle-agent`` process: Zenoh and MAVLink wired to the node
+``agent_config``  the agent's TOML file
 """
