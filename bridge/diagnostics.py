@@ -43,6 +43,12 @@ JSON_SCHEMA = {
         "iterations": {"type": "integer"},
         "peers": {"type": "array", "items": {"type": "integer"}, "description": "ids of the rows below"},
         "h": {**_NUMBERS, "description": "barrier value h^ij for each peer in 'peers', as this vessel saw it"},
+        "slack": {**_NUMBERS, "description": "shortfall of each peer's row in 'peers', m/s (0: met)"},
+        "row_active": {
+            "type": "array",
+            "items": {"type": "boolean"},
+            "description": "whether each peer's row in 'peers' held with equality",
+        },
         "peer_age_s": {
             **_NUMBERS,
             "description": "simulation-time age of the newest state of each peer in 'peers' at this tick",
@@ -107,6 +113,8 @@ def encode_tick(
                 "solver_time_us": a.solver_time_s * 1e6,
                 "iterations": a.iterations,
                 "h": _floats(a.h),
+                "slack": _floats(a.slack),
+                "row_active": [bool(v) for v in a.active],
             }
         )
     return json.dumps(record).encode()

@@ -15,7 +15,7 @@ from fleet.results.metrics import summarize
 from fleet.scenario import load_scenario, shipped_scenarios
 from fleet.sim import simulate
 from fleet.studies import encounters
-from fleet.studies.evaluate import table
+from fleet.studies.evaluate import format_table, table
 
 SHIPPED = Path(__file__).resolve().parents[1] / "fleet" / "scenarios"
 
@@ -74,19 +74,27 @@ def test_ninety_degree_crossing_paper_row_violates_shared_row_holds():
 
 
 def test_evaluation_table_never_counts_a_deadlock_as_success():
-    base = {"vessel": "milliampere", "barrier_rows": "shared", "deadlock_resolution": True, "qp_fallbacks": 0}
+    base = {"vessel": "milliampere", "barrier_rows": "shared", "deadlock_resolution": True, "qp_fallbacks": 0,
+            "relaxed_ticks": 0, "started_inside_safe_set": True}  # fmt: skip
     rows = [
         {**base, "scenario": "a", "min_distance_ratio": 1.2, "safe": True, "arrived": True, "deadlock": False,
          "mean_arrival_time_s": 200.0},
         {**base, "scenario": "b", "min_distance_ratio": 1.0, "safe": True, "arrived": False, "deadlock": True,
          "mean_arrival_time_s": None},
         {**base, "scenario": "c", "min_distance_ratio": 0.9, "safe": False, "arrived": True, "deadlock": False,
-         "mean_arrival_time_s": 220.0, "qp_fallbacks": 3},
+         "mean_arrival_time_s": 220.0, "qp_fallbacks": 3, "relaxed_ticks": 2},
+        {**base, "scenario": "d", "min_distance_ratio": 1.1, "safe": True, "arrived": False, "deadlock": False,
+         "mean_arrival_time_s": None, "started_inside_safe_set": False},
     ]  # fmt: skip
     (line,) = table(rows)
-    assert line["runs"] == 3 and line["arrived_without_violation_percent"] == pytest.approx(100 / 3)
+    assert line["runs"] == 4 and line["arrived_without_violation_percent"] == pytest.approx(100 / 4)
     assert line["deadlocks"] == 1 and line["below_0.98_d_min"] == 1 and line["worst_scenario"] == "c"
     assert line["mean_arrival_time_s"] == pytest.approx(210.0) and line["qp_fallbacks"] == 3
+    assert line["relaxed_ticks"] == 2 and line["runs_with_relaxed_ticks"] == 1
+    assert line["started_outside_safe_set"] == "d"  # a scenario error, and the printed table says so
+    assert (
+        format_table([line])[-1] == "SCENARIO ERROR: milliampere d starts with some pair at h < 0, outside the safe set"
+    )
 
 
 @pytest.mark.process
@@ -103,3 +111,24 @@ def test_fleet_encounter_and_scenarios_commands():
     ).stdout
     for name in ("head-on-milliampere", "crossing-90-drillship", "overtaking-milliampere", "circle-8-drillship"):
         assert name in listed
+
+
+@pytest.mark.slow
+def test_a_squeezed_random_encounter_reports_its_relaxed_ticks_and_their_conflicts(tmp_path):
+    """random-milliampere-n6-s3 (the worst default run of the evaluation, 0.863 d_min): every relaxed
+    tick is reported with the rows that conflicted; here they are neighbours on nearly opposite sides."""
+    from fleet.results.metrics import relaxed_ticks
+    from fleet.studies.encounters import random_encounter
+
+    name, text = random_encounter("milliampere", 6, 3)
+    path = tmp_path / f"{name}.toml"
+    path.write_text(text)
+    result = simulate(load_scenario(path))
+    summary = summarize(result)
+    ticks = relaxed_ticks(result)
+    assert len(ticks) == summary["qp_status_counts"]["relaxed"] == summary["relaxed"]["ticks"] > 100
+    assert all(t["rows"] for t in ticks) and summary["started_inside_safe_set"]
+    angles = [t["angle_deg"] for t in ticks if t["angle_deg"] is not None]
+    assert all(0.0 <= a <= 180.0 for a in angles) and summary["relaxed"]["median_angle_deg"] > 120.0
+    per_vessel = sum(v["qp_fallback_ticks"]["relaxed"] for v in summary["per_vessel"])
+    assert per_vessel == len(ticks)

@@ -46,6 +46,10 @@ def test_lockstep_fleet_reproduces_the_simulator(tmp_path, scenario):
     gap = np.linalg.norm(distributed.x[:, :, :2] - as_the_wire_carries(reference)[:, :, :2], axis=-1)
     assert gap.max() < 1e-6
     np.testing.assert_allclose(distributed.u, reference.u, atol=1e-9 * sc.spec().model.limits.f_max_n)
+    # every vessel's rows, as its diagnostics carry them: the same rows, the same shortfalls
+    assert np.array_equal(np.isnan(distributed.row_slack), np.isnan(reference.row_slack))
+    np.testing.assert_allclose(np.nan_to_num(distributed.row_slack), np.nan_to_num(reference.row_slack), atol=1e-9)
+    assert np.array_equal(distributed.row_active, reference.row_active)
     summary = summarize(distributed)
     assert summary["min_distance_m"] >= 0.98 * summary["d_min_m"] and summary["success"]
     assert (out / "timeseries.csv").exists() is False  # run_fleet returns the result; fleet up writes files

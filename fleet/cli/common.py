@@ -162,6 +162,17 @@ def report(summary: dict, scenario, wall: float, out: Path | None, as_json: bool
             f"  QP status counts {summary['qp_status_counts']}; barrier active in "
             f"{100 * summary['cbf_active_fraction']:.1f} % of steps"
         )
+        relaxed = summary["relaxed"]
+        if relaxed["ticks"]:
+            print(
+                f"  relaxed ticks {relaxed['ticks']}: {relaxed['one_row']} against one row (the thrust limits), "
+                f"{relaxed['several_rows']} between several, their normals up to {relaxed['max_angle_deg']:.0f} "
+                f"degrees apart (median {relaxed['median_angle_deg']:.0f}); every tick in relaxed.csv with --out"
+                if relaxed["several_rows"]
+                else f"  relaxed ticks {relaxed['ticks']}, each against one row (the thrust limits)"
+            )
+        if not summary["started_inside_safe_set"]:
+            print("  SCENARIO ERROR: some pair starts with h < 0, outside the safe set; no barrier can keep it")
         print(f"  {scenario.duration_s:g} s simulated in {wall:.1f} s ({summary['real_time_factor']:.0f}x real time)")
         if out:
             print(f"  outputs in {out}/")

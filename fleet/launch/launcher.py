@@ -447,6 +447,9 @@ def _assemble(run: ResolvedRun, records) -> tuple[SimResult, int]:
     slack = np.zeros((T, N))
     solver = np.zeros((T, N))
     iters = np.zeros((T, N), dtype=np.int32)
+    row_slack = np.full((T, N, N), np.nan)
+    row_active = np.zeros((T, N, N), dtype=bool)
+    index = {vid: i for i, vid in enumerate(scenario.ids)}
     carried = 0
     for i, entry in enumerate(scenario.vessels):
         known = records[entry.id]
@@ -470,6 +473,10 @@ def _assemble(run: ResolvedRun, records) -> tuple[SimResult, int]:
                 slack[k, i] = rec["max_slack"]
                 solver[k, i] = rec["solver_time_us"] * 1e-6
                 iters[k, i] = rec["iterations"]
+                if rec.get("slack"):
+                    js = [index[pid] for pid in rec["peers"]]
+                    row_slack[k, i, js] = rec["slack"]
+                    row_active[k, i, js] = rec["row_active"]
     return SimResult(
         scenario=scenario,
         spec=run.spec,
@@ -482,6 +489,8 @@ def _assemble(run: ResolvedRun, records) -> tuple[SimResult, int]:
         ids=scenario.ids,
         controlled=np.array([e.controlled for e in scenario.vessels]),
         goals=run.goals(),
+        row_slack=row_slack,
+        row_active=row_active,
         t=np.arange(T) * scenario.control_period_s,
         x=x,
         u=u,

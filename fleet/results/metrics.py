@@ -22,7 +22,8 @@ from typing import Any
 
 import numpy as np
 
-from fleet.sim import STATUS_BY_CODE, SimResult
+from fleet.sim import STATUS_BY_CODE, STATUS_CODES, SimResult
+from vehicle_agent.core.allocation import AllocationStatus
 from vessel_models.model import ned_velocity, utilization_percent
 
 _ACTIVE_MEMORY_S = 1.0
@@ -131,6 +132,52 @@ def arrival_times(result: SimResult) -> list[float | None]:
     return out
 
 
+FALLBACKS = (AllocationStatus.RELAXED, AllocationStatus.INACCURATE, AllocationStatus.FAILED)
+
+
+def conflict_angle_deg(own_ne: np.ndarray, peers_ne: np.ndarray) -> float | None:
+    """The largest angle between the normals of several barrier rows: the lines of sight from the
+    vessel at ``own_ne`` to each peer in ``peers_ne`` (n, 2). 180 degrees: neighbours on opposite
+    sides, no direction of escape helps both; None with fewer than two rows."""
+    if len(peers_ne) < 2:
+        return None
+    normals = peers_ne - own_ne
+    normals = normals / np.linalg.norm(normals, axis=1, keepdims=True)
+    cosines = np.clip(normals @ normals.T, -1.0, 1.0)
+    return float(np.degrees(np.arccos(cosines.min())))
+
+
+def relaxed_ticks(result: SimResult) -> list[dict[str, Any]]:
+    """Every control tick at which a vessel's QP relaxed a barrier row: which rows were short
+    (slack > 0) or binding, and the largest angle between their normals (true positions at t_k)."""
+    if result.row_slack is None:
+        return []
+    relaxed = STATUS_CODES[AllocationStatus.RELAXED]
+    out = []
+    for k, i in zip(*np.nonzero(result.status[:-1] == relaxed), strict=True):
+        slack, active = result.row_slack[k, i], result.row_active[k, i]
+        rows = np.flatnonzero((np.nan_to_num(slack) > 0) | active)
+        out.append(
+            {
+                "t_s": float(result.t[k]),
+                "vessel": result.ids[i],
+                "rows": [result.ids[j] for j in rows],
+                "angle_deg": conflict_angle_deg(result.x[k, i, :2], result.x[k, rows, :2]),
+                "max_slack_m_s": float(np.nanmax(slack)) if np.any(np.isfinite(slack)) else 0.0,
+            }
+        )
+    return out
+
+
+def started_inside_safe_set(result: SimResult) -> bool:
+    """Every pair that some vessel avoids starts with h >= 0 (else the scenario asks the impossible)."""
+    barrier = result.scenario.barrier_params(result.spec)
+    _, pairs = pairwise_distances(result.x[:1])
+    h0 = pairwise_barrier(result.x[:1], barrier.d_min_m, barrier.k_v_s)[0]
+    avoided = [p for p, (i, j) in enumerate(pairs) if result.controlled[i] or result.controlled[j]]
+    return bool(np.all(h0[avoided] >= 0.0)) if result.cbf else True
+
+
 def summarize(result: SimResult) -> dict[str, Any]:
     """The run's summary, as printed by ``fleet sim --json`` (docs/outputs.md lists the keys)."""
     sc = result.scenario
@@ -184,6 +231,7 @@ def summarize(result: SimResult) -> dict[str, Any]:
             {
                 "id": vid,
                 "controlled": bool(controlled[i]),
+                "qp_fallback_ticks": {s.value: int(np.sum(steps[:, i] == STATUS_CODES[s])) for s in FALLBACKS},
                 "final_position_error_m": float(final_err[i]),
                 "arrival_time_s": arrivals[i],
                 "min_distance_m": float(d[:, others].min()) if others else None,
@@ -191,6 +239,8 @@ def summarize(result: SimResult) -> dict[str, Any]:
             }
         )
     solver_us = result.solver_time_s[:-1] * 1e6
+    relaxed = relaxed_ticks(result)
+    angles = [r["angle_deg"] for r in relaxed if r["angle_deg"] is not None]
     return {
         "scenario": sc.name,
         "vessel_type": result.spec.key,
@@ -222,6 +272,14 @@ def summarize(result: SimResult) -> dict[str, Any]:
         "violations": violations,
         "pairs": per_pair,
         "solver_time_us": {"p50": float(np.percentile(solver_us, 50)), "p99": float(np.percentile(solver_us, 99))},
+        "started_inside_safe_set": started_inside_safe_set(result),
+        "relaxed": {
+            "ticks": len(relaxed),
+            "one_row": sum(len(r["rows"]) == 1 for r in relaxed),
+            "several_rows": len(angles),
+            "max_angle_deg": max(angles) if angles else None,
+            "median_angle_deg": float(np.median(angles)) if angles else None,
+        },
         "safe": safe,
         "arrived": arrived,
         "success": bool(safe and arrived and not deadlock.detected),

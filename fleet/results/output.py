@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from fleet.results.metrics import thruster_utilization
+from fleet.results.metrics import relaxed_ticks, thruster_utilization
 from fleet.sim import STATUS_BY_CODE, SimResult
 
 
@@ -105,12 +105,25 @@ def write_utilization(result: SimResult, path: Path) -> None:
                 writer.writerow([vid, j + 1, f"{value:.6f}"])
 
 
+def write_relaxed(result: SimResult, path: Path) -> None:
+    """Every relaxed tick: when, which vessel, which of its rows were short or binding (peer ids,
+    space-separated), the largest angle between their normals, and the largest shortfall."""
+    with path.open("w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(["t_s", "vessel", "rows", "angle_deg", "max_slack_m_s"])
+        for r in relaxed_ticks(result):
+            angle = "" if r["angle_deg"] is None else f"{r['angle_deg']:.2f}"
+            rows = " ".join(map(str, r["rows"]))
+            writer.writerow([f"{r['t_s']:.1f}", r["vessel"], rows, angle, f"{r['max_slack_m_s']:.6g}"])
+
+
 def write_run(result: SimResult, summary: dict[str, Any], out_dir: str | Path, figure: bool = True) -> Path:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     write_timeseries(result, out / "timeseries.csv")
     write_utilization(result, out / "utilization.csv")
+    write_relaxed(result, out / "relaxed.csv")
     if figure:
         from fleet.results.plots import run_figure  # matplotlib only when a figure is wanted
 

@@ -76,6 +76,10 @@ class SimResult:
     iterations: np.ndarray  # (T, N)
     barrier_rows: RowVariant = RowVariant.PAPER
     delay_aware: bool = False
+    # (T, N, N): vessel i's row for vessel j at t_k: its shortfall (NaN: no row) and whether it held
+    # with equality (fleet.results.metrics.relaxed_ticks reads which rows conflicted)
+    row_slack: np.ndarray | None = None
+    row_active: np.ndarray | None = None
     impairment: ImpairmentConfig = field(default_factory=ImpairmentConfig)
     link_counters: dict | None = None  # impaired runs: each link's ChannelCounters, by link name
 
@@ -116,6 +120,8 @@ def simulate(
     out_slack = np.zeros((T, N))
     out_time = np.zeros((T, N))
     out_iter = np.zeros((T, N), dtype=np.int32)
+    out_row_slack = np.full((T, N, N), np.nan)
+    out_row_active = np.zeros((T, N, N), dtype=bool)
     others = [np.array([j for j in range(N) if j != i], dtype=int) for i in range(N)]
     # which of each vessel's peers run the same avoidance (the shared rows split only with those)
     avoiding = np.array([run.avoiding[v] for v in scenario.ids])
@@ -140,6 +146,7 @@ def simulate(
         for i in range(N):
             if links is None:
                 states[i], out = controllers[i].step(states[i], seen[i], published[others[i]], cooperative[i])
+                rows_of = others[i]
             else:
                 own = links.own_state(i, t, seen[i])
                 if own is None:  # nothing delivered from the hull yet: hold the last command
@@ -156,6 +163,7 @@ def simulate(
                 ids, peer_rows, ages = links.tables[i].snapshot(t)
                 mask = np.array([avoiding[scenario.ids.index(pid)] for pid in ids], dtype=bool)
                 states[i], out = controllers[i].step(states[i], own, peer_rows, mask, ages)
+                rows_of = [scenario.ids.index(pid) for pid in ids]
             a = out.allocation
             out_u[k, i] = out.u
             out_tau[k, i] = out.tau_d
@@ -164,6 +172,8 @@ def simulate(
                 out_h[k, i] = float(np.min(a.h))
                 out_active[k, i] = a.any_active
                 out_slack[k, i] = float(np.max(a.slack))
+                out_row_slack[k, i, rows_of] = a.slack
+                out_row_active[k, i, rows_of] = a.active
             out_time[k, i] = a.solver_time_s
             out_iter[k, i] = a.iterations
             sent = quantise_command(out.u[:k_thr], out.u[k_thr:], limits) if wire else out.u
@@ -196,6 +206,8 @@ def simulate(
         delay_aware=run.delay_aware,
         impairment=run.impairment,
         link_counters=None if links is None else links.counters(),
+        row_slack=out_row_slack,
+        row_active=out_row_active,
     )
 
 

@@ -83,6 +83,9 @@ def run_case(case: Case) -> dict:
         "success": s["success"],
         "mean_arrival_time_s": statistics.fmean(arrivals) if arrivals and None not in arrivals else None,
         "qp_fallbacks": sum(v for k, v in counts.items() if k not in ("solved", "waiting")),
+        "relaxed_ticks": s["relaxed"]["ticks"],
+        "relaxed_max_angle_deg": s["relaxed"]["max_angle_deg"],
+        "started_inside_safe_set": s["started_inside_safe_set"],
     }
 
 
@@ -115,6 +118,10 @@ def table(rows: list[dict]) -> list[dict]:
                 "deadlocks": sum(r["deadlock"] for r in g),
                 "mean_arrival_time_s": statistics.fmean(arrivals) if arrivals else None,
                 "qp_fallbacks": sum(r["qp_fallbacks"] for r in g),
+                "relaxed_ticks": sum(r["relaxed_ticks"] for r in g),
+                "runs_with_relaxed_ticks": sum(r["relaxed_ticks"] > 0 for r in g),
+                # a run that starts with some pair at h < 0 is a scenario error, not the barrier's
+                "started_outside_safe_set": ";".join(r["scenario"] for r in g if not r["started_inside_safe_set"]),
             }
         )
     return out
@@ -124,7 +131,7 @@ def format_table(summary: list[dict]) -> list[str]:
     head = (
         f"{'vessel':12s} {'rows':6s} {'deadlock res.':13s} {'runs':>4s} {'arrived, no violation':>21s} "
         f"{'worst min/d_min':>15s} {'< 0.98':>6s} {'deadlocks':>9s} {'mean arrival':>12s} {'QP fallbacks':>12s}"
-        "  worst case"
+        f" {'relaxed':>8s} {'runs relaxed':>12s}  worst case"
     )
     lines = [head, "-" * len(head)]
     for s in summary:
@@ -132,9 +139,12 @@ def format_table(summary: list[dict]) -> list[str]:
         lines.append(
             f"{s['vessel']:12s} {s['barrier_rows']:6s} {s['deadlock_resolution']:13s} {s['runs']:4d} "
             f"{s['arrived_without_violation_percent']:20.1f}% {s['worst_min_distance_ratio']:15.3f} "
-            f"{s['below_0.98_d_min']:6d} {s['deadlocks']:9d} {arrival:>12s} {s['qp_fallbacks']:12d}  "
-            f"{s['worst_scenario']}"
+            f"{s['below_0.98_d_min']:6d} {s['deadlocks']:9d} {arrival:>12s} {s['qp_fallbacks']:12d} "
+            f"{s['relaxed_ticks']:8d} {s['runs_with_relaxed_ticks']:12d}  {s['worst_scenario']}"
         )
+    outside = [(s["vessel"], n) for s in summary for n in s["started_outside_safe_set"].split(";") if n]
+    for vessel, name in sorted(set(outside)):
+        lines.append(f"SCENARIO ERROR: {vessel} {name} starts with some pair at h < 0, outside the safe set")
     return lines
 
 
