@@ -36,7 +36,7 @@ from bridge.zenoh_bus import all_states_key, client_config, clock_key, vessel_id
 from fleet.launch import argv
 from fleet.options import ResolvedRun, RunOptions, resolve
 from fleet.scenario import Scenario
-from fleet.sim import STATUS_CODES, SimResult
+from fleet.sim import STATUS_CODES, Series, SimResult
 from plant.config import plant_config_toml
 from vehicle_agent.agent_config import agent_config_toml
 from vehicle_agent.core.allocation import AllocationStatus
@@ -438,17 +438,7 @@ def _assemble(run: ResolvedRun, records) -> tuple[SimResult, int]:
     scenario = run.scenario
     steps = round(scenario.duration_s / scenario.control_period_s)
     T, N, K = steps + 1, len(scenario.vessels), run.spec.model.n_inputs
-    x = np.full((T, N, 6), np.nan)
-    u = np.zeros((T, N, K))
-    tau = np.zeros((T, N, 3))
-    status = np.full((T, N), STATUS_CODES[AllocationStatus.SOLVED], dtype=np.int8)
-    active = np.zeros((T, N), dtype=bool)
-    min_h = np.full((T, N), np.inf)
-    slack = np.zeros((T, N))
-    solver = np.zeros((T, N))
-    iters = np.zeros((T, N), dtype=np.int32)
-    row_slack = np.full((T, N, N), np.nan)
-    row_active = np.zeros((T, N, N), dtype=bool)
+    out = Series.empty(T, N, K)
     index = {vid: i for i, vid in enumerate(scenario.ids)}
     carried = 0
     for i, entry in enumerate(scenario.vessels):
@@ -462,21 +452,21 @@ def _assemble(run: ResolvedRun, records) -> tuple[SimResult, int]:
                 rec = previous
                 carried += 1
             previous = rec
-            x[k, i] = rec["x"]
-            u[k, i] = rec["u"]
+            out.x[k, i] = rec["x"]
+            out.u[k, i] = rec["u"]
             if "status" in rec:
-                status[k, i] = STATUS_CODES[AllocationStatus(rec["status"])]
+                out.status[k, i] = STATUS_CODES[AllocationStatus(rec["status"])]
             if "tau_d" in rec:
-                tau[k, i] = rec["tau_d"]
-                active[k, i] = rec["active"]
-                min_h[k, i] = np.inf if rec["min_h"] is None else rec["min_h"]
-                slack[k, i] = rec["max_slack"]
-                solver[k, i] = rec["solver_time_us"] * 1e-6
-                iters[k, i] = rec["iterations"]
+                out.tau_d[k, i] = rec["tau_d"]
+                out.barrier_active[k, i] = rec["active"]
+                out.min_row_h[k, i] = np.inf if rec["min_h"] is None else rec["min_h"]
+                out.max_slack[k, i] = rec["max_slack"]
+                out.solver_time_s[k, i] = rec["solver_time_us"] * 1e-6
+                out.iterations[k, i] = rec["iterations"]
                 if rec.get("slack"):
                     js = [index[pid] for pid in rec["peers"]]
-                    row_slack[k, i, js] = rec["slack"]
-                    row_active[k, i, js] = rec["row_active"]
+                    out.row_slack[k, i, js] = rec["slack"]
+                    out.row_active[k, i, js] = rec["row_active"]
     return SimResult(
         scenario=scenario,
         spec=run.spec,
@@ -489,16 +479,6 @@ def _assemble(run: ResolvedRun, records) -> tuple[SimResult, int]:
         ids=scenario.ids,
         controlled=np.array([e.controlled for e in scenario.vessels]),
         goals=run.goals(),
-        row_slack=row_slack,
-        row_active=row_active,
         t=np.arange(T) * scenario.control_period_s,
-        x=x,
-        u=u,
-        tau_d=tau,
-        status=status,
-        barrier_active=active,
-        min_row_h=min_h,
-        max_slack=slack,
-        solver_time_s=solver,
-        iterations=iters,
+        **out.arrays(),
     ), carried

@@ -4,6 +4,6 @@
 runs and tests, and the reference a lockstep fleet of processes must reproduce.
 """
 
-from .simulator import STATUS_BY_CODE, STATUS_CODES, SimResult, simulate
+from .simulator import STATUS_BY_CODE, STATUS_CODES, Series, SimResult, simulate
 
-__all__ = ["STATUS_BY_CODE", "STATUS_CODES", "SimResult", "simulate"]
+__all__ = ["STATUS_BY_CODE", "STATUS_CODES", "Series", "SimResult", "simulate"]

@@ -24,7 +24,7 @@ with the same seed, so a lockstep fleet run reproduces an impaired run too:
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -88,6 +88,45 @@ class SimResult:
         return self.scenario.barrier_params(self.spec).d_min_m
 
 
+@dataclass(eq=False)
+class Series:
+    """The per-instant arrays of a :class:`SimResult` (same names, same shapes), allocated once:
+    the simulator fills them as it runs, ``fleet up`` from the agents' diagnostics."""
+
+    x: np.ndarray
+    u: np.ndarray
+    tau_d: np.ndarray
+    status: np.ndarray
+    barrier_active: np.ndarray
+    min_row_h: np.ndarray
+    max_slack: np.ndarray
+    solver_time_s: np.ndarray
+    iterations: np.ndarray
+    row_slack: np.ndarray
+    row_active: np.ndarray
+
+    @classmethod
+    def empty(cls, T: int, N: int, K: int) -> Series:
+        """T instants, N vessels, K inputs: states unknown (NaN), every tick solved, no rows."""
+        return cls(
+            x=np.full((T, N, 6), np.nan),
+            u=np.zeros((T, N, K)),
+            tau_d=np.zeros((T, N, 3)),
+            status=np.full((T, N), STATUS_CODES[AllocationStatus.SOLVED], dtype=np.int8),
+            barrier_active=np.zeros((T, N), dtype=bool),
+            min_row_h=np.full((T, N), np.inf),
+            max_slack=np.zeros((T, N)),
+            solver_time_s=np.zeros((T, N)),
+            iterations=np.zeros((T, N), dtype=np.int32),
+            row_slack=np.full((T, N, N), np.nan),
+            row_active=np.zeros((T, N, N), dtype=bool),
+        )
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The arrays by name, as SimResult takes them."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
 def simulate(
     scenario: Scenario,
     options: RunOptions | None = None,
@@ -111,17 +150,7 @@ def simulate(
 
     steps = round(scenario.duration_s / period)
     T, K = steps + 1, model.n_inputs
-    out_x = np.empty((T, N, 6))
-    out_u = np.zeros((T, N, K))
-    out_tau = np.zeros((T, N, 3))
-    out_status = np.zeros((T, N), dtype=np.int8)
-    out_active = np.zeros((T, N), dtype=bool)
-    out_h = np.full((T, N), np.inf)
-    out_slack = np.zeros((T, N))
-    out_time = np.zeros((T, N))
-    out_iter = np.zeros((T, N), dtype=np.int32)
-    out_row_slack = np.full((T, N, N), np.nan)
-    out_row_active = np.zeros((T, N, N), dtype=bool)
+    out = Series.empty(T, N, K)
     others = [np.array([j for j in range(N) if j != i], dtype=int) for i in range(N)]
     # which of each vessel's peers run the same avoidance (the shared rows split only with those)
     avoiding = np.array([run.avoiding[v] for v in scenario.ids])
@@ -133,9 +162,9 @@ def simulate(
     links = None if run.impairment.is_null else _Links(scenario, run.impairment, run.delay_aware)
     for k in range(steps + 1):
         X = np.array([h.x for h in hulls])
-        out_x[k] = X
+        out.x[k] = X
         if k == steps:
-            out_u[k] = out_u[k - 1] if k else 0.0
+            out.u[k] = out.u[k - 1] if k else 0.0
             break
         # what each agent sees of its own hull (ODOMETRY) and publishes (position, NED velocity)
         seen = np.array([quantise_state(HullState(k * period, *row)).as_array() for row in X]) if wire else X
@@ -145,38 +174,38 @@ def simulate(
             links.publish(t, published)
         for i in range(N):
             if links is None:
-                states[i], out = controllers[i].step(states[i], seen[i], published[others[i]], cooperative[i])
+                states[i], decided = controllers[i].step(states[i], seen[i], published[others[i]], cooperative[i])
                 rows_of = others[i]
             else:
                 own = links.own_state(i, t, seen[i])
                 if own is None:  # nothing delivered from the hull yet: hold the last command
-                    held = out_u[k - 1, i] if k else np.zeros(K)
+                    held = out.u[k - 1, i] if k else np.zeros(K)
                     sent = quantise_command(held[:k_thr], held[k_thr:], limits) if wire else held
                     hulls[i].apply(links.command(i, t, sent))
                     hulls[i].advance()
-                    out_u[k, i] = held
-                    out_status[k, i] = STATUS_CODES[AllocationStatus.WAITING]
+                    out.u[k, i] = held
+                    out.status[k, i] = STATUS_CODES[AllocationStatus.WAITING]
                     continue
                 if links.fresh_start[i]:
                     states[i] = controllers[i].initial_state(own)
                     links.fresh_start[i] = False
                 ids, peer_rows, ages = links.tables[i].snapshot(t)
                 mask = np.array([avoiding[scenario.ids.index(pid)] for pid in ids], dtype=bool)
-                states[i], out = controllers[i].step(states[i], own, peer_rows, mask, ages)
+                states[i], decided = controllers[i].step(states[i], own, peer_rows, mask, ages)
                 rows_of = [scenario.ids.index(pid) for pid in ids]
-            a = out.allocation
-            out_u[k, i] = out.u
-            out_tau[k, i] = out.tau_d
-            out_status[k, i] = STATUS_CODES[a.status]
+            a = decided.allocation
+            out.u[k, i] = decided.u
+            out.tau_d[k, i] = decided.tau_d
+            out.status[k, i] = STATUS_CODES[a.status]
             if a.h.size:
-                out_h[k, i] = float(np.min(a.h))
-                out_active[k, i] = a.any_active
-                out_slack[k, i] = float(np.max(a.slack))
-                out_row_slack[k, i, rows_of] = a.slack
-                out_row_active[k, i, rows_of] = a.active
-            out_time[k, i] = a.solver_time_s
-            out_iter[k, i] = a.iterations
-            sent = quantise_command(out.u[:k_thr], out.u[k_thr:], limits) if wire else out.u
+                out.min_row_h[k, i] = float(np.min(a.h))
+                out.barrier_active[k, i] = a.any_active
+                out.max_slack[k, i] = float(np.max(a.slack))
+                out.row_slack[k, i, rows_of] = a.slack
+                out.row_active[k, i, rows_of] = a.active
+            out.solver_time_s[k, i] = a.solver_time_s
+            out.iterations[k, i] = a.iterations
+            sent = quantise_command(decided.u[:k_thr], decided.u[k_thr:], limits) if wire else decided.u
             hulls[i].apply(sent if links is None else links.command(i, t, sent))
             hulls[i].advance()
         if progress is not None and (k % report_every == 0):
@@ -193,21 +222,11 @@ def simulate(
         controlled=np.array([e.controlled for e in scenario.vessels]),
         goals=np.array([goal_pose(e) for e in scenario.vessels]),
         t=np.arange(T) * period,
-        x=out_x,
-        u=out_u,
-        tau_d=out_tau,
-        status=out_status,
-        barrier_active=out_active,
-        min_row_h=out_h,
-        max_slack=out_slack,
-        solver_time_s=out_time,
-        iterations=out_iter,
+        **out.arrays(),
         barrier_rows=run.barrier_rows,
         delay_aware=run.delay_aware,
         impairment=run.impairment,
         link_counters=None if links is None else links.counters(),
-        row_slack=out_row_slack,
-        row_active=out_row_active,
     )
 
 
