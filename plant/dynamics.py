@@ -71,11 +71,6 @@ def state_derivative(model: VesselModel, x: State, tau: tuple[float, float, floa
     return derivative_of(model)(x[2], x[3], x[4], x[5], tau[0], tau[1], tau[2])
 
 
-def rk4_step(model: VesselModel, x: State, tau: tuple[float, float, float], dt: float) -> State:
-    """One classical Runge-Kutta step with tau held constant (zero-order hold)."""
-    return _rk4(derivative_of(model), x, tau[0], tau[1], tau[2], dt, 1)
-
-
 def _rk4(f, x: State, X: float, Y: float, N: float, dt: float, steps: int, Fn: float = 0.0, Fe: float = 0.0) -> State:
     n, e, psi, u, v, r = x
     h2, h6 = 0.5 * dt, dt / 6.0
