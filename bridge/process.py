@@ -10,16 +10,36 @@ import math
 import os
 import signal
 import sys
-import threading
 import time
 from collections.abc import Callable
 
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 
-def stop_flag() -> threading.Event:
-    """An event that SIGTERM and SIGINT set; event loops poll ``is_set()``."""
-    flag = threading.Event()
+class StopFlag:
+    """What a process's event loop polls to know it should stop: ``set()`` and ``is_set()``, as a
+    ``threading.Event`` has them, but safe to set from a signal handler.
+
+    ``threading.Event.set`` takes a lock. A second signal that arrives while the first handler is
+    inside it (SIGTERM from the kernel when the parent dies, and another from whoever stops the
+    process group) runs the handler again on the same thread, which then waits for the lock it
+    holds itself for ever: a fresh-clone test found an orphaned agent hung that way. Setting an
+    attribute takes no lock.
+    """
+
+    def __init__(self) -> None:
+        self._set = False
+
+    def set(self) -> None:
+        self._set = True
+
+    def is_set(self) -> bool:
+        return self._set
+
+
+def stop_flag() -> StopFlag:
+    """A flag that SIGTERM and SIGINT set; event loops poll ``is_set()``."""
+    flag = StopFlag()
 
     def on_signal(signum, frame):
         flag.set()

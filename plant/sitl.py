@@ -22,7 +22,6 @@ import argparse
 import json
 import logging
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -32,7 +31,7 @@ from bridge import mavlink_profile as mp
 from bridge.clock import Clock, parse_clock
 from bridge.impairment import ImpairmentConfig
 from bridge.mavlink_input import MavlinkInput
-from bridge.process import RateLimitedLog, orphan_check, setup_logging, stop_flag
+from bridge.process import RateLimitedLog, StopFlag, orphan_check, setup_logging, stop_flag
 
 from .config import PlantConfig, load_plant_config
 from .hull import Hull
@@ -61,7 +60,7 @@ def serve(
     *,
     command_timeout_s: float,
     system_id: int,
-    stop: threading.Event,
+    stop: StopFlag,
     gcs_endpoint: str | None = None,
     orphaned=lambda: False,
     impairment: ImpairmentConfig | None = None,

@@ -33,13 +33,13 @@ import json
 import math
 import platform
 import socket
-import threading
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from bridge import diagnostics, vessel_state
 from bridge import mavlink_profile as mp
+from bridge.process import StopFlag
 
 from .mcap_file import RecordingWriter, Schema
 
@@ -284,7 +284,7 @@ def record(
     fleet: str,
     path: str | Path,
     *,
-    stop: threading.Event,
+    stop: StopFlag,
     metadata: dict[str, dict[str, str]] | None = None,
     attachments: dict[str, bytes] | None = None,
     ready_file: Path | None = None,

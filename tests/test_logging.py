@@ -45,3 +45,37 @@ def test_a_function_can_stand_in_for_a_logger():
     refuse("k", "one")
     refuse("k", "two")
     assert lines == ["test: one (rejected as k; for 60 s more, only counted)"]
+
+
+def test_the_stop_flag_takes_signals_one_inside_another():
+    """SIGTERM and SIGINT set the flag; a signal that arrives while the handler runs (the kernel's
+    parent-death SIGTERM and a process-group SIGTERM at once) runs the handler again on the same
+    thread, which must not wait for anything (threading.Event.set takes a lock, and an agent hung
+    there for good)."""
+    import os
+    import signal
+
+    from bridge.process import StopFlag, stop_flag
+
+    previous = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        flag = stop_flag()
+        handler = signal.getsignal(signal.SIGTERM)
+        calls = []
+
+        def set_and_be_interrupted():
+            calls.append(1)
+            StopFlag.set(flag)
+            if len(calls) == 1:
+                handler(signal.SIGTERM, None)  # a second signal lands inside the first handler
+
+        flag.set = set_and_be_interrupted
+        handler(signal.SIGTERM, None)
+        assert flag.is_set() and len(calls) == 2
+        flag = stop_flag()  # and real signals, one straight after the other
+        os.kill(os.getpid(), signal.SIGINT)
+        os.kill(os.getpid(), signal.SIGTERM)
+        assert flag.is_set()
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)

@@ -23,7 +23,6 @@ import argparse
 import logging
 import math
 import sys
-import threading
 import time
 from collections import deque
 
@@ -34,7 +33,7 @@ from bridge.clock import Clock, parse_clock
 from bridge.config import ConfigError
 from bridge.impairment import ImpairmentConfig
 from bridge.mavlink_input import MavlinkInput
-from bridge.process import RateLimitedLog, orphan_check, setup_logging, stop_flag
+from bridge.process import RateLimitedLog, StopFlag, orphan_check, setup_logging, stop_flag
 from bridge.zenoh_bus import (
     all_states_key,
     clock_key,
@@ -61,7 +60,7 @@ def run_agent(
     *,
     peer_wait_s: float,
     peer_timeout_s: float,
-    stop: threading.Event,
+    stop: StopFlag,
     wait_start: bool = False,
     mavlink_tap: bool = True,
     impairment: ImpairmentConfig | None = None,
