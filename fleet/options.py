@@ -96,6 +96,7 @@ class ResolvedRun:
             cooperative_peers=self.cooperative_peers(vessel_id),
             delay_aware=self.delay_aware,
             staleness_accel_m_s2=sc.staleness_accel_m_s2,
+            load_reserve_fraction=sc.load_reserve_fraction,
         )
 
     def plant_config(self, vessel_id: int) -> PlantConfig:
@@ -122,7 +123,7 @@ def resolve(scenario: Scenario, options: RunOptions | None = None) -> ResolvedRu
         algorithm=Algorithm(options.algorithm or scenario.algorithm),
         barrier_rows=RowVariant(options.barrier_rows or scenario.barrier_rows),
         barrier=scenario.barrier_params(spec),
-        deadlock=DeadlockResolution(enabled=enabled, accel_m_s2=dl.accel_m_s2, range_m=dl.range_m),
+        deadlock=replace(dl, enabled=enabled),
         delay_aware=scenario.delay_aware if options.delay_aware is None else options.delay_aware,
         impairment=scenario.impairment if options.impairment is None else options.impairment,
         cbf=options.cbf,

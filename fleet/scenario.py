@@ -98,12 +98,14 @@ class Scenario:
     control_period_s: float = 0.1
     physics_step_s: float = 0.05
     algorithm: Algorithm = Algorithm.MODIFIED
-    barrier_rows: RowVariant = RowVariant.PAPER  # eq. 22b as printed, or shared (vehicle_agent/core/barrier.py)
+    barrier_rows: RowVariant = RowVariant.PAPER  # eq. 22b as printed, shared or braking (vehicle_agent/core/)
     # the delay-aware barrier (docs/design.md "Delay and loss"): peers extrapolated to now and a
     # staleness margin on d_min for a neighbour accelerating at most staleness_accel_m_s2
     # (unset: the hull's thrust-limited maximum)
     delay_aware: bool = False
     staleness_accel_m_s2: float | None = None
+    # braking rows: the steady external load they tolerate, a fraction of one thruster's f_max
+    load_reserve_fraction: float = 0.1
     barrier: BarrierOverride = field(default_factory=BarrierOverride)
     deadlock_resolution: DeadlockResolution = field(default_factory=DeadlockResolution)
     environment: Environment = field(default_factory=Environment)
@@ -122,6 +124,8 @@ class Scenario:
             raise ValueError("physics_step_s must divide control_period_s (into at most 1000 steps)")
         object.__setattr__(self, "algorithm", Algorithm(self.algorithm))
         object.__setattr__(self, "barrier_rows", RowVariant(self.barrier_rows))
+        if not 0.0 <= self.load_reserve_fraction < 1.0:
+            raise ValueError("load_reserve_fraction must be in [0, 1) (a fraction of one thruster's f_max)")
         ids = [v.id for v in self.vessels]
         if len(ids) < 1 or len(set(ids)) != len(ids):
             raise ValueError(f"vessel ids must be unique and at least one vessel given, got {ids}")

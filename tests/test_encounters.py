@@ -42,7 +42,7 @@ def test_random_encounters_are_seeded_and_keep_their_separations(tmp_path, vesse
     sep = 2.0 * 15.0 * k
     starts = [(v.start.north_m, v.start.east_m) for v in sc.vessels]
     goals = [(v.goal.north_m, v.goal.east_m) for v in sc.vessels]
-    assert len(starts) == n and sc.barrier_rows == "shared"
+    assert len(starts) == n and sc.barrier_rows == "braking"
     for pts in (starts, goals):
         assert min(math.dist(a, b) for i, a in enumerate(pts) for b in pts[i + 1 :]) >= sep - 1e-6
     assert min(math.dist(s, g) for s, g in zip(starts, goals, strict=True)) >= 40.0 * k - 1e-6

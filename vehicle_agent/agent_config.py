@@ -63,6 +63,7 @@ class AgentConfig:
     cooperative_peers: tuple[int, ...] = ()  # peers that run the same avoidance (shared rows split with these)
     delay_aware: bool = False  # extrapolate peers to now and widen d_min with their age (core/barrier.py)
     staleness_accel_m_s2: float | None = None  # the neighbour acceleration bound of that margin (None: hull's max)
+    load_reserve_fraction: float = 0.1  # braking rows: steady load tolerated, fraction of one thruster's f_max
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "algorithm", Algorithm(self.algorithm))
@@ -71,6 +72,8 @@ class AgentConfig:
             raise ValueError(f"cooperative_peers {list(self.cooperative_peers)} must be among peers")
         if self.id in self.peers or len(set(self.peers)) != len(self.peers):
             raise ValueError(f"peers {list(self.peers)} must be unique and exclude the vessel's own id {self.id}")
+        if not 0.0 <= self.load_reserve_fraction < 1.0:
+            raise ValueError("load_reserve_fraction must be in [0, 1)")
         if self.control_period_s <= 0 or self.duration_s < 0:
             raise ValueError("control_period_s must be positive and duration_s >= 0")
         if not all(0 <= v <= 0xFFFF for v in (self.id, *self.peers)):
@@ -93,6 +96,7 @@ class AgentConfig:
             barrier_rows=self.barrier_rows,
             delay_aware=self.delay_aware,
             staleness_accel_m_s2=self.staleness_accel_m_s2,
+            load_reserve_fraction=self.load_reserve_fraction,
         )
 
     def goal_eta(self) -> np.ndarray:
@@ -109,7 +113,9 @@ def agent_config_toml(cfg: AgentConfig) -> str:
     """The TOML text of a config (what ``fleet up`` writes for each agent); loads back equal."""
     if not isinstance(cfg, AgentConfig):
         raise ConfigError("expected an AgentConfig")
-    table = asdict(cfg)
-    if table["staleness_accel_m_s2"] is None:  # TOML has no null: an absent key is the default
-        del table["staleness_accel_m_s2"]
-    return tomli_w.dumps(table)
+    return tomli_w.dumps(_without_none(asdict(cfg)))
+
+
+def _without_none(table: dict) -> dict:
+    """TOML has no null: an absent key is the default (every optional setting defaults to None)."""
+    return {k: _without_none(v) if isinstance(v, dict) else v for k, v in table.items() if v is not None}

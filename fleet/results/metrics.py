@@ -24,6 +24,8 @@ import numpy as np
 
 from fleet.sim import STATUS_BY_CODE, STATUS_CODES, SimResult
 from vehicle_agent.core.allocation import AllocationStatus
+from vehicle_agent.core.barrier import RowVariant
+from vehicle_agent.core.braking import braking_envelope, braking_values
 from vessel_models.model import ned_velocity, utilization_percent
 
 _ACTIVE_MEMORY_S = 1.0
@@ -170,10 +172,20 @@ def relaxed_ticks(result: SimResult) -> list[dict[str, Any]]:
 
 
 def started_inside_safe_set(result: SimResult) -> bool:
-    """Every pair that some vessel avoids starts with h >= 0 (else the scenario asks the impossible)."""
+    """Every pair that some vessel avoids starts with h >= 0 (else the scenario asks the impossible):
+    the paper's h, or for braking rows the braking envelopes' gap (vehicle_agent/core/braking.py)."""
     barrier = result.scenario.barrier_params(result.spec)
     _, pairs = pairwise_distances(result.x[:1])
-    h0 = pairwise_barrier(result.x[:1], barrier.d_min_m, barrier.k_v_s)[0]
+    if result.barrier_rows is RowVariant.BRAKING:
+        sc = result.scenario
+        env = braking_envelope(result.spec.model, sc.control_period_s, sc.load_reserve_fraction)
+        x0 = result.x[0]
+        vel = ned_velocity(x0[None])[0]
+        h0 = np.array(
+            [braking_values(barrier, env, x0[i, :2], vel[i], np.r_[x0[j, :2], vel[j]][None])[0] for i, j in pairs]
+        )
+    else:
+        h0 = pairwise_barrier(result.x[:1], barrier.d_min_m, barrier.k_v_s)[0]
     avoided = [p for p, (i, j) in enumerate(pairs) if result.controlled[i] or result.controlled[j]]
     return bool(np.all(h0[avoided] >= 0.0)) if result.cbf else True
 

@@ -25,12 +25,14 @@ import numpy as np
 
 VESSELS = {"milliampere": "milliampere", "drillship": "csad"}
 SCALE = {"milliampere": 1.0, "drillship": 0.2}
-# the crossing scenarios' deadlock-resolution settings, and their arrival tolerances and rest speeds
-DEADLOCK = {"milliampere": (0.05, 100.0), "drillship": (0.01, 20.0)}
+# deadlock resolution: starboard bias (m/s^2), range (m), and the PID demand it holds below
+# while it acts (m/s^2, vehicle_agent/core/deadlock.py); the braking rows need the PID held back,
+# or it presses every vessel of a stalled group into its neighbours' envelopes (docs/design.md)
+DEADLOCK = {"milliampere": (0.1, 100.0, 0.05), "drillship": (0.02, 20.0, 0.01)}
 TOLERANCE = {"milliampere": (1.0, 0.02), "drillship": (0.2, 0.004)}
 D_MIN = {"milliampere": 15.0, "drillship": 2.5}
 CIRCLE_SIZES = range(3, 9)
-DEFAULT_ROWS = "shared"  # the library's default; the paper's scenarios keep "paper" (docs/design.md)
+DEFAULT_ROWS = "braking"  # the library's default; the paper's scenarios keep "paper" (docs/design.md)
 
 
 def _toml(
@@ -45,7 +47,7 @@ def _toml(
 ) -> str:
     """A scenario file; ``poses`` are (north, east, yaw_deg, goal_north, goal_east) in metres at full scale."""
     k = SCALE[vessel]
-    accel, rng = DEADLOCK[vessel]
+    accel, rng, hold = DEADLOCK[vessel]
     tol, rest = TOLERANCE[vessel]
     lines = [
         f"# {note}" if note else "# Written by fleet.studies.encounters.write_library: edit the generator, not this."
@@ -64,6 +66,8 @@ def _toml(
         "enabled = true",
         f"accel_m_s2 = {accel!r}",
         f"range_m = {rng!r}",
+        f"yield_accel_m_s2 = {hold!r}",
+        "sector_deg = 60.0",
         "",
         "[evaluation]",
         f"arrival_tolerance_m = {tol!r}",

@@ -65,6 +65,7 @@ import scipy.sparse as sp
 from vessel_models.model import VesselModel, thrust_map_and_jacobian
 
 from .barrier import BarrierParams, barrier_constraint_rows, own_acceleration
+from .braking import BrakingEnvelope, braking_constraint_rows
 
 _EMPTY = np.zeros(0)
 _EMPTY_BOOL = np.zeros(0, dtype=bool)
@@ -111,6 +112,10 @@ class SolverSettings:
     slack_quadratic_weight: float = 0.01
     relaxed_tolerance: float = 1e-4  # slack (normalised) above which a row counts as violated
     active_tolerance: float = 1e-4  # row residual (normalised) below which it counts as active
+    # the objective's azimuth columns as if every thrust were at least this fraction of f_max
+    # (0: the paper's linearisation; docs/design.md "Braking rows": at zero thrust an azimuth has
+    # no authority in (21), and a vessel at rest beside a neighbour never turns its thrusters)
+    azimuth_authority_floor: float = 0.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -264,6 +269,23 @@ class Allocator:
             ws = self._workspaces[rows] = _Workspace(self._K, rows, self.settings)
         return ws
 
+    def _with_azimuth_authority(self, B0: np.ndarray, u0: np.ndarray, floor: float) -> np.ndarray:
+        """B(u0) for the objective, its azimuth columns as if each thrust were at least ``floor``
+        of f_max in size (SolverSettings.azimuth_authority_floor)."""
+        k, lim = self._k, self.model.limits
+        f0 = u0[:k]
+        least = floor * lim.f_max_n
+        if float(np.abs(f0).min()) >= least:
+            return B0
+        f_eff = np.where(f0 < 0.0, np.minimum(f0, -least), np.maximum(f0, least))
+        B = B0.copy()
+        c, sn = np.cos(u0[k:]), np.sin(u0[k:])
+        m = self.model
+        B[0, k:] = -f_eff * sn
+        B[1, k:] = f_eff * c
+        B[2, k:] = f_eff * (m.thruster_x * c + m.thruster_y * sn)
+        return B
+
     def _variable_scale(self, H: np.ndarray) -> np.ndarray:
         """du = S x with S_i = 1 / sqrt(2 c H_ii): Jacobi scaling of the Hessian, every tick.
 
@@ -287,6 +309,7 @@ class Allocator:
         share: np.ndarray | None = None,
         ages: np.ndarray | None = None,
         accel_bound_m_s2: float = 0.0,
+        braking: BrakingEnvelope | None = None,
     ) -> AllocationResult:
         """New input from the previous one, the desired force, own state and neighbours.
 
@@ -295,6 +318,8 @@ class Allocator:
         ``hydro``, (C(nu) + D(nu)) nu at x, saves recomputing it if the caller has it.
         ``share`` (n,): each pair's responsibility taken by this vessel (barrier.py; None = 1).
         ``ages`` (n,), ``accel_bound_m_s2``: the staleness margin on d_min (barrier.py; None = none).
+        ``braking``: the hull's braking constants; given, the rows are the braking rows
+        (braking.py), with ``share`` 1/2 for a controlled peer and 1 for an uncontrolled one.
         """
         K, k, model = self._K, self._k, self.model
         peers = np.asarray(peers, dtype=float).reshape(-1, 4)
@@ -318,8 +343,11 @@ class Allocator:
         rate = self._rate
 
         # objective: 0.5 x'Px + q'x with du = S x
-        BQ = B0.T * self._Q
-        H = BQ @ B0
+        B_obj = B0
+        if s.azimuth_authority_floor > 0.0:
+            B_obj = self._with_azimuth_authority(B0, u0, s.azimuth_authority_floor)
+        BQ = B_obj.T * self._Q
+        H = BQ @ B_obj
         H.flat[self._diag] += self._R
         g = BQ @ (b0 - tau_d) + self._R_abs * u0
         S = self._variable_scale(H)
@@ -336,16 +364,11 @@ class Allocator:
             yaw, uu, vv = float(x_arr[2]), float(x_arr[3]), float(x_arr[4])
             cy, sy = math.cos(yaw), math.sin(yaw)
             own_vel = np.array((cy * uu - sy * vv, sy * uu + cy * vv))
-            rows = barrier_constraint_rows(
-                barrier,
-                x_arr[:2],
-                own_vel,
-                own_acceleration(model, x_arr, b0, B0, hydro),
-                peers,
-                share,
-                ages,
-                accel_bound_m_s2,
-            )
+            accel = own_acceleration(model, x_arr, b0, B0, hydro)
+            if braking is not None:
+                rows = braking_constraint_rows(barrier, braking, x_arr[:2], own_vel, accel, peers, share, ages)
+            else:
+                rows = barrier_constraint_rows(barrier, x_arr[:2], own_vel, accel, peers, share, ages, accel_bound_m_s2)
             cx = rows.coefficients * S
             norms = np.sqrt((cx * cx).sum(axis=1))
             norms[norms <= 1e-12] = 1.0

@@ -68,6 +68,7 @@ class RowVariant(enum.StrEnum):
 
     PAPER = "paper"  # eq. (22b) as printed: each vessel takes the whole constraint
     SHARED = "shared"  # half of each pair's constraint when the peer runs the same avoidance (below)
+    BRAKING = "braking"  # keep the pair's braking envelopes apart (braking.py, docs/design.md)
 
 
 @dataclass(frozen=True)

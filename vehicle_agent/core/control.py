@@ -164,10 +164,12 @@ def nonlinear_pid(
     integral: np.ndarray,
     accel_bias_ned: np.ndarray | None = None,
     hydro: np.ndarray | None = None,
+    accel_limit_m_s2: float = math.inf,
 ) -> np.ndarray:
     """tau_d of the output-linearising PID (module docstring). Returns a (3,) array.
 
-    ``hydro`` is (C(nu) + D(nu)) nu if the caller has it already.
+    ``hydro`` is (C(nu) + D(nu)) nu if the caller has it already. ``accel_limit_m_s2``
+    bounds the length of the PID's own NED acceleration demand (before the bias is added).
     """
     yaw = float(eta[2])
     c, s = math.cos(yaw), math.sin(yaw)
@@ -175,6 +177,10 @@ def nonlinear_pid(
     eta_dot = np.array([c * u - s * v, s * u + c * v, r])
     e = pose_error(eta, eta_d)
     a = eta_d_ddot - gains.K_d * (eta_dot - eta_d_dot) - gains.K_p * e - gains.K_i * integral
+    if accel_limit_m_s2 < math.inf:
+        length = math.hypot(float(a[0]), float(a[1]))
+        if length > accel_limit_m_s2:
+            a[:2] *= accel_limit_m_s2 / length
     if accel_bias_ned is not None:
         a = a + accel_bias_ned
     # nu_dot_cmd = R^T a - S(r) nu, with S(r) nu = [-r v, r u, 0]

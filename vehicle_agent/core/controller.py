@@ -15,7 +15,7 @@ iteration count, not the problem).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -23,6 +23,7 @@ from vessel_models.model import VesselModel, hydrodynamic_force
 
 from .allocation import Algorithm, AllocationResult, AllocationWeights, Allocator, SolverSettings
 from .barrier import BarrierParams, RowVariant
+from .braking import braking_envelope
 from .control import (
     PidParams,
     ReferenceState,
@@ -36,6 +37,10 @@ from .control import (
     reference_step,
 )
 from .deadlock import DeadlockResolution, starboard_bias
+
+# braking rows: the allocation objective sees each azimuth as if its thrust were at least 5 % of
+# f_max (allocation.SolverSettings.azimuth_authority_floor; docs/design.md "Braking rows")
+BRAKING_AZIMUTH_AUTHORITY = 0.05
 
 
 @dataclass(frozen=True)
@@ -58,12 +63,17 @@ class ControllerConfig:
     delay_aware: bool = False
     staleness_accel_m_s2: float | None = None
     age_cap_s: float = 5.0
+    # "braking" rows: the steady external load they must tolerate, as a fraction of one
+    # thruster's f_max (braking.py; it lowers the deceleration the backup plans with)
+    load_reserve_fraction: float = 0.1
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "barrier_rows", RowVariant(self.barrier_rows))
         object.__setattr__(self, "algorithm", Algorithm(self.algorithm))
         if self.staleness_accel_m_s2 is not None and not self.staleness_accel_m_s2 >= 0:
             raise ValueError("staleness_accel_m_s2 must be >= 0")
+        if not 0.0 <= self.load_reserve_fraction < 1.0:
+            raise ValueError("load_reserve_fraction must be in [0, 1)")
 
     @property
     def accel_bound_m_s2(self) -> float:
@@ -105,12 +115,18 @@ class VesselController:
         self.goal = np.asarray(goal_eta, dtype=float)
         self.gains = pid_gains(config.pid)
         self.reference_filter = make_reference_filter(self.gains, config.pid, config.control_period_s)
+        self.braking = None
+        solver = config.solver
+        if config.barrier_rows is RowVariant.BRAKING:
+            self.braking = braking_envelope(config.model, config.control_period_s, config.load_reserve_fraction)
+            if solver.azimuth_authority_floor == 0.0:
+                solver = replace(solver, azimuth_authority_floor=BRAKING_AZIMUTH_AUTHORITY)
         self.allocator = Allocator(
             config.model,
             config.algorithm,
             config.weights,
             max_neighbours if config.use_barrier else 0,
-            config.solver,
+            solver,
         )
 
     def initial_state(self, x0: np.ndarray, u0: np.ndarray | None = None) -> ControllerState:
@@ -129,8 +145,8 @@ class VesselController:
     ) -> tuple[ControllerState, ControlOutput]:
         """One control period: own state ``x`` (6,), peers (n, 4) north/east/v_north/v_east.
 
-        ``cooperative`` (n,) bool: which peers run the same avoidance (used by ``shared`` rows;
-        None = none of them, so every row is the paper's). ``ages`` (n,): how old each peer
+        ``cooperative`` (n,) bool: which peers run the same avoidance (used by ``shared`` and
+        ``braking`` rows; None = none of them: every row takes the whole pair). ``ages`` (n,): how old each peer
         row's information is, s (used by the delay-aware barrier; None = current).
         """
         cfg = self.config
@@ -140,15 +156,22 @@ class VesselController:
         ref = state.reference
         eta_d_ddot = reference_acceleration(self.reference_filter, ref, self.goal)
         bias = np.zeros(3)
+        limit = math.inf
         if cfg.deadlock.enabled:
             to_goal = math.hypot(self.goal[0] - eta[0], self.goal[1] - eta[1])
-            bias[:2] = starboard_bias(cfg.deadlock, cfg.barrier.d_min_m, eta[:2], float(eta[2]), peers, to_goal)
+            heading = float(eta[2])
+            if cfg.deadlock.reference == "goal" and to_goal > 1e-6:
+                heading = math.atan2(self.goal[1] - eta[1], self.goal[0] - eta[0])
+            bias[:2] = starboard_bias(cfg.deadlock, cfg.barrier.d_min_m, eta[:2], heading, peers, to_goal)
+            weight = math.hypot(bias[0], bias[1]) / cfg.deadlock.accel_m_s2 if cfg.deadlock.accel_m_s2 else 0.0
+            if cfg.deadlock.yield_accel_m_s2 is not None and weight > 0:
+                limit = cfg.deadlock.yield_accel_m_s2 / weight
         hydro = np.array(hydrodynamic_force(cfg.model, float(nu[0]), float(nu[1]), float(nu[2])))
         tau_d = nonlinear_pid(
-            cfg.model, self.gains, eta, nu, ref.eta_d, ref.eta_d_dot, eta_d_ddot, state.integral, bias, hydro
+            cfg.model, self.gains, eta, nu, ref.eta_d, ref.eta_d_dot, eta_d_ddot, state.integral, bias, hydro, limit
         )
         share = None
-        if cfg.barrier_rows is RowVariant.SHARED and cooperative is not None:
+        if cfg.barrier_rows is not RowVariant.PAPER and cooperative is not None:
             share = np.where(np.asarray(cooperative, dtype=bool), 0.5, 1.0)
         accel_bound = cfg.accel_bound_m_s2
         if ages is not None and accel_bound > 0:
@@ -165,6 +188,7 @@ class VesselController:
             share=share,
             ages=ages,
             accel_bound_m_s2=accel_bound,
+            braking=self.braking,
         )
         new_state = ControllerState(
             reference=reference_step(self.reference_filter, ref, self.goal),

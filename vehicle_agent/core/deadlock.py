@@ -39,10 +39,23 @@ class DeadlockResolution:
     enabled: bool = True
     accel_m_s2: float = 0.05
     range_m: float = 60.0
+    # with it, the PID's own acceleration demand is held below yield_accel_m_s2 / weight while
+    # the bias acts (None: not held; module docstring)
+    yield_accel_m_s2: float | None = None
+    # "ahead" and "starboard" of the bow ("bow"), or of the course to the own goal ("goal")
+    reference: str = "bow"
+    # a neighbour is "ahead" within this angle either side of that reference
+    sector_deg: float = 90.0
 
     def __post_init__(self) -> None:
         if self.accel_m_s2 < 0 or self.range_m <= 0:
             raise ValueError("accel_m_s2 must be >= 0 and range_m > 0")
+        if not 0.0 < self.sector_deg <= 180.0:
+            raise ValueError("sector_deg must be in (0, 180]")
+        if self.reference not in ("bow", "goal"):
+            raise ValueError(f"reference {self.reference!r}: bow or goal")
+        if self.yield_accel_m_s2 is not None and not self.yield_accel_m_s2 > 0:
+            raise ValueError("yield_accel_m_s2 must be > 0")
 
 
 def starboard_bias(
@@ -60,7 +73,9 @@ def starboard_bias(
     dn = peers[:, 0] - own_pos[0]
     de = peers[:, 1] - own_pos[1]
     d = np.hypot(dn, de)
-    near = (d < params.range_m) & (dn * c + de * s > 0.0)  # within range and ahead of the beam
+    # within range and ahead: within sector_deg of the reference (90: ahead of the beam)
+    ahead = 0.0 if params.sector_deg == 90.0 else d * math.cos(math.radians(params.sector_deg))
+    near = (d < params.range_m) & (dn * c + de * s > ahead)
     if not near.any():
         return np.zeros(2)
     span = max(params.range_m - d_min_m, 1e-9)

@@ -1,0 +1,198 @@
+"""The braking rows (vehicle_agent/core/braking.py): containment, nesting, feasibility, derivatives.
+
+Each property the derivation in docs/design.md "Braking rows" rests on is checked with numbers:
+the envelope holds every backup trajectory, braking shrinks it into itself, so one input meets
+every row at once, and the rows' predicted dh/dt is the true one.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from vehicle_agent.core.barrier import BarrierParams, OwnAcceleration
+from vehicle_agent.core.braking import (
+    BrakingEnvelope,
+    braking_constraint_rows,
+    braking_envelope,
+    braking_values,
+    envelopes,
+    worst_direction_thrust,
+)
+from vehicle_agent.vessel_spec import VESSEL_NAMES, load_vessel
+
+MILLIAMPERE_LIKE = BrakingEnvelope(decel_m_s2=0.17, reaction_s=1.1, reaction_accel_m_s2=0.44, load_accel_m_s2=0.02)
+PARAMS = BarrierParams(d_min_m=15.0, k_v_s=15.0, gamma_per_s=0.1)
+
+
+def _backup_step(env: BrakingEnvelope, v: np.ndarray) -> np.ndarray:
+    """The backup's braking acceleration: a_b against the velocity, in proportion below a_b T / 2."""
+    s = float(np.hypot(*v))
+    if s == 0.0:
+        return np.zeros(2)
+    if s <= env.speed_smoothing_m_s:
+        return -(2.0 / env.reaction_s) * v
+    return -env.decel_m_s2 * v / s
+
+
+def test_hull_constants_from_the_thrust_set_and_rate_limits():
+    m = load_vessel("milliampere").model
+    # two centreline azimuths give 2 f_max in every direction with no moment; the LP's polygon
+    # inscribed in each thrust disk gives between its inradius and that
+    assert 2 * 500.0 * math.cos(math.pi / 16) - 1e-6 <= worst_direction_thrust(m) <= 1000.0
+    env = braking_envelope(m, 0.1, 0.1)
+    # pi at pi/8 per period is 8 periods, 850 N at 350 N per period 3 more
+    assert env.reaction_s == pytest.approx(1.1)
+    assert env.load_accel_m_s2 == pytest.approx(0.1 * 500.0 / 2389.657)
+    assert env.decel_m_s2 == pytest.approx(0.5 * worst_direction_thrust(m) / 2533.911 - env.load_accel_m_s2)
+    csad = braking_envelope(load_vessel("csad").model, 0.1, 0.1)
+    assert csad.reaction_s == pytest.approx(1.3)  # 8 + ceil(2.3 / 0.5) periods
+    assert 0.0 < csad.decel_m_s2 < 0.5 * 6 * 1.5 / 156.81
+    with pytest.raises(ValueError, match="no deceleration"):
+        braking_envelope(m, 0.1, 0.95)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_envelope_holds_every_backup_trajectory(seed):
+    """Any acceleration up to a_r for T, then braking at a_b along the velocity: never outside."""
+    env = MILLIAMPERE_LIKE
+    rng = np.random.default_rng(seed)
+    dt = 0.01
+    worst = -np.inf
+    for _ in range(40):
+        p0 = rng.normal(size=2) * 10
+        v0 = rng.normal(size=2) * rng.uniform(0, 1.5)
+        e = envelopes(env, p0, v0)
+        centre, radius = e.centre[0], e.radius[0]
+        p, v = p0.copy(), v0.copy()
+        # the reaction: a random acceleration of full size, turning at a random rate
+        heading, turn = rng.uniform(0, 2 * math.pi), rng.normal() * 3
+        for k in range(round(env.reaction_s / dt)):
+            a = env.reaction_accel_m_s2 * np.array(
+                (math.cos(heading + turn * k * dt), math.sin(heading + turn * k * dt))
+            )
+            p, v = p + v * dt + 0.5 * a * dt * dt, v + a * dt
+            worst = max(worst, float(np.hypot(*(p - centre))) - radius)
+        while np.hypot(*v) > 1e-9:  # braking at a_b exactly (the least it is guaranteed)
+            s = float(np.hypot(*v))
+            step = min(dt, s / env.decel_m_s2)
+            a = -env.decel_m_s2 * v / s
+            p, v = p + v * step + 0.5 * a * step * step, v + a * step
+            worst = max(worst, float(np.hypot(*(p - centre))) - radius)
+    assert worst <= 1e-9
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_braking_shrinks_the_envelope_into_itself(seed):
+    """Under the backup's braking, c_dot and R_dot satisfy |c_dot| + R_dot <= 0, so the own part of
+    every row, e . c_dot - R_dot, is >= 0 in every direction e."""
+    env = MILLIAMPERE_LIKE
+    rng = np.random.default_rng(seed)
+    for _ in range(500):
+        v = rng.normal(size=2) * rng.choice([1e-3, 0.05, 0.2, 1.0, 2.0])
+        e = envelopes(env, np.zeros(2), v)
+        a = _backup_step(env, v)
+        c_dot = v + e.centre_gain[0] @ a
+        r_dot = float(e.radius_gain[0] @ a)
+        assert float(np.hypot(*c_dot)) + r_dot <= 1e-12
+
+
+def test_one_input_meets_every_row_however_many_neighbours():
+    """15 neighbours all around, every pair inside the safe set: braking meets all 15 rows (the QP
+    is feasible), while the input that keeps going does not."""
+    env = BrakingEnvelope(decel_m_s2=0.17, reaction_s=1.1, reaction_accel_m_s2=0.44, load_accel_m_s2=0.0)
+    rng = np.random.default_rng(3)
+    checked = 0
+    for _ in range(200):
+        own_v = rng.normal(size=2)
+        peers = []
+        while len(peers) < 15:
+            q = np.r_[rng.uniform(-60, 60, size=2), rng.normal(size=2)]
+            if braking_values(PARAMS, env, np.zeros(2), own_v, q[None])[0] >= 0:
+                peers.append(q)
+        peers = np.array(peers)
+        # the own acceleration is du itself (gain I, no free part)
+        accel = OwnAcceleration(free=np.zeros(2), gain=np.eye(2))
+        rows = braking_constraint_rows(PARAMS, env, np.zeros(2), own_v, accel, peers, share=np.full(15, 0.5))
+        brake = _backup_step(env, own_v)
+        assert np.all(rows.coefficients @ brake >= rows.lower - 1e-12)
+        checked += 1
+    assert checked == 200
+
+
+def test_the_load_reserve_is_met_by_braking_up_to_the_stated_speed():
+    """With a load reserve the rows ask for |k| e_load more; braking at a_b + e_load covers it
+    below max_speed_m_s (design.md)."""
+    env = MILLIAMPERE_LIKE
+    rng = np.random.default_rng(5)
+    v_max = env.max_speed_m_s()
+    assert 3.0 < v_max < 10.0
+    for _ in range(300):
+        speed = rng.uniform(env.speed_smoothing_m_s, 0.99 * v_max)
+        direction = rng.uniform(0, 2 * math.pi)
+        own_v = speed * np.array((math.cos(direction), math.sin(direction)))
+        peer = np.r_[rng.uniform(-80, 80, size=2), rng.normal(size=2)]
+        h = braking_values(PARAMS, env, np.zeros(2), own_v, peer[None])[0]
+        if h < 0:
+            continue
+        accel = OwnAcceleration(free=np.zeros(2), gain=np.eye(2))
+        rows = braking_constraint_rows(PARAMS, env, np.zeros(2), own_v, accel, peer[None], share=np.array([0.5]))
+        brake = -(env.decel_m_s2 + env.load_accel_m_s2) * own_v / speed
+        assert rows.coefficients[0] @ brake >= rows.lower[0] - 1e-12
+
+
+@pytest.mark.parametrize("share", [0.5, 1.0])
+def test_predicted_h_dot_is_the_true_one(share):
+    """h_dot_free + coefficients @ du against a finite difference of h along the motion (both
+    vessels' parts for an uncontrolled peer, which keeps its velocity)."""
+    env = MILLIAMPERE_LIKE
+    rng = np.random.default_rng(11)
+    for _ in range(50):
+        p, v = rng.normal(size=2) * 20, rng.normal(size=2)
+        peer = np.r_[rng.normal(size=2) * 20 + 30, rng.normal(size=2)]
+        free, gain, du = rng.normal(size=2) * 0.1, rng.normal(size=(2, 3)) * 0.01, rng.normal(size=3)
+        accel = OwnAcceleration(free=free, gain=gain)
+        rows = braking_constraint_rows(PARAMS, env, p, v, accel, peer[None], share=np.array([share]))
+        a = free + gain @ du
+        dt = 1e-6
+        moved_peer = peer.copy()
+        if share == 1.0:
+            moved_peer[:2] += peer[2:] * dt
+        h0 = braking_values(PARAMS, env, p, v, peer[None])[0]
+        h1 = braking_values(PARAMS, env, p + v * dt + 0.5 * a * dt * dt, v + a * dt, moved_peer[None])[0]
+        predicted = rows.h_dot_free[0] + rows.coefficients[0] @ du
+        assert (h1 - h0) / dt == pytest.approx(predicted, rel=1e-4, abs=1e-6)
+        assert rows.h[0] == pytest.approx(h0)
+
+
+def test_at_rest_the_envelope_is_a_small_disk_and_h_is_the_gap_less_it():
+    env = MILLIAMPERE_LIKE
+    e = envelopes(env, np.array([[3.0, 4.0]]), np.zeros((1, 2)))
+    assert e.centre[0] == pytest.approx([3.0, 4.0])
+    assert np.all(e.radius_gain == 0.0)
+    h = braking_values(PARAMS, env, np.zeros(2), np.zeros(2), np.array([[40.0, 0.0, 0.0, 0.0]]))[0]
+    assert h == pytest.approx(40.0 - 15.0 - 2 * float(e.radius[0]))
+
+
+def test_stale_peer_gets_its_age_as_extra_reaction():
+    """A peer row carried forward by tau at constant velocity is judged from where the peer said it
+    was, with tau more reaction: never a smaller envelope than a fresh one."""
+    env = MILLIAMPERE_LIKE
+    accel = OwnAcceleration(free=np.zeros(2), gain=np.eye(2))
+    peer = np.array([[40.0, 0.0, -1.0, 0.0]])
+    fresh = braking_constraint_rows(PARAMS, env, np.zeros(2), np.zeros(2), accel, peer, np.array([0.5]))
+    carried = peer.copy()
+    carried[0, :2] += carried[0, 2:] * 1.5
+    stale = braking_constraint_rows(
+        PARAMS, env, np.zeros(2), np.zeros(2), accel, carried, np.array([0.5]), ages=np.array([1.5])
+    )
+    assert stale.h[0] < fresh.h[0]
+
+
+@pytest.mark.parametrize("vessel", VESSEL_NAMES)
+def test_every_shipped_hull_has_braking_constants(vessel):
+    model = load_vessel(vessel).model
+    env = braking_envelope(model, 0.1, 0.1)
+    assert env.decel_m_s2 > 0 and env.max_speed_m_s() > 1.0

@@ -1,0 +1,241 @@
+"""The ``braking`` barrier rows: keep every pair's braking envelopes apart (pure).
+
+docs/design.md "Braking rows" has the derivation; the short version:
+
+Envelope. A vessel at position p with velocity v (speed s) that starts its backup manoeuvre
+now takes at most T (``reaction_s``) to bring its thrusters from whatever state they are in to
+braking, accelerating meanwhile by at most a_r (``reaction_accel_m_s2``) in any direction, and
+then brakes along its velocity at no less than a_b (``decel_m_s2``) until it stops. Every such
+trajectory stays inside the disk
+
+    c = p + v (T/2 + s / (4 a_b))                         (the middle of the stopping line)
+    R = s T/2 + s^2 / (4 a_b) + W(s),    W = a_r T^2/2 + (s + dv/2) dv / a_b,   dv = a_r T
+
+(with s in the terms linear in s smoothed at rest, see :func:`envelopes`)
+
+(half the nominal line p .. p + v (T + s / (2 a_b)), widened by what T of arbitrary
+acceleration can change: a_r T^2/2 in position, dv in velocity, and through dv the stopping
+point by at most (2 s + dv) dv / (2 a_b)). The disk depends only on p, v and the hull's constants,
+so a vessel computes its neighbours' envelopes from what they publish, exactly as they do.
+
+Barrier. h = |c_i - c_j| - R_i - R_j - d_min. h >= 0 says: if everyone started braking now,
+no pair would come closer than d_min, whatever their thrusters were doing.
+
+Rows. With e = (c_i - c_j) / |c_i - c_j|, h_dot = g_i + g_j where g_i = e . c_dot_i - R_dot_i
+depends on vessel i's own acceleration a only (affine), and g_j on j's. Vessel i asks
+
+    g_i(a) - |k_i| e_load  >=  share * (-gamma h)         [- e . v_j for an uncontrolled j]
+
+with k_i = dg_i/da; e_load bounds the acceleration a steady external load adds that the model
+does not predict. Braking along the own velocity at a_b makes g_i >= min(s, a_b T) + a_r T > 0
+for *every* direction e at once, so one input meets every row of a vessel however many
+neighbours it has; two controlled vessels with share 1/2 each add up to h_dot >= -gamma h. An
+uncontrolled neighbour does not brake: its envelope is taken to translate at its velocity
+(the paper's eq. 18), and the vessel takes the whole pair (share 1).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from vessel_models.model import VesselModel
+
+from .barrier import BarrierParams, BarrierRows
+
+_MIN_SEPARATION_M = 1e-9
+
+
+@dataclass(frozen=True)
+class BrakingEnvelope:
+    """A hull's braking constants (docs/design.md "Braking rows"); see :func:`braking_envelope`."""
+
+    decel_m_s2: float  # a_b: the deceleration the backup is guaranteed, after the load reserve
+    reaction_s: float  # T: the longest time from any thruster state to braking
+    reaction_accel_m_s2: float  # a_r: the largest acceleration before braking starts (thrust + load)
+    load_accel_m_s2: float  # e_load: the unmodelled acceleration of a steady external load
+
+    def __post_init__(self) -> None:
+        if not (self.decel_m_s2 > 0 and self.reaction_s >= 0 and self.reaction_accel_m_s2 >= 0):
+            raise ValueError("need decel_m_s2 > 0, reaction_s >= 0, reaction_accel_m_s2 >= 0")
+        if not self.load_accel_m_s2 >= 0:
+            raise ValueError("load_accel_m_s2 must be >= 0")
+
+    @property
+    def speed_smoothing_m_s(self) -> float:
+        """eps of the radius's smoothing at rest: a_b T / 2, the speed below which the backup
+        brakes in proportion to the speed (at rate 2 / T) rather than at a_b (design.md)."""
+        return self.decel_m_s2 * self.reaction_s / 2
+
+    def max_speed_m_s(self) -> float:
+        """Up to this speed the load reserve is covered by the braking margin (design.md)."""
+        a_b, T, e = self.decel_m_s2, self.reaction_s, self.load_accel_m_s2
+        if e == 0.0:
+            return math.inf
+        return a_b * (self.reaction_accel_m_s2 * T + a_b * T - e * T) / e
+
+
+# The share of the worst-direction capacity the backup plans with: the rest holds the yaw
+# moment, the lateral acceleration the hull's own dynamics ask for, and the transition.
+PLANNING_FRACTION = 0.5
+
+
+@functools.lru_cache(maxsize=32)
+def worst_direction_thrust(model: VesselModel, directions: int = 72, sides: int = 16) -> float:
+    """The largest force the thrusters can hold in their worst horizontal direction with no yaw
+    moment, N: an LP per direction (every 2.5 degrees), each thruster's force vector in a regular
+    polygon inscribed in its thrust disk (azimuths turn freely, so that disk is what one
+    thruster can give; the polygon keeps every LP solution reachable)."""
+    from scipy.optimize import linprog  # scipy comes with osqp
+
+    k = model.n_thrusters
+    f = max(model.limits.f_max_n, -model.limits.f_min_n)
+    r = f * math.cos(math.pi / sides)  # the polygon's inradius: every point of it is reachable
+    angles = 2 * math.pi * (np.arange(sides) + 0.5) / sides
+    lx, ly = model.thruster_x, model.thruster_y
+    # variables [x_1..x_k, y_1..y_k, F]; maximise F
+    c = np.zeros(2 * k + 1)
+    c[-1] = -1.0
+    A_ub = np.zeros((k * sides, 2 * k + 1))
+    for i in range(k):
+        A_ub[i * sides : (i + 1) * sides, i] = np.cos(angles)
+        A_ub[i * sides : (i + 1) * sides, k + i] = np.sin(angles)
+    b_ub = np.full(k * sides, r)
+    best = math.inf
+    for theta in np.linspace(0.0, math.pi, directions, endpoint=False):  # F >= 0: a direction and its opposite
+        A_eq = np.zeros((3, 2 * k + 1))
+        A_eq[0, :k], A_eq[0, -1] = 1.0, -math.cos(theta)
+        A_eq[1, k : 2 * k], A_eq[1, -1] = 1.0, -math.sin(theta)
+        A_eq[2, :k], A_eq[2, k : 2 * k] = -np.asarray(ly), np.asarray(lx)  # yaw moment = sum Lx y - Ly x
+        out = linprog(c, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=np.zeros(3), bounds=[(None, None)] * (2 * k + 1))
+        if not out.success:
+            raise ValueError(f"{model.name}: thrust LP failed ({out.message})")
+        best = min(best, float(out.x[-1]))
+    return best
+
+
+def braking_envelope(model: VesselModel, control_period_s: float, load_fraction: float) -> BrakingEnvelope:
+    """A hull's braking constants from its thrust set and rate limits.
+
+    ``load_fraction``: the steady external load the rows must tolerate, as a fraction of one
+    thruster's f_max (0.1 covers 10 %).
+    """
+    if not 0.0 <= load_fraction < 1.0:
+        raise ValueError("load_fraction must be in [0, 1)")
+    lim = model.limits
+    mass = max(float(model.M[0, 0]), float(model.M[1, 1]))  # the heavier direction
+    light = min(float(model.M[0, 0]), float(model.M[1, 1]))
+    load = load_fraction * lim.f_max_n / light  # the most a load can accelerate the hull
+    capacity = worst_direction_thrust(model) / mass
+    decel = PLANNING_FRACTION * capacity - load
+    if decel <= 0:
+        raise ValueError(f"{model.name}: a load of {load_fraction:g} f_max leaves no deceleration to plan with")
+    # the slowest way into braking: turn an azimuth half round, then ramp its thrust end to end
+    periods = math.ceil(math.pi / lim.delta_alpha_max_rad - 1e-9) + math.ceil(
+        (lim.f_max_n - lim.f_min_n) / lim.delta_f_max_n - 1e-9
+    )
+    total = model.n_thrusters * max(lim.f_max_n, -lim.f_min_n)
+    return BrakingEnvelope(
+        decel_m_s2=decel,
+        reaction_s=periods * control_period_s,
+        reaction_accel_m_s2=total / light + load,
+        load_accel_m_s2=load,
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class Envelopes:
+    """Braking envelopes of n vessels and their sensitivity to each one's acceleration."""
+
+    centre: np.ndarray  # (n, 2)
+    radius: np.ndarray  # (n,)
+    centre_gain: np.ndarray  # (n, 2, 2): c_dot = v + centre_gain @ a
+    radius_gain: np.ndarray  # (n, 2): R_dot = radius_gain . a
+
+
+def envelopes(env: BrakingEnvelope, pos: np.ndarray, vel: np.ndarray, extra_reaction_s=0.0) -> Envelopes:
+    """The envelope disks of vessels at ``pos`` (n, 2) with ``vel`` (n, 2).
+
+    ``extra_reaction_s`` (scalar or (n,)): time added to the reaction (a neighbour whose last
+    state is that old may have done anything for that long, docs/design.md).
+
+    The radius's terms linear in the speed use s_eps = sqrt(s^2 + eps^2) >= s (eps =
+    ``env.speed_smoothing_m_s``): R(s) has a kink at rest, and a row linearised there would
+    miss how fast the envelope grows when a vessel starts to move.
+    """
+    pos = np.asarray(pos, dtype=float).reshape(-1, 2)
+    vel = np.asarray(vel, dtype=float).reshape(-1, 2)
+    a_b, a_r = env.decel_m_s2, env.reaction_accel_m_s2
+    T = env.reaction_s + np.asarray(extra_reaction_s, dtype=float) * np.ones(len(pos))
+    s = np.hypot(vel[:, 0], vel[:, 1])
+    s_eps = np.hypot(s, env.speed_smoothing_m_s)
+    dv = a_r * T
+    kappa = T / 2 + s / (4 * a_b)
+    linear = T / 2 + dv / a_b  # dR / ds_eps
+    centre = pos + vel * kappa[:, None]
+    radius = s_eps * linear + s * s / (4 * a_b) + a_r * T * T / 2 + dv * dv / (2 * a_b)
+    unit = vel / np.maximum(s, _MIN_SEPARATION_M)[:, None]
+    # d/dt of v * kappa(s): kappa a + v (unit . a) / (4 a_b)
+    centre_gain = kappa[:, None, None] * np.eye(2)[None] + vel[:, :, None] * unit[:, None, :] / (4 * a_b)
+    radius_gain = (linear / s_eps)[:, None] * vel + vel / (2 * a_b)
+    return Envelopes(centre=centre, radius=radius, centre_gain=centre_gain, radius_gain=radius_gain)
+
+
+def braking_values(
+    params: BarrierParams, env: BrakingEnvelope, own_pos: np.ndarray, own_vel: np.ndarray, peers: np.ndarray
+) -> np.ndarray:
+    """h of the braking rows for each peer row [north, east, v_north, v_east]."""
+    own = envelopes(env, own_pos, own_vel)
+    other = envelopes(env, peers[:, :2], peers[:, 2:4])
+    gap = np.hypot(*(own.centre - other.centre).T)
+    return gap - own.radius - other.radius - params.d_min_m
+
+
+def braking_constraint_rows(
+    params: BarrierParams,
+    env: BrakingEnvelope,
+    own_pos: np.ndarray,
+    own_vel: np.ndarray,
+    accel,  # barrier.OwnAcceleration: p_ddot = free + gain @ du
+    peers: np.ndarray,
+    share: np.ndarray | None = None,
+    ages: np.ndarray | None = None,
+) -> BarrierRows:
+    """The braking rows of every peer as ``coefficients @ du >= lower`` (module docstring).
+
+    ``share`` (n,): 1/2 for a peer that runs the same rule, 1 for one that does not (its
+    envelope is then taken to translate at its velocity); None: no peer runs it (all 1).
+    ``ages`` (n,): how old each peer's state is; the peer row is then the state as received
+    carried forward at constant velocity, and its envelope gets the age as extra reaction.
+    """
+    peers = np.asarray(peers, dtype=float).reshape(-1, 4)
+    n = peers.shape[0]
+    share = np.ones(n) if share is None else np.asarray(share, dtype=float)
+    extra = 0.0
+    peer_pos = peers[:, :2]
+    if ages is not None:
+        extra = np.maximum(np.asarray(ages, dtype=float), 0.0)
+        peer_pos = peer_pos - peers[:, 2:4] * extra[:, None]  # back to where it was when it said so
+    own = envelopes(env, own_pos, own_vel)
+    other = envelopes(env, peer_pos, peers[:, 2:4], extra)
+    diff = own.centre - other.centre  # (n, 2)
+    gap = np.hypot(diff[:, 0], diff[:, 1])
+    e = diff / np.maximum(gap, _MIN_SEPARATION_M)[:, None]
+    if gap.min(initial=np.inf) < _MIN_SEPARATION_M:
+        e[gap < _MIN_SEPARATION_M] = np.array([1.0, 0.0])
+    h = gap - own.radius[0] - other.radius - params.d_min_m
+    # g_i(a) = e . (v_i + Gc a) - gr . a  =  e . v_i + k . a,   k = Gc^T e - gr
+    k = e @ own.centre_gain[0] - own.radius_gain[0][None, :]  # (n, 2); Gc is symmetric
+    reserve = env.load_accel_m_s2 * np.hypot(k[:, 0], k[:, 1])
+    own_motion = e @ own_vel
+    uncontrolled = share >= 1.0
+    peer_motion = np.where(uncontrolled, -(e * peers[:, 2:4]).sum(axis=1), 0.0)  # translating envelope
+    own_free = k @ accel.free
+    coefficients = k @ accel.gain
+    lower = share * (-params.gamma_per_s * h) - peer_motion - own_motion - own_free + reserve
+    h_dot_free = own_motion + peer_motion + own_free
+    distance = np.hypot(own_pos[0] - peers[:, 0], own_pos[1] - peers[:, 1])
+    return BarrierRows(h=h, h_dot_free=h_dot_free, coefficients=coefficients, lower=lower, distance_m=distance)
