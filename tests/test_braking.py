@@ -23,7 +23,9 @@ from vehicle_agent.core.braking import (
 )
 from vehicle_agent.vessel_spec import VESSEL_NAMES, load_vessel
 
-MILLIAMPERE_LIKE = BrakingEnvelope(decel_m_s2=0.17, reaction_s=1.1, reaction_accel_m_s2=0.44, load_accel_m_s2=0.02)
+MILLIAMPERE_LIKE = BrakingEnvelope(
+    decel_m_s2=0.17, reaction_s=1.0, reaction_accel_m_s2=0.44, load_accel_m_s2=0.02, thrust_decay_s=0.2
+)
 PARAMS = BarrierParams(d_min_m=15.0, k_v_s=15.0, gamma_per_s=0.1)
 
 
@@ -43,12 +45,15 @@ def test_hull_constants_from_the_thrust_set_and_rate_limits():
     # inscribed in each thrust disk gives between its inradius and that
     assert 2 * 500.0 * math.cos(math.pi / 16) - 1e-6 <= worst_direction_thrust(m) <= 1000.0
     env = braking_envelope(m, 0.1, 0.1)
-    # pi at pi/8 per period is 8 periods, 850 N at 350 N per period 3 more
-    assert env.reaction_s == pytest.approx(1.1)
+    # 500 N winds down in 2 periods at 350 N per period, pi at pi/8 per period takes 8, and the
+    # thrust ramps up again in 2 more
+    assert env.reaction_s == pytest.approx(1.0)
+    assert env.thrust_decay_s == pytest.approx(0.2)
     assert env.load_accel_m_s2 == pytest.approx(0.1 * 500.0 / 2389.657)
     assert env.decel_m_s2 == pytest.approx(0.5 * worst_direction_thrust(m) / 2533.911 - env.load_accel_m_s2)
     csad = braking_envelope(load_vessel("csad").model, 0.1, 0.1)
-    assert csad.reaction_s == pytest.approx(1.3)  # 8 + ceil(2.3 / 0.5) periods
+    assert csad.reaction_s == pytest.approx(1.1)  # 8 + ceil(1.5 / 0.5) periods
+    assert csad.thrust_decay_s == pytest.approx(0.3)
     assert 0.0 < csad.decel_m_s2 < 0.5 * 6 * 1.5 / 156.81
     with pytest.raises(ValueError, match="no deceleration"):
         braking_envelope(m, 0.1, 0.95)
@@ -56,7 +61,8 @@ def test_hull_constants_from_the_thrust_set_and_rate_limits():
 
 @pytest.mark.parametrize("seed", range(6))
 def test_envelope_holds_every_backup_trajectory(seed):
-    """Any acceleration up to a_r for T, then braking at a_b along the velocity: never outside."""
+    """Any acceleration up to a_r while the thrust winds down, up to the load's while the
+    thrusters turn, then braking at a_b along the velocity: never outside."""
     env = MILLIAMPERE_LIKE
     rng = np.random.default_rng(seed)
     dt = 0.01
@@ -70,9 +76,9 @@ def test_envelope_holds_every_backup_trajectory(seed):
         # the reaction: a random acceleration of full size, turning at a random rate
         heading, turn = rng.uniform(0, 2 * math.pi), rng.normal() * 3
         for k in range(round(env.reaction_s / dt)):
-            a = env.reaction_accel_m_s2 * np.array(
-                (math.cos(heading + turn * k * dt), math.sin(heading + turn * k * dt))
-            )
+            size = env.reaction_accel_m_s2 if k * dt < env.decay_s else env.load_accel_m_s2
+            angle = heading + turn * k * dt
+            a = size * np.array((math.cos(angle), math.sin(angle)))
             p, v = p + v * dt + 0.5 * a * dt * dt, v + a * dt
             worst = max(worst, float(np.hypot(*(p - centre))) - radius)
         while np.hypot(*v) > 1e-9:  # braking at a_b exactly (the least it is guaranteed)
@@ -102,7 +108,9 @@ def test_braking_shrinks_the_envelope_into_itself(seed):
 def test_one_input_meets_every_row_however_many_neighbours():
     """15 neighbours all around, every pair inside the safe set: braking meets all 15 rows (the QP
     is feasible), while the input that keeps going does not."""
-    env = BrakingEnvelope(decel_m_s2=0.17, reaction_s=1.1, reaction_accel_m_s2=0.44, load_accel_m_s2=0.0)
+    env = BrakingEnvelope(
+        decel_m_s2=0.17, reaction_s=1.0, reaction_accel_m_s2=0.44, load_accel_m_s2=0.0, thrust_decay_s=0.2
+    )
     rng = np.random.default_rng(3)
     checked = 0
     for _ in range(200):
@@ -128,7 +136,7 @@ def test_the_load_reserve_is_met_by_braking_up_to_the_stated_speed():
     env = MILLIAMPERE_LIKE
     rng = np.random.default_rng(5)
     v_max = env.max_speed_m_s()
-    assert 3.0 < v_max < 10.0
+    assert 1.5 < v_max < 10.0  # above the speeds the hull reaches in the library (1.3 m/s)
     for _ in range(300):
         speed = rng.uniform(env.speed_smoothing_m_s, 0.99 * v_max)
         direction = rng.uniform(0, 2 * math.pi)

@@ -75,14 +75,15 @@ def test_ninety_degree_crossing_paper_row_violates_shared_row_holds():
 
 def test_evaluation_table_never_counts_a_deadlock_as_success():
     base = {"vessel": "milliampere", "barrier_rows": "shared", "deadlock_resolution": True, "qp_fallbacks": 0,
-            "relaxed_ticks": 0, "started_inside_safe_set": True}  # fmt: skip
+            "relaxed_ticks": 0, "started_inside_safe_set": True, "load_percent": 0.0, "uncontrolled": False,
+            "avoidable_violations": 0, "unavoidable_pairs": 0}  # fmt: skip
     rows = [
         {**base, "scenario": "a", "min_distance_ratio": 1.2, "safe": True, "arrived": True, "deadlock": False,
          "mean_arrival_time_s": 200.0},
         {**base, "scenario": "b", "min_distance_ratio": 1.0, "safe": True, "arrived": False, "deadlock": True,
          "mean_arrival_time_s": None},
         {**base, "scenario": "c", "min_distance_ratio": 0.9, "safe": False, "arrived": True, "deadlock": False,
-         "mean_arrival_time_s": 220.0, "qp_fallbacks": 3, "relaxed_ticks": 2},
+         "mean_arrival_time_s": 220.0, "qp_fallbacks": 3, "relaxed_ticks": 2, "avoidable_violations": 1},
         {**base, "scenario": "d", "min_distance_ratio": 1.1, "safe": True, "arrived": False, "deadlock": False,
          "mean_arrival_time_s": None, "started_inside_safe_set": False},
     ]  # fmt: skip
@@ -91,6 +92,7 @@ def test_evaluation_table_never_counts_a_deadlock_as_success():
     assert line["deadlocks"] == 1 and line["below_0.98_d_min"] == 1 and line["worst_scenario"] == "c"
     assert line["mean_arrival_time_s"] == pytest.approx(210.0) and line["qp_fallbacks"] == 3
     assert line["relaxed_ticks"] == 2 and line["runs_with_relaxed_ticks"] == 1
+    assert line["avoidable_below_0.98"] == 1 and line["arrived_percent"] == pytest.approx(50.0)
     assert line["started_outside_safe_set"] == "d"  # a scenario error, and the printed table says so
     assert (
         format_table([line])[-1] == "SCENARIO ERROR: milliampere d starts with some pair at h < 0, outside the safe set"

@@ -41,7 +41,22 @@ def register(sub) -> None:
         help="random encounters per vessel (default 10)",
     )
     ev.add_argument("--seed", type=arguments.seed, default=1, help="seed of the first random encounter (default 1)")
-    ev.add_argument("--barrier-rows", default="paper,shared", help="comma list of variants (default paper,shared)")
+    ev.add_argument(
+        "--barrier-rows", default="paper,shared,braking", help="comma list of variants (default paper,shared,braking)"
+    )
+    ev.add_argument(
+        "--load",
+        default="0",
+        help="comma list of steady external loads, fractions of one thruster's f_max, each in a direction drawn "
+        "per scenario (default 0)",
+    )
+    ev.add_argument(
+        "--uncontrolled",
+        action="store_true",
+        help="vessel 1 of every run avoids nobody; pairs below 0.98 d_min with it get the escape search "
+        "(fleet/results/escape.py) and are listed as unavoidable only when no escape existed",
+    )
+    ev.add_argument("--no-library", action="store_true", help="random encounters only")
     ev.add_argument("--deadlock-resolution", default="on,off", help="comma list of on/off (default on,off)")
     ev.add_argument("--jobs", type=arguments.count, help="worker processes (default: one per core)")
     ev.add_argument("--out", type=Path, default=Path("runs/evaluate"), help="output directory (default runs/evaluate)")
@@ -113,6 +128,9 @@ def run_evaluate(args: argparse.Namespace) -> int:
         args.out,
         rows=rows,
         deadlock=tuple(w == "on" for w in dl_words),
+        loads=floats(args.load, "--load", 0.0, 0.9),
+        uncontrolled=args.uncontrolled,
+        library=not args.no_library,
         jobs=args.jobs,
         log=lambda line: print(line, file=sys.stderr, flush=True),
     )

@@ -67,7 +67,6 @@ def _toml(
         f"accel_m_s2 = {accel!r}",
         f"range_m = {rng!r}",
         f"yield_accel_m_s2 = {hold!r}",
-        "sector_deg = 60.0",
         "",
         "[evaluation]",
         f"arrival_tolerance_m = {tol!r}",

@@ -65,7 +65,7 @@ import scipy.sparse as sp
 from vessel_models.model import VesselModel, thrust_map_and_jacobian
 
 from .barrier import BarrierParams, barrier_constraint_rows, own_acceleration
-from .braking import BrakingEnvelope, braking_constraint_rows
+from .braking import BrakingEnvelope, backup_force, braking_constraint_rows
 
 _EMPTY = np.zeros(0)
 _EMPTY_BOOL = np.zeros(0, dtype=bool)
@@ -112,10 +112,10 @@ class SolverSettings:
     slack_quadratic_weight: float = 0.01
     relaxed_tolerance: float = 1e-4  # slack (normalised) above which a row counts as violated
     active_tolerance: float = 1e-4  # row residual (normalised) below which it counts as active
-    # the objective's azimuth columns as if every thrust were at least this fraction of f_max
-    # (0: the paper's linearisation; docs/design.md "Braking rows": at zero thrust an azimuth has
-    # no authority in (21), and a vessel at rest beside a neighbour never turns its thrusters)
-    azimuth_authority_floor: float = 0.0
+    # braking rows: QPs solved again, each missed row's bound raised by its miss, while the
+    # command misses a row under the exact thrust map b(u) (the paper's linearisation at u0 can
+    # be 0.1 m/s^2 off when thrust and azimuth both move by their rate limits)
+    corrections: int = 4
 
 
 @dataclass(frozen=True, eq=False)
@@ -208,6 +208,15 @@ class _Workspace:
         return (info.status_val, info.iter, info.update_time + info.solve_time + info.polish_time, ext.solution.x)
 
 
+def _normalised(rows, S: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The rows in scaled units x (du = S x), each of unit length: (cx, lower, norms)."""
+    cx = rows.coefficients * S
+    norms = np.sqrt((cx * cx).sum(axis=1))
+    norms[norms <= 1e-12] = 1.0
+    cx /= norms[:, None]
+    return cx, rows.lower / norms, norms
+
+
 def _capacity(rows: int) -> int:
     """Workspace sizes: 0, 1, 2, 4, 8, ... rows."""
     return 0 if rows <= 0 else 1 << (rows - 1).bit_length()
@@ -269,23 +278,6 @@ class Allocator:
             ws = self._workspaces[rows] = _Workspace(self._K, rows, self.settings)
         return ws
 
-    def _with_azimuth_authority(self, B0: np.ndarray, u0: np.ndarray, floor: float) -> np.ndarray:
-        """B(u0) for the objective, its azimuth columns as if each thrust were at least ``floor``
-        of f_max in size (SolverSettings.azimuth_authority_floor)."""
-        k, lim = self._k, self.model.limits
-        f0 = u0[:k]
-        least = floor * lim.f_max_n
-        if float(np.abs(f0).min()) >= least:
-            return B0
-        f_eff = np.where(f0 < 0.0, np.minimum(f0, -least), np.maximum(f0, least))
-        B = B0.copy()
-        c, sn = np.cos(u0[k:]), np.sin(u0[k:])
-        m = self.model
-        B[0, k:] = -f_eff * sn
-        B[1, k:] = f_eff * c
-        B[2, k:] = f_eff * (m.thruster_x * c + m.thruster_y * sn)
-        return B
-
     def _variable_scale(self, H: np.ndarray) -> np.ndarray:
         """du = S x with S_i = 1 / sqrt(2 c H_ii): Jacobi scaling of the Hessian, every tick.
 
@@ -321,7 +313,7 @@ class Allocator:
         ``braking``: the hull's braking constants; given, the rows are the braking rows
         (braking.py), with ``share`` 1/2 for a controlled peer and 1 for an uncontrolled one.
         """
-        K, k, model = self._K, self._k, self.model
+        k, model = self._k, self.model
         peers = np.asarray(peers, dtype=float).reshape(-1, 4)
         n = peers.shape[0] if barrier is not None else 0
         u0 = np.asarray(u0, dtype=float)
@@ -338,71 +330,59 @@ class Allocator:
         f0 = np.minimum(np.maximum(u0[:k], lim.f_min_n), lim.f_max_n)
         u0 = np.concatenate((f0, u0[k:]))
         b0, B0 = thrust_map_and_jacobian(model, u0)
-        c = self._objective_scale
         s = self.settings
-        rate = self._rate
-
-        # objective: 0.5 x'Px + q'x with du = S x
-        B_obj = B0
-        if s.azimuth_authority_floor > 0.0:
-            B_obj = self._with_azimuth_authority(B0, u0, s.azimuth_authority_floor)
-        BQ = B_obj.T * self._Q
-        H = BQ @ B_obj
-        H.flat[self._diag] += self._R
-        g = BQ @ (b0 - tau_d) + self._R_abs * u0
-        S = self._variable_scale(H)
-        Hs = (2.0 * c) * (S[:, None] * H * S[None, :])
-        q_du = (2.0 * c) * S * g
-        # boxes (22c), (22d) in scaled units
-        box_low = np.concatenate((np.maximum(-rate[:k], lim.f_min_n - f0), -rate[k:])) / S
-        box_high = np.concatenate((np.minimum(rate[:k], lim.f_max_n - f0), rate[k:])) / S
-
-        # barrier rows (22b), normalised to unit length in x
-        h = _EMPTY
-        binding = _EMPTY_INT
+        own_vel = _EMPTY
         if n:
             yaw, uu, vv = float(x_arr[2]), float(x_arr[3]), float(x_arr[4])
             cy, sy = math.cos(yaw), math.sin(yaw)
             own_vel = np.array((cy * uu - sy * vv, sy * uu + cy * vv))
-            accel = own_acceleration(model, x_arr, b0, B0, hydro)
-            if braking is not None:
-                rows = braking_constraint_rows(barrier, braking, x_arr[:2], own_vel, accel, peers, share, ages)
-            else:
-                rows = barrier_constraint_rows(barrier, x_arr[:2], own_vel, accel, peers, share, ages, accel_bound_m_s2)
-            cx = rows.coefficients * S
-            norms = np.sqrt((cx * cx).sum(axis=1))
-            norms[norms <= 1e-12] = 1.0
-            cx /= norms[:, None]
-            lower = rows.lower / norms
-            h = rows.h
-            # exact presolve: a row that every command in the box satisfies can never bind
-            worst = np.minimum(cx * box_low, cx * box_high).sum(axis=1)
-            binding = np.flatnonzero(worst < lower)
-        nb = len(binding)
-        ws = self._workspace(_capacity(nb))
-        ws.Px[:-1] = Hs[self._p_rows, self._p_cols]
-        ws.q[:K] = q_du
-        # exact penalty: the weight must exceed what relaxing a unit-norm row can save, which
-        # is at most the cost gradient anywhere in the box, |q| + |P| |x|_max
-        reach = np.maximum(-box_low, box_high)
-        bound = math.sqrt(float(q_du @ q_du)) + math.sqrt(float(np.vdot(Hs, Hs)) * float(reach @ reach))
-        ws.q[K] = max(s.slack_linear_weight, s.slack_weight_margin * bound)
-        ws.l[:K] = box_low
-        ws.u[:K] = box_high
-        if nb:
-            ws.coefficients[:nb] = cx[binding]
-            ws.lower[:nb] = lower[binding]
-        ws.coefficients[nb:] = 0.0
-        ws.lower[nb:] = -self._inf
 
-        status_val, iterations, solver_time, sol = ws.solve()
-        if sol is None or not math.isfinite(float(sol[:K].sum())):
-            return _held(u0, AllocationStatus.FAILED, n, h, int(iterations), float(solver_time))
-        du = np.minimum(np.maximum(S * sol[:K], -rate), rate)
+        def rows_at(b_lin: np.ndarray, B_lin: np.ndarray):
+            accel = own_acceleration(model, x_arr, b_lin, B_lin, hydro)
+            if braking is not None:
+                return braking_constraint_rows(barrier, braking, x_arr[:2], own_vel, accel, peers, share, ages)
+            return barrier_constraint_rows(barrier, x_arr[:2], own_vel, accel, peers, share, ages, accel_bound_m_s2)
+
+        # The rows are linear in du through b(u0 + du) ~ b(u0) + B(u0) du (eq. 21). With braking
+        # rows the returned command is checked against the exact thrust map; while it misses a
+        # row, the QP is solved again with that row's bound raised by the miss (same model, same
+        # boxes; SolverSettings.corrections). The paper's variants take the first solution.
+        passes = 1 + (s.corrections if braking is not None and n else 0)
+        shift = np.zeros(n)
+        rows_lin = rows_at(b0, B0) if n else None
+        iterations, solver_time = 0, 0.0
+        for _ in range(passes):
+            step = self._solve_linearised(u0, f0, b0, B0, tau_d, rows_lin, shift)
+            if step is None:
+                return _held(u0, AllocationStatus.FAILED, n, rows_lin.h if n else None, iterations, solver_time)
+            status_val, it, tm, du, S = step
+            iterations += it
+            solver_time += tm
+            rows = rows_lin
+            if passes == 1:
+                break
+            # the exact thrust at u0 + du, written as a linearisation there and evaluated at du
+            b1, B1 = thrust_map_and_jacobian(model, u0 + du)
+            rows = rows_at(b1 - B1 @ du, B1)
+            miss = rows.lower - rows.coefficients @ du
+            if float(miss.max()) <= 0.0:
+                break
+            shift += np.maximum(miss, 0.0) * (1.0 + 1e-3) + 1e-9
+        cx, lower, norms = _normalised(rows, S) if n else (None, None, None)
+        if passes > 1 and float((lower - cx @ (du / S)).max()) > s.relaxed_tolerance:
+            # no command meets every row (the thrusters cannot get there within one period):
+            # head for the backup manoeuvre, which meets them all once reached (braking.py)
+            step = self._solve_linearised(u0, f0, b0, B0, backup_force(model, braking, x_arr), None, shift)
+            if step is not None:
+                status_val, it, tm, du, S = step
+                iterations += it
+                solver_time += tm
+                b1, B1 = thrust_map_and_jacobian(model, u0 + du)
+                rows = rows_at(b1 - B1 @ du, B1)
+                cx, lower, norms = _normalised(rows, S)
         u = u0 + du
-        u[:k] = np.minimum(np.maximum(u[:k], lim.f_min_n), lim.f_max_n)
-        du = u - u0
         u[k:] = (u[k:] + np.pi) % (2.0 * np.pi) - np.pi
+        h = rows.h if n else _EMPTY
         if n:
             # judge the command actually returned (clipped), not the solver's slack variable
             residual = cx @ (du / S) - lower
@@ -430,6 +410,61 @@ class Allocator:
             iterations=int(iterations),
             solver_time_s=float(solver_time),
         )
+
+    def _solve_linearised(self, u0, f0, b_lin, B_lin, tau_d, rows, shift):
+        """One QP with b(u0 + du) = b_lin + B_lin du and the rows' bounds raised by ``shift``:
+        (status_val, iterations, seconds, du, S), du clipped to the boxes; None if OSQP gave no
+        finite iterate."""
+        K, k = self._K, self._k
+        lim = self.model.limits
+        c = self._objective_scale
+        s = self.settings
+        rate = self._rate
+        # objective: 0.5 x'Px + q'x with du = S x
+        BQ = B_lin.T * self._Q
+        H = BQ @ B_lin
+        H.flat[self._diag] += self._R
+        g = BQ @ (b_lin - tau_d) + self._R_abs * u0
+        S = self._variable_scale(H)
+        Hs = (2.0 * c) * (S[:, None] * H * S[None, :])
+        q_du = (2.0 * c) * S * g
+        # boxes (22c), (22d) in scaled units
+        box_low = np.concatenate((np.maximum(-rate[:k], lim.f_min_n - f0), -rate[k:])) / S
+        box_high = np.concatenate((np.minimum(rate[:k], lim.f_max_n - f0), rate[k:])) / S
+
+        # barrier rows (22b), normalised to unit length in x
+        binding = _EMPTY_INT
+        if rows is not None:
+            cx, lower, norms = _normalised(rows, S)
+            lower = lower + shift / norms
+            # exact presolve: a row that every command in the box satisfies can never bind
+            worst = np.minimum(cx * box_low, cx * box_high).sum(axis=1)
+            binding = np.flatnonzero(worst < lower)
+        nb = len(binding)
+        ws = self._workspace(_capacity(nb))
+        ws.Px[:-1] = Hs[self._p_rows, self._p_cols]
+        ws.q[:K] = q_du
+        # exact penalty: the weight must exceed what relaxing a unit-norm row can save, which
+        # is at most the cost gradient anywhere in the box, |q| + |P| |x|_max
+        reach = np.maximum(-box_low, box_high)
+        bound = math.sqrt(float(q_du @ q_du)) + math.sqrt(float(np.vdot(Hs, Hs)) * float(reach @ reach))
+        ws.q[K] = max(s.slack_linear_weight, s.slack_weight_margin * bound)
+        ws.l[:K] = box_low
+        ws.u[:K] = box_high
+        if nb:
+            ws.coefficients[:nb] = cx[binding]
+            ws.lower[:nb] = lower[binding]
+        ws.coefficients[nb:] = 0.0
+        ws.lower[nb:] = -self._inf
+
+        status_val, iterations, solver_time, sol = ws.solve()
+        if sol is None or not math.isfinite(float(sol[:K].sum())):
+            return None
+        du = np.minimum(np.maximum(S * sol[:K], -rate), rate)
+        u = u0 + du
+        u[:k] = np.minimum(np.maximum(u[:k], lim.f_min_n), lim.f_max_n)
+        du = u - u0
+        return status_val, int(iterations), float(solver_time), du, S
 
 
 def _held(

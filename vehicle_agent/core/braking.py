@@ -4,18 +4,19 @@ docs/design.md "Braking rows" has the derivation; the short version:
 
 Envelope. A vessel at position p with velocity v (speed s) that starts its backup manoeuvre
 now takes at most T (``reaction_s``) to bring its thrusters from whatever state they are in to
-braking, accelerating meanwhile by at most a_r (``reaction_accel_m_s2``) in any direction, and
-then brakes along its velocity at no less than a_b (``decel_m_s2``) until it stops. Every such
-trajectory stays inside the disk
+braking: for T_d (``thrust_decay_s``) its thrust winds down to zero, accelerating it by at most
+a_r (``reaction_accel_m_s2``) in any direction; for the rest of T the azimuths finish turning
+with no thrust and only the load (e_load) accelerates it; then it brakes along its velocity at
+no less than a_b (``decel_m_s2``) until it stops. Every such trajectory stays inside the disk
 
     c = p + v (T/2 + s / (4 a_b))                         (the middle of the stopping line)
-    R = s T/2 + s^2 / (4 a_b) + W(s),    W = a_r T^2/2 + (s + dv/2) dv / a_b,   dv = a_r T
+    R = s T/2 + s^2 / (4 a_b) + W(s),    W = e_p + (s + dv/2) dv / a_b
 
-(with s in the terms linear in s smoothed at rest, see :func:`envelopes`)
-
-(half the nominal line p .. p + v (T + s / (2 a_b)), widened by what T of arbitrary
-acceleration can change: a_r T^2/2 in position, dv in velocity, and through dv the stopping
-point by at most (2 s + dv) dv / (2 a_b)). The disk depends only on p, v and the hull's constants,
+with dv = a_r T_d + e_load (T - T_d) the most the velocity can change before braking and
+e_p = a_r T_d^2/2 + a_r T_d (T - T_d) + e_load (T - T_d)^2/2 the most the position can stray
+from the line of constant velocity (half the nominal line p .. p + v (T + s / (2 a_b)),
+widened by e_p, and by what dv can move the stopping point, (2 s + dv) dv / (2 a_b)). The
+terms linear in s are smoothed at rest, see :func:`envelopes`. The disk depends only on p, v and the hull's constants,
 so a vessel computes its neighbours' envelopes from what they publish, exactly as they do.
 
 Barrier. h = |c_i - c_j| - R_i - R_j - d_min. h >= 0 says: if everyone started braking now,
@@ -42,7 +43,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vessel_models.model import VesselModel
+from vessel_models.model import VesselModel, hydrodynamic_force
 
 from .barrier import BarrierParams, BarrierRows
 
@@ -55,14 +56,23 @@ class BrakingEnvelope:
 
     decel_m_s2: float  # a_b: the deceleration the backup is guaranteed, after the load reserve
     reaction_s: float  # T: the longest time from any thruster state to braking
-    reaction_accel_m_s2: float  # a_r: the largest acceleration before braking starts (thrust + load)
+    reaction_accel_m_s2: float  # a_r: the largest acceleration while thrust winds down (thrust + load)
     load_accel_m_s2: float  # e_load: the unmodelled acceleration of a steady external load
+    # T_d <= T: how long the thrust takes to wind down to zero; for the rest of T the thrusters
+    # turn with no thrust and the hull coasts, accelerated by at most the load
+    thrust_decay_s: float | None = None  # None: the whole of T (the cautious bound)
 
     def __post_init__(self) -> None:
         if not (self.decel_m_s2 > 0 and self.reaction_s >= 0 and self.reaction_accel_m_s2 >= 0):
             raise ValueError("need decel_m_s2 > 0, reaction_s >= 0, reaction_accel_m_s2 >= 0")
         if not self.load_accel_m_s2 >= 0:
             raise ValueError("load_accel_m_s2 must be >= 0")
+        if self.thrust_decay_s is not None and not 0 <= self.thrust_decay_s <= self.reaction_s:
+            raise ValueError("thrust_decay_s must be in [0, reaction_s]")
+
+    @property
+    def decay_s(self) -> float:
+        return self.reaction_s if self.thrust_decay_s is None else self.thrust_decay_s
 
     @property
     def speed_smoothing_m_s(self) -> float:
@@ -70,12 +80,24 @@ class BrakingEnvelope:
         brakes in proportion to the speed (at rate 2 / T) rather than at a_b (design.md)."""
         return self.decel_m_s2 * self.reaction_s / 2
 
+    def velocity_spread_m_s(self, extra_s=0.0):
+        """dv: how much the velocity can change before braking starts (``extra_s`` of anything first)."""
+        coast = self.reaction_s - self.decay_s
+        return self.reaction_accel_m_s2 * (self.decay_s + extra_s) + self.load_accel_m_s2 * coast
+
+    def position_spread_m(self, extra_s=0.0):
+        """How far from the line of constant velocity the vessel can be when braking starts."""
+        a_r, a_c = self.reaction_accel_m_s2, self.load_accel_m_s2
+        decay = self.decay_s + extra_s
+        coast = self.reaction_s - self.decay_s
+        return a_r * decay * decay / 2 + a_r * decay * coast + a_c * coast * coast / 2
+
     def max_speed_m_s(self) -> float:
         """Up to this speed the load reserve is covered by the braking margin (design.md)."""
         a_b, T, e = self.decel_m_s2, self.reaction_s, self.load_accel_m_s2
         if e == 0.0:
             return math.inf
-        return a_b * (self.reaction_accel_m_s2 * T + a_b * T - e * T) / e
+        return a_b * (self.velocity_spread_m_s() + a_b * T - e * T) / e
 
 
 # The share of the worst-direction capacity the backup plans with: the rest holds the yaw
@@ -133,16 +155,17 @@ def braking_envelope(model: VesselModel, control_period_s: float, load_fraction:
     decel = PLANNING_FRACTION * capacity - load
     if decel <= 0:
         raise ValueError(f"{model.name}: a load of {load_fraction:g} f_max leaves no deceleration to plan with")
-    # the slowest way into braking: turn an azimuth half round, then ramp its thrust end to end
-    periods = math.ceil(math.pi / lim.delta_alpha_max_rad - 1e-9) + math.ceil(
-        (lim.f_max_n - lim.f_min_n) / lim.delta_f_max_n - 1e-9
-    )
+    # the way into braking from any thruster state: wind every thrust down to zero while the
+    # azimuths turn (at most half round) to the braking direction, then ramp the thrust up
+    ramp = math.ceil(max(lim.f_max_n, -lim.f_min_n) / lim.delta_f_max_n - 1e-9)
+    turn = math.ceil(math.pi / lim.delta_alpha_max_rad - 1e-9)
     total = model.n_thrusters * max(lim.f_max_n, -lim.f_min_n)
     return BrakingEnvelope(
         decel_m_s2=decel,
-        reaction_s=periods * control_period_s,
+        reaction_s=(max(ramp, turn) + ramp) * control_period_s,
         reaction_accel_m_s2=total / light + load,
         load_accel_m_s2=load,
+        thrust_decay_s=ramp * control_period_s,
     )
 
 
@@ -168,15 +191,16 @@ def envelopes(env: BrakingEnvelope, pos: np.ndarray, vel: np.ndarray, extra_reac
     """
     pos = np.asarray(pos, dtype=float).reshape(-1, 2)
     vel = np.asarray(vel, dtype=float).reshape(-1, 2)
-    a_b, a_r = env.decel_m_s2, env.reaction_accel_m_s2
-    T = env.reaction_s + np.asarray(extra_reaction_s, dtype=float) * np.ones(len(pos))
+    a_b = env.decel_m_s2
+    extra = np.asarray(extra_reaction_s, dtype=float) * np.ones(len(pos))
+    T = env.reaction_s + extra
     s = np.hypot(vel[:, 0], vel[:, 1])
     s_eps = np.hypot(s, env.speed_smoothing_m_s)
-    dv = a_r * T
+    dv = env.velocity_spread_m_s(extra)
     kappa = T / 2 + s / (4 * a_b)
     linear = T / 2 + dv / a_b  # dR / ds_eps
     centre = pos + vel * kappa[:, None]
-    radius = s_eps * linear + s * s / (4 * a_b) + a_r * T * T / 2 + dv * dv / (2 * a_b)
+    radius = s_eps * linear + s * s / (4 * a_b) + env.position_spread_m(extra) + dv * dv / (2 * a_b)
     unit = vel / np.maximum(s, _MIN_SEPARATION_M)[:, None]
     # d/dt of v * kappa(s): kappa a + v (unit . a) / (4 a_b)
     centre_gain = kappa[:, None, None] * np.eye(2)[None] + vel[:, :, None] * unit[:, None, :] / (4 * a_b)
@@ -239,3 +263,22 @@ def braking_constraint_rows(
     h_dot_free = own_motion + peer_motion + own_free
     distance = np.hypot(own_pos[0] - peers[:, 0], own_pos[1] - peers[:, 1])
     return BarrierRows(h=h, h_dot_free=h_dot_free, coefficients=coefficients, lower=lower, distance_m=distance)
+
+
+def backup_force(
+    model: VesselModel, env: BrakingEnvelope, x: np.ndarray, yaw_rate_gain_per_s: float = 1.0
+) -> np.ndarray:
+    """tau (3,) of the backup manoeuvre at state x: brake along the own velocity at a_b plus the
+    load reserve (in proportion to the speed below eps = a_b T / 2, so it ends at rest), no
+    lateral acceleration, and the yaw rate damped at ``yaw_rate_gain_per_s``."""
+    yaw, u, v, r = float(x[2]), float(x[3]), float(x[4]), float(x[5])
+    c, s = math.cos(yaw), math.sin(yaw)
+    vel = np.array((c * u - s * v, s * u + c * v))
+    speed = math.hypot(vel[0], vel[1])
+    if speed <= env.speed_smoothing_m_s:
+        a = -(2.0 / env.reaction_s) * vel
+    else:
+        a = -(env.decel_m_s2 + env.load_accel_m_s2) * vel / speed
+    # body acceleration that gives this NED acceleration: nu_dot = R^T a - S(r) nu
+    nu_dot = np.array((c * a[0] + s * a[1] + r * v, -s * a[0] + c * a[1] - r * u, -yaw_rate_gain_per_s * r))
+    return model.M @ nu_dot + np.array(hydrodynamic_force(model, u, v, r))

@@ -165,11 +165,13 @@ def nonlinear_pid(
     accel_bias_ned: np.ndarray | None = None,
     hydro: np.ndarray | None = None,
     accel_limit_m_s2: float = math.inf,
+    limit_along: np.ndarray | None = None,
 ) -> np.ndarray:
     """tau_d of the output-linearising PID (module docstring). Returns a (3,) array.
 
-    ``hydro`` is (C(nu) + D(nu)) nu if the caller has it already. ``accel_limit_m_s2``
-    bounds the length of the PID's own NED acceleration demand (before the bias is added).
+    ``hydro`` is (C(nu) + D(nu)) nu if the caller has it already. With ``limit_along`` ((m, 2)
+    unit NED vectors), the PID's own acceleration demand (before the bias is added) is held to
+    at most ``accel_limit_m_s2`` along each of them.
     """
     yaw = float(eta[2])
     c, s = math.cos(yaw), math.sin(yaw)
@@ -177,10 +179,11 @@ def nonlinear_pid(
     eta_dot = np.array([c * u - s * v, s * u + c * v, r])
     e = pose_error(eta, eta_d)
     a = eta_d_ddot - gains.K_d * (eta_dot - eta_d_dot) - gains.K_p * e - gains.K_i * integral
-    if accel_limit_m_s2 < math.inf:
-        length = math.hypot(float(a[0]), float(a[1]))
-        if length > accel_limit_m_s2:
-            a[:2] *= accel_limit_m_s2 / length
+    if limit_along is not None:
+        for direction in limit_along:
+            toward = float(a[0] * direction[0] + a[1] * direction[1])
+            if toward > accel_limit_m_s2:
+                a[:2] -= (toward - accel_limit_m_s2) * direction
     if accel_bias_ned is not None:
         a = a + accel_bias_ned
     # nu_dot_cmd = R^T a - S(r) nu, with S(r) nu = [-r v, r u, 0]

@@ -15,7 +15,7 @@ iteration count, not the problem).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -36,11 +36,7 @@ from .control import (
     reference_start,
     reference_step,
 )
-from .deadlock import DeadlockResolution, starboard_bias
-
-# braking rows: the allocation objective sees each azimuth as if its thrust were at least 5 % of
-# f_max (allocation.SolverSettings.azimuth_authority_floor; docs/design.md "Braking rows")
-BRAKING_AZIMUTH_AUTHORITY = 0.05
+from .deadlock import DeadlockResolution, ahead_directions, starboard_bias
 
 
 @dataclass(frozen=True)
@@ -116,17 +112,14 @@ class VesselController:
         self.gains = pid_gains(config.pid)
         self.reference_filter = make_reference_filter(self.gains, config.pid, config.control_period_s)
         self.braking = None
-        solver = config.solver
         if config.barrier_rows is RowVariant.BRAKING:
             self.braking = braking_envelope(config.model, config.control_period_s, config.load_reserve_fraction)
-            if solver.azimuth_authority_floor == 0.0:
-                solver = replace(solver, azimuth_authority_floor=BRAKING_AZIMUTH_AUTHORITY)
         self.allocator = Allocator(
             config.model,
             config.algorithm,
             config.weights,
             max_neighbours if config.use_barrier else 0,
-            solver,
+            config.solver,
         )
 
     def initial_state(self, x0: np.ndarray, u0: np.ndarray | None = None) -> ControllerState:
@@ -157,18 +150,29 @@ class VesselController:
         eta_d_ddot = reference_acceleration(self.reference_filter, ref, self.goal)
         bias = np.zeros(3)
         limit = math.inf
+        along = None
         if cfg.deadlock.enabled:
             to_goal = math.hypot(self.goal[0] - eta[0], self.goal[1] - eta[1])
             heading = float(eta[2])
-            if cfg.deadlock.reference == "goal" and to_goal > 1e-6:
-                heading = math.atan2(self.goal[1] - eta[1], self.goal[0] - eta[0])
             bias[:2] = starboard_bias(cfg.deadlock, cfg.barrier.d_min_m, eta[:2], heading, peers, to_goal)
             weight = math.hypot(bias[0], bias[1]) / cfg.deadlock.accel_m_s2 if cfg.deadlock.accel_m_s2 else 0.0
             if cfg.deadlock.yield_accel_m_s2 is not None and weight > 0:
                 limit = cfg.deadlock.yield_accel_m_s2 / weight
+                along = ahead_directions(cfg.deadlock, eta[:2], heading, peers)
         hydro = np.array(hydrodynamic_force(cfg.model, float(nu[0]), float(nu[1]), float(nu[2])))
         tau_d = nonlinear_pid(
-            cfg.model, self.gains, eta, nu, ref.eta_d, ref.eta_d_dot, eta_d_ddot, state.integral, bias, hydro, limit
+            cfg.model,
+            self.gains,
+            eta,
+            nu,
+            ref.eta_d,
+            ref.eta_d_dot,
+            eta_d_ddot,
+            state.integral,
+            bias,
+            hydro,
+            limit,
+            along,
         )
         share = None
         if cfg.barrier_rows is not RowVariant.PAPER and cooperative is not None:

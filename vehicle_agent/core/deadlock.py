@@ -39,21 +39,13 @@ class DeadlockResolution:
     enabled: bool = True
     accel_m_s2: float = 0.05
     range_m: float = 60.0
-    # with it, the PID's own acceleration demand is held below yield_accel_m_s2 / weight while
-    # the bias acts (None: not held; module docstring)
+    # with it, while the bias acts the PID's own acceleration demand towards each neighbour
+    # ahead is held below yield_accel_m_s2 / weight (None: not held; module docstring)
     yield_accel_m_s2: float | None = None
-    # "ahead" and "starboard" of the bow ("bow"), or of the course to the own goal ("goal")
-    reference: str = "bow"
-    # a neighbour is "ahead" within this angle either side of that reference
-    sector_deg: float = 90.0
 
     def __post_init__(self) -> None:
         if self.accel_m_s2 < 0 or self.range_m <= 0:
             raise ValueError("accel_m_s2 must be >= 0 and range_m > 0")
-        if not 0.0 < self.sector_deg <= 180.0:
-            raise ValueError("sector_deg must be in (0, 180]")
-        if self.reference not in ("bow", "goal"):
-            raise ValueError(f"reference {self.reference!r}: bow or goal")
         if self.yield_accel_m_s2 is not None and not self.yield_accel_m_s2 > 0:
             raise ValueError("yield_accel_m_s2 must be > 0")
 
@@ -73,11 +65,21 @@ def starboard_bias(
     dn = peers[:, 0] - own_pos[0]
     de = peers[:, 1] - own_pos[1]
     d = np.hypot(dn, de)
-    # within range and ahead: within sector_deg of the reference (90: ahead of the beam)
-    ahead = 0.0 if params.sector_deg == 90.0 else d * math.cos(math.radians(params.sector_deg))
-    near = (d < params.range_m) & (dn * c + de * s > ahead)
+    near = (d < params.range_m) & (dn * c + de * s > 0.0)  # within range and ahead of the beam
     if not near.any():
         return np.zeros(2)
     span = max(params.range_m - d_min_m, 1e-9)
     weight = min(1.0, (params.range_m - float(d[near].min())) / span) * min(1.0, to_goal_m / d_min_m)
     return weight * params.accel_m_s2 * np.array((-s, c))
+
+
+def ahead_directions(params: DeadlockResolution, own_pos: np.ndarray, yaw_rad: float, peers: np.ndarray) -> np.ndarray:
+    """Unit NED vectors (m, 2) to every neighbour ahead within range (the ones the bias looks at)."""
+    if not params.enabled or peers.shape[0] == 0:
+        return np.zeros((0, 2))
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    dn = peers[:, 0] - own_pos[0]
+    de = peers[:, 1] - own_pos[1]
+    d = np.hypot(dn, de)
+    near = (d < params.range_m) & (dn * c + de * s > 0.0) & (d > 0)
+    return np.stack((dn[near], de[near]), axis=1) / d[near, None]
