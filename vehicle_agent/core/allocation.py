@@ -64,7 +64,7 @@ import scipy.sparse as sp
 
 from vessel_models.model import VesselModel, thrust_map_and_jacobian
 
-from .barrier import BarrierParams, barrier_constraint_rows, own_acceleration
+from .barrier import BarrierParams, BarrierRows, barrier_constraint_rows, own_acceleration
 from .braking import BrakingEnvelope, backup_force, braking_constraint_rows
 
 _EMPTY = np.zeros(0)
@@ -208,6 +208,10 @@ class _Workspace:
         return (info.status_val, info.iter, info.update_time + info.solve_time + info.polish_time, ext.solution.x)
 
 
+def _fields(rows: BarrierRows) -> tuple[np.ndarray, ...]:
+    return (rows.h, rows.h_dot_free, rows.coefficients, rows.lower, rows.distance_m)
+
+
 def _normalised(rows, S: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The rows in scaled units x (du = S x), each of unit length: (cx, lower, norms)."""
     cx = rows.coefficients * S
@@ -339,9 +343,20 @@ class Allocator:
 
         def rows_at(b_lin: np.ndarray, B_lin: np.ndarray):
             accel = own_acceleration(model, x_arr, b_lin, B_lin, hydro)
-            if braking is not None:
-                return braking_constraint_rows(barrier, braking, x_arr[:2], own_vel, accel, peers, share, ages)
-            return barrier_constraint_rows(barrier, x_arr[:2], own_vel, accel, peers, share, ages, accel_bound_m_s2)
+            if braking is None:
+                return barrier_constraint_rows(barrier, x_arr[:2], own_vel, accel, peers, share, ages, accel_bound_m_s2)
+            rows = braking_constraint_rows(barrier, braking, x_arr[:2], own_vel, accel, peers, share, ages)
+            alone = np.ones(n, dtype=bool) if share is None else np.asarray(share) >= 1.0
+            if alone.any():
+                # a neighbour that does not brake for anyone gets the paper's row, whole (braking.py)
+                paper = barrier_constraint_rows(barrier, x_arr[:2], own_vel, accel, peers, None, ages, accel_bound_m_s2)
+                rows = BarrierRows(
+                    *(
+                        np.where(alone if a.ndim == 1 else alone[:, None], a, b)
+                        for a, b in zip(_fields(paper), _fields(rows))
+                    )
+                )
+            return rows
 
         # The rows are linear in du through b(u0 + du) ~ b(u0) + B(u0) du (eq. 21). With braking
         # rows the returned command is checked against the exact thrust map; while it misses a
