@@ -107,7 +107,7 @@ def run_case(case: Case) -> dict:
     s = summarize(result)
     lost = unavoidable_pairs(result, s["safety_ratio"]) if case.uncontrolled else []
     # below the ratio and not shown unavoidable: the controller's failure
-    short = [p for p in s["per_pair"] if p["min_distance_m"] < s["safety_ratio"] * s["d_min_m"]]
+    short = [p for p in s["pairs"] if p["min_distance_m"] < s["safety_ratio"] * s["d_min_m"]]
     unavoidable = {(e["controlled"], e["uncontrolled"]) for e in lost if e["unavoidable"]}
     avoidable = [p for p in short if tuple(p["pair"]) not in unavoidable and tuple(p["pair"][::-1]) not in unavoidable]
     arrivals = [v["arrival_time_s"] for v in s["per_vessel"] if v["controlled"]]

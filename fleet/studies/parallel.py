@@ -21,8 +21,13 @@ def run_parallel(fn: Callable[[Any], Any], items: Iterable[Any], jobs: int | Non
     context = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=jobs_or_cores(jobs), mp_context=context) as pool:
         futures = [pool.submit(fn, item) for item in items]
-        for future in as_completed(futures):
-            yield future.result()
+        try:
+            for future in as_completed(futures):
+                yield future.result()
+        except BaseException:
+            # a failed run (or Ctrl-C) stops the batch now, not after every queued run has finished
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
 
 
 def run_logged(

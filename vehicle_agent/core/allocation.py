@@ -209,7 +209,7 @@ class _Workspace:
 
 
 def _fields(rows: BarrierRows) -> tuple[np.ndarray, ...]:
-    return (rows.h, rows.h_dot_free, rows.coefficients, rows.lower, rows.distance_m)
+    return (rows.h, rows.h_dot_free, rows.coefficients, rows.lower, rows.distance_m, rows.accel_coefficients)
 
 
 def _normalised(rows, S: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -267,6 +267,9 @@ class Allocator:
         self._diag = np.arange(K) * (K + 1)  # flat indices of H's diagonal
         self._inf = float(osqp.OSQP().constant("OSQP_INFTY"))
         self._workspaces: dict[int, _Workspace] = {}
+        # for the Taylor bound: |M^-1 rows 1-2| and each thruster's 1 + |lever| (force and moment)
+        self._accel_norm = float(np.linalg.norm(model.M_inv[:2], 2))
+        self._lever = 1.0 + np.hypot(model.thruster_x, model.thruster_y)
         self._max_neighbours = max(0, int(max_neighbours))
         for rows in sorted({_capacity(r) for r in range(self._max_neighbours + 1)}):
             self._workspace(rows)
@@ -281,6 +284,14 @@ class Allocator:
         if ws is None:
             ws = self._workspaces[rows] = _Workspace(self._K, rows, self.settings)
         return ws
+
+    def _taylor_bound(self, f0: np.ndarray, du: np.ndarray) -> float:
+        """A bound on |p_ddot(u0 + du) - (its linearisation at u0)|, m/s^2: per thruster the force
+        is off by at most |df| |da| + |f0| da^2 / 2 (Taylor), its moment by that times the lever."""
+        k = self._k
+        df, da = np.abs(du[:k]), np.abs(du[k:])
+        per = df * da + np.abs(f0) * da * da / 2
+        return self._accel_norm * float(per @ self._lever)
 
     def _variable_scale(self, H: np.ndarray) -> np.ndarray:
         """du = S x with S_i = 1 / sqrt(2 c H_ii): Jacobi scaling of the Hessian, every tick.
@@ -353,7 +364,7 @@ class Allocator:
                 rows = BarrierRows(
                     *(
                         np.where(alone if a.ndim == 1 else alone[:, None], a, b)
-                        for a, b in zip(_fields(paper), _fields(rows))
+                        for a, b in zip(_fields(paper), _fields(rows), strict=True)
                     )
                 )
             return rows
@@ -375,6 +386,12 @@ class Allocator:
             solver_time += tm
             rows = rows_lin
             if passes == 1:
+                break
+            # the linearisation's error in each row is at most |k_j| |M^-1| |d tau| (a Taylor bound
+            # from du); a row whose margin exceeds it is met by the exact thrust too
+            margin = rows.coefficients @ du - rows.lower
+            ks = rows.accel_coefficients
+            if float((margin - np.hypot(ks[:, 0], ks[:, 1]) * self._taylor_bound(f0, du)).min()) >= 0.0:
                 break
             # the exact thrust at u0 + du, written as a linearisation there and evaluated at du
             b1, B1 = thrust_map_and_jacobian(model, u0 + du)

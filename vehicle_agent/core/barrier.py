@@ -121,6 +121,7 @@ class BarrierRows:
     coefficients: np.ndarray  # (n, K)
     lower: np.ndarray  # (n,)
     distance_m: np.ndarray  # (n,)
+    accel_coefficients: np.ndarray | None = None  # (n, 2): d h_dot / d p_ddot (coefficients = this @ gain)
 
 
 def barrier_values(
@@ -172,7 +173,9 @@ def barrier_constraint_rows(
         lower = -params.gamma_per_s * h - h_dot_free
     else:
         lower = np.asarray(share, dtype=float) * (-params.gamma_per_s * h - motion) - own_free
-    return BarrierRows(h=h, h_dot_free=h_dot_free, coefficients=coefficients, lower=lower, distance_m=d)
+    return BarrierRows(
+        h=h, h_dot_free=h_dot_free, coefficients=coefficients, lower=lower, distance_m=d, accel_coefficients=k_v * n_vec
+    )
 
 
 def staleness_margin(

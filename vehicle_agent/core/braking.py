@@ -262,7 +262,9 @@ def braking_constraint_rows(
     lower = share * (-params.gamma_per_s * h) - peer_motion - own_motion - own_free + reserve
     h_dot_free = own_motion + peer_motion + own_free
     distance = np.hypot(own_pos[0] - peers[:, 0], own_pos[1] - peers[:, 1])
-    return BarrierRows(h=h, h_dot_free=h_dot_free, coefficients=coefficients, lower=lower, distance_m=distance)
+    return BarrierRows(
+        h=h, h_dot_free=h_dot_free, coefficients=coefficients, lower=lower, distance_m=distance, accel_coefficients=k
+    )
 
 
 def backup_force(
