@@ -7,6 +7,8 @@ allocation  For each vessel with 3 and 15 neighbours, a stream of QP instances (
             with the same tolerances. Prints p50/p99 of both, their ratio, and the largest
             relative objective difference over the instances both solved with every
             barrier row met (there the exact-penalty slack is zero and the problems agree).
+            Then the braking rows on the same instances, timed beside the paper's rows
+            measured in the same run (target: p50 within 1.5x).
 sim         Real-time factor of each crossing scenario (median of 3 runs).
 
 Timings on a shared machine are noisy: compare ratios within one run, not across runs.
@@ -23,11 +25,13 @@ import numpy as np
 
 from vehicle_agent.core.allocation import Algorithm, AllocationStatus, Allocator, allocation_objective
 from vehicle_agent.core.barrier import barrier_constraint_rows, own_acceleration
+from vehicle_agent.core.braking import braking_envelope
 from vehicle_agent.vessel_spec import VesselSpec, load_vessel
 from vessel_models.model import thrust_map_and_jacobian
 
 TARGET_RATIO = 10.0
 TARGET_DS3_P50_US = 150.0
+TARGET_BRAKING_RATIO = 1.5  # braking rows p50 against the paper rows p50, same instances
 TARGET_RTF = 100.0
 OBJECTIVE_TOLERANCE = 1e-4
 
@@ -135,6 +139,7 @@ def bench_allocation(samples: int, out=print) -> bool:
     _table_header(out, header)
     ok = True
     results = {}
+    braking_rows = {}
     import warnings
 
     warnings.filterwarnings("ignore", message="Solution may be inaccurate")  # CVXPY's; counted below
@@ -174,6 +179,16 @@ def bench_allocation(samples: int, out=print) -> bool:
             r50, r99 = _percentiles(t_ref)
             worst = max(diffs) if diffs else float("nan")
             results[(vessel, neighbours)] = (p50, r50 / p50, worst)
+            # the braking rows on the same instances, every neighbour controlled (share 1/2)
+            braking_env = braking_envelope(spec.model, 0.1, 0.1)
+            mine = Allocator(spec.model, Algorithm.MODIFIED, spec.weights, neighbours)
+            t_braking, braking_fallbacks = [], 0
+            for u0, tau_d, x, peers in instances:
+                start = time.perf_counter()
+                res = mine.solve(u0, tau_d, x, peers, spec.barrier, share=np.full(neighbours, 0.5), braking=braking_env)
+                t_braking.append((time.perf_counter() - start) * 1e6)
+                braking_fallbacks += res.status is not AllocationStatus.SOLVED
+            braking_rows[(vessel, neighbours)] = (p50, *_percentiles(t_braking), braking_fallbacks)
             out(
                 f"{vessel:12s} {neighbours:4d} {p50:7.1f}us {p99:7.1f}us {r50:8.1f}us {r99:8.1f}us "
                 f"{r50 / p50:8.1f}x {worst:11.2e} {len(diffs):8d} {relaxed:7d}"
@@ -186,7 +201,21 @@ def bench_allocation(samples: int, out=print) -> bool:
         f"drillship with 3 neighbours p50 <= {TARGET_DS3_P50_US:g} us (measured {ds3:.1f} us); "
         f"objectives agree to {OBJECTIVE_TOLERANCE:g} relative (worst {max(v[2] for v in results.values()):.1e})"
     )
-    return ok and ds3 <= TARGET_DS3_P50_US
+    out("")
+    out("braking rows (vehicle_agent/core/braking.py) against the paper's rows, same instances, same run")
+    header = (
+        f"{'vessel':12s} {'nbrs':>4s} {'paper p50':>10s} {'braking p50':>12s} {'braking p99':>12s} "
+        f"{'ratio':>6s} {'fallbacks':>9s}"
+    )
+    _table_header(out, header)
+    for (vessel, neighbours), (paper50, b50, b99, fallbacks) in braking_rows.items():
+        out(
+            f"{vessel:12s} {neighbours:4d} {paper50:8.1f}us {b50:10.1f}us {b99:10.1f}us {b50 / paper50:5.2f}x "
+            f"{fallbacks:9d}"
+        )
+    worst_ratio = max(b50 / paper50 for paper50, b50, _, _ in braking_rows.values())
+    out(f"target: braking p50 within {TARGET_BRAKING_RATIO:g}x of the paper rows' (worst {worst_ratio:.2f}x)")
+    return ok and ds3 <= TARGET_DS3_P50_US and worst_ratio <= TARGET_BRAKING_RATIO
 
 
 def bench_sim(out=print, repeats: int = 3) -> bool:

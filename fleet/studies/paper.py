@@ -4,6 +4,12 @@ Reproduction runs (must all succeed): both crossings x {basic (22), modified (24
 {all controlled, vessel 1 uncontrolled}. Checks printed beside them: the plain method
 without deadlock resolution (the symmetric crossing deadlocks) and the barrier switched
 off (the crossing is a real conflict).
+
+The same 8 runs with braking rows (vehicle_agent/core/braking.py), and with them under a 5 %
+load, are reported beside them, with Table I for both row variants side by side. They run
+with the deadlock resolution the library's braking scenarios use (fleet.studies.encounters
+DEADLOCK, which holds the PID back while the bias acts); the crossing files' own settings are
+the paper reproduction's.
 """
 
 from __future__ import annotations
@@ -12,7 +18,7 @@ import json
 import multiprocessing
 import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +27,10 @@ from fleet.results.metrics import summarize, verdict
 from fleet.results.output import write_run
 from fleet.scenario import load_scenario
 from fleet.sim import SimResult, simulate
+from fleet.studies.encounters import DEADLOCK
 from vehicle_agent.core.allocation import Algorithm
+from vehicle_agent.core.barrier import RowVariant
+from vehicle_agent.core.deadlock import DeadlockResolution
 from vehicle_agent.vessel_spec import load_vessel
 
 # Table I of the paper: steady-state thruster utilisation [%] (max, min, mean)
@@ -32,6 +41,7 @@ PAPER_TABLE_I = {
     ("csad", "modified"): (6.161, 0.259, 3.816),
 }
 SCENARIOS = {"milliampere": "crossing-milliampere", "csad": "crossing-drillship"}
+LIBRARY_NAME = {"milliampere": "milliampere", "csad": "drillship"}
 UNCONTROLLED_ID = 1
 # Steady state without disturbances asks for no force at all, so Table I is also computed
 # under a steady load towards north of this fraction of one thruster's f_max.
@@ -44,6 +54,7 @@ class Case:
     scenario: str
     options: RunOptions
     reproduction: bool  # part of the paper's results (must succeed) or a check
+    braking: bool = False  # the braking-rows counterpart of a reproduction run
 
 
 def paper_cases() -> list[Case]:
@@ -86,11 +97,39 @@ def paper_cases() -> list[Case]:
                     False,
                 )
             )
+        for algorithm in (Algorithm.BASIC, Algorithm.MODIFIED):
+            rows = RowVariant.BRAKING
+            name = f"{vessel}-{algorithm.value}-braking"
+            cases += [
+                Case(name, scenario, RunOptions(algorithm=algorithm, barrier_rows=rows), False, True),
+                Case(
+                    f"{name}-uncontrolled",
+                    scenario,
+                    RunOptions(algorithm=algorithm, barrier_rows=rows, uncontrolled=(UNCONTROLLED_ID,)),
+                    False,
+                    True,
+                ),
+                Case(
+                    f"{name}-current",
+                    scenario,
+                    RunOptions(algorithm=algorithm, barrier_rows=rows, external_force_ned_n=(force, 0.0)),
+                    False,
+                    True,
+                ),
+            ]
     return cases
 
 
+def _scenario(case: Case):
+    scenario = load_scenario(case.scenario)
+    if case.braking:
+        accel, reach, hold = DEADLOCK[LIBRARY_NAME[scenario.vessel]]
+        scenario = replace(scenario, deadlock_resolution=DeadlockResolution(True, accel, reach, hold))
+    return scenario
+
+
 def _run_case(case: Case) -> tuple[Case, SimResult, dict[str, Any]]:
-    result = simulate(load_scenario(case.scenario), case.options)
+    result = simulate(_scenario(case), case.options)
     return case, result, summarize(result)
 
 
@@ -148,11 +187,26 @@ def run_paper(out_dir: Path, jobs: int | None = None, log=print) -> int:
         f"Table I under a steady load towards north of {100 * CURRENT_FRACTION:g} % of f_max "
         "(not in the paper; gives the steady state a demand)",
     )
-    (out_dir / "table1.md").write_text(table + "\n\n" + current + "\n")
+    both = table_i_rows(
+        {key: done[f"{key[0]}-{key[1]}"][2] for key in PAPER_TABLE_I},
+        {key: done[f"{key[0]}-{key[1]}-braking"][2] for key in PAPER_TABLE_I},
+        "Table I for both row variants (no disturbance): paper rows (eq. 22b) beside braking rows",
+    )
+    (out_dir / "table1.md").write_text(table + "\n\n" + current + "\n\n" + both + "\n")
     log("")
     log(table)
     log("")
     log(current)
+    log("")
+    log(both)
+    log("")
+    log("braking rows on the paper's cases (not the reproduction; >= 0.98 d_min and arrival asked):")
+    for name in sorted(n for n, (case, _, _) in done.items() if case.braking):
+        s = done[name][2]
+        log(
+            f"  {name:38s} {verdict(s):22s} min distance {s['min_distance_ratio']:.3f} d_min, "
+            f"relaxed ticks {s['relaxed']['ticks']}, max final error {s['max_final_position_error_m']:.2f} m"
+        )
     summaries = {name: s for name, (_, _, s) in sorted(done.items())}
     (out_dir / "paper_summary.json").write_text(json.dumps(summaries, indent=2) + "\n")
     failed = [name for name, (case, _, s) in done.items() if case.reproduction and not s["success"]]
@@ -185,4 +239,24 @@ def table_i(summaries: dict[tuple[str, str], dict[str, Any]], title: str) -> str
         modified = summaries[(vessel, "modified")]["utilization_percent"]["mean"]
         ratio = basic / modified if modified > 0 else float("inf")
         lines.append(f"{'MA' if vessel == 'milliampere' else 'DS'}: basic/modified mean utilisation = {ratio:.1f}x  ")
+    return "\n".join(lines)
+
+
+def table_i_rows(paper: dict, braking: dict, title: str) -> str:
+    """Markdown: steady-state utilisation with paper rows and with braking rows, and the paper's."""
+    lines = [
+        title,
+        "",
+        "| vessel | algorithm | paper rows max / min / mean | braking rows max / min / mean | paper's Table I |",
+        "|---|---|---:|---:|---:|",
+    ]
+    for (vessel, algorithm), printed in PAPER_TABLE_I.items():
+        cells = []
+        for summaries in (paper, braking):
+            u = summaries[(vessel, algorithm)]["utilization_percent"]
+            cells.append(f"{u['max']:.3f} / {u['min']:.3f} / {u['mean']:.3f}")
+        lines.append(
+            f"| {'MA' if vessel == 'milliampere' else 'DS'} | {algorithm} | {cells[0]} | {cells[1]} | "
+            f"{printed[0]:.3f} / {printed[1]:.3f} / {printed[2]:.3f} |"
+        )
     return "\n".join(lines)
