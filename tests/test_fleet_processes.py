@@ -35,7 +35,8 @@ def test_lockstep_fleet_reproduces_the_simulator(tmp_path, scenario):
     every vessel's position within 1e-6 m at every step of the simulator's states as ODOMETRY
     carries them (float32; the raw float64 states differ from those by up to 7e-7 m) and the same
     commands, over the full 400 s crossing. The 90-degree
-    crossing uses the shared barrier rows, so the agents' cooperative-peer lists are tested too.
+    crossing uses the braking rows (the library's), so the agents' cooperative-peer lists, the
+    exact-thrust corrections and the deadlock resolution's settings are tested too.
     The milliAmpere crossing is reproduced the same way, under fuzzing, in test_fuzz.py."""
     sc = load_scenario(scenario)
     out = tmp_path / "up"
