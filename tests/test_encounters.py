@@ -120,15 +120,20 @@ def test_a_squeezed_random_encounter_reports_its_relaxed_ticks_and_their_conflic
     """random-milliampere-n6-s3 (the worst run of the evaluation with shared rows, 0.863 d_min): every
     relaxed tick is reported with the rows that conflicted; here they are neighbours on nearly
     opposite sides. With braking rows (the default now) the same encounter has no relaxed tick."""
+    from dataclasses import replace
+
     from fleet.results.metrics import relaxed_ticks
     from fleet.studies.encounters import random_encounter
+    from vehicle_agent.core.deadlock import DeadlockResolution
 
     name, text = random_encounter("milliampere", 6, 3)
     path = tmp_path / f"{name}.toml"
     path.write_text(text)
     braking = summarize(simulate(load_scenario(path)))
     assert braking["barrier_rows"] == "braking" and braking["relaxed"]["ticks"] == 0 and braking["safe"]
-    result = simulate(load_scenario(path), RunOptions(barrier_rows="shared"))
+    # shared rows with the deadlock resolution the library had before the braking rows
+    before = replace(load_scenario(path), deadlock_resolution=DeadlockResolution(True, 0.05, 100.0))
+    result = simulate(before, RunOptions(barrier_rows="shared"))
     summary = summarize(result)
     ticks = relaxed_ticks(result)
     assert len(ticks) == summary["qp_status_counts"]["relaxed"] == summary["relaxed"]["ticks"] > 100
