@@ -204,3 +204,29 @@ def test_every_shipped_hull_has_braking_constants(vessel):
     model = load_vessel(vessel).model
     env = braking_envelope(model, 0.1, 0.1)
     assert env.decel_m_s2 > 0 and env.max_speed_m_s() > 1.0
+
+
+@pytest.mark.parametrize("vessel", VESSEL_NAMES)
+def test_the_backup_command_reaches_braking_within_the_reaction_time(vessel):
+    """From any thruster state, stepping the backup command (rate limits respected every period)
+    gives within T the backup force's linear part, up to what the thrust set can give."""
+    from vehicle_agent.core.braking import backup_command, backup_force
+    from vessel_models.model import thrust_map
+
+    model = load_vessel(vessel).model
+    env = braking_envelope(model, 0.1, 0.1)
+    lim = model.limits
+    k = model.n_thrusters
+    rng = np.random.default_rng(2)
+    for _ in range(30):
+        x = np.r_[0.0, 0.0, rng.uniform(-math.pi, math.pi), rng.uniform(0.2, 1.0) * (1 if k == 2 else 0.3), 0.0, 0.0]
+        u = np.r_[rng.uniform(lim.f_min_n, lim.f_max_n, k), rng.uniform(-math.pi, math.pi, k)]
+        for _ in range(round(env.reaction_s / 0.1)):
+            new = backup_command(model, env, x, u)
+            assert np.all(np.abs(new[:k] - u[:k]) <= lim.delta_f_max_n + 1e-9)
+            turn = (new[k:] - u[k:] + np.pi) % (2 * np.pi) - np.pi
+            assert np.all(np.abs(turn) <= lim.delta_alpha_max_rad + 1e-9)
+            u = new
+        want = backup_force(model, env, x)
+        got = thrust_map(model, u)
+        assert np.linalg.norm(got[:2] - want[:2]) <= 0.05 * np.linalg.norm(want[:2]) + 1e-9

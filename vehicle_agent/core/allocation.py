@@ -65,7 +65,7 @@ import scipy.sparse as sp
 from vessel_models.model import VesselModel, thrust_map_and_jacobian
 
 from .barrier import BarrierParams, BarrierRows, barrier_constraint_rows, own_acceleration
-from .braking import BrakingEnvelope, backup_force, braking_constraint_rows
+from .braking import BrakingEnvelope, backup_command, braking_constraint_rows
 
 _EMPTY = np.zeros(0)
 _EMPTY_BOOL = np.zeros(0, dtype=bool)
@@ -404,14 +404,10 @@ class Allocator:
         if passes > 1 and float((lower - cx @ (du / S)).max()) > s.relaxed_tolerance:
             # no command meets every row (the thrusters cannot get there within one period):
             # head for the backup manoeuvre, which meets them all once reached (braking.py)
-            step = self._solve_linearised(u0, f0, b0, B0, backup_force(model, braking, x_arr), None, shift)
-            if step is not None:
-                status_val, it, tm, du, S = step
-                iterations += it
-                solver_time += tm
-                b1, B1 = thrust_map_and_jacobian(model, u0 + du)
-                rows = rows_at(b1 - B1 @ du, B1)
-                cx, lower, norms = _normalised(rows, S)
+            du = backup_command(model, braking, x_arr, u0) - u0
+            b1, B1 = thrust_map_and_jacobian(model, u0 + du)
+            rows = rows_at(b1 - B1 @ du, B1)
+            cx, lower, norms = _normalised(rows, S)
         u = u0 + du
         u[k:] = (u[k:] + np.pi) % (2.0 * np.pi) - np.pi
         h = rows.h if n else _EMPTY

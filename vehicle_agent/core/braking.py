@@ -284,3 +284,40 @@ def backup_force(
     # body acceleration that gives this NED acceleration: nu_dot = R^T a - S(r) nu
     nu_dot = np.array((c * a[0] + s * a[1] + r * v, -s * a[0] + c * a[1] - r * u, -yaw_rate_gain_per_s * r))
     return model.M @ nu_dot + np.array(hydrodynamic_force(model, u, v, r))
+
+
+def backup_command(
+    model: VesselModel, env: BrakingEnvelope, x: np.ndarray, u0: np.ndarray, yaw_rate_gain_per_s: float = 1.0
+) -> np.ndarray:
+    """The next command of the backup manoeuvre from the previous one, within the rate limits.
+
+    The backup force (:func:`backup_force`) is split over the thrusters by least squares in
+    Cartesian thrust components, which is exact and linear (b is linear in each thruster's
+    force vector); each azimuth turns towards its share by at most its rate limit (choosing the
+    nearer of the two directions, thrust of either sign), and each thrust moves towards the part
+    of its share that lies along where its azimuth now points, by at most its rate limit. Unlike
+    a QP on the linearised map, this cannot cycle: at low thrust the linearisation gives an
+    azimuth no authority and a 2-cycle between opposite thrust signs was seen."""
+    k = model.n_thrusters
+    lim = model.limits
+    tau = backup_force(model, env, x, yaw_rate_gain_per_s)
+    lx, ly = model.thruster_x, model.thruster_y
+    # tau = sum_i [X_i, Y_i, Lx_i Y_i - Ly_i X_i]
+    A = np.zeros((3, 2 * k))
+    A[0, :k], A[1, k:] = 1.0, 1.0
+    A[2, :k], A[2, k:] = -ly, lx
+    xy = np.linalg.lstsq(A, tau, rcond=None)[0]
+    X, Y = xy[:k], xy[k:]
+    f0 = np.clip(u0[:k], lim.f_min_n, lim.f_max_n)
+    a0 = u0[k:]
+    want = np.arctan2(Y, X)
+    size = np.hypot(X, Y)
+    # either point along the share with positive thrust, or opposite with negative thrust
+    forward = (want - a0 + np.pi) % (2 * np.pi) - np.pi
+    backward = (want - a0) % (2 * np.pi) - np.pi  # towards want + pi
+    turn = np.where(np.abs(forward) <= np.abs(backward), forward, backward)
+    a1 = a0 + np.clip(turn, -lim.delta_alpha_max_rad, lim.delta_alpha_max_rad)
+    along = size * np.cos(want - a1)  # the share's component along the azimuth's new direction
+    f1 = f0 + np.clip(along - f0, -lim.delta_f_max_n, lim.delta_f_max_n)
+    f1 = np.clip(f1, lim.f_min_n, lim.f_max_n)
+    return np.concatenate((f1, a1))
