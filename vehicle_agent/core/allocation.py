@@ -401,9 +401,13 @@ class Allocator:
                 break
             shift += np.maximum(miss, 0.0) * (1.0 + 1e-3) + 1e-9
         cx, lower, norms = _normalised(rows, S) if n else (None, None, None)
-        if passes > 1 and float((lower - cx @ (du / S)).max()) > s.relaxed_tolerance:
-            # no command meets every row (the thrusters cannot get there within one period):
-            # head for the backup manoeuvre, which meets them all once reached (braking.py)
+        missed = (lower - cx @ (du / S)) > s.relaxed_tolerance if passes > 1 else _EMPTY_BOOL
+        alone = np.ones(n, dtype=bool) if share is None else np.asarray(share) >= 1.0
+        if missed.any() and not (missed & alone).any():
+            # no command meets every braking row (the thrusters cannot get there within one
+            # period): head for the backup manoeuvre, which meets them all once reached
+            # (braking.py). Not when a missed row is an uncontrolled neighbour's: braking does not
+            # get a vessel out of the way of one that keeps going, the least violation may.
             du = backup_command(model, braking, x_arr, u0) - u0
             b1, B1 = thrust_map_and_jacobian(model, u0 + du)
             rows = rows_at(b1 - B1 @ du, B1)
