@@ -352,12 +352,14 @@ class Allocator:
             cy, sy = math.cos(yaw), math.sin(yaw)
             own_vel = np.array((cy * uu - sy * vv, sy * uu + cy * vv))
 
+        # braking rows: the neighbours that do not brake for anyone (uncontrolled)
+        alone = np.ones(n, dtype=bool) if share is None else np.asarray(share) >= 1.0
+
         def rows_at(b_lin: np.ndarray, B_lin: np.ndarray):
             accel = own_acceleration(model, x_arr, b_lin, B_lin, hydro)
             if braking is None:
                 return barrier_constraint_rows(barrier, x_arr[:2], own_vel, accel, peers, share, ages, accel_bound_m_s2)
             rows = braking_constraint_rows(barrier, braking, x_arr[:2], own_vel, accel, peers, share, ages)
-            alone = np.ones(n, dtype=bool) if share is None else np.asarray(share) >= 1.0
             if alone.any():
                 # a neighbour that does not brake for anyone gets the paper's row, whole (braking.py)
                 paper = barrier_constraint_rows(barrier, x_arr[:2], own_vel, accel, peers, None, ages, accel_bound_m_s2)
@@ -368,6 +370,11 @@ class Allocator:
                     )
                 )
             return rows
+
+        def exact_rows(du: np.ndarray):
+            """The rows with the exact thrust at u0 + du, written as a linearisation there (exact at du)."""
+            b1, B1 = thrust_map_and_jacobian(model, u0 + du)
+            return rows_at(b1 - B1 @ du, B1)
 
         # The rows are linear in du through b(u0 + du) ~ b(u0) + B(u0) du (eq. 21). With braking
         # rows the returned command is checked against the exact thrust map; while it misses a
@@ -393,24 +400,20 @@ class Allocator:
             ks = rows.accel_coefficients
             if float((margin - np.hypot(ks[:, 0], ks[:, 1]) * self._taylor_bound(f0, du)).min()) >= 0.0:
                 break
-            # the exact thrust at u0 + du, written as a linearisation there and evaluated at du
-            b1, B1 = thrust_map_and_jacobian(model, u0 + du)
-            rows = rows_at(b1 - B1 @ du, B1)
+            rows = exact_rows(du)
             miss = rows.lower - rows.coefficients @ du
             if float(miss.max()) <= 0.0:
                 break
             shift += np.maximum(miss, 0.0) * (1.0 + 1e-3) + 1e-9
         cx, lower, norms = _normalised(rows, S) if n else (None, None, None)
         missed = (lower - cx @ (du / S)) > s.relaxed_tolerance if passes > 1 else _EMPTY_BOOL
-        alone = np.ones(n, dtype=bool) if share is None else np.asarray(share) >= 1.0
         if missed.any() and not (missed & alone).any():
             # no command meets every braking row (the thrusters cannot get there within one
             # period): head for the backup manoeuvre, which meets them all once reached
             # (braking.py). Not when a missed row is an uncontrolled neighbour's: braking does not
             # get a vessel out of the way of one that keeps going, the least violation may.
             du = backup_command(model, braking, x_arr, u0) - u0
-            b1, B1 = thrust_map_and_jacobian(model, u0 + du)
-            rows = rows_at(b1 - B1 @ du, B1)
+            rows = exact_rows(du)
             cx, lower, norms = _normalised(rows, S)
         u = u0 + du
         u[k:] = (u[k:] + np.pi) % (2.0 * np.pi) - np.pi

@@ -105,19 +105,27 @@ class BrakingEnvelope:
 PLANNING_FRACTION = 0.5
 
 
-@functools.lru_cache(maxsize=32)
 def worst_direction_thrust(model: VesselModel, directions: int = 72, sides: int = 16) -> float:
     """The largest force the thrusters can hold in their worst horizontal direction with no yaw
     moment, N: an LP per direction (every 2.5 degrees), each thruster's force vector in a regular
     polygon inscribed in its thrust disk (azimuths turn freely, so that disk is what one
-    thruster can give; the polygon keeps every LP solution reachable)."""
+    thruster can give; the polygon keeps every LP solution reachable). Cached on the thrust
+    set itself: every vessel of a fleet loads its own model object, the LPs take 0.1-0.4 s."""
+    f = max(model.limits.f_max_n, -model.limits.f_min_n)
+    lx = tuple(float(v) for v in model.thruster_x)
+    ly = tuple(float(v) for v in model.thruster_y)
+    return _worst_direction_thrust(model.name, f, lx, ly, directions, sides)
+
+
+@functools.lru_cache(maxsize=32)
+def _worst_direction_thrust(
+    name: str, f: float, lx: tuple[float, ...], ly: tuple[float, ...], directions: int, sides: int
+) -> float:
     from scipy.optimize import linprog  # scipy comes with osqp
 
-    k = model.n_thrusters
-    f = max(model.limits.f_max_n, -model.limits.f_min_n)
+    k = len(lx)
     r = f * math.cos(math.pi / sides)  # the polygon's inradius: every point of it is reachable
     angles = 2 * math.pi * (np.arange(sides) + 0.5) / sides
-    lx, ly = model.thruster_x, model.thruster_y
     # variables [x_1..x_k, y_1..y_k, F]; maximise F
     c = np.zeros(2 * k + 1)
     c[-1] = -1.0
@@ -134,7 +142,7 @@ def worst_direction_thrust(model: VesselModel, directions: int = 72, sides: int 
         A_eq[2, :k], A_eq[2, k : 2 * k] = -np.asarray(ly), np.asarray(lx)  # yaw moment = sum Lx y - Ly x
         out = linprog(c, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=np.zeros(3), bounds=[(None, None)] * (2 * k + 1))
         if not out.success:
-            raise ValueError(f"{model.name}: thrust LP failed ({out.message})")
+            raise ValueError(f"{name}: thrust LP failed ({out.message})")
         best = min(best, float(out.x[-1]))
     return best
 

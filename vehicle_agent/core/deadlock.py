@@ -24,6 +24,12 @@ starboard the encounter turns into a roundabout, the spirit of COLREGs rules 14-
 (head-on and crossing: alter course to starboard). The bias only shapes tau_d; the
 barrier rows in the allocation still decide what is safe. It is a tuning, not a
 guarantee: ``enabled = false`` gives the paper's plain method.
+
+Holding the PID back (``yield_accel_m_s2``, used with braking rows). While the bias acts
+with weight w, the PID's own acceleration demand towards each neighbour ahead within range
+is held below yield / w. A stalled group pressed together by PIDs pushing at their goals
+cannot get apart otherwise: braking envelopes let vessels beside each other only separate
+(docs/design.md "Barrier rows: braking").
 """
 
 from __future__ import annotations
@@ -59,27 +65,31 @@ def starboard_bias(
     to_goal_m: float = math.inf,
 ) -> np.ndarray:
     """NED acceleration bias (2,) from the neighbours' positions and velocities (n, 4)."""
+    return deadlock_terms(params, d_min_m, own_pos, yaw_rad, peers, to_goal_m)[0]
+
+
+def deadlock_terms(
+    params: DeadlockResolution,
+    d_min_m: float,
+    own_pos: np.ndarray,
+    yaw_rad: float,
+    peers: np.ndarray,
+    to_goal_m: float = math.inf,
+) -> tuple[np.ndarray, float, np.ndarray]:
+    """The bias (2,), its weight w in [0, 1], and unit NED vectors (m, 2) to every neighbour
+    ahead within range (the directions ``yield_accel_m_s2`` holds the PID back along)."""
+    none = (np.zeros(2), 0.0, np.zeros((0, 2)))
     if not params.enabled or peers.shape[0] == 0 or params.accel_m_s2 == 0.0:
-        return np.zeros(2)
+        return none
     c, s = math.cos(yaw_rad), math.sin(yaw_rad)
     dn = peers[:, 0] - own_pos[0]
     de = peers[:, 1] - own_pos[1]
     d = np.hypot(dn, de)
     near = (d < params.range_m) & (dn * c + de * s > 0.0)  # within range and ahead of the beam
     if not near.any():
-        return np.zeros(2)
+        return none
     span = max(params.range_m - d_min_m, 1e-9)
     weight = min(1.0, (params.range_m - float(d[near].min())) / span) * min(1.0, to_goal_m / d_min_m)
-    return weight * params.accel_m_s2 * np.array((-s, c))
-
-
-def ahead_directions(params: DeadlockResolution, own_pos: np.ndarray, yaw_rad: float, peers: np.ndarray) -> np.ndarray:
-    """Unit NED vectors (m, 2) to every neighbour ahead within range (the ones the bias looks at)."""
-    if not params.enabled or peers.shape[0] == 0:
-        return np.zeros((0, 2))
-    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
-    dn = peers[:, 0] - own_pos[0]
-    de = peers[:, 1] - own_pos[1]
-    d = np.hypot(dn, de)
-    near = (d < params.range_m) & (dn * c + de * s > 0.0) & (d > 0)
-    return np.stack((dn[near], de[near]), axis=1) / d[near, None]
+    ahead = near & (d > 0)
+    directions = np.stack((dn[ahead], de[ahead]), axis=1) / d[ahead, None]
+    return weight * params.accel_m_s2 * np.array((-s, c)), weight, directions
