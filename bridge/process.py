@@ -49,18 +49,20 @@ def stop_flag() -> StopFlag:
     return flag
 
 
-def orphan_check(enabled: bool) -> Callable[[], bool]:
+def orphan_check(enabled: bool, parent: int | None = None) -> Callable[[], bool]:
     """A function that is True once the process that started us has gone (we were re-parented).
 
     ``fleet up`` starts its children with this on, so a launcher killed outright (SIGKILL, a
     crash) cannot leave hulls and agents running; processes started by hand keep their own life.
     Where Linux offers it, the kernel also sends SIGTERM when the parent dies
     (``PR_SET_PDEATHSIG``), which the stop flag turns into a clean shutdown at once; the poll
-    of the parent's pid stays as the fallback everywhere else.
+    of the parent's pid stays as the fallback everywhere else. ``parent``: the pid the caller
+    knows started us (a worker pool passes it), which also catches a parent that died before
+    this call; None: whoever is our parent now.
     """
     if not enabled:
         return lambda: False
-    parent = os.getppid()
+    parent = os.getppid() if parent is None else parent
     if sys.platform.startswith("linux"):
         try:
             ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)

@@ -16,10 +16,20 @@ def jobs_or_cores(jobs: int | None) -> int:
     return max(1, jobs or os.cpu_count() or 1)
 
 
+def _worker_start(study_pid: int) -> None:
+    """Each worker ends with the study: killed outright (SIGKILL, a crash), a study would
+    otherwise leave its workers running their queued scenarios for minutes."""
+    from bridge.process import orphan_check
+
+    orphan_check(True, parent=study_pid)
+
+
 def run_parallel(fn: Callable[[Any], Any], items: Iterable[Any], jobs: int | None) -> Iterator[Any]:
     """``fn(item)`` for every item on ``jobs`` worker processes; yields results in completion order."""
     context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=jobs_or_cores(jobs), mp_context=context) as pool:
+    with ProcessPoolExecutor(
+        max_workers=jobs_or_cores(jobs), mp_context=context, initializer=_worker_start, initargs=(os.getpid(),)
+    ) as pool:
         futures = [pool.submit(fn, item) for item in items]
         try:
             for future in as_completed(futures):
