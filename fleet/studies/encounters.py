@@ -67,6 +67,8 @@ def _toml(
         f"accel_m_s2 = {accel!r}",
         f"range_m = {rng!r}",
         f"yield_accel_m_s2 = {hold!r}",
+        'frame = "goal"',
+        "clearance_d_min = 1.5",
         "",
         "[evaluation]",
         f"arrival_tolerance_m = {tol!r}",

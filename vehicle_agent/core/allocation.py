@@ -62,7 +62,7 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from vessel_models.model import VesselModel, thrust_map_and_jacobian
+from vessel_models.model import VesselModel, thrust_map, thrust_map_and_jacobian
 
 from .barrier import BarrierParams, BarrierRows, barrier_constraint_rows, own_acceleration
 from .braking import BrakingEnvelope, backup_command, braking_constraint_rows
@@ -267,9 +267,6 @@ class Allocator:
         self._diag = np.arange(K) * (K + 1)  # flat indices of H's diagonal
         self._inf = float(osqp.OSQP().constant("OSQP_INFTY"))
         self._workspaces: dict[int, _Workspace] = {}
-        # for the Taylor bound: |M^-1 rows 1-2| and each thruster's 1 + |lever| (force and moment)
-        self._accel_norm = float(np.linalg.norm(model.M_inv[:2], 2))
-        self._lever = 1.0 + np.hypot(model.thruster_x, model.thruster_y)
         self._max_neighbours = max(0, int(max_neighbours))
         for rows in sorted({_capacity(r) for r in range(self._max_neighbours + 1)}):
             self._workspace(rows)
@@ -284,14 +281,6 @@ class Allocator:
         if ws is None:
             ws = self._workspaces[rows] = _Workspace(self._K, rows, self.settings)
         return ws
-
-    def _taylor_bound(self, f0: np.ndarray, du: np.ndarray) -> float:
-        """A bound on |p_ddot(u0 + du) - (its linearisation at u0)|, m/s^2: per thruster the force
-        is off by at most |df| |da| + |f0| da^2 / 2 (Taylor), its moment by that times the lever."""
-        k = self._k
-        df, da = np.abs(du[:k]), np.abs(du[k:])
-        per = df * da + np.abs(f0) * da * da / 2
-        return self._accel_norm * float(per @ self._lever)
 
     def _variable_scale(self, H: np.ndarray) -> np.ndarray:
         """du = S x with S_i = 1 / sqrt(2 c H_ii): Jacobi scaling of the Hessian, every tick.
@@ -355,8 +344,7 @@ class Allocator:
         # braking rows: the neighbours that do not brake for anyone (uncontrolled)
         alone = np.ones(n, dtype=bool) if share is None else np.asarray(share) >= 1.0
 
-        def rows_at(b_lin: np.ndarray, B_lin: np.ndarray):
-            accel = own_acceleration(model, x_arr, b_lin, B_lin, hydro)
+        def rows_at(accel):
             if braking is None:
                 return barrier_constraint_rows(barrier, x_arr[:2], own_vel, accel, peers, share, ages, accel_bound_m_s2)
             rows = braking_constraint_rows(barrier, braking, x_arr[:2], own_vel, accel, peers, share, ages)
@@ -371,62 +359,64 @@ class Allocator:
                 )
             return rows
 
-        def exact_rows(du: np.ndarray):
-            """The rows with the exact thrust at u0 + du, written as a linearisation there (exact at du)."""
-            b1, B1 = thrust_map_and_jacobian(model, u0 + du)
-            return rows_at(b1 - B1 @ du, B1)
+        accel0 = own_acceleration(model, x_arr, b0, B0, hydro) if n else None
 
         # The rows are linear in du through b(u0 + du) ~ b(u0) + B(u0) du (eq. 21). With braking
         # rows the returned command is checked against the exact thrust map; while it misses a
         # row, the QP is solved again with that row's bound raised by the miss (same model, same
         # boxes; SolverSettings.corrections). The paper's variants take the first solution.
-        passes = 1 + (s.corrections if braking is not None and n else 0)
+        exact = braking is not None and n > 0
+        passes = 1 + (s.corrections if exact else 0)
         shift = np.zeros(n)
-        rows_lin = rows_at(b0, B0) if n else None
+        rows = rows_at(accel0) if n else None
         iterations, solver_time = 0, 0.0
+        if exact:
+            # both row variants are affine in the own acceleration, k . p_ddot >= bound, and
+            # p_ddot moves with the thrust by R M^-1 b: the exact row at du is
+            # k R M^-1 (b(u0 + du) - b(u0)) >= lower, one evaluation of b per check
+            R_M = np.array(((cy, -sy), (sy, cy))) @ model.M_inv[:2]
+            thrust_gain = rows.accel_coefficients @ R_M  # (n, 3)
+
+            def exact_residual(du: np.ndarray) -> np.ndarray:
+                return thrust_gain @ (thrust_map(model, u0 + du) - b0) - rows.lower
+
         for _ in range(passes):
-            step = self._solve_linearised(u0, f0, b0, B0, tau_d, rows_lin, shift)
+            step = self._solve_linearised(u0, f0, b0, B0, tau_d, rows, shift)
             if step is None:
-                return _held(u0, AllocationStatus.FAILED, n, rows_lin.h if n else None, iterations, solver_time)
+                return _held(u0, AllocationStatus.FAILED, n, rows.h if n else None, iterations, solver_time)
             status_val, it, tm, du, S = step
             iterations += it
             solver_time += tm
-            rows = rows_lin
-            if passes == 1:
+            if not exact:
                 break
-            # the linearisation's error in each row is at most |k_j| |M^-1| |d tau| (a Taylor bound
-            # from du); a row whose margin exceeds it is met by the exact thrust too
-            margin = rows.coefficients @ du - rows.lower
-            ks = rows.accel_coefficients
-            if float((margin - np.hypot(ks[:, 0], ks[:, 1]) * self._taylor_bound(f0, du)).min()) >= 0.0:
+            residual = exact_residual(du)
+            if float(residual.min()) >= 0.0:
                 break
-            rows = exact_rows(du)
-            miss = rows.lower - rows.coefficients @ du
-            if float(miss.max()) <= 0.0:
-                break
-            shift += np.maximum(miss, 0.0) * (1.0 + 1e-3) + 1e-9
-        cx, lower, norms = _normalised(rows, S) if n else (None, None, None)
-        missed = (lower - cx @ (du / S)) > s.relaxed_tolerance if passes > 1 else _EMPTY_BOOL
-        if missed.any() and not (missed & alone).any():
-            # no command meets every braking row (the thrusters cannot get there within one
-            # period): head for the backup manoeuvre, which meets them all once reached
-            # (braking.py). Not when a missed row is an uncontrolled neighbour's: braking does not
-            # get a vessel out of the way of one that keeps going, the least violation may.
-            du = backup_command(model, braking, x_arr, u0) - u0
-            rows = exact_rows(du)
-            cx, lower, norms = _normalised(rows, S)
-        u = u0 + du
-        u[k:] = (u[k:] + np.pi) % (2.0 * np.pi) - np.pi
-        h = rows.h if n else _EMPTY
+            shift += np.maximum(-residual, 0.0) * (1.0 + 1e-3) + 1e-9
         if n:
-            # judge the command actually returned (clipped), not the solver's slack variable
-            residual = cx @ (du / S) - lower
+            cx, lower, norms = _normalised(rows, S)
+            if exact:
+                residual = residual / norms  # in the units of the normalised rows
+                missed = -residual > s.relaxed_tolerance
+                if missed.any() and not (missed & alone).any():
+                    # no command meets every braking row (the thrusters cannot get there within
+                    # one period): head for the backup manoeuvre, which meets them all once
+                    # reached (braking.py). Not when a missed row is an uncontrolled neighbour's:
+                    # braking does not get a vessel out of the way of one that keeps going, the
+                    # least violation may.
+                    du = backup_command(model, braking, x_arr, u0) - u0
+                    residual = exact_residual(du) / norms
+            else:
+                # judge the command actually returned (clipped), not the solver's slack variable
+                residual = cx @ (du / S) - lower
             shortfall = np.maximum(-residual, 0.0)
             active = residual <= s.active_tolerance
             slack = shortfall * norms
+            h = rows.h
         else:
-            slack = _EMPTY
-            active = _EMPTY_BOOL
+            slack, active, h = _EMPTY, _EMPTY_BOOL, _EMPTY
+        u = u0 + du
+        u[k:] = (u[k:] + np.pi) % (2.0 * np.pi) - np.pi
         if status_val != 1:
             # max_iter, time limit or reduced accuracy: ADMM's iterate is used as it stands;
             # its primal residual is normally far smaller than its dual one (see docs/allocation.md)

@@ -199,8 +199,19 @@ def envelopes(env: BrakingEnvelope, pos: np.ndarray, vel: np.ndarray, extra_reac
     """
     pos = np.asarray(pos, dtype=float).reshape(-1, 2)
     vel = np.asarray(vel, dtype=float).reshape(-1, 2)
+    centre, radius, s, s_eps, kappa, linear = _disks(env, pos, vel, extra_reaction_s)
+    unit = vel / np.maximum(s, _MIN_SEPARATION_M)[:, None]
+    # d/dt of v * kappa(s): kappa a + v (unit . a) / (4 a_b)
+    centre_gain = kappa[:, None, None] * np.eye(2)[None] + vel[:, :, None] * unit[:, None, :] / (4 * env.decel_m_s2)
+    radius_gain = (linear / s_eps)[:, None] * vel + vel / (2 * env.decel_m_s2)
+    return Envelopes(centre=centre, radius=radius, centre_gain=centre_gain, radius_gain=radius_gain)
+
+
+def _disks(env: BrakingEnvelope, pos: np.ndarray, vel: np.ndarray, extra):
+    """Centres (n, 2) and radii (n,) of the envelopes, with the speed s, the smoothed speed
+    s_eps, kappa = T/2 + s/(4 a_b) and dR/ds_eps = T/2 + dv/a_b that the gains need. ``extra``
+    is a scalar (every state current: the spreads are numbers) or (n,)."""
     a_b = env.decel_m_s2
-    extra = np.asarray(extra_reaction_s, dtype=float) * np.ones(len(pos))
     T = env.reaction_s + extra
     s = np.hypot(vel[:, 0], vel[:, 1])
     s_eps = np.hypot(s, env.speed_smoothing_m_s)
@@ -208,12 +219,8 @@ def envelopes(env: BrakingEnvelope, pos: np.ndarray, vel: np.ndarray, extra_reac
     kappa = T / 2 + s / (4 * a_b)
     linear = T / 2 + dv / a_b  # dR / ds_eps
     centre = pos + vel * kappa[:, None]
-    radius = s_eps * linear + s * s / (4 * a_b) + env.position_spread_m(extra) + dv * dv / (2 * a_b)
-    unit = vel / np.maximum(s, _MIN_SEPARATION_M)[:, None]
-    # d/dt of v * kappa(s): kappa a + v (unit . a) / (4 a_b)
-    centre_gain = kappa[:, None, None] * np.eye(2)[None] + vel[:, :, None] * unit[:, None, :] / (4 * a_b)
-    radius_gain = (linear / s_eps)[:, None] * vel + vel / (2 * a_b)
-    return Envelopes(centre=centre, radius=radius, centre_gain=centre_gain, radius_gain=radius_gain)
+    radius = s_eps * linear + s * s / (4 * a_b) + (env.position_spread_m(extra) + dv * dv / (2 * a_b))
+    return centre, radius, s, s_eps, kappa, linear
 
 
 def braking_values(
@@ -251,18 +258,23 @@ def braking_constraint_rows(
     if ages is not None:
         extra = np.maximum(np.asarray(ages, dtype=float), 0.0)
         peer_pos = peer_pos - peers[:, 2:4] * extra[:, None]  # back to where it was when it said so
-    own = envelopes(env, own_pos, own_vel)
-    other = envelopes(env, peer_pos, peers[:, 2:4], extra)
-    diff = own.centre - other.centre  # (n, 2)
+    own_vel = np.asarray(own_vel, dtype=float)
+    centre, radius, s0, s0_eps, kappa0, linear0 = _disks(env, np.reshape(own_pos, (1, 2)), own_vel[None, :], 0.0)
+    peer_centre, peer_radius = _disks(env, peer_pos, peers[:, 2:4], extra)[:2]
+    diff = centre - peer_centre  # (n, 2)
     gap = np.hypot(diff[:, 0], diff[:, 1])
     e = diff / np.maximum(gap, _MIN_SEPARATION_M)[:, None]
     if gap.min(initial=np.inf) < _MIN_SEPARATION_M:
         e[gap < _MIN_SEPARATION_M] = np.array([1.0, 0.0])
-    h = gap - own.radius[0] - other.radius - params.d_min_m
-    # g_i(a) = e . (v_i + Gc a) - gr . a  =  e . v_i + k . a,   k = Gc^T e - gr
-    k = e @ own.centre_gain[0] - own.radius_gain[0][None, :]  # (n, 2); Gc is symmetric
-    reserve = env.load_accel_m_s2 * np.hypot(k[:, 0], k[:, 1])
+    h = gap - radius[0] - peer_radius - params.d_min_m
+    # g_i(a) = e . (v_i + Gc a) - gr . a  =  e . v_i + k . a,   k = Gc^T e - gr, with the own
+    # envelope's gains (envelopes()): Gc = kappa I + v v^T / (4 a_b s), gr = (dR/ds_eps / s_eps + 1 / (2 a_b)) v
     own_motion = e @ own_vel
+    a_b = env.decel_m_s2
+    along = own_motion / (4 * a_b * max(float(s0[0]), _MIN_SEPARATION_M))
+    radius_gain = (float(linear0) / float(s0_eps[0]) + 1 / (2 * a_b)) * own_vel  # linear0: a number (extra 0)
+    k = float(kappa0[0]) * e + along[:, None] * own_vel[None, :] - radius_gain[None, :]  # (n, 2)
+    reserve = env.load_accel_m_s2 * np.hypot(k[:, 0], k[:, 1])
     uncontrolled = share >= 1.0
     peer_motion = np.where(uncontrolled, -(e * peers[:, 2:4]).sum(axis=1), 0.0)  # translating envelope
     own_free = k @ accel.free

@@ -179,11 +179,10 @@ def nonlinear_pid(
     eta_dot = np.array([c * u - s * v, s * u + c * v, r])
     e = pose_error(eta, eta_d)
     a = eta_d_ddot - gains.K_d * (eta_dot - eta_d_dot) - gains.K_p * e - gains.K_i * integral
-    if limit_along is not None:
-        for direction in limit_along:
-            toward = float(a[0] * direction[0] + a[1] * direction[1])
-            if toward > accel_limit_m_s2:
-                a[:2] -= (toward - accel_limit_m_s2) * direction
+    if limit_along is not None and len(limit_along):
+        toward = float(np.max(np.asarray(limit_along) @ a[:2]))
+        if toward > accel_limit_m_s2:
+            a[:2] *= accel_limit_m_s2 / toward
     if accel_bias_ned is not None:
         a = a + accel_bias_ned
     # nu_dot_cmd = R^T a - S(r) nu, with S(r) nu = [-r v, r u, 0]

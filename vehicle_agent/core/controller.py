@@ -36,7 +36,7 @@ from .control import (
     reference_start,
     reference_step,
 )
-from .deadlock import DeadlockResolution, deadlock_terms
+from .deadlock import BiasFrame, DeadlockResolution, deadlock_terms
 
 
 @dataclass(frozen=True)
@@ -153,14 +153,18 @@ class VesselController:
         along = None
         if cfg.deadlock.enabled:
             to_goal = math.hypot(self.goal[0] - eta[0], self.goal[1] - eta[1])
-            bias[:2], _, ahead = deadlock_terms(
-                cfg.deadlock, cfg.barrier.d_min_m, eta[:2], float(eta[2]), peers, to_goal
+            course = float(eta[2])
+            if cfg.deadlock.frame is BiasFrame.GOAL and to_goal > 0.0:
+                course = math.atan2(self.goal[1] - eta[1], self.goal[0] - eta[0])
+            bias[:2], _, ahead, push = deadlock_terms(
+                cfg.deadlock, cfg.barrier.d_min_m, eta[:2], course, peers, to_goal
             )
             # the weight as the bias's length carries it (the rounding every recorded run used)
             weight = math.hypot(bias[0], bias[1]) / cfg.deadlock.accel_m_s2 if cfg.deadlock.accel_m_s2 else 0.0
             if cfg.deadlock.yield_accel_m_s2 is not None and weight > 0:
                 limit = cfg.deadlock.yield_accel_m_s2 / weight
                 along = ahead
+            bias[:2] += push
         hydro = np.array(hydrodynamic_force(cfg.model, float(nu[0]), float(nu[1]), float(nu[2])))
         tau_d = nonlinear_pid(
             cfg.model,

@@ -30,14 +30,37 @@ with weight w, the PID's own acceleration demand towards each neighbour ahead wi
 is held below yield / w. A stalled group pressed together by PIDs pushing at their goals
 cannot get apart otherwise: braking envelopes let vessels beside each other only separate
 (docs/design.md "Barrier rows: braking").
+
+Backing off (``clearance_d_min``, with the yield). A vessel pressed against a neighbour that
+sits on its way (most often one parked at its goal) cannot go round it at that distance: any
+sideways speed grows its braking envelope faster than the gap, so the rows hold it at rest
+(random drillship encounters: a vessel 2.61 m from a parked one, d_min 2.5 m, for 260 s).
+Within ``clearance_d_min`` d_min of a neighbour ahead it is pushed away from it, by 2 yield
+at d_min down to nothing at the clearance, so it settles at a distance from which the
+starboard bias can take it round.
+
+Which way is ahead (``frame``). ``bow`` measures "ahead" and "starboard" from the hull's
+heading, as above. ``goal`` measures them from the bearing to the vessel's own goal. A DP
+vessel holds its start heading and moves sideways when pushed off its line; with ``bow`` its
+"starboard" can then point straight away from its goal, so the bias and the goal-seeking PID
+cancel and the vessel stops short (random drillship encounters: 15 m short, with 2.5 m d_min,
+for the whole 500 s). With ``goal``, the bias always acts across the vessel's way to its goal.
 """
 
 from __future__ import annotations
 
+import enum
 import math
 from dataclasses import dataclass
 
 import numpy as np
+
+
+class BiasFrame(enum.StrEnum):
+    """What "ahead" and "starboard" are measured from (module docstring)."""
+
+    BOW = "bow"  # the hull's heading
+    GOAL = "goal"  # the bearing from the vessel to its own goal
 
 
 @dataclass(frozen=True)
@@ -48,12 +71,21 @@ class DeadlockResolution:
     # with it, while the bias acts the PID's own acceleration demand towards each neighbour
     # ahead is held below yield_accel_m_s2 / weight (None: not held; module docstring)
     yield_accel_m_s2: float | None = None
+    frame: BiasFrame = BiasFrame.BOW
+    # with yield_accel_m_s2: within clearance_d_min * d_min of a neighbour ahead the vessel
+    # backs away from it, at up to 2 yield_accel_m_s2 at d_min (None: it does not; module docstring)
+    clearance_d_min: float | None = None
 
     def __post_init__(self) -> None:
         if self.accel_m_s2 < 0 or self.range_m <= 0:
             raise ValueError("accel_m_s2 must be >= 0 and range_m > 0")
         if self.yield_accel_m_s2 is not None and not self.yield_accel_m_s2 > 0:
             raise ValueError("yield_accel_m_s2 must be > 0")
+        if self.clearance_d_min is not None and not self.clearance_d_min > 1:
+            raise ValueError("clearance_d_min must be > 1")
+        if self.clearance_d_min is not None and self.yield_accel_m_s2 is None:
+            raise ValueError("clearance_d_min needs yield_accel_m_s2")
+        object.__setattr__(self, "frame", BiasFrame(self.frame))
 
 
 def starboard_bias(
@@ -76,9 +108,10 @@ def deadlock_terms(
     peers: np.ndarray,
     to_goal_m: float = math.inf,
 ) -> tuple[np.ndarray, float, np.ndarray]:
-    """The bias (2,), its weight w in [0, 1], and unit NED vectors (m, 2) to every neighbour
-    ahead within range (the directions ``yield_accel_m_s2`` holds the PID back along)."""
-    none = (np.zeros(2), 0.0, np.zeros((0, 2)))
+    """The bias (2,), its weight w in [0, 1], unit NED vectors (m, 2) to every neighbour
+    ahead within range (the directions ``yield_accel_m_s2`` holds the PID back along), and the
+    push (2,) away from those within ``clearance_d_min`` (zero without it)."""
+    none = (np.zeros(2), 0.0, np.zeros((0, 2)), np.zeros(2))
     if not params.enabled or peers.shape[0] == 0 or params.accel_m_s2 == 0.0:
         return none
     c, s = math.cos(yaw_rad), math.sin(yaw_rad)
@@ -89,7 +122,14 @@ def deadlock_terms(
     if not near.any():
         return none
     span = max(params.range_m - d_min_m, 1e-9)
-    weight = min(1.0, (params.range_m - float(d[near].min())) / span) * min(1.0, to_goal_m / d_min_m)
+    fade = min(1.0, to_goal_m / d_min_m)
+    weight = min(1.0, (params.range_m - float(d[near].min())) / span) * fade
     ahead = near & (d > 0)
     directions = np.stack((dn[ahead], de[ahead]), axis=1) / d[ahead, None]
-    return weight * params.accel_m_s2 * np.array((-s, c)), weight, directions
+    push = np.zeros(2)
+    if params.clearance_d_min is not None:
+        # 1 at d_min, 0 at the clearance: with the PID held to yield towards the neighbour,
+        # the vessel settles half-way and the bias takes it round
+        close = np.clip((params.clearance_d_min * d_min_m - d[ahead]) / ((params.clearance_d_min - 1) * d_min_m), 0, 1)
+        push = -2.0 * params.yield_accel_m_s2 * fade * (close @ directions)
+    return weight * params.accel_m_s2 * np.array((-s, c)), weight, directions, push
