@@ -23,16 +23,27 @@ from pathlib import Path
 
 import numpy as np
 
+from vehicle_agent.core.deadlock import BiasFrame, DeadlockResolution
+
 VESSELS = {"milliampere": "milliampere", "drillship": "csad"}
 SCALE = {"milliampere": 1.0, "drillship": 0.2}
 # deadlock resolution: starboard bias (m/s^2), range (m), and the PID demand it holds below
 # while it acts (m/s^2, vehicle_agent/core/deadlock.py); the braking rows need the PID held back,
 # or it presses every vessel of a stalled group into its neighbours' envelopes (docs/design.md)
 DEADLOCK = {"milliampere": (0.1, 100.0, 0.05), "drillship": (0.02, 20.0, 0.01)}
+CLEARANCE_D_MIN = 1.5  # a vessel pressed against one on its way backs off to half-way (deadlock.py)
 TOLERANCE = {"milliampere": (1.0, 0.02), "drillship": (0.2, 0.004)}
 D_MIN = {"milliampere": 15.0, "drillship": 2.5}
 CIRCLE_SIZES = range(3, 9)
 DEFAULT_ROWS = "braking"  # the library's default; the paper's scenarios keep "paper" (docs/design.md)
+
+
+def deadlock_resolution(vessel: str) -> DeadlockResolution:
+    """The deadlock resolution the braking rows run with (library, random encounters, and the
+    braking cases of ``fleet paper``): bias, range and yield of DEADLOCK, measured from the bearing
+    to the goal, with the back-off."""
+    accel, reach, hold = DEADLOCK[vessel]
+    return DeadlockResolution(True, accel, reach, hold, BiasFrame.GOAL, CLEARANCE_D_MIN)
 
 
 def _toml(
@@ -47,7 +58,7 @@ def _toml(
 ) -> str:
     """A scenario file; ``poses`` are (north, east, yaw_deg, goal_north, goal_east) in metres at full scale."""
     k = SCALE[vessel]
-    accel, rng, hold = DEADLOCK[vessel]
+    dl = deadlock_resolution(vessel)
     tol, rest = TOLERANCE[vessel]
     lines = [
         f"# {note}" if note else "# Written by fleet.studies.encounters.write_library: edit the generator, not this."
@@ -64,11 +75,11 @@ def _toml(
         "",
         "[deadlock_resolution]",
         "enabled = true",
-        f"accel_m_s2 = {accel!r}",
-        f"range_m = {rng!r}",
-        f"yield_accel_m_s2 = {hold!r}",
-        'frame = "goal"',
-        "clearance_d_min = 1.5",
+        f"accel_m_s2 = {dl.accel_m_s2!r}",
+        f"range_m = {dl.range_m!r}",
+        f"yield_accel_m_s2 = {dl.yield_accel_m_s2!r}",
+        f'frame = "{dl.frame}"',
+        f"clearance_d_min = {dl.clearance_d_min!r}",
         "",
         "[evaluation]",
         f"arrival_tolerance_m = {tol!r}",

@@ -7,17 +7,16 @@ off (the crossing is a real conflict).
 
 The same 8 runs with braking rows (vehicle_agent/core/braking.py), and with them under a 5 %
 load, are reported beside them, with Table I for both row variants side by side. They run
-with the deadlock resolution the library's braking scenarios use (fleet.studies.encounters
-DEADLOCK, which holds the PID back while the bias acts); the crossing files' own settings are
-the paper reproduction's.
+with the deadlock resolution the library's braking scenarios use
+(fleet.studies.encounters.deadlock_resolution: the PID held back while the bias acts, the bias
+measured from the bearing to the goal, the back-off); the crossing files' own settings are the
+paper reproduction's.
 """
 
 from __future__ import annotations
 
 import json
-import multiprocessing
 import os
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -27,10 +26,10 @@ from fleet.results.metrics import summarize, verdict
 from fleet.results.output import write_run
 from fleet.scenario import load_scenario
 from fleet.sim import SimResult, simulate
-from fleet.studies.encounters import DEADLOCK
+from fleet.studies.encounters import deadlock_resolution
+from fleet.studies.parallel import run_parallel
 from vehicle_agent.core.allocation import Algorithm
 from vehicle_agent.core.barrier import RowVariant
-from vehicle_agent.core.deadlock import DeadlockResolution
 from vehicle_agent.vessel_spec import load_vessel
 
 # Table I of the paper: steady-state thruster utilisation [%] (max, min, mean)
@@ -123,8 +122,7 @@ def paper_cases() -> list[Case]:
 def _scenario(case: Case):
     scenario = load_scenario(case.scenario)
     if case.braking:
-        accel, reach, hold = DEADLOCK[LIBRARY_NAME[scenario.vessel]]
-        scenario = replace(scenario, deadlock_resolution=DeadlockResolution(True, accel, reach, hold))
+        scenario = replace(scenario, deadlock_resolution=deadlock_resolution(LIBRARY_NAME[scenario.vessel]))
     return scenario
 
 
@@ -142,18 +140,14 @@ def run_paper(out_dir: Path, jobs: int | None = None, log=print) -> int:
     jobs = jobs or min(len(cases), os.cpu_count() or 1)
     done: dict[str, tuple[Case, SimResult, dict[str, Any]]] = {}
     log(f"running {len(cases)} cases on {jobs} worker processes")
-    context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
-        futures = [pool.submit(_run_case, c) for c in cases]
-        for n, future in enumerate(as_completed(futures), start=1):
-            case, result, summary = future.result()
-            done[case.name] = (case, result, summary)
-            write_run(result, summary, out_dir / case.name)
-            log(
-                f"[{n:2d}/{len(cases)}] {case.name:34s} {verdict(summary):22s} "
-                f"min distance {summary['min_distance_ratio']:.3f} d_min, "
-                f"max final error {summary['max_final_position_error_m']:.3f} m, deadlock {summary['deadlock']}"
-            )
+    for n, (case, result, summary) in enumerate(run_parallel(_run_case, cases, jobs), start=1):
+        done[case.name] = (case, result, summary)
+        write_run(result, summary, out_dir / case.name)
+        log(
+            f"[{n:2d}/{len(cases)}] {case.name:34s} {verdict(summary):22s} "
+            f"min distance {summary['min_distance_ratio']:.3f} d_min, "
+            f"max final error {summary['max_final_position_error_m']:.3f} m, deadlock {summary['deadlock']}"
+        )
 
     def run(name: str, title: str):
         _, result, summary = done[name]

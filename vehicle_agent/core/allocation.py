@@ -367,7 +367,6 @@ class Allocator:
         # boxes; SolverSettings.corrections). The paper's variants take the first solution.
         exact = braking is not None and n > 0
         passes = 1 + (s.corrections if exact else 0)
-        shift = np.zeros(n)
         rows = rows_at(accel0) if n else None
         iterations, solver_time = 0, 0.0
         if exact:
@@ -380,19 +379,51 @@ class Allocator:
             def exact_residual(du: np.ndarray) -> np.ndarray:
                 return thrust_gain @ (thrust_map(model, u0 + du) - b0) - rows.lower
 
-        for _ in range(passes):
-            step = self._solve_linearised(u0, f0, b0, B0, tau_d, rows, shift)
-            if step is None:
-                return _held(u0, AllocationStatus.FAILED, n, rows.h if n else None, iterations, solver_time)
-            status_val, it, tm, du, S = step
-            iterations += it
-            solver_time += tm
-            if not exact:
-                break
-            residual = exact_residual(du)
-            if float(residual.min()) >= 0.0:
-                break
-            shift += np.maximum(-residual, 0.0) * (1.0 + 1e-3) + 1e-9
+        def corrected(rate: np.ndarray):
+            """The QP, and with braking rows its corrections: (status_val, du, S, exact residual)."""
+            nonlocal iterations, solver_time
+            shift = np.zeros(n)
+            residual = None
+            for _ in range(passes):
+                step = self._solve_linearised(u0, f0, b0, B0, tau_d, rows, shift, rate)
+                if step is None:
+                    return None
+                status_val, it, tm, du, S = step
+                iterations += it
+                solver_time += tm
+                if not exact:
+                    break
+                residual = exact_residual(du)
+                if float(residual.min()) >= 0.0:
+                    break
+                shift += np.maximum(-residual, 0.0) * (1.0 + 1e-3) + 1e-9
+            return status_val, du, S, residual
+
+        outcome = corrected(self._rate)
+        if outcome is None:
+            return _held(u0, AllocationStatus.FAILED, n, rows.h if n else None, iterations, solver_time)
+        status_val, du, S, residual = outcome
+        if braking is not None:
+            # A trust region on the azimuths (braking rows only; the paper's variants take the
+            # first solution). The linearisation ignores the cross term df da: at low thrust the
+            # QP can flip a thrust's sign and turn its azimuth by the full rate in one step, and
+            # from there predict that going back is better, a 2-cycle in which the force never
+            # follows tau_d (a milliAmpere drifted 90 m off its goal that way). When the step
+            # makes the exact objective worse than holding u0, the azimuth rate is halved, twice
+            # at most; the smaller step is taken if it is better and meets every row.
+            worst = self._exact_objective(u0, b0, tau_d, np.zeros_like(du))
+            rate = self._rate.copy()
+            for _ in range(2):
+                if self._exact_objective(u0, thrust_map(model, u0 + du), tau_d, du) <= worst:
+                    break
+                rate[k:] *= 0.5
+                smaller = corrected(rate)
+                if smaller is None:
+                    break
+                if (smaller[3] is None or float(smaller[3].min()) >= 0.0) and self._exact_objective(
+                    u0, thrust_map(model, u0 + smaller[1]), tau_d, smaller[1]
+                ) < self._exact_objective(u0, thrust_map(model, u0 + du), tau_d, du):
+                    status_val, du, S, residual = smaller
         if n:
             cx, lower, norms = _normalised(rows, S)
             if exact:
@@ -436,7 +467,13 @@ class Allocator:
             solver_time_s=float(solver_time),
         )
 
-    def _solve_linearised(self, u0, f0, b_lin, B_lin, tau_d, rows, shift):
+    def _exact_objective(self, u0: np.ndarray, b1: np.ndarray, tau_d: np.ndarray, du: np.ndarray) -> float:
+        """(22a) or (24a) with the exact force b1 = b(u0 + du) instead of its linearisation."""
+        err = b1 - tau_d
+        u = u0 + du
+        return float(err @ (self._Q * err) + (self._R_abs * u) @ u + ((self._R - self._R_abs) * du) @ du)
+
+    def _solve_linearised(self, u0, f0, b_lin, B_lin, tau_d, rows, shift, rate):
         """One QP with b(u0 + du) = b_lin + B_lin du and the rows' bounds raised by ``shift``:
         (status_val, iterations, seconds, du, S), du clipped to the boxes; None if OSQP gave no
         finite iterate."""
@@ -444,7 +481,6 @@ class Allocator:
         lim = self.model.limits
         c = self._objective_scale
         s = self.settings
-        rate = self._rate
         # objective: 0.5 x'Px + q'x with du = S x
         BQ = B_lin.T * self._Q
         H = BQ @ B_lin

@@ -170,8 +170,8 @@ def nonlinear_pid(
     """tau_d of the output-linearising PID (module docstring). Returns a (3,) array.
 
     ``hydro`` is (C(nu) + D(nu)) nu if the caller has it already. With ``limit_along`` ((m, 2)
-    unit NED vectors), the PID's own acceleration demand (before the bias is added) is held to
-    at most ``accel_limit_m_s2`` along each of them.
+    unit NED vectors), the PID's own horizontal acceleration demand (before the bias is added)
+    is scaled down until its component along each of them is at most ``accel_limit_m_s2``.
     """
     yaw = float(eta[2])
     c, s = math.cos(yaw), math.sin(yaw)

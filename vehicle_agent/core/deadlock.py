@@ -26,10 +26,11 @@ barrier rows in the allocation still decide what is safe. It is a tuning, not a
 guarantee: ``enabled = false`` gives the paper's plain method.
 
 Holding the PID back (``yield_accel_m_s2``, used with braking rows). While the bias acts
-with weight w, the PID's own acceleration demand towards each neighbour ahead within range
-is held below yield / w. A stalled group pressed together by PIDs pushing at their goals
-cannot get apart otherwise: braking envelopes let vessels beside each other only separate
-(docs/design.md "Barrier rows: braking").
+with weight w, the PID's own acceleration demand is scaled down until its component towards
+every neighbour ahead within range is at most yield / w (scaled, not projected: the direction
+is kept, so a large demand cannot turn into a push backwards). A stalled group pressed
+together by PIDs pushing at their goals cannot get apart otherwise: braking envelopes let
+vessels beside each other only separate (docs/design.md "Barrier rows: braking").
 
 Backing off (``clearance_d_min``, with the yield). A vessel pressed against a neighbour that
 sits on its way (most often one parked at its goal) cannot go round it at that distance: any
@@ -68,8 +69,8 @@ class DeadlockResolution:
     enabled: bool = True
     accel_m_s2: float = 0.05
     range_m: float = 60.0
-    # with it, while the bias acts the PID's own acceleration demand towards each neighbour
-    # ahead is held below yield_accel_m_s2 / weight (None: not held; module docstring)
+    # with it, while the bias acts the PID's own acceleration demand is scaled down until its
+    # component towards each neighbour ahead is at most yield_accel_m_s2 / weight (None: not held)
     yield_accel_m_s2: float | None = None
     frame: BiasFrame = BiasFrame.BOW
     # with yield_accel_m_s2: within clearance_d_min * d_min of a neighbour ahead the vessel
