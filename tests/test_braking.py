@@ -230,3 +230,28 @@ def test_the_backup_command_reaches_braking_within_the_reaction_time(vessel):
         want = backup_force(model, env, x)
         got = thrust_map(model, u)
         assert np.linalg.norm(got[:2] - want[:2]) <= 0.05 * np.linalg.norm(want[:2]) + 1e-9
+
+
+def test_azimuth_trust_region_breaks_the_low_thrust_two_cycle():
+    """A state seen in a random encounter: fore thrust -61 N, a demand of 260 N sway and 313 N m yaw.
+    The linearised QP flips the thrust and turns the azimuth by its full rate, then predicts that
+    going back is better: with the paper's single linearisation the force error never changes.
+    With braking rows the step is only taken where it improves the exact objective."""
+    from vehicle_agent.core.allocation import Algorithm, Allocator
+    from vessel_models.model import thrust_map
+
+    spec = load_vessel("milliampere")
+    model = spec.model
+    tau = np.array([0.37, 259.7, 312.7])
+    errors = {}
+    for label, env in (("paper", None), ("braking", braking_envelope(model, 0.1, 0.1))):
+        allocator = Allocator(model, Algorithm.MODIFIED, spec.weights, 1)
+        u = np.array([-60.94, 19.11, 0.178, -1.338])
+        trace = []
+        for _ in range(30):
+            u = allocator.solve(u, tau, np.zeros(6), np.zeros((0, 4)), None, braking=env).u
+            trace.append(float(np.linalg.norm(thrust_map(model, u) - tau)))
+        errors[label] = trace
+    assert max(errors["paper"]) - min(errors["paper"]) < 1.0  # the 2-cycle: stuck at 419 N
+    assert errors["braking"][-1] < 0.3 * errors["paper"][-1]
+    assert all(b <= a + 1.0 for a, b in zip(errors["braking"], errors["braking"][1:], strict=False))

@@ -376,11 +376,12 @@ class Allocator:
             R_M = np.array(((cy, -sy), (sy, cy))) @ model.M_inv[:2]
             thrust_gain = rows.accel_coefficients @ R_M  # (n, 3)
 
-            def exact_residual(du: np.ndarray) -> np.ndarray:
-                return thrust_gain @ (thrust_map(model, u0 + du) - b0) - rows.lower
+            def exact_residual(b1: np.ndarray) -> np.ndarray:
+                return thrust_gain @ (b1 - b0) - rows.lower
 
         def corrected(rate: np.ndarray):
-            """The QP, and with braking rows its corrections: (status_val, du, S, exact residual)."""
+            """The QP, and with braking rows its corrections: (status_val, du, S, exact residual
+            (None without rows), b(u0 + du))."""
             nonlocal iterations, solver_time
             shift = np.zeros(n)
             residual = None
@@ -393,16 +394,17 @@ class Allocator:
                 solver_time += tm
                 if not exact:
                     break
-                residual = exact_residual(du)
+                b1 = thrust_map(model, u0 + du)
+                residual = exact_residual(b1)
                 if float(residual.min()) >= 0.0:
                     break
                 shift += np.maximum(-residual, 0.0) * (1.0 + 1e-3) + 1e-9
-            return status_val, du, S, residual
+            return status_val, du, S, residual, b1 if exact else None
 
         outcome = corrected(self._rate)
         if outcome is None:
             return _held(u0, AllocationStatus.FAILED, n, rows.h if n else None, iterations, solver_time)
-        status_val, du, S, residual = outcome
+        status_val, du, S, residual, b1 = outcome
         if braking is not None:
             # A trust region on the azimuths (braking rows only; the paper's variants take the
             # first solution). The linearisation ignores the cross term df da: at low thrust the
@@ -411,19 +413,23 @@ class Allocator:
             # follows tau_d (a milliAmpere drifted 90 m off its goal that way). When the step
             # makes the exact objective worse than holding u0, the azimuth rate is halved, twice
             # at most; the smaller step is taken if it is better and meets every row.
-            worst = self._exact_objective(u0, b0, tau_d, np.zeros_like(du))
+            hold = self._exact_objective(u0, b0, tau_d, np.zeros_like(du))
+            if b1 is None:
+                b1 = thrust_map(model, u0 + du)
+            taken = self._exact_objective(u0, b1, tau_d, du)
             rate = self._rate.copy()
             for _ in range(2):
-                if self._exact_objective(u0, thrust_map(model, u0 + du), tau_d, du) <= worst:
+                if taken <= hold:
                     break
                 rate[k:] *= 0.5
                 smaller = corrected(rate)
                 if smaller is None:
                     break
-                if (smaller[3] is None or float(smaller[3].min()) >= 0.0) and self._exact_objective(
-                    u0, thrust_map(model, u0 + smaller[1]), tau_d, smaller[1]
-                ) < self._exact_objective(u0, thrust_map(model, u0 + du), tau_d, du):
-                    status_val, du, S, residual = smaller
+                b_small = smaller[4] if smaller[4] is not None else thrust_map(model, u0 + smaller[1])
+                objective = self._exact_objective(u0, b_small, tau_d, smaller[1])
+                if (smaller[3] is None or float(smaller[3].min()) >= 0.0) and objective < taken:
+                    status_val, du, S, residual, b1 = smaller
+                    taken = objective
         if n:
             cx, lower, norms = _normalised(rows, S)
             if exact:
@@ -436,7 +442,7 @@ class Allocator:
                     # braking does not get a vessel out of the way of one that keeps going, the
                     # least violation may.
                     du = backup_command(model, braking, x_arr, u0) - u0
-                    residual = exact_residual(du) / norms
+                    residual = exact_residual(thrust_map(model, u0 + du)) / norms
             else:
                 # judge the command actually returned (clipped), not the solver's slack variable
                 residual = cx @ (du / S) - lower

@@ -46,6 +46,10 @@ vessel holds its start heading and moves sideways when pushed off its line; with
 "starboard" can then point straight away from its goal, so the bias and the goal-seeking PID
 cancel and the vessel stops short (random drillship encounters: 15 m short, with 2.5 m d_min,
 for the whole 500 s). With ``goal``, the bias always acts across the vessel's way to its goal.
+It can still press a vessel into a neighbour on its starboard bow (the bias then has a
+component towards it; a milliAmpere pair was held 15.7 m apart for 35 s). Pointing the bias
+to starboard of the line of sight to the nearest neighbour instead was tried and arrived less
+often (5 of 39 random milliAmpere runs short against 1), so it is not offered.
 """
 
 from __future__ import annotations
