@@ -100,4 +100,3 @@ def test_config_names_the_frames_and_the_clearance_needs_the_yield():
         scenario_from_mapping(_scenario({"frame": "stern"}), "t")
     with pytest.raises(ConfigError, match="needs yield_accel_m_s2"):
         scenario_from_mapping(_scenario({"clearance_d_min": 1.5}), "t")
-
