@@ -379,17 +379,20 @@ class Allocator:
             def exact_residual(b1: np.ndarray) -> np.ndarray:
                 return thrust_gain @ (b1 - b0) - rows.lower
 
+        lin = self._linearise(u0, b0, B0, tau_d, rows)
+        S = lin.S
+
         def corrected(rate: np.ndarray):
-            """The QP, and with braking rows its corrections: (status_val, du, S, exact residual
+            """The QP, and with braking rows its corrections: (status_val, du, exact residual
             (None without rows), b(u0 + du))."""
             nonlocal iterations, solver_time
             shift = np.zeros(n)
             residual = None
             for _ in range(passes):
-                step = self._solve_linearised(u0, f0, b0, B0, tau_d, rows, shift, rate)
+                step = self._solve_linearised(lin, u0, f0, shift, rate)
                 if step is None:
                     return None
-                status_val, it, tm, du, S = step
+                status_val, it, tm, du = step
                 iterations += it
                 solver_time += tm
                 if not exact:
@@ -399,12 +402,12 @@ class Allocator:
                 if float(residual.min()) >= 0.0:
                     break
                 shift += np.maximum(-residual, 0.0) * (1.0 + 1e-3) + 1e-9
-            return status_val, du, S, residual, b1 if exact else None
+            return status_val, du, residual, b1 if exact else None
 
         outcome = corrected(self._rate)
         if outcome is None:
             return _held(u0, AllocationStatus.FAILED, n, rows.h if n else None, iterations, solver_time)
-        status_val, du, S, residual, b1 = outcome
+        status_val, du, residual, b1 = outcome
         if braking is not None:
             # A trust region on the azimuths (braking rows only; the paper's variants take the
             # first solution). The linearisation ignores the cross term df da: at low thrust the
@@ -425,13 +428,13 @@ class Allocator:
                 smaller = corrected(rate)
                 if smaller is None:
                     break
-                b_small = smaller[4] if smaller[4] is not None else thrust_map(model, u0 + smaller[1])
+                b_small = smaller[3] if smaller[3] is not None else thrust_map(model, u0 + smaller[1])
                 objective = self._exact_objective(u0, b_small, tau_d, smaller[1])
-                if (smaller[3] is None or float(smaller[3].min()) >= 0.0) and objective < taken:
-                    status_val, du, S, residual, b1 = smaller
+                if (smaller[2] is None or float(smaller[2].min()) >= 0.0) and objective < taken:
+                    status_val, du, residual, b1 = smaller
                     taken = objective
         if n:
-            cx, lower, norms = _normalised(rows, S)
+            cx, lower, norms = lin.cx, lin.lower, lin.norms
             if exact:
                 residual = residual / norms  # in the units of the normalised rows
                 missed = -residual > s.relaxed_tolerance
@@ -479,14 +482,10 @@ class Allocator:
         u = u0 + du
         return float(err @ (self._Q * err) + (self._R_abs * u) @ u + ((self._R - self._R_abs) * du) @ du)
 
-    def _solve_linearised(self, u0, f0, b_lin, B_lin, tau_d, rows, shift, rate):
-        """One QP with b(u0 + du) = b_lin + B_lin du and the rows' bounds raised by ``shift``:
-        (status_val, iterations, seconds, du, S), du clipped to the boxes; None if OSQP gave no
-        finite iterate."""
-        K, k = self._K, self._k
-        lim = self.model.limits
+    def _linearise(self, u0, b_lin, B_lin, tau_d, rows) -> _Linearised:
+        """The QP's objective and rows with b(u0 + du) = b_lin + B_lin du, in scaled units: what
+        every solve of one tick shares (only the rows' bounds and the boxes change between them)."""
         c = self._objective_scale
-        s = self.settings
         # objective: 0.5 x'Px + q'x with du = S x
         BQ = B_lin.T * self._Q
         H = BQ @ B_lin
@@ -495,26 +494,46 @@ class Allocator:
         S = self._variable_scale(H)
         Hs = (2.0 * c) * (S[:, None] * H * S[None, :])
         q_du = (2.0 * c) * S * g
+        # barrier rows (22b), normalised to unit length in x
+        cx, lower, norms = _normalised(rows, S) if rows is not None else (None, None, None)
+        return _Linearised(
+            S=S,
+            P_upper=Hs[self._p_rows, self._p_cols],
+            q=q_du,
+            q_norm=math.sqrt(float(q_du @ q_du)),
+            P_square=float(np.vdot(Hs, Hs)),
+            cx=cx,
+            lower=lower,
+            norms=norms,
+        )
+
+    def _solve_linearised(self, lin: _Linearised, u0, f0, shift, rate):
+        """One QP of :meth:`_linearise`'s problem with the rows' bounds raised by ``shift`` and
+        the rate limits ``rate``: (status_val, iterations, seconds, du), du clipped to the boxes;
+        None if OSQP gave no finite iterate."""
+        K, k = self._K, self._k
+        lim = self.model.limits
+        s = self.settings
+        S = lin.S
         # boxes (22c), (22d) in scaled units
         box_low = np.concatenate((np.maximum(-rate[:k], lim.f_min_n - f0), -rate[k:])) / S
         box_high = np.concatenate((np.minimum(rate[:k], lim.f_max_n - f0), rate[k:])) / S
 
-        # barrier rows (22b), normalised to unit length in x
         binding = _EMPTY_INT
-        if rows is not None:
-            cx, lower, norms = _normalised(rows, S)
-            lower = lower + shift / norms
+        if lin.cx is not None:
+            cx = lin.cx
+            lower = lin.lower + shift / lin.norms
             # exact presolve: a row that every command in the box satisfies can never bind
             worst = np.minimum(cx * box_low, cx * box_high).sum(axis=1)
             binding = np.flatnonzero(worst < lower)
         nb = len(binding)
         ws = self._workspace(_capacity(nb))
-        ws.Px[:-1] = Hs[self._p_rows, self._p_cols]
-        ws.q[:K] = q_du
+        ws.Px[:-1] = lin.P_upper
+        ws.q[:K] = lin.q
         # exact penalty: the weight must exceed what relaxing a unit-norm row can save, which
         # is at most the cost gradient anywhere in the box, |q| + |P| |x|_max
         reach = np.maximum(-box_low, box_high)
-        bound = math.sqrt(float(q_du @ q_du)) + math.sqrt(float(np.vdot(Hs, Hs)) * float(reach @ reach))
+        bound = lin.q_norm + math.sqrt(lin.P_square * float(reach @ reach))
         ws.q[K] = max(s.slack_linear_weight, s.slack_weight_margin * bound)
         ws.l[:K] = box_low
         ws.u[:K] = box_high
@@ -531,7 +550,21 @@ class Allocator:
         u = u0 + du
         u[:k] = np.minimum(np.maximum(u[:k], lim.f_min_n), lim.f_max_n)
         du = u - u0
-        return status_val, int(iterations), float(solver_time), du, S
+        return status_val, int(iterations), float(solver_time), du
+
+
+@dataclass(frozen=True, eq=False)
+class _Linearised:
+    """One tick's QP data in scaled units (du = S x), shared by its solves."""
+
+    S: np.ndarray
+    P_upper: np.ndarray  # P's upper triangle in the workspace's CSC order
+    q: np.ndarray
+    q_norm: float
+    P_square: float  # squared Frobenius norm of P
+    cx: np.ndarray | None  # unit-length rows (None: no rows)
+    lower: np.ndarray | None
+    norms: np.ndarray | None  # each row's length before normalising
 
 
 def _held(
