@@ -44,6 +44,14 @@ remaining rows go to the smallest pre-built workspace that holds them (0, 1, 2, 
 rows). With 15 neighbours only 2-3 rows survive at the median in the benchmark, so OSQP
 works on a problem the size of the 3-neighbour one.
 
+With braking rows (braking.py; docs/design.md "Discrete time and the linearisation") the
+linearisation is not trusted: every command is checked against the exact thrust map and
+re-solved with the missed rows raised (``SolverSettings.corrections``); a step that makes the
+exact objective worse than holding u0 is retried with the azimuth rate halved (a trust
+region); and when no command meets every row the backup manoeuvre's command is taken. Every
+solve of one tick shares its objective and normalised rows (``_linearise``). The paper's
+variants take the first solution, as the paper does.
+
 When OSQP stops before its tolerances (iteration limit), its iterate is still used and the
 status is ``inaccurate``: ADMM reaches primal feasibility long before optimality, and the
 hard cases here are degenerate (two neighbours giving nearly parallel rows while the
