@@ -8,7 +8,7 @@ from .allocation import Algorithm, AllocationResult, AllocationStatus, Allocatio
 from .barrier import BarrierParams, barrier_constraint_rows, barrier_values, own_acceleration
 from .control import PidParams, natural_frequency, nonlinear_pid, pid_gains
 from .controller import ControllerConfig, ControllerState, ControlOutput, VesselController
-from .deadlock import DeadlockResolution, starboard_bias
+from .deadlock import DeadlockResolution, deadlock_terms
 
 __all__ = [
     "Algorithm",
@@ -26,9 +26,9 @@ __all__ = [
     "VesselController",
     "barrier_constraint_rows",
     "barrier_values",
+    "deadlock_terms",
     "natural_frequency",
     "nonlinear_pid",
     "own_acceleration",
     "pid_gains",
-    "starboard_bias",
 ]

@@ -93,33 +93,23 @@ class DeadlockResolution:
         object.__setattr__(self, "frame", BiasFrame(self.frame))
 
 
-def starboard_bias(
-    params: DeadlockResolution,
-    d_min_m: float,
-    own_pos: np.ndarray,
-    yaw_rad: float,
-    peers: np.ndarray,
-    to_goal_m: float = math.inf,
-) -> np.ndarray:
-    """NED acceleration bias (2,) from the neighbours' positions and velocities (n, 4)."""
-    return deadlock_terms(params, d_min_m, own_pos, yaw_rad, peers, to_goal_m)[0]
-
-
 def deadlock_terms(
     params: DeadlockResolution,
     d_min_m: float,
     own_pos: np.ndarray,
-    yaw_rad: float,
+    course_rad: float,
     peers: np.ndarray,
     to_goal_m: float = math.inf,
-) -> tuple[np.ndarray, float, np.ndarray]:
-    """The bias (2,), its weight w in [0, 1], unit NED vectors (m, 2) to every neighbour
+) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
+    """From the neighbours' rows (n, 4) and the course "ahead" is measured from (the heading,
+    or the bearing to the goal: ``frame``, applied by the caller): the starboard bias (2,) in
+    NED, its weight w in [0, 1], unit NED vectors (m, 2) to every neighbour
     ahead within range (the directions ``yield_accel_m_s2`` holds the PID back along), and the
     push (2,) away from those within ``clearance_d_min`` (zero without it)."""
     none = (np.zeros(2), 0.0, np.zeros((0, 2)), np.zeros(2))
     if not params.enabled or peers.shape[0] == 0 or params.accel_m_s2 == 0.0:
         return none
-    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    c, s = math.cos(course_rad), math.sin(course_rad)
     dn = peers[:, 0] - own_pos[0]
     de = peers[:, 1] - own_pos[1]
     d = np.hypot(dn, de)
