@@ -48,7 +48,9 @@ With braking rows (braking.py; docs/design.md "Discrete time and the linearisati
 linearisation is not trusted: every command is checked against the exact thrust map and
 re-solved with the missed rows raised (``SolverSettings.corrections``); a step that makes the
 exact objective worse than holding u0 is retried with the azimuth rate halved (a trust
-region); and when no command meets every row the backup manoeuvre's command is taken. Every
+region); and when no command meets every row the backup manoeuvre's command is taken. An
+evasion row (a neighbour that avoids nobody) is ranked above the braking rows: the shared
+slack relaxes it ``EVASION_PRIORITY`` times less. Every
 solve of one tick shares its objective and normalised rows (``_linearise``). The paper's
 variants take the first solution, as the paper does.
 
@@ -73,7 +75,7 @@ import scipy.sparse as sp
 from vessel_models.model import VesselModel, thrust_map, thrust_map_and_jacobian
 
 from .barrier import BarrierParams, BarrierRows, barrier_constraint_rows, own_acceleration
-from .braking import BrakingEnvelope, backup_command, braking_constraint_rows
+from .braking import BrakingEnvelope, backup_command, braking_constraint_rows, evasion_constraint_rows
 
 _EMPTY = np.zeros(0)
 _EMPTY_BOOL = np.zeros(0, dtype=bool)
@@ -216,15 +218,25 @@ class _Workspace:
         return (info.status_val, info.iter, info.update_time + info.solve_time + info.polish_time, ext.solution.x)
 
 
+# how many times less the shared slack relaxes an evasion row than a braking row
+EVASION_PRIORITY = 10.0
+
+
 def _fields(rows: BarrierRows) -> tuple[np.ndarray, ...]:
     return (rows.h, rows.h_dot_free, rows.coefficients, rows.lower, rows.distance_m, rows.accel_coefficients)
 
 
-def _normalised(rows, S: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The rows in scaled units x (du = S x), each of unit length: (cx, lower, norms)."""
+def _normalised(rows, S: np.ndarray, priority: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The rows in scaled units x (du = S x), each of unit length: (cx, lower, norms).
+
+    ``priority`` (n,): a row of priority P gets length P instead, so that the one shared slack
+    relaxes it P times less than a unit row (``norms`` is divided by P, so shortfalls in these
+    units stay ``residual / norms``)."""
     cx = rows.coefficients * S
     norms = np.sqrt((cx * cx).sum(axis=1))
     norms[norms <= 1e-12] = 1.0
+    if priority is not None:
+        norms = norms / priority
     cx /= norms[:, None]
     return cx, rows.lower / norms, norms
 
@@ -357,12 +369,14 @@ class Allocator:
                 return barrier_constraint_rows(barrier, x_arr[:2], own_vel, accel, peers, share, ages, accel_bound_m_s2)
             rows = braking_constraint_rows(barrier, braking, x_arr[:2], own_vel, accel, peers, share, ages)
             if alone.any():
-                # a neighbour that does not brake for anyone gets the paper's row, whole (braking.py)
-                paper = barrier_constraint_rows(barrier, x_arr[:2], own_vel, accel, peers, None, ages, accel_bound_m_s2)
+                # a neighbour that does not brake for anyone gets the evasion row, whole (braking.py)
+                evade = evasion_constraint_rows(
+                    barrier, braking, x_arr[:2], own_vel, accel, peers, ages, accel_bound_m_s2
+                )
                 rows = BarrierRows(
                     *(
                         np.where(alone if a.ndim == 1 else alone[:, None], a, b)
-                        for a, b in zip(_fields(paper), _fields(rows), strict=True)
+                        for a, b in zip(_fields(evade), _fields(rows), strict=True)
                     )
                 )
             return rows
@@ -387,7 +401,12 @@ class Allocator:
             def exact_residual(b1: np.ndarray) -> np.ndarray:
                 return thrust_gain @ (b1 - b0) - rows.lower
 
-        lin = self._linearise(u0, b0, B0, tau_d, rows)
+        # with braking rows, an evasion row (a neighbour that avoids nobody) outranks the braking
+        # rows when no command meets them all: a controlled peer brakes for its half, that one does not
+        priority = None
+        if exact and alone.any():
+            priority = np.where(alone, EVASION_PRIORITY, 1.0)
+        lin = self._linearise(u0, b0, B0, tau_d, rows, priority)
         S = lin.S
 
         def corrected(rate: np.ndarray):
@@ -396,6 +415,7 @@ class Allocator:
             nonlocal iterations, solver_time
             shift = np.zeros(n)
             residual = None
+            last_miss = 0.0
             for _ in range(passes):
                 step = self._solve_linearised(lin, u0, f0, shift, rate)
                 if step is None:
@@ -407,9 +427,18 @@ class Allocator:
                     break
                 b1 = thrust_map(model, u0 + du)
                 residual = exact_residual(b1)
-                if float(residual.min()) >= 0.0:
+                miss = np.maximum(-residual, 0.0)
+                worst = float((miss / lin.norms).max())
+                if worst <= 0.1 * s.relaxed_tolerance:  # met, to a tenth of what counts as relaxed
                     break
-                shift += np.maximum(-residual, 0.0) * (1.0 + 1e-3) + 1e-9
+                # the linearised rows themselves needed slack: raising their bounds cannot help
+                if float((lin.cx @ (du / S) - lin.lower - shift / lin.norms).min()) < -s.relaxed_tolerance:
+                    break
+                # each raise leaves a miss a fraction r of the last one (the linearisation error
+                # grows with the step): raise by the sum of that geometric series
+                ratio = min(worst / last_miss, 0.5) if last_miss > 0.0 else 0.0
+                last_miss = worst
+                shift += miss * ((1.0 + 1e-3) / (1.0 - ratio)) + 1e-9
             return status_val, du, residual, b1 if exact else None
 
         outcome = corrected(self._rate)
@@ -423,13 +452,15 @@ class Allocator:
             # from there predict that going back is better, a 2-cycle in which the force never
             # follows tau_d (a milliAmpere drifted 90 m off its goal that way). When the step
             # makes the exact objective worse than holding u0, the azimuth rate is halved, twice
-            # at most; the smaller step is taken if it is better and meets every row.
+            # at most; the smaller step is taken if it is better and meets every row. Not when
+            # the full step misses a row: a smaller box only shrinks what the rows can reach.
+            misses = residual is not None and float(residual.min()) < 0.0
             hold = self._exact_objective(u0, b0, tau_d, np.zeros_like(du))
             if b1 is None:
                 b1 = thrust_map(model, u0 + du)
             taken = self._exact_objective(u0, b1, tau_d, du)
             rate = self._rate.copy()
-            for _ in range(2):
+            for _ in range(0 if misses else 2):
                 if taken <= hold:
                     break
                 rate[k:] *= 0.5
@@ -490,7 +521,7 @@ class Allocator:
         u = u0 + du
         return float(err @ (self._Q * err) + (self._R_abs * u) @ u + ((self._R - self._R_abs) * du) @ du)
 
-    def _linearise(self, u0, b_lin, B_lin, tau_d, rows) -> _Linearised:
+    def _linearise(self, u0, b_lin, B_lin, tau_d, rows, priority=None) -> _Linearised:
         """The QP's objective and rows with b(u0 + du) = b_lin + B_lin du, in scaled units: what
         every solve of one tick shares (only the rows' bounds and the boxes change between them)."""
         c = self._objective_scale
@@ -503,7 +534,7 @@ class Allocator:
         Hs = (2.0 * c) * (S[:, None] * H * S[None, :])
         q_du = (2.0 * c) * S * g
         # barrier rows (22b), normalised to unit length in x
-        cx, lower, norms = _normalised(rows, S) if rows is not None else (None, None, None)
+        cx, lower, norms = _normalised(rows, S, priority) if rows is not None else (None, None, None)
         return _Linearised(
             S=S,
             P_upper=Hs[self._p_rows, self._p_cols],

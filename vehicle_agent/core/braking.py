@@ -31,8 +31,9 @@ with k_i = dg_i/da; e_load bounds the acceleration a steady external load adds t
 does not predict. Braking along the own velocity at a_b makes g_i >= min(s, a_b T) + a_r T > 0
 for *every* direction e at once, so one input meets every row of a vessel however many
 neighbours it has; two controlled vessels with share 1/2 each add up to h_dot >= -gamma h. An
-uncontrolled neighbour does not brake: its envelope is taken to translate at its velocity
-(the paper's eq. 18), and the vessel takes the whole pair (share 1).
+uncontrolled neighbour does not brake: :func:`braking_constraint_rows` can take its envelope
+to translate at its velocity (share 1), but the allocation gives it an evasion row instead
+(:func:`evasion_constraint_rows`: get away along the line of sight, feasible on its own).
 """
 
 from __future__ import annotations
@@ -45,9 +46,10 @@ import numpy as np
 
 from vessel_models.model import VesselModel, hydrodynamic_force
 
-from .barrier import BarrierParams, BarrierRows
+from .barrier import BarrierParams, BarrierRows, OwnAcceleration, staleness_margin
 
 _MIN_SEPARATION_M = 1e-9
+_STILL = OwnAcceleration(free=np.zeros(2), gain=np.zeros((2, 0)))  # a peer's acceleration, unknown: 0
 
 
 @dataclass(frozen=True)
@@ -61,6 +63,16 @@ class BrakingEnvelope:
     # T_d <= T: how long the thrust takes to wind down to zero; for the rest of T the thrusters
     # turn with no thrust and the hull coasts, accelerated by at most the load
     thrust_decay_s: float | None = None  # None: the whole of T (the cautious bound)
+    # evasion rows (against a neighbour that avoids nobody): the acceleration the own vessel
+    # plans to get away with, and the most it assumes of the other vessel towards it
+    evasion_accel_m_s2: float | None = None  # None: decel_m_s2
+    pursuit_accel_m_s2: float = 0.0
+
+    @property
+    def evasion_m_s2(self) -> float:
+        """a_e - a_u: the relative acceleration an evasion is sure of (design.md "Evasion rows")."""
+        own = self.decel_m_s2 if self.evasion_accel_m_s2 is None else self.evasion_accel_m_s2
+        return own - self.pursuit_accel_m_s2
 
     def __post_init__(self) -> None:
         if not (self.decel_m_s2 > 0 and self.reaction_s >= 0 and self.reaction_accel_m_s2 >= 0):
@@ -69,6 +81,8 @@ class BrakingEnvelope:
             raise ValueError("load_accel_m_s2 must be >= 0")
         if self.thrust_decay_s is not None and not 0 <= self.thrust_decay_s <= self.reaction_s:
             raise ValueError("thrust_decay_s must be in [0, reaction_s]")
+        if not (self.pursuit_accel_m_s2 >= 0 and self.evasion_m_s2 > 0):
+            raise ValueError("need pursuit_accel_m_s2 >= 0 and an evasion acceleration above it")
 
     @property
     def decay_s(self) -> float:
@@ -103,6 +117,15 @@ class BrakingEnvelope:
 # The share of the worst-direction capacity the backup plans with: the rest holds the yaw
 # moment, the lateral acceleration the hull's own dynamics ask for, and the transition.
 PLANNING_FRACTION = 0.5
+# Evasion rows: the own vessel gets away at EVASION_FRACTION of its worst-direction capacity
+# (less the load), and assumes the vessel that avoids nobody may close in at PURSUIT_FRACTION of
+# it (a hull following its own reference was seen at 0.6 of it for a few seconds, 0.35 at the
+# 99th percentile; design.md "Evasion rows")
+EVASION_FRACTION = 0.8
+PURSUIT_FRACTION = 0.4
+# the evasion rows' class-K slope, 1/s: their h is a speed margin (m/s), and the paper's gamma
+# (0.1 /s, for a distance) had them asking for evasion from 50 m away, into the other vessels
+EVASION_RATE_PER_S = 0.5
 
 
 def worst_direction_thrust(model: VesselModel, directions: int = 72, sides: int = 16) -> float:
@@ -174,6 +197,8 @@ def braking_envelope(model: VesselModel, control_period_s: float, load_fraction:
         reaction_accel_m_s2=total / light + load,
         load_accel_m_s2=load,
         thrust_decay_s=ramp * control_period_s,
+        evasion_accel_m_s2=EVASION_FRACTION * capacity - load,
+        pursuit_accel_m_s2=PURSUIT_FRACTION * capacity,
     )
 
 
@@ -259,8 +284,14 @@ def braking_constraint_rows(
         extra = np.maximum(np.asarray(ages, dtype=float), 0.0)
         peer_pos = peer_pos - peers[:, 2:4] * extra[:, None]  # back to where it was when it said so
     own_vel = np.asarray(own_vel, dtype=float)
-    centre, radius, s0, s0_eps, kappa0, linear0 = _disks(env, np.reshape(own_pos, (1, 2)), own_vel[None, :], 0.0)
-    peer_centre, peer_radius = _disks(env, peer_pos, peers[:, 2:4], extra)[:2]
+    if ages is None:  # one pass over the own vessel and its peers (the spreads are the same numbers)
+        both = _disks(env, np.vstack((np.reshape(own_pos, (1, 2)), peer_pos)), np.vstack((own_vel, peers[:, 2:4])), 0.0)
+        centre, radius, s0, s0_eps, kappa0 = (a[:1] for a in both[:5])
+        linear0 = both[5]
+        peer_centre, peer_radius = both[0][1:], both[1][1:]
+    else:
+        centre, radius, s0, s0_eps, kappa0, linear0 = _disks(env, np.reshape(own_pos, (1, 2)), own_vel[None, :], 0.0)
+        peer_centre, peer_radius = _disks(env, peer_pos, peers[:, 2:4], extra)[:2]
     diff = centre - peer_centre  # (n, 2)
     gap = np.hypot(diff[:, 0], diff[:, 1])
     e = diff / np.maximum(gap, _MIN_SEPARATION_M)[:, None]
@@ -341,3 +372,109 @@ def backup_command(
     f1 = f0 + np.clip(along - f0, -lim.delta_f_max_n, lim.delta_f_max_n)
     f1 = np.clip(f1, lim.f_min_n, lim.f_max_n)
     return np.concatenate((f1, a1))
+
+
+def evasion_values(
+    params: BarrierParams, env: BrakingEnvelope, own_pos: np.ndarray, own_vel: np.ndarray, peers: np.ndarray
+) -> np.ndarray:
+    """h of the evasion rows (:func:`evasion_constraint_rows`) for each peer row."""
+    p = np.reshape(own_pos, (1, 2)) - peers[:, :2]
+    p_dot = np.reshape(own_vel, (1, 2)) - peers[:, 2:4]
+    d = np.hypot(p[:, 0], p[:, 1])
+    d_dot = (p * p_dot).sum(axis=1) / np.maximum(d, _MIN_SEPARATION_M)
+    return _evasion_h(params.d_min_m, env, d, d_dot)[0]
+
+
+def _evasion_h(d_min, env: BrakingEnvelope, d, d_dot):
+    """h, dh/dd (rho) and dh/dd_dot (kappa) of the evasion barrier at distance d and range rate
+    d_dot (:func:`evasion_constraint_rows`)."""
+    a_e, T, a_r = env.evasion_m_s2, env.reaction_s, env.reaction_accel_m_s2
+    c = evasion_smoothing_m_s(env)
+    closing = d_dot < 0.0
+    X = d - d_min - a_r * T * T / 2 + np.where(closing, T * d_dot, 0.0)
+    root = np.sqrt(np.maximum(2 * a_e * X + c * c, 1e-6 * c * c))
+    h = root - c + d_dot - a_r * T
+    rho = a_e / root
+    kappa = 1.0 + np.where(closing, rho * T, 0.0)
+    return h, rho, kappa
+
+
+def evasion_smoothing_m_s(env: BrakingEnvelope) -> float:
+    """c of the evasion barrier: c^2 / (2 a_e) = a_r T^2 / 8 is the most the smoothing lets an
+    opening pair lose below d_min (design.md "Evasion rows")."""
+    return env.reaction_s * math.sqrt(env.evasion_m_s2 * env.reaction_accel_m_s2) / 2
+
+
+def evasion_constraint_rows(
+    params: BarrierParams,
+    env: BrakingEnvelope,
+    own_pos: np.ndarray,
+    own_vel: np.ndarray,
+    accel,  # barrier.OwnAcceleration
+    peers: np.ndarray,
+    ages: np.ndarray | None = None,
+    accel_bound_m_s2: float = 0.0,
+) -> BarrierRows:
+    """Rows against neighbours that avoid nobody: the own vessel takes the whole pair.
+    docs/design.md "Evasion rows" has the derivation. With T the reaction (``reaction_s``), a_r
+    the most the thrusters accelerate the hull meanwhile, a_e = ``env.evasion_m_s2`` the relative
+    acceleration an evasion is sure of, and c a smoothing (:func:`evasion_smoothing_m_s`):
+
+        X = d - d_min - a_r T^2 / 2 + T min(d_dot, 0)
+        h = sqrt(2 a_e X + c^2) - c + d_dot - a_r T
+
+    h >= 0 says (Wang, Ames and Egerstedt's barrier, with a reaction): whatever the thrusters do
+    for T, accelerating away along the line of sight afterwards keeps the pair at least d_min
+    apart (less a_r T^2 / 8 while the pair opens), while the other vessel closes in at up to
+    ``env.pursuit_accel_m_s2``. h_dot = rho d_dot + kappa d_ddot with rho = a_e / sqrt(..),
+    kappa = 1 + rho T [d_dot < 0] and d_ddot = (|p_dot|^2 - d_dot^2) / d + n . (a - a_other);
+    where h >= 0, n . a = a_e + a_pursuit meets h_dot >= 0, so the row is feasible on its own,
+    unlike (22b) whose demand |d_dot| / k_v grows without bound with the closing speed.
+    """
+    p = np.reshape(own_pos, (1, 2)) - peers[:, :2]
+    p_dot = np.reshape(own_vel, (1, 2)) - peers[:, 2:4]
+    d = np.hypot(p[:, 0], p[:, 1])
+    d_safe = np.maximum(d, _MIN_SEPARATION_M)
+    n_vec = p / d_safe[:, None]
+    if d.min(initial=np.inf) < _MIN_SEPARATION_M:
+        n_vec[d < _MIN_SEPARATION_M] = np.array([1.0, 0.0])
+    d_dot = (n_vec * p_dot).sum(axis=1)
+    tangential = ((p_dot * p_dot).sum(axis=1) - d_dot * d_dot) / d_safe
+    h, rho, kappa = _evasion_h(params.d_min_m, env, d, d_dot)
+    if ages is not None and accel_bound_m_s2 > 0:
+        # the staleness margin of barrier.py, with this row's sensitivities rho to d, kappa to d_dot
+        h = h - rho * staleness_margin(accel_bound_m_s2, kappa / rho, ages, np.hypot(p_dot[:, 0], p_dot[:, 1]), d_safe)
+    k = kappa[:, None] * n_vec  # d h_dot / d p_ddot
+    motion = rho * d_dot + kappa * tangential
+    own_free = k @ accel.free
+    reserve = (env.load_accel_m_s2 + env.pursuit_accel_m_s2) * kappa  # the load, and the other closing in
+    lower = -EVASION_RATE_PER_S * h - motion - own_free + reserve
+    return BarrierRows(
+        h=h,
+        h_dot_free=motion + own_free,
+        coefficients=k @ accel.gain,
+        lower=lower,
+        distance_m=d,
+        accel_coefficients=k,
+    )
+
+
+def evading_peers(
+    params: BarrierParams, env: BrakingEnvelope, peers: np.ndarray, cooperative: np.ndarray
+) -> np.ndarray:
+    """(n,) bool: the cooperative peers busy getting out of the way of an uncontrolled one.
+
+    A peer is evading when its own evasion row against some uncontrolled peer (computed from
+    what both publish, its acceleration taken as zero) asks it to accelerate away. It may then
+    leave its braking envelope, so the vessel takes the whole pair with it too (design.md
+    "Evasion rows": the responsibility passes on)."""
+    peers = np.asarray(peers, dtype=float).reshape(-1, 4)
+    coop = np.asarray(cooperative, dtype=bool)
+    out = np.zeros(len(peers), dtype=bool)
+    if coop.all() or not coop.any():
+        return out
+    threats = peers[~coop]
+    for idx in np.flatnonzero(coop):
+        rows = evasion_constraint_rows(params, env, peers[idx, :2], peers[idx, 2:4], _STILL, threats)
+        out[idx] = bool((rows.lower > 0.0).any())
+    return out

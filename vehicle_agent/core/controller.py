@@ -23,7 +23,7 @@ from vessel_models.model import VesselModel, hydrodynamic_force
 
 from .allocation import Algorithm, AllocationResult, AllocationWeights, Allocator, SolverSettings
 from .barrier import BarrierParams, RowVariant
-from .braking import braking_envelope
+from .braking import braking_envelope, evading_peers
 from .control import (
     PidParams,
     ReferenceState,
@@ -182,7 +182,11 @@ class VesselController:
         )
         share = None
         if cfg.barrier_rows is not RowVariant.PAPER and cooperative is not None:
-            share = np.where(np.asarray(cooperative, dtype=bool), 0.5, 1.0)
+            cooperative = np.asarray(cooperative, dtype=bool)
+            if self.braking is not None and cfg.use_barrier:
+                # a cooperative peer busy getting out of an uncontrolled one's way is taken whole
+                cooperative = cooperative & ~evading_peers(cfg.barrier, self.braking, peers, cooperative)
+            share = np.where(cooperative, 0.5, 1.0)
         accel_bound = cfg.accel_bound_m_s2
         if ages is not None and accel_bound > 0:
             ages = np.minimum(np.asarray(ages, dtype=float), cfg.age_cap_s)
