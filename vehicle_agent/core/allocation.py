@@ -336,6 +336,8 @@ class Allocator:
         ``ages`` (n,), ``accel_bound_m_s2``: the staleness margin on d_min (barrier.py; None = none).
         ``braking``: the hull's braking constants; given, the rows are the braking rows
         (braking.py), with ``share`` 1/2 for a controlled peer and 1 for an uncontrolled one.
+        With braking rows, a neighbour with ``share`` 1 gets an evasion row (braking.py): one that
+        avoids nobody, or a cooperative peer handed on while it evades (braking.evading_peers).
         """
         k, model = self._k, self.model
         peers = np.asarray(peers, dtype=float).reshape(-1, 4)
@@ -453,8 +455,12 @@ class Allocator:
             # follows tau_d (a milliAmpere drifted 90 m off its goal that way). When the step
             # makes the exact objective worse than holding u0, the azimuth rate is halved, twice
             # at most; the smaller step is taken if it is better and meets every row. Not when
-            # the full step misses a row: a smaller box only shrinks what the rows can reach.
+            # the full step misses a braking row: a smaller box only shrinks what the rows can
+            # reach, and the backup's command is taken anyway.
+            # (an evasion row's miss keeps it: its least violation is the command taken, and
+            # the 2-cycle was seen there, random-milliampere-n4-s1045 with an uncontrolled vessel)
             misses = residual is not None and float(residual.min()) < 0.0
+            misses = misses and not (alone & (residual < 0.0)).any()
             hold = self._exact_objective(u0, b0, tau_d, np.zeros_like(du))
             if b1 is None:
                 b1 = thrust_map(model, u0 + du)
@@ -469,7 +475,11 @@ class Allocator:
                     break
                 b_small = smaller[3] if smaller[3] is not None else thrust_map(model, u0 + smaller[1])
                 objective = self._exact_objective(u0, b_small, tau_d, smaller[1])
-                if (smaller[2] is None or float(smaller[2].min()) >= 0.0) and objective < taken:
+                meets = smaller[2] is None or float(smaller[2].min()) >= 0.0
+                if not meets and residual is not None and float(residual.min()) < 0.0:
+                    # the full step misses an evasion row too: no worse a miss is good enough
+                    meets = float((-smaller[2] / lin.norms).max()) <= float((-residual / lin.norms).max())
+                if meets and objective < taken:
                     status_val, du, residual, b1 = smaller
                     taken = objective
         if n:
@@ -480,9 +490,10 @@ class Allocator:
                 if missed.any() and not (missed & alone).any():
                     # no command meets every braking row (the thrusters cannot get there within
                     # one period): head for the backup manoeuvre, which meets them all once
-                    # reached (braking.py). Not when a missed row is an uncontrolled neighbour's:
-                    # braking does not get a vessel out of the way of one that keeps going, the
-                    # least violation may.
+                    # reached (braking.py). Not when an evasion row is missed: braking does not
+                    # get a vessel out of the way of one that keeps going; the least violation,
+                    # which ranks the evasion rows first, may (getting away at full evasion
+                    # along the missed rows, ignoring the braking rows, drove vessels into others)
                     du = backup_command(model, braking, x_arr, u0) - u0
                     residual = exact_residual(thrust_map(model, u0 + du)) / norms
             else:

@@ -183,10 +183,11 @@ class VesselController:
         share = None
         if cfg.barrier_rows is not RowVariant.PAPER and cooperative is not None:
             cooperative = np.asarray(cooperative, dtype=bool)
-            if self.braking is not None and cfg.use_barrier:
-                # a cooperative peer busy getting out of an uncontrolled one's way is taken whole
-                cooperative = cooperative & ~evading_peers(cfg.barrier, self.braking, peers, cooperative)
             share = np.where(cooperative, 0.5, 1.0)
+            if self.braking is not None and cfg.use_barrier and not cooperative.all():
+                # a cooperative peer busy getting out of an uncontrolled one's way is taken
+                # whole, with an evasion row (braking.evading_peers)
+                share[evading_peers(cfg.barrier, self.braking, peers, cooperative)] = 1.0
         accel_bound = cfg.accel_bound_m_s2
         if ages is not None and accel_bound > 0:
             ages = np.minimum(np.asarray(ages, dtype=float), cfg.age_cap_s)
