@@ -157,3 +157,4 @@ def test_a_peer_busy_evading_an_uncontrolled_vessel_is_taken_whole():
     busy = evading_peers(PARAMS, ENV, peers, cooperative)
     assert busy.tolist() == [True, False, False]
     assert not evading_peers(PARAMS, ENV, peers, np.array([True, True, True])).any()
+
