@@ -145,7 +145,9 @@ def test_the_evasion_row_outranks_a_braking_row_it_conflicts_with(monkeypatch):
 
 
 def test_a_peer_busy_evading_an_uncontrolled_vessel_is_taken_whole():
-    """Peer 0 has the uncontrolled vessel (peer 2) closing on it from 25 m; peer 1 is far from it."""
+    """Peer 0 has the uncontrolled vessel (peer 2) closing on it from 25 m; peer 1 is far from
+    it. The own vessel, at rest at the origin, takes peer 0 whole while it is inside its own
+    evasion set against it, and keeps the braking row once it is not."""
     peers = np.array(
         [
             [40.0, 0.0, 0.0, 0.0],
@@ -154,7 +156,10 @@ def test_a_peer_busy_evading_an_uncontrolled_vessel_is_taken_whole():
         ]
     )
     cooperative = np.array([True, True, False])
-    busy = evading_peers(PARAMS, ENV, peers, cooperative)
+    still = np.zeros(2)
+    busy = evading_peers(PARAMS, ENV, np.zeros(2), still, peers, cooperative)
     assert busy.tolist() == [True, False, False]
-    assert not evading_peers(PARAMS, ENV, peers, np.array([True, True, True])).any()
-
+    assert not evading_peers(PARAMS, ENV, np.zeros(2), still, peers, np.array([True, True, True])).any()
+    # heading for peer 0 at 2 m/s from 20 m: outside the evasion set against it
+    assert evasion_values(PARAMS, ENV, np.array([20.0, 0.0]), np.array([2.0, 0.0]), peers[:1])[0] < 0
+    assert not evading_peers(PARAMS, ENV, np.array([20.0, 0.0]), np.array([2.0, 0.0]), peers, cooperative).any()

@@ -475,14 +475,21 @@ def evasion_constraint_rows(
 
 
 def evading_peers(
-    params: BarrierParams, env: BrakingEnvelope, peers: np.ndarray, cooperative: np.ndarray
+    params: BarrierParams,
+    env: BrakingEnvelope,
+    own_pos: np.ndarray,
+    own_vel: np.ndarray,
+    peers: np.ndarray,
+    cooperative: np.ndarray,
 ) -> np.ndarray:
-    """(n,) bool: the cooperative peers busy getting out of the way of an uncontrolled one.
+    """(n,) bool: the cooperative peers the vessel takes whole, with an evasion row, because
+    they are busy getting out of the way of an uncontrolled one (design.md "Evasion rows").
 
     A peer is evading when its own evasion row against some uncontrolled peer (computed from
-    what both publish, its acceleration taken as zero) asks it to accelerate away. It may then
-    leave its braking envelope, so the vessel takes the whole pair with it too (design.md
-    "Evasion rows": the responsibility passes on)."""
+    what both publish, its acceleration taken as zero) asks it to accelerate away; it may then
+    leave its braking envelope. It is handed on only while the vessel is inside its own evasion
+    set against the peer (h >= 0): the evasion barrier is more cautious than the braking one,
+    and switching to it outside that set starts a row that cannot be met."""
     peers = np.asarray(peers, dtype=float).reshape(-1, 4)
     coop = np.asarray(cooperative, dtype=bool)
     out = np.zeros(len(peers), dtype=bool)
@@ -492,4 +499,6 @@ def evading_peers(
     for idx in np.flatnonzero(coop):
         rows = evasion_constraint_rows(params, env, peers[idx, :2], peers[idx, 2:4], _STILL, threats)
         out[idx] = bool((rows.lower > 0.0).any())
+    if out.any():
+        out[out] = evasion_values(params, env, own_pos, own_vel, peers[out]) >= 0.0
     return out
