@@ -324,7 +324,7 @@ def backup_force(
     """tau (3,) of the backup manoeuvre at state x: brake along the own velocity at a_b plus the
     load reserve (in proportion to the speed below eps = a_b T / 2, so it ends at rest), no
     lateral acceleration, and the yaw rate damped at ``yaw_rate_gain_per_s``."""
-    yaw, u, v = float(x[2]), float(x[3]), float(x[4])
+    yaw, u, v, r = float(x[2]), float(x[3]), float(x[4]), float(x[5])
     c, s = math.cos(yaw), math.sin(yaw)
     vel = np.array((c * u - s * v, s * u + c * v))
     speed = math.hypot(vel[0], vel[1])
@@ -332,16 +332,6 @@ def backup_force(
         a = -(2.0 / env.reaction_s) * vel
     else:
         a = -(env.decel_m_s2 + env.load_accel_m_s2) * vel / speed
-    return force_for_acceleration(model, x, a, yaw_rate_gain_per_s)
-
-
-def force_for_acceleration(
-    model: VesselModel, x: np.ndarray, accel_ned: np.ndarray, yaw_rate_gain_per_s: float = 1.0
-) -> np.ndarray:
-    """tau (3,) that gives the NED acceleration ``accel_ned`` at state x, the yaw rate damped."""
-    yaw, u, v, r = float(x[2]), float(x[3]), float(x[4]), float(x[5])
-    c, s = math.cos(yaw), math.sin(yaw)
-    a = accel_ned
     # body acceleration that gives this NED acceleration: nu_dot = R^T a - S(r) nu
     nu_dot = np.array((c * a[0] + s * a[1] + r * v, -s * a[0] + c * a[1] - r * u, -yaw_rate_gain_per_s * r))
     return model.M @ nu_dot + np.array(hydrodynamic_force(model, u, v, r))
@@ -350,15 +340,9 @@ def force_for_acceleration(
 def backup_command(
     model: VesselModel, env: BrakingEnvelope, x: np.ndarray, u0: np.ndarray, yaw_rate_gain_per_s: float = 1.0
 ) -> np.ndarray:
-    """The next command of the backup manoeuvre from the previous one, within the rate limits
-    (:func:`command_towards` with the backup force)."""
-    return command_towards(model, backup_force(model, env, x, yaw_rate_gain_per_s), u0)
+    """The next command of the backup manoeuvre from the previous one, within the rate limits.
 
-
-def command_towards(model: VesselModel, tau: np.ndarray, u0: np.ndarray) -> np.ndarray:
-    """The next command towards the force ``tau`` from the previous one, within the rate limits.
-
-    The force is split over the thrusters by least squares in
+    The backup force (:func:`backup_force`) is split over the thrusters by least squares in
     Cartesian thrust components, which is exact and linear (b is linear in each thruster's
     force vector); each azimuth turns towards its share by at most its rate limit (choosing the
     nearer of the two directions, thrust of either sign), and each thrust moves towards the part
@@ -367,6 +351,7 @@ def command_towards(model: VesselModel, tau: np.ndarray, u0: np.ndarray) -> np.n
     azimuth no authority and a 2-cycle between opposite thrust signs was seen."""
     k = model.n_thrusters
     lim = model.limits
+    tau = backup_force(model, env, x, yaw_rate_gain_per_s)
     lx, ly = model.thruster_x, model.thruster_y
     # tau = sum_i [X_i, Y_i, Lx_i Y_i - Ly_i X_i]
     A = np.zeros((3, 2 * k))

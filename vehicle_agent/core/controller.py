@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from vessel_models.model import VesselModel, hydrodynamic_force
+from vessel_models.model import VesselModel, hydrodynamic_force, ned_velocity
 
 from .allocation import Algorithm, AllocationResult, AllocationWeights, Allocator, SolverSettings
 from .barrier import BarrierParams, RowVariant
@@ -187,9 +187,8 @@ class VesselController:
             if self.braking is not None and cfg.use_barrier and not cooperative.all():
                 # a cooperative peer busy getting out of an uncontrolled one's way is taken
                 # whole, with an evasion row (braking.evading_peers)
-                c, s = math.cos(eta[2]), math.sin(eta[2])
-                own_vel = np.array((c * nu[0] - s * nu[1], s * nu[0] + c * nu[1]))
-                share[evading_peers(cfg.barrier, self.braking, eta[:2], own_vel, peers, cooperative)] = 1.0
+                handed = evading_peers(cfg.barrier, self.braking, eta[:2], ned_velocity(x), peers, cooperative)
+                share[handed] = 1.0
         accel_bound = cfg.accel_bound_m_s2
         if ages is not None and accel_bound > 0:
             ages = np.minimum(np.asarray(ages, dtype=float), cfg.age_cap_s)
