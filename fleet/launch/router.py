@@ -20,6 +20,10 @@ def serve_router(
 ) -> int:
     import os
 
+    # who started us, taken before the slow session start: a launcher killed while zenoh.open
+    # runs would otherwise leave a router that takes its new parent for its own
+    parent = os.getppid()
+
     import zenoh
 
     from bridge.process import orphan_check
@@ -47,7 +51,7 @@ def serve_router(
             with open(pid_file, "w") as handle:
                 handle.write(f"{os.getpid()}\n")
         print(f"fleet router: listening on {', '.join(listen)}", file=sys.stderr, flush=True)
-        orphaned = orphan_check(exit_with_parent)
+        orphaned = orphan_check(exit_with_parent, parent=parent)
         while not stopped.wait(0.5) and not orphaned():
             pass
     return 0
