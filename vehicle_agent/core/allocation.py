@@ -282,6 +282,7 @@ class Allocator:
         self._Q = np.asarray(q_diag, dtype=float)
         self._R_abs = np.concatenate([np.full(k, r_abs), np.zeros(k)])
         self._R = self._R_abs + np.concatenate([np.zeros(k), np.full(k, r_rel)])
+        self._R_rel = self._R - self._R_abs
         cols, rows_idx = np.tril_indices(K)
         self._p_rows, self._p_cols = rows_idx, cols  # H's upper triangle in CSC order
         self._diag = np.arange(K) * (K + 1)  # flat indices of H's diagonal
@@ -429,6 +430,8 @@ class Allocator:
                     break
                 b1 = thrust_map(model, u0 + du)
                 residual = exact_residual(b1)
+                if float(residual.min()) >= 0.0:
+                    break
                 miss = np.maximum(-residual, 0.0)
                 worst = float((miss / lin.norms).max())
                 if worst <= 0.1 * s.relaxed_tolerance:  # met, to a tenth of what counts as relaxed
@@ -461,14 +464,16 @@ class Allocator:
             # the 2-cycle was seen there, random-milliampere-n4-s1045 with an uncontrolled vessel)
             misses = residual is not None and float(residual.min()) < 0.0
             misses = misses and not (alone & (residual < 0.0)).any()
-            hold = self._exact_objective(u0, b0, tau_d, np.zeros_like(du))
+            err = b0 - tau_d  # holding u0: no increment, so no rate term
+            hold = float(err @ (self._Q * err) + (self._R_abs * u0) @ u0)
             if b1 is None:
                 b1 = thrust_map(model, u0 + du)
             taken = self._exact_objective(u0, b1, tau_d, du)
-            rate = self._rate.copy()
+            rate = self._rate
             for _ in range(0 if misses else 2):
                 if taken <= hold:
                     break
+                rate = rate.copy()
                 rate[k:] *= 0.5
                 smaller = corrected(rate)
                 if smaller is None:
@@ -530,7 +535,7 @@ class Allocator:
         """(22a) or (24a) with the exact force b1 = b(u0 + du) instead of its linearisation."""
         err = b1 - tau_d
         u = u0 + du
-        return float(err @ (self._Q * err) + (self._R_abs * u) @ u + ((self._R - self._R_abs) * du) @ du)
+        return float(err @ (self._Q * err) + (self._R_abs * u) @ u + (self._R_rel * du) @ du)
 
     def _linearise(self, u0, b_lin, B_lin, tau_d, rows, priority=None) -> _Linearised:
         """The QP's objective and rows with b(u0 + du) = b_lin + B_lin du, in scaled units: what

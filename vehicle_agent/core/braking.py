@@ -106,6 +106,13 @@ class BrakingEnvelope:
         coast = self.reaction_s - self.decay_s
         return a_r * decay * decay / 2 + a_r * decay * coast + a_c * coast * coast / 2
 
+    @functools.cached_property
+    def current_spreads(self) -> tuple[float, float, float]:
+        """dv, dR/ds_eps = T/2 + dv/a_b and the radius at rest less its smoothing, e_p + dv^2/(2 a_b),
+        of a state that is current (no extra reaction): what every row of a tick shares."""
+        a_b, dv = self.decel_m_s2, self.velocity_spread_m_s(0.0)
+        return dv, self.reaction_s / 2 + dv / a_b, self.position_spread_m(0.0) + dv * dv / (2 * a_b)
+
     def max_speed_m_s(self) -> float:
         """Up to this speed the load reserve is covered by the braking margin (design.md)."""
         a_b, T, e = self.decel_m_s2, self.reaction_s, self.load_accel_m_s2
@@ -240,11 +247,15 @@ def _disks(env: BrakingEnvelope, pos: np.ndarray, vel: np.ndarray, extra):
     T = env.reaction_s + extra
     s = np.hypot(vel[:, 0], vel[:, 1])
     s_eps = np.hypot(s, env.speed_smoothing_m_s)
-    dv = env.velocity_spread_m_s(extra)
+    if isinstance(extra, float) and extra == 0.0:
+        _, linear, at_rest = env.current_spreads
+    else:
+        dv = env.velocity_spread_m_s(extra)
+        linear = T / 2 + dv / a_b  # dR / ds_eps
+        at_rest = env.position_spread_m(extra) + dv * dv / (2 * a_b)
     kappa = T / 2 + s / (4 * a_b)
-    linear = T / 2 + dv / a_b  # dR / ds_eps
     centre = pos + vel * kappa[:, None]
-    radius = s_eps * linear + s * s / (4 * a_b) + (env.position_spread_m(extra) + dv * dv / (2 * a_b))
+    radius = s_eps * linear + s * s / (4 * a_b) + at_rest
     return centre, radius, s, s_eps, kappa, linear
 
 
@@ -284,30 +295,36 @@ def braking_constraint_rows(
         extra = np.maximum(np.asarray(ages, dtype=float), 0.0)
         peer_pos = peer_pos - peers[:, 2:4] * extra[:, None]  # back to where it was when it said so
     own_vel = np.asarray(own_vel, dtype=float)
-    if ages is None:  # one pass over the own vessel and its peers (the spreads are the same numbers)
-        both = _disks(env, np.vstack((np.reshape(own_pos, (1, 2)), peer_pos)), np.vstack((own_vel, peers[:, 2:4])), 0.0)
-        centre, radius, s0, s0_eps, kappa0 = (a[:1] for a in both[:5])
-        linear0 = both[5]
-        peer_centre, peer_radius = both[0][1:], both[1][1:]
-    else:
-        centre, radius, s0, s0_eps, kappa0, linear0 = _disks(env, np.reshape(own_pos, (1, 2)), own_vel[None, :], 0.0)
-        peer_centre, peer_radius = _disks(env, peer_pos, peers[:, 2:4], extra)[:2]
-    diff = centre - peer_centre  # (n, 2)
+    vx, vy = float(own_vel[0]), float(own_vel[1])
+    a_b = env.decel_m_s2
+    # the own envelope as _disks computes it (no extra reaction), in scalars: the same
+    # operations in the same order, without stacking the own vessel onto its peers
+    T = env.reaction_s
+    _, linear0, at_rest = env.current_spreads  # linear0 = dR / ds_eps
+    s0 = float(np.hypot(vx, vy))
+    s0_eps = float(np.hypot(s0, env.speed_smoothing_m_s))
+    kappa0 = T / 2 + s0 / (4 * a_b)
+    radius = s0_eps * linear0 + s0 * s0 / (4 * a_b) + at_rest
+    peer_centre, peer_radius = _disks(env, peer_pos, peers[:, 2:4], extra)[:2]
+    diff = np.array((float(own_pos[0]) + vx * kappa0, float(own_pos[1]) + vy * kappa0)) - peer_centre  # (n, 2)
     gap = np.hypot(diff[:, 0], diff[:, 1])
     e = diff / np.maximum(gap, _MIN_SEPARATION_M)[:, None]
-    if gap.min(initial=np.inf) < _MIN_SEPARATION_M:
+    if n and gap.min() < _MIN_SEPARATION_M:
         e[gap < _MIN_SEPARATION_M] = np.array([1.0, 0.0])
-    h = gap - radius[0] - peer_radius - params.d_min_m
+    h = gap - radius - peer_radius - params.d_min_m
     # g_i(a) = e . (v_i + Gc a) - gr . a  =  e . v_i + k . a,   k = Gc^T e - gr, with the own
     # envelope's gains (envelopes()): Gc = kappa I + v v^T / (4 a_b s), gr = (dR/ds_eps / s_eps + 1 / (2 a_b)) v
     own_motion = e @ own_vel
-    a_b = env.decel_m_s2
-    along = own_motion / (4 * a_b * max(float(s0[0]), _MIN_SEPARATION_M))
-    radius_gain = (float(linear0) / float(s0_eps[0]) + 1 / (2 * a_b)) * own_vel  # linear0: a number (extra 0)
-    k = float(kappa0[0]) * e + along[:, None] * own_vel[None, :] - radius_gain[None, :]  # (n, 2)
+    along = own_motion / (4 * a_b * max(s0, _MIN_SEPARATION_M))
+    radius_gain = (linear0 / s0_eps + 1 / (2 * a_b)) * own_vel
+    k = kappa0 * e  # (n, 2)
+    k += along[:, None] * own_vel[None, :]
+    k -= radius_gain[None, :]
     reserve = env.load_accel_m_s2 * np.hypot(k[:, 0], k[:, 1])
     uncontrolled = share >= 1.0
-    peer_motion = np.where(uncontrolled, -(e * peers[:, 2:4]).sum(axis=1), 0.0)  # translating envelope
+    peer_motion = 0.0
+    if uncontrolled.any():  # an uncontrolled peer's envelope translates at its velocity
+        peer_motion = np.where(uncontrolled, -(e * peers[:, 2:4]).sum(axis=1), 0.0)
     own_free = k @ accel.free
     coefficients = k @ accel.gain
     lower = share * (-params.gamma_per_s * h) - peer_motion - own_motion - own_free + reserve
