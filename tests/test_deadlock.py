@@ -46,6 +46,30 @@ def test_back_off_is_two_yields_at_d_min_and_nothing_at_the_clearance(distance, 
     assert push == pytest.approx([-expected, 0.0])
 
 
+@pytest.mark.parametrize(("distance", "cancelled"), [(15.0, 1.0), (18.75, 0.5), (22.5, 0.0), (40.0, 0.0)])
+def test_bias_does_not_press_the_vessel_into_a_neighbour_on_its_starboard_bow(distance, cancelled):
+    """Within the clearance the bias's component towards a neighbour ahead is taken out, in
+    proportion to how close it is (all of it at d_min), on top of the back-off; the bias itself,
+    whose length carries the weight, is unchanged."""
+    n = np.array([math.cos(math.radians(45)), math.sin(math.radians(45))])  # 45 degrees to starboard
+    peer = np.array([[*(distance * n), 0.0, 0.0]])
+    bias, weight, _, push = deadlock_terms(PARAMS, D_MIN, np.zeros(2), 0.0, peer)
+    assert bias == pytest.approx([0.0, 0.1 * weight])
+    close = (22.5 - distance) / 7.5 if distance < 22.5 else 0.0
+    back_off = -2 * 0.05 * close * n
+    np.testing.assert_allclose(push, back_off - cancelled * (bias @ n) * n, atol=1e-15)
+    # towards the neighbour, bias and push together leave the bias's part that is not cancelled
+    assert (bias + push) @ n == pytest.approx((1 - cancelled) * (bias @ n) - 2 * 0.05 * close)
+
+
+def test_a_neighbour_to_port_keeps_the_whole_bias():
+    n = np.array([math.cos(math.radians(-45)), math.sin(math.radians(-45))])  # port bow: the bias points away
+    peer = np.array([[*(16.0 * n), 0.0, 0.0]])
+    bias, _, _, push = deadlock_terms(PARAMS, D_MIN, np.zeros(2), 0.0, peer)
+    close = (22.5 - 16.0) / 7.5
+    np.testing.assert_allclose(push, -2 * 0.05 * close * n, atol=1e-15)
+
+
 def test_goal_frame_measures_ahead_from_the_goal_not_the_bow():
     """A DP vessel heading east whose goal is north, a vessel on the way: the controller passes the
     bearing to the goal in the goal frame, so the bias is across the way (east), never backwards."""

@@ -38,7 +38,12 @@ sideways speed grows its braking envelope faster than the gap, so the rows hold 
 (random drillship encounters: a vessel 2.61 m from a parked one, d_min 2.5 m, for 260 s).
 Within ``clearance_d_min`` d_min of a neighbour ahead it is pushed away from it, by 2 yield
 at d_min down to nothing at the clearance, so it settles at a distance from which the
-starboard bias can take it round.
+starboard bias can take it round. Within the clearance the bias's own component towards such a
+neighbour is taken out too, in proportion to the same closeness (all of it at d_min). Without
+that, a neighbour parked on the starboard bow got the bias pressing the vessel into it: the
+back-off balances the held PID, not the bias, so the vessel sat at 1.07 d_min, where its
+braking envelope allows only a creep past (0.03-0.1 m/s; random milliAmpere encounters: 7 of 9
+runs that did not arrive, one vessel each, 16 m from a parked neighbour with d_min 15 m).
 
 Which way is ahead (``frame``). ``bow`` measures "ahead" and "starboard" from the hull's
 heading, as above. ``goal`` measures them from the bearing to the vessel's own goal. A DP
@@ -119,6 +124,7 @@ def deadlock_terms(
     span = max(params.range_m - d_min_m, 1e-9)
     fade = min(1.0, to_goal_m / d_min_m)
     weight = min(1.0, (params.range_m - float(d[near].min())) / span) * fade
+    bias = weight * params.accel_m_s2 * np.array((-s, c))
     ahead = near & (d > 0)
     directions = np.stack((dn[ahead], de[ahead]), axis=1) / d[ahead, None]
     push = np.zeros(2)
@@ -127,4 +133,8 @@ def deadlock_terms(
         # the vessel settles half-way and the bias takes it round
         close = np.clip((params.clearance_d_min * d_min_m - d[ahead]) / ((params.clearance_d_min - 1) * d_min_m), 0, 1)
         push = -2.0 * params.yield_accel_m_s2 * fade * (close @ directions)
-    return weight * params.accel_m_s2 * np.array((-s, c)), weight, directions, push
+        # the bias must not press the vessel into a neighbour it is backing away from: within
+        # the clearance its component towards each one is taken out, in proportion to close
+        toward = directions @ bias
+        push -= (close * np.maximum(toward, 0.0)) @ directions
+    return bias, weight, directions, push
