@@ -255,3 +255,52 @@ def test_azimuth_trust_region_breaks_the_low_thrust_two_cycle():
     assert max(errors["paper"]) - min(errors["paper"]) < 1.0  # the 2-cycle: stuck at 419 N
     assert errors["braking"][-1] < 0.3 * errors["paper"][-1]
     assert all(b <= a + 1.0 for a, b in zip(errors["braking"], errors["braking"][1:], strict=False))
+
+
+def test_a_tick_whose_backup_is_out_of_reach_keeps_correcting_instead_of_relaxing():
+    """random-drillship-n8-s1149, vessel 8 at 43.7 s: low thrust (about 1 N), azimuths turning by
+    their full rate. The four corrections left the row for vessel 4 short by 0.018, 0.0065, 0.0005,
+    0.0002, then 1e-5; the backup command, out of reach this period, missed it by 0.047, and was
+    taken: the study's only relaxed tick. Going on correcting meets every row."""
+    from vehicle_agent.core.allocation import Algorithm, AllocationStatus, Allocator
+    from vessel_models.model import ned_velocity, thrust_map
+
+    spec = load_vessel("csad")
+    model = spec.model
+    params = BarrierParams(d_min_m=2.5, k_v_s=15.0, gamma_per_s=0.1)
+    env = braking_envelope(model, 0.1, 0.1)
+    u0 = np.array(
+        [1.1127552994832302, 1.116451950812897, 1.0751925872852306, 1.4877105539354256, 1.493057185123618,
+         1.4999999987065764, -1.5321057537841414, -1.5048895081644535, -1.543617782270597, -0.8652233225529602,
+         -0.8024943112738745, -0.7771021584024216]
+    )  # fmt: skip
+    tau = np.array([5.429591061392396, -6.912438965274372, -0.13321020668756345])
+    x = np.array(
+        [-5.298726760724769, -6.967835384875274, -0.5020456388447481, 0.10363438338563305, 0.06263101419436927,
+         0.004289799562542088]
+    )  # fmt: skip
+    peers = np.array(
+        [[-8.10511948710882, -2.899897319999345, 0.025692584080123343, -0.0925593738440954],
+         [0.8716769453867741, 2.5727971041071362, 0.03723278951281208, -0.05257793729656152],
+         [-8.490963533113433, -10.894605639291079, -0.2293412441932252, 0.05390026405312198],
+         [0.2636370455876952, -5.976937954729583, -0.1787332577990441, 0.08542902807940658],
+         [8.416865418343868, -1.9228460785492039, -0.1284839491618034, -0.0809202003191049],
+         [-2.4667748530642277, 1.7643353551185106, -0.03367225997763183, 0.10833426739871535],
+         [4.218693781586444, 0.750018974334135, -0.0246987229003963, 0.06897650078746305]]
+    )  # fmt: skip
+    share = np.full(7, 0.5)
+    result = Allocator(model, Algorithm.MODIFIED, spec.weights, 7).solve(
+        u0, tau, x, peers, params, share=share, braking=env
+    )
+    assert result.status is AllocationStatus.SOLVED
+    assert result.slack.max() < 1e-6  # m/s, within the tolerance that counts as met
+    # and the command really meets the rows with the exact thrust map, not only the linearisation
+    from vehicle_agent.core.barrier import own_acceleration
+    from vessel_models.model import thrust_map_and_jacobian
+
+    b0, B0 = thrust_map_and_jacobian(model, u0)
+    accel = own_acceleration(model, x, b0, B0, None)
+    rows = braking_constraint_rows(params, env, x[:2], ned_velocity(x), accel, peers, share)
+    c, s = math.cos(x[2]), math.sin(x[2])
+    gain = rows.accel_coefficients @ (np.array(((c, -s), (s, c))) @ model.M_inv[:2])
+    assert (gain @ (thrust_map(model, result.u) - b0) - rows.lower).min() >= -1e-6

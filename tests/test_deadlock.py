@@ -66,6 +66,7 @@ def test_a_neighbour_to_port_keeps_the_whole_bias():
     n = np.array([math.cos(math.radians(-45)), math.sin(math.radians(-45))])  # port bow: the bias points away
     peer = np.array([[*(16.0 * n), 0.0, 0.0]])
     bias, _, _, push = deadlock_terms(PARAMS, D_MIN, np.zeros(2), 0.0, peer)
+    assert bias @ n < 0.0  # the bias already points away from it: nothing is taken out
     close = (22.5 - 16.0) / 7.5
     np.testing.assert_allclose(push, -2 * 0.05 * close * n, atol=1e-15)
 

@@ -412,14 +412,18 @@ class Allocator:
         lin = self._linearise(u0, b0, B0, tau_d, rows, priority)
         S = lin.S
 
-        def corrected(rate: np.ndarray):
+        carry: dict = {}  # where the corrections of the first, full-rate call stopped
+
+        def corrected(rate: np.ndarray, resume: dict | None = None):
             """The QP, and with braking rows its corrections: (status_val, du, exact residual
-            (None without rows), b(u0 + du))."""
+            (None without rows), b(u0 + du)). ``resume``: go on from where a call stopped
+            (its raised bounds and last miss), for ``corrections`` more solves."""
             nonlocal iterations, solver_time
-            shift = np.zeros(n)
+            shift = np.zeros(n) if resume is None else resume["shift"].copy()
             residual = None
-            last_miss = 0.0
-            for _ in range(passes):
+            last_miss = 0.0 if resume is None else resume["last_miss"]
+            more = True  # whether raising the bounds further could still help
+            for _ in range(passes if resume is None else s.corrections):
                 step = self._solve_linearised(lin, u0, f0, shift, rate)
                 if step is None:
                     return None
@@ -438,12 +442,15 @@ class Allocator:
                     break
                 # the linearised rows themselves needed slack: raising their bounds cannot help
                 if float((lin.cx @ (du / S) - lin.lower - shift / lin.norms).min()) < -s.relaxed_tolerance:
+                    more = False
                     break
                 # each raise leaves a miss a fraction r of the last one (the linearisation error
                 # grows with the step): raise by the sum of that geometric series
                 ratio = min(worst / last_miss, 0.5) if last_miss > 0.0 else 0.0
                 last_miss = worst
                 shift += miss * ((1.0 + 1e-3) / (1.0 - ratio)) + 1e-9
+            if not carry:
+                carry.update(shift=shift, last_miss=last_miss, more=more)
             return status_val, du, residual, b1 if exact else None
 
         outcome = corrected(self._rate)
@@ -499,8 +506,22 @@ class Allocator:
                     # get a vessel out of the way of one that keeps going; the least violation,
                     # which ranks the evasion rows first, may (getting away at full evasion
                     # along the missed rows, ignoring the braking rows, drove vessels into others)
-                    du = backup_command(model, braking, x_arr, u0) - u0
-                    residual = exact_residual(thrust_map(model, u0 + du)) / norms
+                    backup = backup_command(model, braking, x_arr, u0) - u0
+                    backup_residual = exact_residual(thrust_map(model, u0 + backup)) / norms
+                    if float(backup_residual.min()) >= -s.relaxed_tolerance:
+                        du, residual = backup, backup_residual
+                    else:
+                        # the backup misses too (its thrust state is out of reach this period):
+                        # before relaxing, go on correcting the step (the misses of
+                        # random-drillship-n8-s1149 at 43.7 s shrank 0.018, 0.0065, 0.0005,
+                        # 0.0002, 1e-5 over the four corrections, the backup's was 0.047), and
+                        # take whichever command misses least
+                        candidates = [(status_val, du, residual), (status_val, backup, backup_residual)]
+                        if carry["more"]:
+                            further = corrected(self._rate, resume=carry)
+                            if further is not None:
+                                candidates.append((further[0], further[1], further[2] / norms))
+                        status_val, du, residual = max(candidates, key=lambda c: float(c[2].min()))
             else:
                 # judge the command actually returned (clipped), not the solver's slack variable
                 residual = cx @ (du / S) - lower
