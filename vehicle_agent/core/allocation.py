@@ -471,8 +471,7 @@ class Allocator:
             # the 2-cycle was seen there, random-milliampere-n4-s1045 with an uncontrolled vessel)
             misses = residual is not None and float(residual.min()) < 0.0
             misses = misses and not (alone & (residual < 0.0)).any()
-            err = b0 - tau_d  # holding u0: no increment, so no rate term
-            hold = float(err @ (self._Q * err) + (self._R_abs * u0) @ u0)
+            hold = self._exact_objective(u0, b0, tau_d)
             if b1 is None:
                 b1 = thrust_map(model, u0 + du)
             taken = self._exact_objective(u0, b1, tau_d, du)
@@ -552,11 +551,17 @@ class Allocator:
             solver_time_s=float(solver_time),
         )
 
-    def _exact_objective(self, u0: np.ndarray, b1: np.ndarray, tau_d: np.ndarray, du: np.ndarray) -> float:
-        """(22a) or (24a) with the exact force b1 = b(u0 + du) instead of its linearisation."""
+    def _exact_objective(
+        self, u0: np.ndarray, b1: np.ndarray, tau_d: np.ndarray, du: np.ndarray | None = None
+    ) -> float:
+        """(22a) or (24a) with the exact force b1 = b(u0 + du) instead of its linearisation
+        (du None: holding u0, which has no rate term)."""
         err = b1 - tau_d
-        u = u0 + du
-        return float(err @ (self._Q * err) + (self._R_abs * u) @ u + (self._R_rel * du) @ du)
+        u = u0 if du is None else u0 + du
+        value = err @ (self._Q * err) + (self._R_abs * u) @ u
+        if du is not None:
+            value += (self._R_rel * du) @ du
+        return float(value)
 
     def _linearise(self, u0, b_lin, B_lin, tau_d, rows, priority=None) -> _Linearised:
         """The QP's objective and rows with b(u0 + du) = b_lin + B_lin du, in scaled units: what

@@ -107,11 +107,11 @@ class BrakingEnvelope:
         return a_r * decay * decay / 2 + a_r * decay * coast + a_c * coast * coast / 2
 
     @functools.cached_property
-    def current_spreads(self) -> tuple[float, float, float]:
-        """dv, dR/ds_eps = T/2 + dv/a_b and the radius at rest less its smoothing, e_p + dv^2/(2 a_b),
+    def current_spreads(self) -> tuple[float, float]:
+        """dR/ds_eps = T/2 + dv/a_b and the radius at rest less its smoothing, e_p + dv^2/(2 a_b),
         of a state that is current (no extra reaction): what every row of a tick shares."""
         a_b, dv = self.decel_m_s2, self.velocity_spread_m_s(0.0)
-        return dv, self.reaction_s / 2 + dv / a_b, self.position_spread_m(0.0) + dv * dv / (2 * a_b)
+        return self.reaction_s / 2 + dv / a_b, self.position_spread_m(0.0) + dv * dv / (2 * a_b)
 
     def max_speed_m_s(self) -> float:
         """Up to this speed the load reserve is covered by the braking margin (design.md)."""
@@ -248,7 +248,7 @@ def _disks(env: BrakingEnvelope, pos: np.ndarray, vel: np.ndarray, extra):
     s = np.hypot(vel[:, 0], vel[:, 1])
     s_eps = np.hypot(s, env.speed_smoothing_m_s)
     if isinstance(extra, float) and extra == 0.0:
-        _, linear, at_rest = env.current_spreads
+        linear, at_rest = env.current_spreads
     else:
         dv = env.velocity_spread_m_s(extra)
         linear = T / 2 + dv / a_b  # dR / ds_eps
@@ -300,7 +300,7 @@ def braking_constraint_rows(
     # the own envelope as _disks computes it (no extra reaction), in scalars: the same
     # operations in the same order, without stacking the own vessel onto its peers
     T = env.reaction_s
-    _, linear0, at_rest = env.current_spreads  # linear0 = dR / ds_eps
+    linear0, at_rest = env.current_spreads  # linear0 = dR / ds_eps
     s0 = float(np.hypot(vx, vy))
     s0_eps = float(np.hypot(s0, env.speed_smoothing_m_s))
     kappa0 = T / 2 + s0 / (4 * a_b)
