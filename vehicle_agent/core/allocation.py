@@ -220,6 +220,8 @@ class _Workspace:
 
 # how many times less the shared slack relaxes an evasion row than a braking row
 EVASION_PRIORITY = 10.0
+# the ratio of a correction's miss to the last one, assumed for the first correction
+FIRST_MISS_RATIO = 0.25
 
 
 def _fields(rows: BarrierRows) -> tuple[np.ndarray, ...]:
@@ -445,8 +447,10 @@ class Allocator:
                     more = False
                     break
                 # each raise leaves a miss a fraction r of the last one (the linearisation error
-                # grows with the step): raise by the sum of that geometric series
-                ratio = min(worst / last_miss, 0.5) if last_miss > 0.0 else 0.0
+                # grows with the step): raise by the sum of that geometric series, with r = 1/4
+                # before two misses give it (raising by the miss alone left 99 of 500 drillship
+                # ticks on the benchmark needing a second correction)
+                ratio = min(worst / last_miss, 0.5) if last_miss > 0.0 else FIRST_MISS_RATIO
                 last_miss = worst
                 shift += miss * ((1.0 + 1e-3) / (1.0 - ratio)) + 1e-9
             if not carry:
@@ -476,7 +480,15 @@ class Allocator:
                 b1 = thrust_map(model, u0 + du)
             taken = self._exact_objective(u0, b1, tau_d, du)
             rate = self._rate
-            for _ in range(0 if misses else 2):
+            shrink = taken > hold and not misses
+            if shrink:
+                # only when the linearisation, not the rows, made the step worse than holding: when
+                # its own prediction is as bad, the rows asked for the loss and a smaller box
+                # cannot win it back (on the benchmark 79 of 500 drillship ticks re-solved twice
+                # for a gain below 1 %)
+                predicted = self._exact_objective(u0, b0 + B0 @ du, tau_d, du)
+                shrink = taken - predicted > 0.5 * (taken - hold)
+            for _ in range(2 if shrink else 0):
                 if taken <= hold:
                     break
                 rate = rate.copy()
