@@ -8,7 +8,8 @@ allocation  For each vessel with 3 and 15 neighbours, a stream of QP instances (
             relative objective difference over the instances both solved with every
             barrier row met (there the exact-penalty slack is zero and the problems agree).
             Then the braking rows on the same instances, timed beside the paper's rows
-            measured in the same run (target: p50 within 1.5x).
+            in alternating passes of the same run (target: p50 within 1.5x, median ratio
+            of 3 pairs of passes).
 sim         Real-time factor of each crossing scenario (median of 3 runs).
 
 Timings on a shared machine are noisy: compare ratios within one run, not across runs.
@@ -32,6 +33,7 @@ from vessel_models.model import thrust_map_and_jacobian
 TARGET_RATIO = 10.0
 TARGET_DS3_P50_US = 150.0
 TARGET_BRAKING_RATIO = 1.5  # braking rows p50 against the paper rows p50, same instances
+BRAKING_PASSES = 3  # alternating pairs of passes (paper, braking) the braking ratio is the median of
 TARGET_RTF = 100.0
 OBJECTIVE_TOLERANCE = 1e-4
 
@@ -179,16 +181,36 @@ def bench_allocation(samples: int, out=print) -> bool:
             r50, r99 = _percentiles(t_ref)
             worst = max(diffs) if diffs else float("nan")
             results[(vessel, neighbours)] = (p50, r50 / p50, worst)
-            # the braking rows on the same instances, every neighbour controlled (share 1/2)
+            # the braking rows on the same instances, every neighbour controlled (share 1/2), in
+            # passes that alternate with passes of the paper's rows: a burst of load from another
+            # process on the machine then hits one pair of passes, not one side of the ratio
             braking_env = braking_envelope(spec.model, 0.1, 0.1)
-            mine = Allocator(spec.model, Algorithm.MODIFIED, spec.weights, neighbours)
-            t_braking, braking_fallbacks = [], 0
-            for u0, tau_d, x, peers in instances:
-                start = time.perf_counter()
-                res = mine.solve(u0, tau_d, x, peers, spec.barrier, share=np.full(neighbours, 0.5), braking=braking_env)
-                t_braking.append((time.perf_counter() - start) * 1e6)
-                braking_fallbacks += res.status is not AllocationStatus.SOLVED
-            braking_rows[(vessel, neighbours)] = (p50, *_percentiles(t_braking), braking_fallbacks)
+            share = np.full(neighbours, 0.5)
+            paper_p50s, braking_p50s, ratios, t_braking, braking_fallbacks = [], [], [], [], 0
+            for rep in range(BRAKING_PASSES):
+                paper = Allocator(spec.model, Algorithm.MODIFIED, spec.weights, neighbours)
+                mine = Allocator(spec.model, Algorithm.MODIFIED, spec.weights, neighbours)
+                t_paper, t_pass = [], []
+                for u0, tau_d, x, peers in instances:
+                    start = time.perf_counter()
+                    paper.solve(u0, tau_d, x, peers, spec.barrier)
+                    t_paper.append((time.perf_counter() - start) * 1e6)
+                for u0, tau_d, x, peers in instances:
+                    start = time.perf_counter()
+                    res = mine.solve(u0, tau_d, x, peers, spec.barrier, share=share, braking=braking_env)
+                    t_pass.append((time.perf_counter() - start) * 1e6)
+                    braking_fallbacks += rep == 0 and res.status is not AllocationStatus.SOLVED
+                paper_p50s.append(_percentiles(t_paper)[0])
+                braking_p50s.append(_percentiles(t_pass)[0])
+                ratios.append(braking_p50s[-1] / paper_p50s[-1])
+                t_braking += t_pass
+            braking_rows[(vessel, neighbours)] = (
+                statistics.median(paper_p50s),
+                statistics.median(braking_p50s),
+                _percentiles(t_braking)[1],
+                statistics.median(ratios),
+                braking_fallbacks,
+            )
             out(
                 f"{vessel:12s} {neighbours:4d} {p50:7.1f}us {p99:7.1f}us {r50:8.1f}us {r99:8.1f}us "
                 f"{r50 / p50:8.1f}x {worst:11.2e} {len(diffs):8d} {relaxed:7d}"
@@ -208,13 +230,13 @@ def bench_allocation(samples: int, out=print) -> bool:
         f"{'ratio':>6s} {'fallbacks':>9s}"
     )
     _table_header(out, header)
-    for (vessel, neighbours), (paper50, b50, b99, fallbacks) in braking_rows.items():
-        out(
-            f"{vessel:12s} {neighbours:4d} {paper50:8.1f}us {b50:10.1f}us {b99:10.1f}us {b50 / paper50:5.2f}x "
-            f"{fallbacks:9d}"
-        )
-    worst_ratio = max(b50 / paper50 for paper50, b50, _, _ in braking_rows.values())
-    out(f"target: braking p50 within {TARGET_BRAKING_RATIO:g}x of the paper rows' (worst {worst_ratio:.2f}x)")
+    for (vessel, neighbours), (paper50, b50, b99, ratio, fallbacks) in braking_rows.items():
+        out(f"{vessel:12s} {neighbours:4d} {paper50:8.1f}us {b50:10.1f}us {b99:10.1f}us {ratio:5.2f}x {fallbacks:9d}")
+    worst_ratio = max(v[3] for v in braking_rows.values())
+    out(
+        f"p50s and ratio: medians over {BRAKING_PASSES} alternating pairs of passes; "
+        f"target: braking p50 within {TARGET_BRAKING_RATIO:g}x of the paper rows' (worst {worst_ratio:.2f}x)"
+    )
     return ok and ds3 <= TARGET_DS3_P50_US and worst_ratio <= TARGET_BRAKING_RATIO
 
 
