@@ -46,10 +46,9 @@ import numpy as np
 
 from vessel_models.model import VesselModel, hydrodynamic_force
 
-from .barrier import BarrierParams, BarrierRows, OwnAcceleration, staleness_margin
+from .barrier import BarrierParams, BarrierRows, staleness_margin
 
 _MIN_SEPARATION_M = 1e-9
-_STILL = OwnAcceleration(free=np.zeros(2), gain=np.zeros((2, 0)))  # a peer's acceleration, unknown: 0
 
 
 @dataclass(frozen=True)
@@ -395,11 +394,32 @@ def evasion_values(
     params: BarrierParams, env: BrakingEnvelope, own_pos: np.ndarray, own_vel: np.ndarray, peers: np.ndarray
 ) -> np.ndarray:
     """h of the evasion rows (:func:`evasion_constraint_rows`) for each peer row."""
-    p = np.reshape(own_pos, (1, 2)) - peers[:, :2]
-    p_dot = np.reshape(own_vel, (1, 2)) - peers[:, 2:4]
+    peers = np.asarray(peers, dtype=float).reshape(-1, 4)
+    los = _line_of_sight(np.reshape(own_pos, (1, 2)) - peers[:, :2], np.reshape(own_vel, (1, 2)) - peers[:, 2:4])
+    return _evasion_h(params.d_min_m, env, los.d, los.d_dot)[0]
+
+
+@dataclass(frozen=True, eq=False)
+class _LineOfSight:
+    """Relative geometry of pairs: distance d, its floor d_safe, unit normal n (own side) and range rate."""
+
+    d: np.ndarray
+    d_safe: np.ndarray
+    normal: np.ndarray
+    d_dot: np.ndarray
+    tangential: np.ndarray  # (|p_dot|^2 - d_dot^2) / d_safe: the range's curvature term of d_ddot
+
+
+def _line_of_sight(p: np.ndarray, p_dot: np.ndarray) -> _LineOfSight:
+    """The pairs' geometry from relative positions p and velocities p_dot, (m, 2) each."""
     d = np.hypot(p[:, 0], p[:, 1])
-    d_dot = (p * p_dot).sum(axis=1) / np.maximum(d, _MIN_SEPARATION_M)
-    return _evasion_h(params.d_min_m, env, d, d_dot)[0]
+    d_safe = np.maximum(d, _MIN_SEPARATION_M)
+    normal = p / d_safe[:, None]
+    if d.min(initial=np.inf) < _MIN_SEPARATION_M:
+        normal[d < _MIN_SEPARATION_M] = np.array([1.0, 0.0])
+    d_dot = (normal * p_dot).sum(axis=1)
+    tangential = ((p_dot * p_dot).sum(axis=1) - d_dot * d_dot) / d_safe
+    return _LineOfSight(d=d, d_safe=d_safe, normal=normal, d_dot=d_dot, tangential=tangential)
 
 
 def _evasion_h(d_min, env: BrakingEnvelope, d, d_dot):
@@ -448,32 +468,33 @@ def evasion_constraint_rows(
     where h >= 0, n . a = a_e + a_pursuit meets h_dot >= 0, so the row is feasible on its own,
     unlike (22b) whose demand |d_dot| / k_v grows without bound with the closing speed.
     """
-    p = np.reshape(own_pos, (1, 2)) - peers[:, :2]
     p_dot = np.reshape(own_vel, (1, 2)) - peers[:, 2:4]
-    d = np.hypot(p[:, 0], p[:, 1])
-    d_safe = np.maximum(d, _MIN_SEPARATION_M)
-    n_vec = p / d_safe[:, None]
-    if d.min(initial=np.inf) < _MIN_SEPARATION_M:
-        n_vec[d < _MIN_SEPARATION_M] = np.array([1.0, 0.0])
-    d_dot = (n_vec * p_dot).sum(axis=1)
-    tangential = ((p_dot * p_dot).sum(axis=1) - d_dot * d_dot) / d_safe
-    h, rho, kappa = _evasion_h(params.d_min_m, env, d, d_dot)
+    los = _line_of_sight(np.reshape(own_pos, (1, 2)) - peers[:, :2], p_dot)
+    h, rho, kappa, motion, reserve = _evasion_terms(params, env, los)
     if ages is not None and accel_bound_m_s2 > 0:
         # the staleness margin of barrier.py, with this row's sensitivities rho to d, kappa to d_dot
-        h = h - rho * staleness_margin(accel_bound_m_s2, kappa / rho, ages, np.hypot(p_dot[:, 0], p_dot[:, 1]), d_safe)
-    k = kappa[:, None] * n_vec  # d h_dot / d p_ddot
-    motion = rho * d_dot + kappa * tangential
+        margin = staleness_margin(accel_bound_m_s2, kappa / rho, ages, np.hypot(p_dot[:, 0], p_dot[:, 1]), los.d_safe)
+        h = h - rho * margin
+    k = kappa[:, None] * los.normal  # d h_dot / d p_ddot
     own_free = k @ accel.free
-    reserve = (env.load_accel_m_s2 + env.pursuit_accel_m_s2) * kappa  # the load, and the other closing in
     lower = -EVASION_RATE_PER_S * h - motion - own_free + reserve
     return BarrierRows(
         h=h,
         h_dot_free=motion + own_free,
         coefficients=k @ accel.gain,
         lower=lower,
-        distance_m=d,
+        distance_m=los.d,
         accel_coefficients=k,
     )
+
+
+def _evasion_terms(params: BarrierParams, env: BrakingEnvelope, los: _LineOfSight):
+    """h, rho, kappa, the free motion rho d_dot + kappa (curvature) and the reserve of the
+    evasion rows of the pairs ``los`` (the row is kappa n . a >= -rate h - motion + reserve)."""
+    h, rho, kappa = _evasion_h(params.d_min_m, env, los.d, los.d_dot)
+    motion = rho * los.d_dot + kappa * los.tangential
+    reserve = (env.load_accel_m_s2 + env.pursuit_accel_m_s2) * kappa  # the load, and the other closing in
+    return h, rho, kappa, motion, reserve
 
 
 def evading_peers(
@@ -497,10 +518,14 @@ def evading_peers(
     out = np.zeros(len(peers), dtype=bool)
     if coop.all() or not coop.any():
         return out
-    threats = peers[~coop]
-    for idx in np.flatnonzero(coop):
-        rows = evasion_constraint_rows(params, env, peers[idx, :2], peers[idx, 2:4], _STILL, threats)
-        out[idx] = bool((rows.lower > 0.0).any())
+    # every (cooperative peer, uncontrolled peer) pair at once: the peer's row against the threat
+    # with its own acceleration unknown (0), as evasion_constraint_rows writes it
+    helpers, threats = peers[coop], peers[~coop]
+    p = (helpers[:, None, :2] - threats[None, :, :2]).reshape(-1, 2)
+    p_dot = (helpers[:, None, 2:4] - threats[None, :, 2:4]).reshape(-1, 2)
+    h, _, _, motion, reserve = _evasion_terms(params, env, _line_of_sight(p, p_dot))
+    lower = -EVASION_RATE_PER_S * h - motion - 0.0 + reserve
+    out[coop] = (lower > 0.0).reshape(len(helpers), len(threats)).any(axis=1)
     if out.any():
         out[out] = evasion_values(params, env, own_pos, own_vel, peers[out]) >= 0.0
     return out
