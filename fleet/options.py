@@ -97,6 +97,7 @@ class ResolvedRun:
             delay_aware=self.delay_aware,
             staleness_accel_m_s2=sc.staleness_accel_m_s2,
             load_reserve_fraction=sc.load_reserve_fraction,
+            silence=sc.silence,
         )
 
     def plant_config(self, vessel_id: int) -> PlantConfig:

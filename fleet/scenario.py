@@ -23,6 +23,7 @@ from plant.config import ExternalForce, PlantConfig, StartPose
 from vehicle_agent.core.allocation import Algorithm
 from vehicle_agent.core.barrier import BarrierParams, RowVariant
 from vehicle_agent.core.deadlock import DeadlockResolution
+from vehicle_agent.core.silence import SilencePolicy
 from vehicle_agent.vessel_spec import VesselSpec, load_vessel
 from vessel_models.loader import load_model
 from vessel_models.model import VesselModel
@@ -75,6 +76,40 @@ class Environment:
     force_east_n: float = 0.0
 
 
+FAULT_KINDS = ("silence",)
+SILENT_BEHAVIOURS = ("follow", "constant_velocity", "brake")
+
+
+@dataclass(frozen=True)
+class Fault:
+    """One entry of a scenario's ``[[faults]]`` (the simulator runs them; docs/design.md "Silent peers").
+
+    ``silence``: nobody hears vessel ``vessel`` from ``from_s`` until ``to_s`` (unset: the end),
+    while it ``behaviour``: ``follow`` (its controller runs on and still hears the others),
+    ``constant_velocity`` (its hull keeps the velocity and heading it had at ``from_s``, no
+    control) or ``brake`` (it hears nobody either and is stopped: it brakes and keeps station).
+    """
+
+    kind: str
+    vessel: int
+    from_s: float
+    to_s: float | None = None
+    behaviour: str = "follow"
+
+    def __post_init__(self) -> None:
+        if self.kind not in FAULT_KINDS:
+            raise ValueError(f"fault kind {self.kind!r}: one of {', '.join(FAULT_KINDS)}")
+        if self.behaviour not in SILENT_BEHAVIOURS:
+            raise ValueError(f"fault behaviour {self.behaviour!r}: one of {', '.join(SILENT_BEHAVIOURS)}")
+        if not (math.isfinite(self.from_s) and self.from_s >= 0):
+            raise ValueError("fault from_s must be >= 0")
+        if self.to_s is not None and not self.to_s > self.from_s:
+            raise ValueError("fault to_s must be after from_s")
+
+    def covers(self, t_s: float) -> bool:
+        return self.from_s <= t_s and (self.to_s is None or t_s < self.to_s)
+
+
 @dataclass(frozen=True)
 class Evaluation:
     """How a run is judged. Distances in metres, speeds in m/s, times in seconds."""
@@ -113,6 +148,9 @@ class Scenario:
     # the simulated hull's vessel, if it is not the one the controllers plan with (model mismatch)
     plant_vessel: str | None = None
     impairment: ImpairmentConfig = field(default_factory=ImpairmentConfig)  # the [impairment] table
+    # peers unheard for long (vehicle_agent/core/silence.py), and the faults the simulator injects
+    silence: SilencePolicy = field(default_factory=SilencePolicy)
+    faults: tuple[Fault, ...] = ()
 
     def __post_init__(self) -> None:
         if self.duration_s <= 0 or self.control_period_s <= 0 or self.physics_step_s <= 0:
@@ -129,6 +167,9 @@ class Scenario:
         ids = [v.id for v in self.vessels]
         if len(ids) < 1 or len(set(ids)) != len(ids):
             raise ValueError(f"vessel ids must be unique and at least one vessel given, got {ids}")
+        unknown = sorted({f.vessel for f in self.faults} - set(ids))
+        if unknown:
+            raise ValueError(f"faults name vessels {unknown} that the scenario does not have (ids {ids})")
 
     @property
     def ids(self) -> tuple[int, ...]:

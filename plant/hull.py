@@ -70,6 +70,16 @@ class Hull:
             self.applied = np.concatenate([np.clip(u[:k], lim.f_min_n, lim.f_max_n), u[k:]])
             self.armed = True
 
+    def coast(self, velocity_ned: np.ndarray) -> None:
+        """Move one control period at a constant NED velocity, heading fixed, no dynamics (a
+        simulator fault: a vessel that keeps its velocity whatever happens)."""
+        n, e, yaw = self.x[0], self.x[1], self.x[2]
+        vn, ve = float(velocity_ned[0]), float(velocity_ned[1])
+        c, s = np.cos(yaw), np.sin(yaw)
+        T = self.period_s
+        self.x = (n + vn * T, e + ve * T, yaw, c * vn + s * ve, -s * vn + c * ve, 0.0)
+        self.step += 1
+
     def advance(self) -> None:
         """Integrate one control period with the applied input."""
         self.x = plant_step(self.model, self.x, self.applied, self.period_s, self.physics_step_s, self.external)

@@ -36,6 +36,7 @@ from .core.allocation import Algorithm
 from .core.barrier import BarrierParams, RowVariant
 from .core.controller import ControllerConfig
 from .core.deadlock import DeadlockResolution
+from .core.silence import SilencePolicy
 from .vessel_spec import VesselSpec, load_vessel
 
 
@@ -64,6 +65,7 @@ class AgentConfig:
     delay_aware: bool = False  # extrapolate peers to now and widen d_min with their age (core/barrier.py)
     staleness_accel_m_s2: float | None = None  # the neighbour acceleration bound of that margin (None: hull's max)
     load_reserve_fraction: float = 0.1  # braking rows: steady load tolerated, fraction of one thruster's f_max
+    silence: SilencePolicy = field(default_factory=SilencePolicy)  # peers unheard for long (core/silence.py)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "algorithm", Algorithm(self.algorithm))
@@ -97,6 +99,7 @@ class AgentConfig:
             delay_aware=self.delay_aware,
             staleness_accel_m_s2=self.staleness_accel_m_s2,
             load_reserve_fraction=self.load_reserve_fraction,
+            silence=self.silence,
         )
 
     def goal_eta(self) -> np.ndarray:

@@ -123,7 +123,10 @@ class AgentNode:
         self.period = cfg.control_period_s
         self.steps = round(cfg.duration_s / self.period) if cfg.duration_s > 0 else None
         self.peers = PeerTable(
-            ids=cfg.peers, timeout_s=peer_timeout_s, model="extrapolate" if cfg.delay_aware else "plain"
+            ids=cfg.peers,
+            timeout_s=peer_timeout_s,
+            model="extrapolate" if cfg.delay_aware else "plain",
+            carry_after_s=controller_cfg.silence.after_s if controller_cfg.silence_active else None,
         )
         self.arrivals = ArrivalLog(cfg.peers, self.period)
         impairment = impairment or ImpairmentConfig()

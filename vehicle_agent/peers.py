@@ -10,7 +10,9 @@ the peer rows of the barrier functions for the present time t:
 
 A peer that goes quiet is never forgotten: after ``timeout_s`` of simulation time without a
 newer message it is held as a stationary obstacle (velocity zero) where it was last
-believed to be. What is not accepted, with a counter for each:
+believed to be. With ``carry_after_s`` set (the silent-peer rule, core/silence.py), a peer
+unheard for longer than that is instead carried forward from its newest state at that
+state's velocity, for as long as it stays quiet, whatever the model. What is not accepted, with a counter for each:
 
 - ``future``: a stamp more than ``future_tolerance_s`` ahead of the present (a lockstep peer
   may be one control period ahead, never more; a clock that is far ahead would pin the
@@ -81,6 +83,7 @@ class PeerTable:
     model: str = "plain"
     future_tolerance_s: float = 1.0
     max_age_s: float = 60.0
+    carry_after_s: float | None = None  # the silent-peer rule: lost peers carried at their velocity
     latest: dict[int, VesselState] = field(default_factory=dict)
     counters: PeerCounters = field(default_factory=PeerCounters)
 
@@ -152,6 +155,10 @@ class PeerTable:
             ids.append(pid)
             ages.append(age)
             row = last.as_peer_row()
+            if self.carry_after_s is not None and age > self.carry_after_s:
+                # lost (core/silence.py): where it is if it kept its velocity
+                rows.append((row[0] + row[2] * age, row[1] + row[3] * age, row[2], row[3]))
+                continue
             if self.model == "extrapolate":
                 ahead = min(age, self.timeout_s)  # negative: carried back to t
                 row = (row[0] + row[2] * ahead, row[1] + row[3] * ahead, row[2], row[3])

@@ -85,6 +85,18 @@ def register(sub) -> None:
     sw.add_argument("--jobs", type=arguments.count, help="worker processes (default: one per core)")
     sw.add_argument("--out", type=Path, default=Path("runs/sweep"), help="output directory (default runs/sweep)")
 
+    si = sub.add_parser(
+        "silence",
+        help="the crossings with vessel 2 falling silent: smallest distance, arrival, holds",
+        description="Runs each hull's four-vessel crossing with braking rows while nobody hears vessel 2 from "
+        "30, 60 or 120 s, for 10 s, 30 s or for good, as it follows its reference (hearing the others), keeps a "
+        "constant velocity, or brakes to a stop; the others run the silent-peer rule "
+        "(vehicle_agent/core/silence.py). Prints one line per run and a table, writes silence.csv.",
+    )
+    si.add_argument("--vessel", choices=["milliampere", "drillship", "both"], default="both")
+    si.add_argument("--jobs", type=arguments.count, help="worker processes (default: one per core)")
+    si.add_argument("--out", type=Path, default=Path("runs/silence"), help="output directory (default runs/silence)")
+
     bench = sub.add_parser(
         "bench",
         help="benchmarks (print a table; CVXPY needed for 'allocation')",
@@ -104,6 +116,7 @@ def register(sub) -> None:
     paper.set_defaults(run=run_paper)
     ev.set_defaults(run=run_evaluate)
     sw.set_defaults(run=run_sweep)
+    si.set_defaults(run=run_silence)
     bench.set_defaults(run=run_bench)
 
 
@@ -178,6 +191,23 @@ def run_sweep(args: argparse.Namespace) -> int:
         print(envelope_sentence(rows, vessel))
     print(f"\n{time.perf_counter() - start:.0f} s; sweep.csv (every run) and sweep.png in {args.out}/")
     return EXIT_OK
+
+
+def run_silence(args: argparse.Namespace) -> int:
+    from fleet.studies.silence import format_table, run_silence
+
+    vessels = ("milliampere", "drillship") if args.vessel == "both" else (args.vessel,)
+    start = time.perf_counter()
+    rows = run_silence(vessels, args.out, args.jobs, log=lambda line: print(line, file=sys.stderr, flush=True))
+    print()
+    for line in format_table(rows):
+        print(line)
+    unsafe = [r for r in rows if not r["safe"]]
+    print(
+        f"\n{len(rows)} runs in {time.perf_counter() - start:.0f} s; {len(unsafe)} below 0.98 d_min; "
+        f"{sum(not r['arrived'] for r in rows)} where a vessel that could arrive did not; {args.out / 'silence.csv'}"
+    )
+    return 0 if not unsafe else 1
 
 
 def run_paper(args: argparse.Namespace) -> int:

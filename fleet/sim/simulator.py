@@ -19,6 +19,11 @@ with the same seed, so a lockstep fleet run reproduces an impaired run too:
     peer:j>i      vessel i's PeerTable gets j's states when the channel delivers them
     to_hull:i     hull i applies the newest command delivered, zero thrust once that is
                   older than the hull's command timeout (bridge.mavlink_profile.COMMAND_TIMEOUT_S)
+
+A scenario's ``[[faults]]`` (fleet.scenario.Fault) run on the same links: a silent vessel's
+states reach nobody; ``brake`` also makes it deaf and stops it (VesselController.step's
+``stop``); ``constant_velocity`` moves its hull at the velocity it had when the fault began,
+with no control, until the fault ends.
 """
 
 from __future__ import annotations
@@ -80,6 +85,7 @@ class SimResult:
     # with equality (fleet.results.metrics.relaxed_ticks reads which rows conflicted)
     row_slack: np.ndarray | None = None
     row_active: np.ndarray | None = None
+    holding: np.ndarray | None = None  # (T, N) bool: holding for a lost peer (vehicle_agent/core/silence.py)
     impairment: ImpairmentConfig = field(default_factory=ImpairmentConfig)
     link_counters: dict | None = None  # impaired runs: each link's ChannelCounters, by link name
 
@@ -104,6 +110,7 @@ class Series:
     iterations: np.ndarray
     row_slack: np.ndarray
     row_active: np.ndarray
+    holding: np.ndarray
 
     @classmethod
     def empty(cls, T: int, N: int, K: int) -> Series:
@@ -120,6 +127,7 @@ class Series:
             iterations=np.zeros((T, N), dtype=np.int32),
             row_slack=np.full((T, N, N), np.nan),
             row_active=np.zeros((T, N, N), dtype=bool),
+            holding=np.zeros((T, N), dtype=bool),
         )
 
     def arrays(self) -> dict[str, np.ndarray]:
@@ -159,7 +167,12 @@ def simulate(
 
     limits = ThrustLimits(model.limits.f_min_n, model.limits.f_max_n)
     k_thr = model.n_thrusters
-    links = None if run.impairment.is_null else _Links(scenario, run.impairment, run.delay_aware)
+    faults = scenario.faults
+    links = None
+    if not run.impairment.is_null or faults:
+        carry = [c.config.silence.after_s if c.config.silence_active else None for c in controllers]
+        links = _Links(scenario, run.impairment, run.delay_aware, carry)
+    coasting: dict[int, np.ndarray] = {}  # vessel index: the NED velocity a constant_velocity fault holds
     for k in range(steps + 1):
         X = np.array([h.x for h in hulls])
         out.x[k] = X
@@ -171,8 +184,21 @@ def simulate(
         published = np.column_stack([seen[:, :2], ned_velocity(seen)])
         t = time_usec(k * period) / 1e6  # the instant as the wire carries it, bit for bit (stamps, ages)
         if links is not None:
-            links.publish(t, published)
+            active = [f for f in faults if f.covers(t)]
+            mute = {scenario.ids.index(f.vessel) for f in active}
+            deaf = {scenario.ids.index(f.vessel) for f in active if f.behaviour == "brake"}
+            links.publish(t, published, mute, deaf)
+            coast = {scenario.ids.index(f.vessel) for f in active if f.behaviour == "constant_velocity"}
         for i in range(N):
+            if links is not None and i in coast:
+                # the fault's vessel drifts at the velocity it had when the fault began, no control
+                velocity = coasting.setdefault(i, published[i, 2:4].copy())
+                hulls[i].coast(velocity)
+                out.u[k, i] = out.u[k - 1, i] if k else 0.0
+                out.status[k, i] = STATUS_CODES[AllocationStatus.WAITING]
+                continue
+            if coasting.pop(i, None) is not None:  # the fault is over: the controller starts afresh from here
+                states[i] = controllers[i].initial_state(seen[i], out.u[k - 1, i])
             if links is None:
                 states[i], decided = controllers[i].step(states[i], seen[i], published[others[i]], cooperative[i])
                 rows_of = others[i]
@@ -191,7 +217,8 @@ def simulate(
                     links.fresh_start[i] = False
                 ids, peer_rows, ages = links.tables[i].snapshot(t)
                 mask = np.array([avoiding[scenario.ids.index(pid)] for pid in ids], dtype=bool)
-                states[i], decided = controllers[i].step(states[i], own, peer_rows, mask, ages)
+                stop = i in deaf
+                states[i], decided = controllers[i].step(states[i], own, peer_rows, mask, ages, stop=stop)
                 rows_of = [scenario.ids.index(pid) for pid in ids]
             a = decided.allocation
             out.u[k, i] = decided.u
@@ -203,6 +230,7 @@ def simulate(
                 out.max_slack[k, i] = float(np.max(a.slack))
                 out.row_slack[k, i, rows_of] = a.slack
                 out.row_active[k, i, rows_of] = a.active
+            out.holding[k, i] = decided.holding
             out.solver_time_s[k, i] = a.solver_time_s
             out.iterations[k, i] = a.iterations
             sent = quantise_command(decided.u[:k_thr], decided.u[k_thr:], limits) if wire else decided.u
@@ -233,7 +261,13 @@ def simulate(
 class _Links:
     """Every impaired link of a run, as the processes have them (see the module docstring)."""
 
-    def __init__(self, scenario: Scenario, impairment: ImpairmentConfig, delay_aware: bool) -> None:
+    def __init__(
+        self,
+        scenario: Scenario,
+        impairment: ImpairmentConfig,
+        delay_aware: bool,
+        carry_after_s: list[float | None] | None = None,
+    ) -> None:
         ids = scenario.ids
         period = scenario.control_period_s
         self.ids = ids
@@ -246,25 +280,30 @@ class _Links:
         self.from_hull = [channel("from_hull", None, i) for i in ids]
         self.to_hull = [channel("to_hull", None, i) for i in ids]
         model = "extrapolate" if delay_aware else "plain"
+        carry = carry_after_s or [None] * len(ids)
         self.tables = [
-            PeerTable(ids=tuple(j for j in ids if j != i), timeout_s=PEER_TIMEOUT_S, model=model) for i in ids
+            PeerTable(ids=tuple(j for j in ids if j != i), timeout_s=PEER_TIMEOUT_S, model=model, carry_after_s=c)
+            for i, c in zip(ids, carry, strict=True)
         ]
         self.own: list[tuple[float, np.ndarray] | None] = [None] * len(ids)
         self.fresh_start = [True] * len(ids)
         self.holds = [CommandHold(COMMAND_TIMEOUT_S) for _ in ids]  # each hull's newest command (plant.hull)
         self.seq = 0
 
-    def publish(self, t: float, published: np.ndarray) -> None:
-        """Every vessel's state stamped t enters every peer link, and what is due is delivered."""
+    def publish(self, t: float, published: np.ndarray, mute=frozenset(), deaf=frozenset()) -> None:
+        """Every vessel's state stamped t enters every peer link, and what is due is delivered;
+        the states of vessels (indices) in ``mute`` reach nobody, and those in ``deaf`` hear nobody."""
         states = [VesselState(vid, self.seq, t, *map(float, row)) for vid, row in zip(self.ids, published, strict=True)]
         self.seq += 1
         for i, receiver in enumerate(self.ids):
             for j, sender in enumerate(self.ids):
                 if j != i:
                     ch = self.peer[(sender, receiver)]
-                    ch.offer(t, t, states[j])
+                    if j not in mute:
+                        ch.offer(t, t, states[j])
                     for state in ch.due(t):
-                        self.tables[i].add(state, t)
+                        if i not in deaf:
+                            self.tables[i].add(state, t)
 
     def own_state(self, i: int, t: float, x: np.ndarray) -> np.ndarray | None:
         ch = self.from_hull[i]

@@ -75,10 +75,17 @@ import scipy.sparse as sp
 from vessel_models.model import VesselModel, thrust_map, thrust_map_and_jacobian
 
 from .barrier import BarrierParams, BarrierRows, barrier_constraint_rows, own_acceleration
-from .braking import BrakingEnvelope, backup_command, braking_constraint_rows, evasion_constraint_rows
+from .braking import (
+    BrakingEnvelope,
+    backup_command,
+    braking_constraint_rows,
+    evasion_constraint_rows,
+    obstacle_constraint_rows,
+)
 
 _EMPTY = np.zeros(0)
 _EMPTY_BOOL = np.zeros(0, dtype=bool)
+_NO_DISKS = np.zeros((0, 3))
 _EMPTY_INT = np.zeros(0, dtype=np.intp)
 
 
@@ -329,6 +336,7 @@ class Allocator:
         ages: np.ndarray | None = None,
         accel_bound_m_s2: float = 0.0,
         braking: BrakingEnvelope | None = None,
+        obstacles: np.ndarray | None = None,
     ) -> AllocationResult:
         """New input from the previous one, the desired force, own state and neighbours.
 
@@ -341,20 +349,30 @@ class Allocator:
         (braking.py), with ``share`` 1/2 for a controlled peer and 1 for an uncontrolled one.
         With braking rows, a neighbour with ``share`` 1 gets an evasion row (braking.py): one that
         avoids nobody, or a cooperative peer handed on while it evades (braking.evading_peers).
+        ``obstacles`` (m, 3) [north, east, radius], braking rows only: fixed disks the own envelope
+        keeps d_min clear of (braking.obstacle_constraint_rows); their rows follow the peers' in
+        the result's h, active and slack.
         """
         k, model = self._k, self.model
         peers = np.asarray(peers, dtype=float).reshape(-1, 4)
-        n = peers.shape[0] if barrier is not None else 0
+        n_peers = peers.shape[0] if barrier is not None else 0
+        disks = _NO_DISKS
+        if obstacles is not None and braking is not None and barrier is not None:
+            disks = np.asarray(obstacles, dtype=float).reshape(-1, 3)
+        n = n_peers + len(disks)  # rows
         u0 = np.asarray(u0, dtype=float)
         x_arr = np.asarray(x, dtype=float)
         tau_d = np.asarray(tau_d, dtype=float)
         flat_peers = peers.ravel()
+        total = float(u0 @ u0 + tau_d @ tau_d + x_arr @ x_arr + flat_peers @ flat_peers)
+        if len(disks):
+            total += float(disks.ravel() @ disks.ravel())
         # a sum of squares is finite exactly when every entry is (NaN and inf propagate;
         # entries beyond 1e150 overflow and are rejected too, which no physical input reaches)
-        if not math.isfinite(float(u0 @ u0 + tau_d @ tau_d + x_arr @ x_arr + flat_peers @ flat_peers)):
+        if not math.isfinite(total):
             hold = np.where(np.isfinite(u0), u0, 0.0)
             return _held(hold, AllocationStatus.INVALID_INPUT, n)
-        self._max_neighbours = max(self._max_neighbours, n)
+        self._max_neighbours = max(self._max_neighbours, n_peers)
         lim = model.limits
         f0 = np.minimum(np.maximum(u0[:k], lim.f_min_n), lim.f_max_n)
         u0 = np.concatenate((f0, u0[k:]))
@@ -367,22 +385,28 @@ class Allocator:
             own_vel = np.array((cy * uu - sy * vv, sy * uu + cy * vv))
 
         # braking rows: the neighbours that do not brake for anyone (uncontrolled)
-        alone = np.ones(n, dtype=bool) if share is None else np.asarray(share) >= 1.0
+        alone_peers = np.ones(n_peers, dtype=bool) if share is None else np.asarray(share) >= 1.0
+        alone = alone_peers if not len(disks) else np.concatenate((alone_peers, np.zeros(len(disks), dtype=bool)))
 
         def rows_at(accel):
             if braking is None:
                 return barrier_constraint_rows(barrier, x_arr[:2], own_vel, accel, peers, share, ages, accel_bound_m_s2)
             rows = braking_constraint_rows(barrier, braking, x_arr[:2], own_vel, accel, peers, share, ages)
-            if alone.any():
+            if alone_peers.any():
                 # a neighbour that does not brake for anyone gets the evasion row, whole (braking.py)
                 evade = evasion_constraint_rows(
                     barrier, braking, x_arr[:2], own_vel, accel, peers, ages, accel_bound_m_s2
                 )
                 rows = BarrierRows(
                     *(
-                        np.where(alone if a.ndim == 1 else alone[:, None], a, b)
+                        np.where(alone_peers if a.ndim == 1 else alone_peers[:, None], a, b)
                         for a, b in zip(_fields(evade), _fields(rows), strict=True)
                     )
+                )
+            if len(disks):
+                fixed = obstacle_constraint_rows(barrier, braking, x_arr[:2], own_vel, accel, disks)
+                rows = BarrierRows(
+                    *(np.concatenate((a, b)) for a, b in zip(_fields(rows), _fields(fixed), strict=True))
                 )
             return rows
 

@@ -293,6 +293,32 @@ def braking_constraint_rows(
     if ages is not None:
         extra = np.maximum(np.asarray(ages, dtype=float), 0.0)
         peer_pos = peer_pos - peers[:, 2:4] * extra[:, None]  # back to where it was when it said so
+    peer_centre, peer_radius = _disks(env, peer_pos, peers[:, 2:4], extra)[:2]
+    return _rows_against_disks(params, env, own_pos, own_vel, accel, peer_centre, peer_radius, share, peers)
+
+
+def obstacle_constraint_rows(
+    params: BarrierParams,
+    env: BrakingEnvelope,
+    own_pos: np.ndarray,
+    own_vel: np.ndarray,
+    accel,  # barrier.OwnAcceleration
+    disks: np.ndarray,
+) -> BarrierRows:
+    """Braking rows against fixed disks (m, 3) [north, east, radius], taken whole: the own
+    envelope kept d_min clear of each (a lost peer's envelope where it was last heard of,
+    silence.py). ``distance_m`` is the distance to each disk's centre."""
+    disks = np.asarray(disks, dtype=float).reshape(-1, 3)
+    still = np.column_stack((disks[:, :2], np.zeros((len(disks), 2))))  # whole (share 1), not moving
+    return _rows_against_disks(
+        params, env, own_pos, own_vel, accel, disks[:, :2], disks[:, 2], np.ones(len(disks)), still
+    )
+
+
+def _rows_against_disks(params, env, own_pos, own_vel, accel, peer_centre, peer_radius, share, peers) -> BarrierRows:
+    """The rows of :func:`braking_constraint_rows` once the other side's disks are known;
+    ``peers`` (n, 4) gives an uncontrolled peer's velocity and every peer's distance."""
+    n = peers.shape[0]
     own_vel = np.asarray(own_vel, dtype=float)
     vx, vy = float(own_vel[0]), float(own_vel[1])
     a_b = env.decel_m_s2
@@ -304,7 +330,6 @@ def braking_constraint_rows(
     s0_eps = float(np.hypot(s0, env.speed_smoothing_m_s))
     kappa0 = T / 2 + s0 / (4 * a_b)
     radius = s0_eps * linear0 + s0 * s0 / (4 * a_b) + at_rest
-    peer_centre, peer_radius = _disks(env, peer_pos, peers[:, 2:4], extra)[:2]
     diff = np.array((float(own_pos[0]) + vx * kappa0, float(own_pos[1]) + vy * kappa0)) - peer_centre  # (n, 2)
     gap = np.hypot(diff[:, 0], diff[:, 1])
     e = diff / np.maximum(gap, _MIN_SEPARATION_M)[:, None]

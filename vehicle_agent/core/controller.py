@@ -15,7 +15,7 @@ iteration count, not the problem).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -23,7 +23,7 @@ from vessel_models.model import VesselModel, hydrodynamic_force, ned_velocity
 
 from .allocation import Algorithm, AllocationResult, AllocationWeights, Allocator, SolverSettings
 from .barrier import BarrierParams, RowVariant
-from .braking import braking_envelope, evading_peers
+from .braking import backup_force, braking_envelope, envelopes, evading_peers
 from .control import (
     PidParams,
     ReferenceState,
@@ -37,6 +37,7 @@ from .control import (
     reference_step,
 )
 from .deadlock import BiasFrame, DeadlockResolution, deadlock_terms
+from .silence import NOT_HOLDING, HoldState, SilencePolicy, lost_peers, near_lost, next_hold
 
 
 @dataclass(frozen=True)
@@ -62,6 +63,8 @@ class ControllerConfig:
     # "braking" rows: the steady external load they must tolerate, as a fraction of one
     # thruster's f_max (braking.py; it lowers the deceleration the backup plans with)
     load_reserve_fraction: float = 0.1
+    # peers unheard for long: carried forward, taken whole, and held for when near (silence.py)
+    silence: SilencePolicy = field(default_factory=SilencePolicy)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "barrier_rows", RowVariant(self.barrier_rows))
@@ -80,6 +83,21 @@ class ControllerConfig:
             return self.staleness_accel_m_s2
         return max_acceleration(self.model)
 
+    @property
+    def silence_active(self) -> bool:
+        """Whether the silent-peer rule runs (never for a vessel that avoids nobody)."""
+        return self.use_barrier and self.silence.active(self.barrier_rows is RowVariant.BRAKING)
+
+
+def _per_peer(result: AllocationResult, n: int, owners: np.ndarray) -> AllocationResult:
+    """Fold the rows after the first ``n`` (one per lost peer ``owners``) into their peer's
+    entry: the smaller h, the larger slack, active if either is."""
+    h, slack, active = result.h[:n].copy(), result.slack[:n].copy(), result.active[:n].copy()
+    h[owners] = np.minimum(h[owners], result.h[n:])
+    slack[owners] = np.maximum(slack[owners], result.slack[n:])
+    active[owners] |= result.active[n:]
+    return replace(result, h=h, slack=slack, active=active)
+
 
 def max_acceleration(model: VesselModel) -> float:
     """A hull's largest linear acceleration from rest: every thruster at full thrust, one direction,
@@ -93,6 +111,7 @@ class ControllerState:
     reference: ReferenceState
     integral: np.ndarray  # (3,)
     u: np.ndarray  # (2k,) the input applied during the last period (u0 of eq. 21)
+    hold: HoldState = NOT_HOLDING  # the silent-peer rule's hold (silence.py)
 
 
 @dataclass(frozen=True, eq=False)
@@ -101,6 +120,8 @@ class ControlOutput:
     tau_d: np.ndarray
     allocation: AllocationResult
     accel_bias_ned: np.ndarray
+    holding: bool = False  # holding for a lost peer (silence.py)
+    lost: np.ndarray | None = None  # (n,) bool: the peers lost this tick (None: the rule is off)
 
 
 class VesselController:
@@ -114,6 +135,10 @@ class VesselController:
         self.braking = None
         if config.barrier_rows is RowVariant.BRAKING:
             self.braking = braking_envelope(config.model, config.control_period_s, config.load_reserve_fraction)
+        # the backup manoeuvre a hold runs (the braking rows' own, or the same constants for the others)
+        self._backup = self.braking
+        if self._backup is None:
+            self._backup = braking_envelope(config.model, config.control_period_s, config.load_reserve_fraction)
         self.allocator = Allocator(
             config.model,
             config.algorithm,
@@ -135,29 +160,65 @@ class VesselController:
         peers: np.ndarray,
         cooperative: np.ndarray | None = None,
         ages: np.ndarray | None = None,
+        stop: bool = False,
     ) -> tuple[ControllerState, ControlOutput]:
         """One control period: own state ``x`` (6,), peers (n, 4) north/east/v_north/v_east.
 
         ``cooperative`` (n,) bool: which peers run the same avoidance (used by ``shared`` and
         ``braking`` rows; None = none of them: every row takes the whole pair). ``ages`` (n,): how old each peer
-        row's information is, s (used by the delay-aware barrier; None = current).
+        row's information is, s (used by the delay-aware barrier and the silent-peer rule,
+        silence.py; None = current). ``stop``: hold as if a lost peer were near (a stop commanded
+        from outside; the simulator's ``brake`` fault), with the rule on or not.
         """
         cfg = self.config
         x = np.asarray(x, dtype=float)
         peers = np.asarray(peers, dtype=float).reshape(-1, 4)
         eta, nu = x[:3], x[3:]
-        ref = state.reference
-        eta_d_ddot = reference_acceleration(self.reference_filter, ref, self.goal)
+        ref, integral, goal = state.reference, state.integral, self.goal
+        lost, hold, peer_ages = None, NOT_HOLDING, ages
+        if cfg.silence_active or stop:
+            lost = lost_peers(ages, len(peers), cfg.silence) if cfg.silence_active else np.zeros(len(peers), bool)
+            near = near_lost(eta[:2], peers, ages, lost, cfg.silence.range_m(cfg.barrier.d_min_m))
+            hold = next_hold(state.hold, near or stop, bool(lost.any()), cfg.control_period_s, cfg.silence)
+            if stop and not hold.holding:  # a commanded stop does not run out
+                hold = HoldState(ticks=1)
+            if hold.holding != state.hold.holding:  # entering or leaving a hold: start the reference here
+                ref, integral = reference_start(eta), np.zeros(3)
+            if hold.holding:
+                braking = hold.pose is None and math.hypot(nu[0], nu[1]) > self._backup.speed_smoothing_m_s
+                if hold.pose is None and not braking:  # at rest: keep station where it stopped
+                    hold = HoldState(ticks=hold.ticks, pose=eta.copy())
+                    ref, integral = reference_start(eta), np.zeros(3)
+                if braking:
+                    ref, integral = reference_start(eta), np.zeros(3)
+                goal = eta if braking else hold.pose
+            if cooperative is not None and lost.any():  # a lost peer is taken whole, as one that avoids nobody
+                cooperative = np.asarray(cooperative, dtype=bool) & ~lost
+        obstacles, lost_idx, dl_peers = None, None, peers
+        if lost is not None and lost.any() and self.braking is not None:
+            # where a lost peer that brakes ends up: its envelope from its last known state, with
+            # the rule's own delay as extra reaction (silence.py), kept clear as a fixed disk
+            lost_idx = np.flatnonzero(lost)
+            age = np.asarray(peer_ages, dtype=float)[lost_idx]
+            last = peers[lost_idx, :2] - peers[lost_idx, 2:4] * age[:, None]
+            disks = envelopes(self.braking, last, peers[lost_idx, 2:4], cfg.silence.after_s)
+            obstacles = np.column_stack((disks.centre, disks.radius))
+            # the deadlock resolution steers round them as round a vessel at the disk's edge
+            away = eta[:2] - disks.centre
+            gap = np.maximum(np.hypot(away[:, 0], away[:, 1]), 1e-9)
+            edge = disks.centre + away * (np.minimum(disks.radius, gap) / gap)[:, None]
+            dl_peers = np.vstack((peers, np.column_stack((edge, np.zeros((len(edge), 2))))))
+        eta_d_ddot = reference_acceleration(self.reference_filter, ref, goal)
         bias = np.zeros(3)
         limit = math.inf
         along = None
-        if cfg.deadlock.enabled:
+        if cfg.deadlock.enabled and not hold.holding:
             to_goal = math.hypot(self.goal[0] - eta[0], self.goal[1] - eta[1])
             course = float(eta[2])
             if cfg.deadlock.frame is BiasFrame.GOAL and to_goal > 0.0:
                 course = math.atan2(self.goal[1] - eta[1], self.goal[0] - eta[0])
             bias[:2], _, ahead, push = deadlock_terms(
-                cfg.deadlock, cfg.barrier.d_min_m, eta[:2], course, peers, to_goal
+                cfg.deadlock, cfg.barrier.d_min_m, eta[:2], course, dl_peers, to_goal
             )
             # the weight as the bias's length carries it (the rounding every recorded run used)
             weight = math.hypot(bias[0], bias[1]) / cfg.deadlock.accel_m_s2 if cfg.deadlock.accel_m_s2 else 0.0
@@ -166,20 +227,23 @@ class VesselController:
                 along = ahead
             bias[:2] += push
         hydro = np.array(hydrodynamic_force(cfg.model, float(nu[0]), float(nu[1]), float(nu[2])))
-        tau_d = nonlinear_pid(
-            cfg.model,
-            self.gains,
-            eta,
-            nu,
-            ref.eta_d,
-            ref.eta_d_dot,
-            eta_d_ddot,
-            state.integral,
-            bias,
-            hydro,
-            limit,
-            along,
-        )
+        if hold.holding and hold.pose is None:
+            tau_d = backup_force(cfg.model, self._backup, x)  # braking to rest (braking.py)
+        else:
+            tau_d = nonlinear_pid(
+                cfg.model,
+                self.gains,
+                eta,
+                nu,
+                ref.eta_d,
+                ref.eta_d_dot,
+                eta_d_ddot,
+                integral,
+                bias,
+                hydro,
+                limit,
+                along,
+            )
         share = None
         if cfg.barrier_rows is not RowVariant.PAPER and cooperative is not None:
             cooperative = np.asarray(cooperative, dtype=bool)
@@ -205,10 +269,17 @@ class VesselController:
             ages=ages,
             accel_bound_m_s2=accel_bound,
             braking=self.braking,
+            obstacles=obstacles,
         )
+        if lost_idx is not None and result.h.size > len(peers):
+            result = _per_peer(result, len(peers), lost_idx)
         new_state = ControllerState(
-            reference=reference_step(self.reference_filter, ref, self.goal),
-            integral=integral_step(self.gains, state.integral, pose_error(eta, ref.eta_d), cfg.control_period_s),
+            reference=reference_step(self.reference_filter, ref, goal),
+            integral=integral_step(self.gains, integral, pose_error(eta, ref.eta_d), cfg.control_period_s),
             u=result.u,
+            hold=hold,
         )
-        return new_state, ControlOutput(u=result.u, tau_d=tau_d, allocation=result, accel_bias_ned=bias)
+        output = ControlOutput(
+            u=result.u, tau_d=tau_d, allocation=result, accel_bias_ned=bias, holding=hold.holding, lost=lost
+        )
+        return new_state, output
