@@ -498,18 +498,20 @@ class Allocator:
             # (an evasion row's miss keeps it: its least violation is the command taken, and
             # the 2-cycle was seen there, random-milliampere-n4-s1045 with an uncontrolled vessel)
             misses = residual is not None and float(residual.min()) < 0.0
-            misses = misses and not (alone & (residual < 0.0)).any()
+            evasion_missed = misses and bool((alone & (residual < 0.0)).any())
+            misses = misses and not evasion_missed
             hold = self._exact_objective(u0, b0, tau_d)
             if b1 is None:
                 b1 = thrust_map(model, u0 + du)
             taken = self._exact_objective(u0, b1, tau_d, du)
             rate = self._rate
             shrink = taken > hold and not misses
-            if shrink:
+            if shrink and not evasion_missed:
                 # only when the linearisation, not the rows, made the step worse than holding: when
                 # its own prediction is as bad, the rows asked for the loss and a smaller box
                 # cannot win it back (on the benchmark 79 of 500 drillship ticks re-solved twice
-                # for a gain below 1 %)
+                # for a gain below 1 %). Not when an evasion row is missed: the 2-cycle of
+                # random-milliampere-n4-s1045 came back there (0.931 d_min against 1.35)
                 predicted = self._exact_objective(u0, b0 + B0 @ du, tau_d, du)
                 shrink = taken - predicted > 0.5 * (taken - hold)
             for _ in range(2 if shrink else 0):
