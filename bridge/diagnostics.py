@@ -53,6 +53,15 @@ JSON_SCHEMA = {
             **_NUMBERS,
             "description": "simulation-time age of the newest state of each peer in 'peers' at this tick",
         },
+        "holding": {
+            "type": "boolean",
+            "description": "braking to rest or keeping station for a lost peer (vehicle_agent/core/silence.py)",
+        },
+        "lost": {
+            "type": "array",
+            "items": {"type": "boolean"},
+            "description": "whether each peer in 'peers' is lost (unheard longer than the silent-peer rule's after_s)",
+        },
         "lockstep_timeouts": {"type": "integer"},
         "peer_latency_ms": {"type": "object"},
         "published": {"type": "object", "description": "final record: messages this agent published, by topic"},
@@ -117,6 +126,9 @@ def encode_tick(
                 "row_active": [bool(v) for v in a.active],
             }
         )
+        if getattr(out, "lost", None) is not None:  # the silent-peer rule runs
+            record["holding"] = bool(out.holding)
+            record["lost"] = [bool(v) for v in out.lost]
     return json.dumps(record).encode()
 
 

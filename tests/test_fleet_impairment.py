@@ -15,7 +15,7 @@ from collections import defaultdict
 
 import numpy as np
 import pytest
-from helpers import leftovers, run_fleet_beside, short_scenario
+from helpers import SHIPPED, leftovers, run_fleet_beside, short_scenario
 
 from bridge.clock import parse_clock
 from bridge.impairment import ImpairmentConfig, parse_spec
@@ -234,4 +234,31 @@ def test_realtime_delay_is_wall_time_and_a_restarted_agent_is_heard_again(tmp_pa
         assert run.final[vid]["peer_table"]["restarts"] == 0  # its stamps went on: no special rule needed
     summary = summarize(run.result)
     assert summary["min_distance_m"] >= 0.98 * summary["d_min_m"]
+    assert leftovers(str(tmp_path)) == []
+
+
+def test_a_silent_peer_makes_the_agents_hold_exactly_as_in_the_simulator(tmp_path):
+    """A lockstep circle of four milliAmpere ferries with braking rows (the silent-peer rule on
+    by default): nobody hears vessel 2 from 20 s to 50 s. The processes reproduce the
+    simulator; the diagnostics say from 21 s (1 s after the last state) that vessels 1, 3 and 4
+    have lost vessel 2 and hold, until it is heard again at 50 s; vessel 2 lost nobody."""
+    path = tmp_path / "circle.toml"
+    path.write_text((SHIPPED / "circle-4-milliampere.toml").read_text().replace("duration_s = 500", "duration_s = 80"))
+    sc = load_scenario(path)
+    impairment = ImpairmentConfig(seed=1, rules=(parse_spec("peer:2>*:outages=20-50"),))
+    options = RunOptions(impairment=impairment)
+    run = run_fleet(sc, options, parse_clock("lockstep"), tmp_path / "up", fleet=f"s{tmp_path.name[-8:]}")
+    assert run.died == [] and run.lockstep_timeouts == 0
+    reference = simulate(sc, RunOptions(impairment=impairment, wire=True))
+    _reproduces(run, reference)
+    np.testing.assert_array_equal(run.result.holding, reference.holding)
+    records = _diagnostics(run.recording)
+    for vid in (1, 3, 4):
+        ticks = [r for r in records[vid] if not r["done"]]
+        lost = {round(r["t"], 1) for r in ticks if r["lost"][r["peers"].index(2)]}
+        held = {round(r["t"], 1) for r in ticks if r["holding"]}
+        assert min(lost) == 21.0 and max(lost) == 49.9, vid  # unheard for more than 1 s: 21.0 .. 49.9
+        assert held and held <= lost, vid
+    assert not any(any(r["lost"]) for r in records[2] if not r["done"])
+    assert summarize(run.result)["min_distance_m"] >= 0.98 * summarize(run.result)["d_min_m"]
     assert leftovers(str(tmp_path)) == []

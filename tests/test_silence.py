@@ -195,3 +195,24 @@ def test_a_coasting_hull_moves_at_its_velocity():
     c, s = math.cos(0.5), math.sin(0.5)
     assert [c * x[3] - s * x[4], s * x[3] + c * x[4]] == pytest.approx([0.3, -0.4])
     assert x[2] == 0.5 and x[5] == 0.0 and hull.step == 10
+
+
+def test_diagnostics_and_the_live_table_say_what_a_vessel_hears():
+    import json
+
+    import jsonschema
+
+    from bridge.diagnostics import JSON_SCHEMA, encode_tick
+    from fleet.cli.progress import hearing
+
+    _, ctl = _controller()
+    x = np.zeros(6)
+    state = ctl.initial_state(x)
+    peers = np.array([[0.0, 60.0, 0.0, 0.0], [0.0, -300.0, 0.0, 0.0]])
+    for ages, words in [([0.1, 0.1], "all heard"), ([3.0, 0.1], "lost 1, hold"), ([3.0, 3.0], "deaf, hold")]:
+        state, out = ctl.step(state, x, peers, np.array([True, True]), np.array(ages))
+        record = json.loads(encode_tick(1.0, x, out.u, out, peers=([2, 3], np.array(ages))))
+        jsonschema.validate(record, JSON_SCHEMA)
+        assert record["lost"] == [a > 1.0 for a in ages]
+        assert hearing(record) == words
+    assert hearing({"t": 0.0}) == "-"

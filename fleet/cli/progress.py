@@ -39,10 +39,20 @@ class Progress:
                 self._last = decile
 
 
+def hearing(rec: dict) -> str:
+    """The live table's peers column for one diagnostics record."""
+    lost = rec.get("lost") or []
+    if not any(lost):
+        return "-" if "lost" not in rec else "all heard"
+    text = "deaf" if all(lost) else f"lost {sum(lost)}"
+    return text + ", hold" if rec.get("holding") else text
+
+
 class FleetStatus:
     """``fleet up``'s live table: per vessel, the latest time, position, nearest distance,
-    QP status and diagnostics rate. Redrawn in place on a terminal (at most 4 times a
-    second); elsewhere one plain block every 10 % of the run."""
+    QP status, what it hears (``deaf``: no peer; ``lost K``: K peers lost; ``hold``: braking or
+    keeping station for a lost peer; vehicle_agent/core/silence.py) and diagnostics rate.
+    Redrawn in place on a terminal (at most 4 times a second); elsewhere one plain block every 10 % of the run."""
 
     def __init__(self, steps: int, stream: TextIO | None = None, enabled: bool = True) -> None:
         self.steps = max(1, steps)
@@ -75,7 +85,9 @@ class FleetStatus:
         rows = self._rows(records)
         if self.tty and self._lines:
             self.stream.write(f"\x1b[{self._lines}F")
-        header = f"{'vessel':>6} {'t [s]':>8} {'north':>9} {'east':>9} {'nearest':>9} {'QP':>12} {'diag/s':>7}"
+        header = (
+            f"{'vessel':>6} {'t [s]':>8} {'north':>9} {'east':>9} {'nearest':>9} {'QP':>12} {'peers':>10} {'diag/s':>7}"
+        )
         lines = [header, *rows]
         self.stream.write("\n".join(line + ("\x1b[K" if self.tty else "") for line in lines) + "\n")
         self.stream.flush()
@@ -104,6 +116,6 @@ class FleetStatus:
             )
             rows.append(
                 f"{vid:>6} {rec['t']:8.1f} {x[0]:9.2f} {x[1]:9.2f} {nearest:9.2f} "
-                f"{rec.get('status', 'done' if rec.get('done') else '-'):>12} {rate:7.1f}"
+                f"{rec.get('status', 'done' if rec.get('done') else '-'):>12} {hearing(rec):>10} {rate:7.1f}"
             )
         return rows

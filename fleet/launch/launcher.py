@@ -463,6 +463,7 @@ def _assemble(run: ResolvedRun, records) -> tuple[SimResult, int]:
                 out.max_slack[k, i] = rec["max_slack"]
                 out.solver_time_s[k, i] = rec["solver_time_us"] * 1e-6
                 out.iterations[k, i] = rec["iterations"]
+                out.holding[k, i] = rec.get("holding", False)
                 if rec.get("slack"):
                     js = [index[pid] for pid in rec["peers"]]
                     out.row_slack[k, i, js] = rec["slack"]
