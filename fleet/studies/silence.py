@@ -1,11 +1,11 @@
 """``fleet silence``: the four-vessel crossings with one vessel falling silent.
 
-Each run is a hull's crossing with braking rows and the deadlock resolution the library runs
-them with, and one ``silence`` fault (fleet.scenario.Fault): vessel 2 is heard by nobody from
-an onset, for a duration or for good, while it follows its reference (still hearing the
-others), keeps a constant velocity with no control, or brakes to a stop and keeps station
-(hearing nobody either). The other vessels run the silent-peer rule
-(vehicle_agent/core/silence.py).
+Each run is a hull's crossing, run for 600 s instead of 400 s, with braking rows and the
+deadlock resolution the library runs them with, and one ``silence`` fault
+(fleet.scenario.Fault): vessel 2 is heard by nobody from an onset, for a duration or for
+good, while it follows its reference (still hearing the others), keeps a constant velocity
+with no control, or brakes to a stop and keeps station (hearing nobody either). The other
+vessels run the silent-peer rule (vehicle_agent/core/silence.py).
 
 Judged per run: the smallest distance over d_min; whether every vessel that can still reach
 its goal did (vessel 2 cannot while it is stopped or drifting for good); how long each vessel
@@ -35,6 +35,9 @@ ONSETS = (30.0, 60.0, 120.0)
 DURATIONS = (10.0, 30.0, math.inf)
 SILENT = 2
 SAFE_RATIO = 0.98
+# the crossings' 400 s leave no time for a hold: a vessel held 60 s restarts from rest, and its
+# reference filter (a 35 s time constant) needs about 200 s more to bring it to its goal
+DURATION_S = 600.0
 
 
 @dataclass(frozen=True)
@@ -60,6 +63,7 @@ def scenario_for(case: Case):
     return replace(
         sc,
         name=case.name,
+        duration_s=DURATION_S,
         barrier_rows=RowVariant.BRAKING,
         deadlock_resolution=deadlock_resolution(LIBRARY[case.vessel]),
         faults=(Fault("silence", SILENT, case.onset_s, end, case.behaviour),),
