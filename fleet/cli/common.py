@@ -171,6 +171,12 @@ def report(summary: dict, scenario, wall: float, out: Path | None, as_json: bool
                 if relaxed["several_rows"]
                 else f"  relaxed ticks {relaxed['ticks']}, each against one row (the thrust limits)"
             )
+        held = {v["id"]: v["held_s"] for v in summary["per_vessel"] if v.get("held_s")}
+        if held:
+            print(
+                "  held for a lost peer (vehicle_agent/core/silence.py): "
+                + ", ".join(f"vessel {vid} {sec:.1f} s" for vid, sec in held.items())
+            )
         if not summary["started_inside_safe_set"]:
             print("  SCENARIO ERROR: some pair starts with h < 0, outside the safe set; no barrier can keep it")
         print(f"  {scenario.duration_s:g} s simulated in {wall:.1f} s ({summary['real_time_factor']:.0f}x real time)")

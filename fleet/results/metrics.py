@@ -248,6 +248,9 @@ def summarize(result: SimResult) -> dict[str, Any]:
                 "arrival_time_s": arrivals[i],
                 "min_distance_m": float(d[:, others].min()) if others else None,
                 "utilization_percent": [float(v) for v in util[i]],
+                "held_s": float(result.holding[:, i].sum() * sc.control_period_s)
+                if result.holding is not None
+                else 0.0,
             }
         )
     solver_us = result.solver_time_s[:-1] * 1e6
