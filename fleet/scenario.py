@@ -87,7 +87,8 @@ class Fault:
     ``silence``: nobody hears vessel ``vessel`` from ``from_s`` until ``to_s`` (unset: the end),
     while it ``behaviour``: ``follow`` (its controller runs on and still hears the others),
     ``constant_velocity`` (its hull keeps the velocity and heading it had at ``from_s``, no
-    control) or ``brake`` (it hears nobody either and is stopped: it brakes and keeps station).
+    control) or ``brake`` (it hears nobody either and is stopped: it brakes to rest and keeps
+    station, avoiding nobody).
     """
 
     kind: str

@@ -216,3 +216,13 @@ def test_diagnostics_and_the_live_table_say_what_a_vessel_hears():
         assert record["lost"] == [a > 1.0 for a in ages]
         assert hearing(record) == words
     assert hearing({"t": 0.0}) == "-"
+
+
+def test_a_commanded_stop_brakes_and_avoids_nobody():
+    _, ctl = _controller()
+    x = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0])
+    state = ctl.initial_state(x)
+    peers = np.array([[0.0, 30.0, 0.0, 0.0]])
+    state, out = ctl.step(state, x, peers, np.array([True]), np.array([0.0]), stop=True)
+    assert out.holding and out.allocation.h.size == 0  # no rows: it does what its peers' disks assume
+    assert out.tau_d[0] < 0  # braking along its velocity

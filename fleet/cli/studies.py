@@ -94,6 +94,11 @@ def register(sub) -> None:
         "(vehicle_agent/core/silence.py). Prints one line per run and a table, writes silence.csv.",
     )
     si.add_argument("--vessel", choices=["milliampere", "drillship", "both"], default="both")
+    si.add_argument(
+        "--behaviours",
+        default="follow,constant_velocity,brake",
+        help="comma list of what the silent vessel does (default follow,constant_velocity,brake)",
+    )
     si.add_argument("--jobs", type=arguments.count, help="worker processes (default: one per core)")
     si.add_argument("--out", type=Path, default=Path("runs/silence"), help="output directory (default runs/silence)")
 
@@ -194,11 +199,16 @@ def run_sweep(args: argparse.Namespace) -> int:
 
 
 def run_silence(args: argparse.Namespace) -> int:
+    from fleet.scenario import SILENT_BEHAVIOURS
     from fleet.studies.silence import format_table, run_silence
 
     vessels = ("milliampere", "drillship") if args.vessel == "both" else (args.vessel,)
+    behaviours = tuple(b.strip() for b in args.behaviours.split(","))
+    if not behaviours or any(b not in SILENT_BEHAVIOURS for b in behaviours):
+        raise ConfigError(f"--behaviours {args.behaviours!r}: a comma list of {', '.join(SILENT_BEHAVIOURS)}")
     start = time.perf_counter()
-    rows = run_silence(vessels, args.out, args.jobs, log=lambda line: print(line, file=sys.stderr, flush=True))
+    log = lambda line: print(line, file=sys.stderr, flush=True)  # noqa: E731
+    rows = run_silence(vessels, args.out, args.jobs, log=log, behaviours=behaviours)
     print()
     for line in format_table(rows):
         print(line)

@@ -122,9 +122,9 @@ def describe(r: dict) -> str:
     )
 
 
-def run_silence(vessels, out_dir: Path, jobs: int | None = None, log=print) -> list[dict]:
+def run_silence(vessels, out_dir: Path, jobs: int | None = None, log=print, behaviours=BEHAVIOURS) -> list[dict]:
     out_dir.mkdir(parents=True, exist_ok=True)
-    todo = cases(vessels)
+    todo = cases(vessels, behaviours)
     rows = run_logged(run_case, todo, jobs, describe, log, "fleet silence")
     order = {c.name: i for i, c in enumerate(todo)}
     rows.sort(key=lambda r: order[Case(r["vessel"], r["behaviour"], r["onset_s"], _duration(r)).name])

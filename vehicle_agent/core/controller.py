@@ -167,8 +167,9 @@ class VesselController:
         ``cooperative`` (n,) bool: which peers run the same avoidance (used by ``shared`` and
         ``braking`` rows; None = none of them: every row takes the whole pair). ``ages`` (n,): how old each peer
         row's information is, s (used by the delay-aware barrier and the silent-peer rule,
-        silence.py; None = current). ``stop``: hold as if a lost peer were near (a stop commanded
-        from outside; the simulator's ``brake`` fault), with the rule on or not.
+        silence.py; None = current). ``stop``: brake to rest and keep station, avoiding nobody (a stop
+        commanded from outside: the simulator's ``brake`` fault, a vessel that does exactly what
+        its neighbours' fixed disks assume of it), with the rule on or not.
         """
         cfg = self.config
         x = np.asarray(x, dtype=float)
@@ -263,7 +264,7 @@ class VesselController:
             tau_d,
             x,
             peers,
-            cfg.barrier if cfg.use_barrier else None,
+            cfg.barrier if cfg.use_barrier and not stop else None,
             hydro=hydro,
             share=share,
             ages=ages,
