@@ -93,8 +93,13 @@ def lifetime_options():
     parent, group = _group("lifetime")
     group.add_argument(
         "--exit-with-parent",
-        action="store_true",
-        help="stop when the process that started this one goes away (fleet up sets it)",
+        nargs="?",
+        type=int,
+        const=0,
+        default=None,
+        metavar="PID",
+        help="stop when the process that started this one goes away; with PID, when that process does "
+        "(fleet up passes its own, so a launcher killed before this process has started is noticed too)",
     )
     return parent
 

@@ -49,7 +49,7 @@ def stop_flag() -> StopFlag:
     return flag
 
 
-def orphan_check(enabled: bool, parent: int | None = None) -> Callable[[], bool]:
+def orphan_check(enabled: bool | int | None, parent: int | None = None) -> Callable[[], bool]:
     """A function that is True once the process that started us has gone (we were re-parented).
 
     ``fleet up`` starts its children with this on, so a launcher killed outright (SIGKILL, a
@@ -58,10 +58,13 @@ def orphan_check(enabled: bool, parent: int | None = None) -> Callable[[], bool]
     (``PR_SET_PDEATHSIG``), which the stop flag turns into a clean shutdown at once; the poll
     of the parent's pid stays as the fallback everywhere else. ``parent``: the pid the caller
     knows started us (a worker pool passes it), which also catches a parent that died before
-    this call; None: whoever is our parent now.
+    this call; None: whoever is our parent now. ``enabled`` may be the value of
+    ``--exit-with-parent [PID]`` itself: None is off, 0 on, a PID on with that parent.
     """
-    if not enabled:
+    if enabled is None or enabled is False:
         return lambda: False
+    if parent is None and enabled is not True and int(enabled) > 0:
+        parent = int(enabled)
     parent = os.getppid() if parent is None else parent
     if sys.platform.startswith("linux"):
         try:

@@ -6,6 +6,7 @@ with the child's own parser, so the launcher cannot drift from what its children
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 from bridge.clock import Clock
@@ -31,6 +32,7 @@ def router_argv(python: str, listen: str, pid_file: Path, auth_file: Path) -> li
         "--pid-file",
         str(pid_file),
         "--exit-with-parent",
+        str(os.getpid()),  # the launcher: a child that starts after it died still notices
         "--auth-file",
         str(auth_file),
     ]
@@ -67,6 +69,7 @@ def recorder_argv(
         "--ready-file",
         str(ready_file),
         "--exit-with-parent",
+        str(os.getpid()),  # the launcher: a child that starts after it died still notices
         "--quiet",
         "--zenoh-credentials-file",
         str(credentials_file),
@@ -92,6 +95,7 @@ def hull_argv(
         "--clock",
         str(clock),
         "--exit-with-parent",
+        str(os.getpid()),  # the launcher: a child that starts after it died still notices
         "--signing-key-file",
         str(key_file),
         *impairment_argv(impairment),
@@ -125,6 +129,7 @@ def agent_argv(
         str(credentials_file),
         "--wait-start",  # both clocks: start-up time is not a message delay
         "--exit-with-parent",
+        str(os.getpid()),  # the launcher: a child that starts after it died still notices
         "--signing-key-file",
         str(key_file),
         *impairment_argv(impairment),

@@ -16,13 +16,18 @@ import threading
 
 
 def serve_router(
-    listen: list[str], pid_file: str | None = None, exit_with_parent: bool = False, auth_file: str | None = None
+    listen: list[str],
+    pid_file: str | None = None,
+    exit_with_parent: bool | int | None = None,
+    auth_file: str | None = None,
 ) -> int:
     import os
 
     # who started us, taken before the slow session start: a launcher killed while zenoh.open
-    # runs would otherwise leave a router that takes its new parent for its own
-    parent = os.getppid()
+    # runs would otherwise leave a router that takes its new parent for its own (fleet up names
+    # itself, which also covers a launcher killed before this line ran)
+    named = isinstance(exit_with_parent, int) and not isinstance(exit_with_parent, bool) and exit_with_parent > 0
+    parent = exit_with_parent if named else os.getppid()
 
     import zenoh
 
