@@ -12,6 +12,14 @@ from bridge.config import ConfigError
 from fleet.cli.common import EXIT_OK, floats
 from vehicle_agent.core.barrier import RowVariant
 
+HULLS = ("milliampere", "drillship")
+VESSEL_CHOICES = [*HULLS, "both"]  # the studies' --vessel
+
+
+def _vessels(choice: str) -> tuple[str, ...]:
+    """The hulls a study's ``--vessel`` names."""
+    return HULLS if choice == "both" else (choice,)
+
 
 def register(sub) -> None:
     paper = sub.add_parser(
@@ -32,7 +40,7 @@ def register(sub) -> None:
         "Prints a table per vessel (share arrived without violation, worst smallest distance, deadlocks, mean "
         "arrival time, QP fallbacks) and writes evaluate.csv, evaluate_summary.csv and evaluate.png.",
     )
-    ev.add_argument("--vessel", choices=["milliampere", "drillship", "both"], default="both")
+    ev.add_argument("--vessel", choices=VESSEL_CHOICES, default="both")
     ev.add_argument(
         "--random",
         type=arguments.int_in(0, 100_000),
@@ -69,7 +77,7 @@ def register(sub) -> None:
         "and barrier and one sentence per hull stating where the fleet stayed >= 0.98 d_min; writes sweep.csv and "
         "sweep.png.",
     )
-    sw.add_argument("--vessel", choices=["milliampere", "drillship", "both"], default="both")
+    sw.add_argument("--vessel", choices=VESSEL_CHOICES, default="both")
     sw.add_argument("--delays", default="0,0.1,0.2,0.5,1,1.5,2", help="comma list of delays, s (default 0..2)")
     sw.add_argument("--losses", default="0,0.2,0.4,0.6,0.8", help="comma list of loss rates (default 0..0.8)")
     sw.add_argument("--seeds", default="1", help="comma list of impairment seeds (default 1)")
@@ -93,7 +101,7 @@ def register(sub) -> None:
         "constant velocity, or brakes to a stop; the others run the silent-peer rule "
         "(vehicle_agent/core/silence.py). Prints one line per run and a table, writes silence.csv.",
     )
-    si.add_argument("--vessel", choices=["milliampere", "drillship", "both"], default="both")
+    si.add_argument("--vessel", choices=VESSEL_CHOICES, default="both")
     si.add_argument(
         "--behaviours",
         default="follow,constant_velocity,brake",
@@ -137,7 +145,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
         raise ConfigError(f"--deadlock-resolution {args.deadlock_resolution!r}: a comma list of on, off")
     if args.random < 0:
         raise ConfigError("--random must be >= 0")
-    vessels = ("milliampere", "drillship") if args.vessel == "both" else (args.vessel,)
+    vessels = _vessels(args.vessel)
     start = time.perf_counter()
     summary = evaluate(
         vessels,
@@ -173,7 +181,7 @@ def run_sweep(args: argparse.Namespace) -> int:
         raise ConfigError(f"--seeds {args.seeds!r}: a comma list of integers") from None
     if not 0.0 <= args.jitter <= 10.0:
         raise ConfigError("--jitter must be in [0, 10] s")
-    vessels = ("milliampere", "drillship") if args.vessel == "both" else (args.vessel,)
+    vessels = _vessels(args.vessel)
     barriers = BARRIERS if args.barrier == "both" else (args.barrier,)
     start = time.perf_counter()
     rows = sweep(
@@ -202,7 +210,7 @@ def run_silence(args: argparse.Namespace) -> int:
     from fleet.scenario import SILENT_BEHAVIOURS
     from fleet.studies.silence import format_table, run_silence
 
-    vessels = ("milliampere", "drillship") if args.vessel == "both" else (args.vessel,)
+    vessels = _vessels(args.vessel)
     behaviours = tuple(b.strip() for b in args.behaviours.split(","))
     if not behaviours or any(b not in SILENT_BEHAVIOURS for b in behaviours):
         raise ConfigError(f"--behaviours {args.behaviours!r}: a comma list of {', '.join(SILENT_BEHAVIOURS)}")

@@ -14,6 +14,7 @@ iteration count, not the problem).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field, replace
 
@@ -37,7 +38,7 @@ from .control import (
     reference_step,
 )
 from .deadlock import BiasFrame, DeadlockResolution, deadlock_terms
-from .silence import NOT_HOLDING, HoldState, SilencePolicy, lost_peers, near_lost, next_hold
+from .silence import NOT_HOLDING, HoldState, SilencePolicy, last_heard, lost_peers, near_lost, next_hold
 
 
 @dataclass(frozen=True)
@@ -135,10 +136,6 @@ class VesselController:
         self.braking = None
         if config.barrier_rows is RowVariant.BRAKING:
             self.braking = braking_envelope(config.model, config.control_period_s, config.load_reserve_fraction)
-        # the backup manoeuvre a hold runs (the braking rows' own, or the same constants for the others)
-        self._backup = self.braking
-        if self._backup is None:
-            self._backup = braking_envelope(config.model, config.control_period_s, config.load_reserve_fraction)
         self.allocator = Allocator(
             config.model,
             config.algorithm,
@@ -146,6 +143,15 @@ class VesselController:
             max_neighbours if config.use_barrier else 0,
             config.solver,
         )
+
+    @functools.cached_property
+    def _backup(self):
+        """The backup manoeuvre a hold runs: the braking rows' own, or the same constants for the
+        other row variants (built on the first hold: its thrust LP need not slow every start-up)."""
+        if self.braking is not None:
+            return self.braking
+        cfg = self.config
+        return braking_envelope(cfg.model, cfg.control_period_s, cfg.load_reserve_fraction)
 
     def initial_state(self, x0: np.ndarray, u0: np.ndarray | None = None) -> ControllerState:
         x0 = np.asarray(x0, dtype=float)
@@ -185,14 +191,12 @@ class VesselController:
                 hold = HoldState(ticks=1)
             if hold.holding != state.hold.holding:  # entering or leaving a hold: start the reference here
                 ref, integral = reference_start(eta), np.zeros(3)
-            if hold.holding:
-                braking = hold.pose is None and math.hypot(nu[0], nu[1]) > self._backup.speed_smoothing_m_s
-                if hold.pose is None and not braking:  # at rest: keep station where it stopped
+            if hold.holding and hold.pose is None:  # braking: the reference waits where the vessel is
+                ref, integral = reference_start(eta), np.zeros(3)
+                if math.hypot(nu[0], nu[1]) <= self._backup.speed_smoothing_m_s:  # at rest: keep station here
                     hold = HoldState(ticks=hold.ticks, pose=eta.copy())
-                    ref, integral = reference_start(eta), np.zeros(3)
-                if braking:
-                    ref, integral = reference_start(eta), np.zeros(3)
-                goal = eta if braking else hold.pose
+            if hold.holding:
+                goal = eta if hold.pose is None else hold.pose
             if cooperative is not None and lost.any():  # a lost peer is taken whole, as one that avoids nobody
                 cooperative = np.asarray(cooperative, dtype=bool) & ~lost
         obstacles, lost_idx, dl_peers = None, None, peers
@@ -200,8 +204,7 @@ class VesselController:
             # where a lost peer that brakes ends up: its envelope from its last known state, with
             # the rule's own delay as extra reaction (silence.py), kept clear as a fixed disk
             lost_idx = np.flatnonzero(lost)
-            age = np.asarray(peer_ages, dtype=float)[lost_idx]
-            last = peers[lost_idx, :2] - peers[lost_idx, 2:4] * age[:, None]
+            last = last_heard(peers[lost_idx], np.asarray(peer_ages, dtype=float)[lost_idx])
             disks = envelopes(self.braking, last, peers[lost_idx, 2:4], cfg.silence.after_s)
             obstacles = np.column_stack((disks.centre, disks.radius))
             # the deadlock resolution steers round them as round a vessel at the disk's edge

@@ -78,15 +78,21 @@ def lost_peers(ages: np.ndarray | None, n: int, policy: SilencePolicy) -> np.nda
     return np.asarray(ages, dtype=float) > policy.after_s
 
 
+def last_heard(rows: np.ndarray, ages: np.ndarray) -> np.ndarray:
+    """(m, 2): where peers carried forward at their velocity (rows (m, 4), ``ages`` (m,)) were
+    when they were last heard of."""
+    return rows[:, :2] - rows[:, 2:4] * np.asarray(ages, dtype=float)[:, None]
+
+
 def near_lost(own_pos: np.ndarray, peers: np.ndarray, ages: np.ndarray, lost: np.ndarray, range_m: float) -> bool:
     """Whether a lost peer is within ``range_m``: where it is carried to, or where it was last heard of."""
     if not lost.any():
         return False
     rows = peers[lost]
-    age = np.asarray(ages, dtype=float)[lost]
     here = np.hypot(rows[:, 0] - own_pos[0], rows[:, 1] - own_pos[1])
-    last = np.hypot(rows[:, 0] - rows[:, 2] * age - own_pos[0], rows[:, 1] - rows[:, 3] * age - own_pos[1])
-    return bool((np.minimum(here, last) < range_m).any())
+    last = last_heard(rows, np.asarray(ages, dtype=float)[lost])
+    there = np.hypot(last[:, 0] - own_pos[0], last[:, 1] - own_pos[1])
+    return bool((np.minimum(here, there) < range_m).any())
 
 
 def next_hold(hold: HoldState, near: bool, any_lost: bool, period_s: float, policy: SilencePolicy) -> HoldState:
