@@ -9,6 +9,10 @@ Roles, for fleet F:
 | ``recorder`` | nothing | ``fleet/F/**`` |
 | ``launcher`` | ``fleet/F/clock`` (the start grant) | ``fleet/F/**`` |
 
+Recovery (bridge.zenoh_bus: Zenoh's advanced publishers and subscribers) runs under
+``<key>/@adv/**`` beside each key: a vessel may offer its cache (queryable, liveliness token,
+heartbeat, replies) only under its own keys; observers may ask any vessel's cache.
+
 The router authenticates every session against a dictionary of users and refuses sessions
 without valid credentials; it then applies the rules to what it lets in (ingress) and out
 (egress); everything else is denied. Credentials travel as files readable only by their
@@ -26,6 +30,8 @@ from pathlib import Path
 from .private_file import read_private, write_private
 
 OBSERVERS = ("recorder", "launcher")
+RECOVER = ("recover", "recover-deliveries")
+VESSEL_COMMON = ("interest", "cache-requests")
 
 
 class CredentialsError(ValueError):
@@ -98,10 +104,36 @@ def access_control(fleet: str, vessel_ids) -> dict:
             "key_exprs": [f"{prefix}/clock"],
         },
     ]
+    adv = f"{prefix}/**/@adv/**"  # the advanced publishers' and subscribers' own keys (bridge.zenoh_bus)
+    rules += [
+        {
+            # observers learn of every cache and heartbeat, and ask the caches for what they missed
+            "id": "recover",
+            "permission": "allow",
+            "flows": ["ingress"],
+            "messages": ["declare_subscriber", "query", "declare_liveliness_subscriber", "liveliness_query"],
+            "key_exprs": [adv],
+        },
+        {
+            "id": "recover-deliveries",
+            "permission": "allow",
+            "flows": ["egress"],
+            "messages": ["put", "reply", "liveliness_token", "declare_queryable", "declare_subscriber"],
+            "key_exprs": [adv, f"{prefix}/**"],
+        },
+        {
+            # a vessel hears the observers' requests for its cache (and who listens for its heartbeat)
+            "id": "cache-requests",
+            "permission": "allow",
+            "flows": ["egress"],
+            "messages": ["query", "declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"],
+            "key_exprs": [adv],
+        },
+    ]
     subjects = [{"id": "recorder", "usernames": ["recorder"]}, {"id": "launcher", "usernames": ["launcher"]}]
     policies = [
-        {"rules": ["observe", "observe-deliveries", "interest"], "subjects": ["recorder"]},
-        {"rules": ["observe", "observe-deliveries", "interest", "start-grant"], "subjects": ["launcher"]},
+        {"rules": ["observe", "observe-deliveries", "interest", *RECOVER], "subjects": ["recorder"]},
+        {"rules": ["observe", "observe-deliveries", "interest", "start-grant", *RECOVER], "subjects": ["launcher"]},
     ]
     for vid in vessel_ids:
         user = vessel_user(vid)
@@ -114,9 +146,21 @@ def access_control(fleet: str, vessel_ids) -> dict:
                 "key_exprs": [f"{prefix}/vessel/{int(vid)}/**"],
             }
         )
+        rules.append(
+            {
+                "id": f"cache-{user}",
+                "permission": "allow",
+                "flows": ["ingress"],
+                "messages": ["put", "reply", "declare_queryable", "liveliness_token"],
+                "key_exprs": [f"{prefix}/vessel/{int(vid)}/**/@adv/**", f"{prefix}/vessel/{int(vid)}/**"],
+            }
+        )
         subjects.append({"id": user, "usernames": [user]})
         policies.append(
-            {"rules": [f"own-{user}", "peer-subscriptions", "peer-deliveries", "interest"], "subjects": [user]}
+            {
+                "rules": [f"own-{user}", f"cache-{user}", "peer-subscriptions", "peer-deliveries", *VESSEL_COMMON],
+                "subjects": [user],
+            }
         )
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
 

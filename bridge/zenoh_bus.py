@@ -10,6 +10,14 @@ Key space, one fleet per prefix:
 | ``fleet/<fleet>/vessel/<id>/mavlink/{to_hull,from_hull}`` | raw MAVLink frames of the hull link (a tap) |
 | ``fleet/<fleet>/vessel/<id>/...``   | anything else a vessel publishes for observers |
 
+Every vessel publishes through ``recoverable_publisher``: Zenoh's advanced publisher, which
+numbers its samples and keeps the last ``CACHE_SAMPLES`` of them. Observers that must hold every
+message (the recorder, ``fleet up``'s collector) subscribe with ``recovering_subscriber``, which
+notices a gap in the numbers (or a publisher it had not heard of, with its heartbeat) and asks
+the publisher's cache for what it missed: a router that dies and comes back, or a recorder that
+starts again, loses nothing the caches still hold (docs/recordings.md "Outages"). Agents read
+peers' states with a plain subscriber: a state recovered late is of no use to a barrier.
+
 Session configurations are built here so that every process spells them the same way:
 ``peer_config`` (explicit listen/connect endpoints), ``client_config`` (through a router),
 ``router_config`` and ``loopback_config`` for tests (loopback only, multicast scouting off,
@@ -26,6 +34,11 @@ import re
 import zenoh
 
 TX_QUEUE_BATCHES = 16
+# what a vessel's publisher keeps for observers that missed samples: 4096 diagnostics records
+# are 410 s of a 10 Hz run (a 10 s outage at realtime:32); a MAVLink tap has about 4 frames a tick
+CACHE_SAMPLES = 4096
+HEARTBEAT_S = 0.5  # a publisher says how far it has counted this often, so a gap at its end shows too
+RECONNECT_MAX_MS = 1000  # a client whose router went away tries again at least this often
 _NAME = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 
 
@@ -83,7 +96,65 @@ def _config(mode: str, listen: list[str], connect: list[str], multicast: bool) -
     # loaded host a starved sender or router thread overflows that in a moment. 16 batches
     # (up to 64 KiB each) absorb a scheduler hiccup without blocking anyone (docs/recordings.md).
     config.insert_json5("transport/link/tx/queue/size/data", json.dumps(TX_QUEUE_BATCHES))
+    # a router that dies and comes back (fleet up restarts it): every client connects again by
+    # itself and declares its subscribers anew; by default it would wait up to 4 s between tries
+    config.insert_json5(
+        "connect/retry",
+        json.dumps({"period_init_ms": 250, "period_max_ms": RECONNECT_MAX_MS, "period_increase_factor": 2}),
+    )
     return config
+
+
+def recoverable_publisher(session, key: str, congestion_control=None, cache_samples: int = CACHE_SAMPLES):
+    """A publisher whose last ``cache_samples`` samples a recovering subscriber can ask for again."""
+    from zenoh import ext
+
+    return ext.declare_advanced_publisher(
+        session,
+        key,
+        congestion_control=congestion_control,
+        cache=ext.CacheConfig(cache_samples),
+        sample_miss_detection=ext.MissDetectionConfig(heartbeat=HEARTBEAT_S),
+        publisher_detection=True,
+    )
+
+
+def recovering_subscriber(session, key: str, handler):
+    """A subscriber that asks recoverable publishers for the samples it missed (and, when it
+    starts, for what they hold already); returns it, with ``missed()``: samples nobody could
+    give back (a publisher's cache had moved on), counted by Zenoh's miss listener."""
+    from zenoh import ext
+
+    sub = ext.declare_advanced_subscriber(
+        session,
+        key,
+        handler,
+        history=ext.HistoryConfig(detect_late_publishers=True),
+        recovery=ext.RecoveryConfig(heartbeat=True),
+    )
+    lost = [0]
+    listener = sub.sample_miss_listener(lambda miss: lost.__setitem__(0, lost[0] + miss.nb))
+    return RecoveringSubscriber(sub, listener, lost)
+
+
+class RecoveringSubscriber:
+    def __init__(self, sub, listener, lost: list[int]) -> None:
+        self._sub, self._listener, self._lost = sub, listener, lost
+
+    def try_recv(self):
+        return self._sub.try_recv()
+
+    def missed(self) -> int:
+        return self._lost[0]
+
+    def undeclare(self) -> None:
+        self._listener.undeclare()
+        self._sub.undeclare()
+
+
+def connected_to_router(session) -> bool:
+    """A client session's link to its router is up (False while the router is away)."""
+    return bool(list(session.info.routers_zid()))
 
 
 def peer_config(

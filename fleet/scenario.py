@@ -76,39 +76,70 @@ class Environment:
     force_east_n: float = 0.0
 
 
-FAULT_KINDS = ("silence",)
+FAULT_KINDS = ("silence", "kill")
 SILENT_BEHAVIOURS = ("follow", "constant_velocity", "brake")
+KILLABLE = ("router", "recorder", "agent", "hull")
 
 
 @dataclass(frozen=True)
 class Fault:
-    """One entry of a scenario's ``[[faults]]`` (the simulator runs them; docs/design.md "Silent peers").
+    """One entry of a scenario's ``[[faults]]`` (docs/design.md "Silent peers" and "Restarts").
 
-    ``silence``: nobody hears vessel ``vessel`` from ``from_s`` until ``to_s`` (unset: the end),
-    while it ``behaviour``: ``follow`` (its controller runs on and still hears the others),
-    ``constant_velocity`` (its hull keeps the velocity and heading it had at ``from_s``, no
-    control) or ``brake`` (it hears nobody either and is stopped: it brakes to rest and keeps
-    station, avoiding nobody).
+    ``silence`` (``fleet sim``): nobody hears vessel ``vessel`` from ``from_s`` until ``to_s``
+    (unset: the end), while it ``behaviour``: ``follow`` (its controller runs on and still hears
+    the others), ``constant_velocity`` (its hull keeps the velocity and heading it had at
+    ``from_s``, no control) or ``brake`` (it hears nobody either and is stopped: it brakes to
+    rest and keeps station, avoiding nobody).
+
+    ``kill`` (``fleet up``, realtime clocks): the ``process`` (``router``, ``recorder``, or
+    vessel ``vessel``'s ``agent`` or ``hull``) gets SIGKILL once the fleet's simulation time
+    reaches ``from_s``, and is started again ``restart_after_s`` wall seconds later (unset:
+    never). Wall seconds, because that is what a process restart takes; at realtime:4 a 2 s
+    outage is 8 s of the run.
     """
 
     kind: str
-    vessel: int
-    from_s: float
+    vessel: int | None = None
+    from_s: float = 0.0
     to_s: float | None = None
     behaviour: str = "follow"
+    process: str | None = None
+    restart_after_s: float | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in FAULT_KINDS:
             raise ValueError(f"fault kind {self.kind!r}: one of {', '.join(FAULT_KINDS)}")
-        if self.behaviour not in SILENT_BEHAVIOURS:
-            raise ValueError(f"fault behaviour {self.behaviour!r}: one of {', '.join(SILENT_BEHAVIOURS)}")
         if not (math.isfinite(self.from_s) and self.from_s >= 0):
             raise ValueError("fault from_s must be >= 0")
-        if self.to_s is not None and not self.to_s > self.from_s:
-            raise ValueError("fault to_s must be after from_s")
+        if self.kind == "silence":
+            if self.vessel is None:
+                raise ValueError("a silence fault names its vessel")
+            if self.behaviour not in SILENT_BEHAVIOURS:
+                raise ValueError(f"fault behaviour {self.behaviour!r}: one of {', '.join(SILENT_BEHAVIOURS)}")
+            if self.to_s is not None and not self.to_s > self.from_s:
+                raise ValueError("fault to_s must be after from_s")
+            if self.process is not None or self.restart_after_s is not None:
+                raise ValueError("process and restart_after_s belong to kill faults")
+            return
+        if self.process not in KILLABLE:
+            raise ValueError(f"kill fault process {self.process!r}: one of {', '.join(KILLABLE)}")
+        if (self.vessel is None) == (self.process in ("agent", "hull")):
+            raise ValueError(
+                f"a kill fault of the {self.process} "
+                + ("names its vessel" if self.vessel is None else "names no vessel (there is one for the fleet)")
+            )
+        if self.to_s is not None:
+            raise ValueError("a kill fault has no to_s: it ends when the process is back (restart_after_s)")
+        if self.restart_after_s is not None and not (math.isfinite(self.restart_after_s) and self.restart_after_s >= 0):
+            raise ValueError("fault restart_after_s must be >= 0 wall seconds")
 
     def covers(self, t_s: float) -> bool:
         return self.from_s <= t_s and (self.to_s is None or t_s < self.to_s)
+
+    @property
+    def target(self) -> str:
+        """The child process a kill fault hits, by its name under fleet up."""
+        return self.process if self.vessel is None else f"{self.process}-{self.vessel}"
 
 
 @dataclass(frozen=True)
@@ -168,7 +199,7 @@ class Scenario:
         ids = [v.id for v in self.vessels]
         if len(ids) < 1 or len(set(ids)) != len(ids):
             raise ValueError(f"vessel ids must be unique and at least one vessel given, got {ids}")
-        unknown = sorted({f.vessel for f in self.faults} - set(ids))
+        unknown = sorted({f.vessel for f in self.faults if f.vessel is not None} - set(ids))
         if unknown:
             raise ValueError(f"faults name vessels {unknown} that the scenario does not have (ids {ids})")
 
@@ -271,3 +302,38 @@ def scenario_from_mapping(data: dict, where: str) -> Scenario:
     if scenario.plant_vessel is not None:
         load_model(scenario.plant_vessel)
     return scenario
+
+
+@dataclass(frozen=True)
+class FaultFile:
+    """A ``--faults`` file: faults to add to any scenario (``fleet/faults/*.toml`` are shipped)."""
+
+    faults: tuple[Fault, ...]
+    description: str = ""
+
+
+def shipped_faults() -> list[str]:
+    files = resources.files("fleet").joinpath("faults")
+    return sorted(p.name.removesuffix(".toml") for p in files.iterdir() if p.name.endswith(".toml"))
+
+
+def load_faults(name_or_path: str | Path) -> tuple[tuple[Fault, ...], bytes]:
+    """The faults of a shipped fault file by name or of a TOML file by path, and the file's bytes."""
+    text = str(name_or_path)
+    path = Path(text)
+    if not text.endswith(".toml") and not path.exists():
+        names = shipped_faults()
+        if text not in names:
+            raise ConfigError(f"unknown faults '{text}': shipped ones are {', '.join(names)} (or give a .toml path)")
+        ref = resources.files("fleet").joinpath("faults", f"{text}.toml")
+        with resources.as_file(ref) as p:
+            return load_faults(p)
+    return from_mapping(FaultFile, load_toml(path), where=str(path)).faults, path.read_bytes()
+
+
+def with_faults(scenario: Scenario, faults: tuple[Fault, ...]) -> Scenario:
+    """The scenario with more faults; a fault naming a vessel the scenario lacks is a ConfigError."""
+    try:
+        return replace(scenario, faults=scenario.faults + tuple(faults))
+    except ValueError as exc:
+        raise ConfigError(f"{scenario.name}: {exc}") from None

@@ -14,6 +14,12 @@ Example (``fleet plant-config crossing-milliampere --id 2`` prints one):
     north_n = 0.0
     east_n = 0.0
 
+``[resume]`` (written by ``fleet up`` when it starts a hull again after its SITL died) starts
+the hull at ``time_s`` in ``state`` instead of at rest at t = 0; with ``fleet_start_unix``
+(realtime) the hull first integrates that state forward to the fleet's present instant as its
+fail-safe would have had it (the last ``command`` until the command timeout, then zero thrust)
+and runs on its clock at once (docs/design.md "Restarts").
+
 ``vessel`` is a shipped vessel name or a vessel TOML path; it may differ from the one the
 agent's controller uses (model mismatch: the controller then plans with a model that is not
 the boat it drives).
@@ -49,6 +55,22 @@ class ExternalForce:
 
 
 @dataclass(frozen=True)
+class Resume:
+    """Where a restarted hull takes up: the last state known of it (north, east, yaw, u, v, r)."""
+
+    time_s: float
+    state: tuple[float, float, float, float, float, float]
+    fleet_start_unix: float | None = None  # realtime: the fleet-wide start instant (system time)
+    command: tuple[float, ...] = ()  # the last command it was given ([f..., alpha...]; empty: none)
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.time_s) and self.time_s >= 0):
+            raise ValueError("resume.time_s must be >= 0")
+        if not all(math.isfinite(v) for v in (*self.state, *self.command)):
+            raise ValueError("resume.state and resume.command must be finite")
+
+
+@dataclass(frozen=True)
 class PlantConfig:
     vessel: str
     id: int
@@ -56,6 +78,7 @@ class PlantConfig:
     control_period_s: float = 0.1
     physics_step_s: float = 0.05
     external_force: ExternalForce = field(default_factory=ExternalForce)
+    resume: Resume | None = None
 
     def __post_init__(self) -> None:
         if not 0 <= self.id <= 0xFFFF:
@@ -82,4 +105,9 @@ def load_plant_config(path: str | Path) -> PlantConfig:
 
 def plant_config_toml(cfg: PlantConfig) -> str:
     """The TOML text of a config (what ``fleet up`` writes for each hull); loads back equal."""
-    return tomli_w.dumps(asdict(cfg))
+    data = asdict(cfg)
+    if data["resume"] is None:
+        del data["resume"]
+    else:
+        data["resume"] = {k: v for k, v in data["resume"].items() if v is not None and v != ()}
+    return tomli_w.dumps(data)

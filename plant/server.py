@@ -56,8 +56,10 @@ class HullServer:
         vessel_id: int,
         impairment: ImpairmentConfig | None = None,
         wall_now: float = 0.0,
+        on_step=None,
     ) -> None:
         self.hull = hull
+        self.on_step = on_step  # called with the hull after every control period it advances
         self.clock = clock
         self.command_timeout_s = command_timeout_s
         self.counters = HullCounters()
@@ -141,3 +143,5 @@ class HullServer:
             self.hull.apply(np.concatenate([cmd.thrust_n, cmd.azimuth_rad]), armed=cmd.armed)
         self.hull.advance()
         self.counters.failsafe_ticks = self.hold.failsafe_ticks
+        if self.on_step is not None:
+            self.on_step(self.hull)

@@ -21,9 +21,12 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import sys
 import time
 from pathlib import Path
+
+import numpy as np
 
 from bridge import arguments, options, signing
 from bridge import impairment as impairment_cli
@@ -33,7 +36,7 @@ from bridge.impairment import ImpairmentConfig
 from bridge.mavlink_input import MavlinkInput
 from bridge.process import RateLimitedLog, StopFlag, orphan_check, setup_logging, stop_flag
 
-from .config import PlantConfig, load_plant_config
+from .config import PlantConfig, Resume, load_plant_config
 from .hull import Hull
 from .server import LOGGER, HullCounters, HullServer
 
@@ -66,8 +69,11 @@ def serve(
     impairment: ImpairmentConfig | None = None,
     vessel_id: int | None = None,
     signing_key: bytes | None = None,
+    running_from: float | None = None,
+    on_step=None,
 ) -> HullCounters:
-    """Run the hull on ``endpoint`` until ``stop`` is set."""
+    """Run the hull on ``endpoint`` until ``stop`` is set; ``running_from`` (a monotonic instant,
+    see :func:`resume`): the clock is running already and the next period ends then."""
     from pymavlink import mavutil
 
     conn = mavutil.mavlink_connection(endpoint, source_system=system_id, source_component=1, dialect="common")
@@ -96,7 +102,11 @@ def serve(
         vessel_id=vid,
         impairment=impairment,
         wall_now=time.monotonic(),
+        on_step=on_step,
     )
+    if running_from is not None and not clock.lockstep:
+        server.started = True
+        server.next_tick = running_from
 
     def report() -> None:
         mav.send(mp.encode_odometry(mav, hull_state(hull)))
@@ -148,6 +158,72 @@ def serve(
     return counters
 
 
+class TrajectoryLog:
+    """``--trajectory FILE``: the hull's own record of where it was, one CSV line per control period
+    (t, north, east, yaw, u, v, r, then the applied input), appended and written through line by
+    line, so that a killed SITL loses at most the line it was writing. ``fleet up`` fills the
+    steps no agent reported (an agent that was away) from it."""
+
+    def __init__(self, path: Path | None) -> None:
+        self.handle = None if path is None else Path(path).open("a", buffering=1)
+
+    def __call__(self, hull: Hull) -> None:
+        if self.handle is not None:
+            values = (hull.time_s, *hull.x, *hull.applied)
+            self.handle.write(",".join(repr(float(v)) for v in values) + "\n")
+
+    def close(self) -> None:
+        if self.handle is not None:
+            self.handle.close()
+
+
+def read_trajectory(path: Path, n_inputs: int, period_s: float) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """A ``--trajectory`` file as {step: (x, applied)}; a torn last line is skipped."""
+    out = {}
+    try:
+        text = Path(path).read_text()
+    except OSError:
+        return out
+    for line in text.splitlines():
+        try:
+            values = [float(v) for v in line.split(",")]
+        except ValueError:
+            continue
+        if len(values) != 7 + n_inputs or not all(math.isfinite(v) for v in values):
+            continue
+        out[round(values[0] / period_s)] = (np.array(values[1:7]), np.array(values[7:]))
+    return out
+
+
+def resume(
+    hull: Hull,
+    state: Resume,
+    clock: Clock,
+    now_unix: float,
+    now_mono: float,
+    on_step=None,
+    command_timeout_s: float = mp.COMMAND_TIMEOUT_S,
+) -> float | None:
+    """Put a restarted hull where ``state`` says. Realtime with the fleet's start instant: integrate
+    it forward to the present period as the SITL would have if it had run on without a new command
+    (the last command until the command timeout, then the fail-safe's zero thrust: its agent sends
+    nothing while it has no odometry), and return the monotonic instant that period ends (the
+    hull then runs on the fleet's clock at once). None: wait for a command, as at the start."""
+    hull.x = tuple(float(v) for v in state.state)
+    hull.step = round(state.time_s / hull.period_s)
+    if clock.lockstep or state.fleet_start_unix is None:
+        return None
+    period_wall = clock.period_wall(hull.period_s)
+    present = max(hull.step, math.floor((now_unix - state.fleet_start_unix) / period_wall))
+    held_until = hull.step + round(command_timeout_s / hull.period_s) if state.command else hull.step
+    while hull.step < present:
+        hull.apply(np.array(state.command) if hull.step < held_until else None)
+        hull.advance()
+        if on_step is not None:
+            on_step(hull)
+    return now_mono + (state.fleet_start_unix + (present + 1) * period_wall - now_unix)
+
+
 def parser() -> argparse.ArgumentParser:
     """The command line (fleet up builds its argv with fleet.launch.argv; a test parses it with this)."""
     parser = argparse.ArgumentParser(
@@ -180,6 +256,13 @@ def parser() -> argparse.ArgumentParser:
         help="second endpoint for a ground station, e.g. udpout:127.0.0.1:14560 (MAVProxy --master=udpin:...)",
     )
     parser.add_argument("--system-id", type=arguments.system_id, help="MAVLink system id (default: the vessel id)")
+    parser.add_argument(
+        "--trajectory",
+        type=Path,
+        metavar="FILE",
+        help="append the hull's state and applied input to FILE every control period (CSV; fleet up uses it "
+        "to fill in the steps no agent reported)",
+    )
     impairment_cli.add_arguments(parser, "to_hull:delay_s=0.2,loss=0.1 | to_hull:outages=20-25 (drops and comes back)")
     return parser
 
@@ -200,6 +283,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     force = cfg.external_force
     hull = Hull(cfg.model(), cfg.start_state(), cfg.control_period_s, cfg.physics_step_s, (force.north_n, force.east_n))
+    running_from = None
+    trajectory = TrajectoryLog(args.trajectory)
+    if cfg.resume is not None:
+        running_from = resume(hull, cfg.resume, clock, time.time(), time.monotonic(), trajectory, args.command_timeout)
+        back = cfg.resume.time_s
+        log.warning("hull-sitl %d: resumed at t = %.1f s from its state at %.1f s", cfg.id, hull.time_s, back)
     counters = serve(
         hull,
         args.mavlink,
@@ -212,7 +301,10 @@ def main(argv: list[str] | None = None) -> int:
         impairment=links,
         vessel_id=cfg.id,
         signing_key=key,
+        running_from=running_from,
+        on_step=trajectory,
     )
+    trajectory.close()
     log.info(
         f"hull-sitl {cfg.id}: stopped at t = {hull.time_s:.1f} s; commands {counters.commands}, "
         f"rejected {counters.rejected}, stale {counters.stale_commands}, fail-safe ticks {counters.failsafe_ticks}"

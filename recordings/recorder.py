@@ -24,6 +24,12 @@ it never stops the recorder and never makes the file invalid. Messages lost *bef
 recorder (a congested network, a publisher that dropped) cannot be recorded, but they are
 counted: VesselState ``seq`` and the MAVLink header's sequence number are checked for gaps
 on every vessel and link (``missed``).
+
+A router that goes away and comes back: the session connects again by itself, and the
+recovering subscriber (bridge.zenoh_bus) fetches what the vessels published meanwhile from
+their caches. The outage is counted (``outages``, ``outage_s``), each one is listed with its
+wall-clock bounds in the ``outages`` metadata record, and whatever could not be fetched is
+``unrecovered``.
 """
 
 from __future__ import annotations
@@ -40,6 +46,7 @@ from pathlib import Path
 from bridge import diagnostics, vessel_state
 from bridge import mavlink_profile as mp
 from bridge.process import StopFlag
+from bridge.zenoh_bus import connected_to_router, recovering_subscriber
 
 from .mcap_file import RecordingWriter, Schema
 
@@ -89,6 +96,11 @@ class RecorderStats:
     undecodable: int = 0  # samples kept as raw bytes because their payload did not decode
     max_batch: int = 0  # most samples waiting at one time (how far behind the writer fell)
     flushes: int = 0
+    # the link to the router (fleet up restarts a router that died): how often and how long it
+    # was down, and what the publishers' caches could not give back afterwards
+    outages: int = 0
+    outage_s: float = 0.0
+    unrecovered: int = 0  # samples Zenoh's recovery knows were published and could not fetch
 
 
 def run_metadata_base() -> dict[str, str]:
@@ -279,6 +291,43 @@ class _Undecodable(ValueError):
     pass
 
 
+class RouterLink:
+    """Whether a client session's router is there, looked at every ``every_s``; outages listed."""
+
+    def __init__(self, session, every_s: float = 0.25) -> None:
+        self.session = session
+        self.every_s = every_s
+        self.next_look = 0.0
+        self.down_since: tuple[float, float] | None = None  # (monotonic, unix) when it was found gone
+        self.outages: list[dict] = []
+        self.seen = False  # a peer-mode session never has a router: only a router once seen can go away
+
+    def check(self, now: float, stats: RecorderStats, final: bool = False) -> None:
+        if now < self.next_look and not final:
+            return
+        self.next_look = now + self.every_s
+        up = connected_to_router(self.session)
+        self.seen = self.seen or up
+        if not self.seen:
+            return
+        if not up and self.down_since is None and not final:
+            self.down_since = (now, time.time())
+            stats.outages += 1
+        elif self.down_since is not None and (up or final):
+            began, began_unix = self.down_since
+            self.down_since = None
+            stats.outage_s += now - began
+            ended = "reconnected" if up else "recorder stopped"
+            self.outages.append(
+                {
+                    "from_unix": round(began_unix, 3),
+                    "to_unix": round(time.time(), 3),
+                    "s": round(now - began, 3),
+                    "ended": ended,
+                }
+            )
+
+
 def record(
     zenoh_config,
     fleet: str,
@@ -312,12 +361,14 @@ def record(
     stats = sink.stats
     started = time.monotonic()
     last_report = started
+    link = None
     try:
         with zenoh.open(zenoh_config) as session:
             # A Python callback would need the GIL for every sample, and while the writer holds it the
             # Zenoh thread waits (up to the interpreter's 5 ms switch interval per sample). Zenoh's own
             # FIFO is filled without Python; the loop below takes samples in batches.
-            sub = session.declare_subscriber(f"fleet/{fleet}/**", zenoh.handlers.FifoChannel(QUEUE_LIMIT))
+            sub = recovering_subscriber(session, f"fleet/{fleet}/**", zenoh.handlers.FifoChannel(QUEUE_LIMIT))
+            link = RouterLink(session)
 
             def take(limit: int = 4096) -> int:
                 now_ns = time.time_ns()
@@ -351,14 +402,19 @@ def record(
                     if writer.maybe_flush():
                         stats.flushes += 1
                     now = time.monotonic()
+                    link.check(now, stats)
                     if progress is not None and now - last_report >= 5.0:
                         last_report = now
                         progress(stats, now - started)
                 while take():  # anything still queued
                     pass
+                stats.unrecovered = sub.missed()
             finally:
+                link.check(time.monotonic(), stats, final=True)
                 sub.undeclare()
     finally:
+        if link is not None and link.outages:
+            writer.metadata("outages", {str(i): json.dumps(o) for i, o in enumerate(link.outages)})
         writer.metadata(
             "recorder", {**{k: str(v) for k, v in asdict(stats).items()}, "live_view_error": str(sink.live_error)}
         )

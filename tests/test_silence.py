@@ -172,7 +172,8 @@ def test_faults_are_checked():
     assert ok.faults == (Fault("silence", 1, 2.0),) and ok.faults[0].covers(100.0)
     for bad, words in [
         ({"kind": "silence", "vessel": 7, "from_s": 2.0}, r"vessels \[7\]"),
-        ({"kind": "kill", "vessel": 1, "from_s": 2.0}, "fault kind"),
+        ({"kind": "jam", "vessel": 1, "from_s": 2.0}, "fault kind"),
+        ({"kind": "kill", "vessel": 1, "from_s": 2.0}, "kill fault process"),
         ({"kind": "silence", "vessel": 1, "from_s": 2.0, "behaviour": "dance"}, "behaviour"),
         ({"kind": "silence", "vessel": 1, "from_s": 5.0, "to_s": 4.0}, "to_s"),
         ({"kind": "silence", "vessel": 1, "from_s": 2.0, "colour": "red"}, "colour"),

@@ -6,6 +6,10 @@
     hull <--HIL_ACTUATOR_CONTROLS(t_k)--+
                               +--diagnostics(t_k)--> Zenoh (observers: fleet up, recorders)
 
+An agent started while its hull runs (its first ODOMETRY is past t = 0) joins at once, from
+that state: a restarted agent needs no start grant, and its peers take its states by their
+stamps, which go on from where its hull is.
+
 lockstep: for each ODOMETRY(t_k) the agent publishes its own state, waits (bounded by
 ``--peer-wait``) for every peer's state stamped t_k, then commands. Deterministic.
 realtime: it acts on each ODOMETRY with whatever peer states have arrived.
@@ -38,6 +42,7 @@ from bridge.zenoh_bus import (
     all_states_key,
     clock_key,
     mavlink_tap_key,
+    recoverable_publisher,
     state_key,
     vessel_key,
 )
@@ -83,9 +88,11 @@ def run_agent(
         # lockstep: nothing may be lost (every observer can count on every message), so a full
         # queue waits instead of dropping; realtime keeps Zenoh's default of dropping
         congestion = zenoh.CongestionControl.BLOCK if clock.lockstep else zenoh.CongestionControl.DROP
+        # every publisher keeps a cache that observers ask for what they missed (a router that
+        # died and came back, a recorder started again: bridge.zenoh_bus)
         publishers = {
-            "state": session.declare_publisher(state_key(cfg.fleet, cfg.id), congestion_control=congestion),
-            "diag": session.declare_publisher(vessel_key(cfg.fleet, cfg.id, "diag"), congestion_control=congestion),
+            "state": recoverable_publisher(session, state_key(cfg.fleet, cfg.id), congestion),
+            "diag": recoverable_publisher(session, vessel_key(cfg.fleet, cfg.id, "diag"), congestion),
         }
         node = AgentNode(
             cfg,
@@ -116,8 +123,8 @@ def run_agent(
         sub = session.declare_subscriber(all_states_key(cfg.fleet), on_sample)
         if mavlink_tap:  # every frame of the hull link, both directions, for recorders (docs/recordings.md)
             for direction in ("to_hull", "from_hull"):
-                publishers[f"mavlink/{direction}"] = session.declare_publisher(
-                    mavlink_tap_key(cfg.fleet, cfg.id, direction), congestion_control=congestion
+                publishers[f"mavlink/{direction}"] = recoverable_publisher(
+                    session, mavlink_tap_key(cfg.fleet, cfg.id, direction), congestion
                 )
                 node.published[f"mavlink/{direction}"] = 0
             mav.set_send_callback(lambda msg: node.publish("mavlink/to_hull", msg.get_msgbuf()))
@@ -169,7 +176,10 @@ def run_agent(
                 now = time.monotonic()
                 if now >= next_beat:
                     mav.send(mp.heartbeat(mav, hull=False, armed=True))
-                    next_beat = now + (1.0 if node.state is not None else 0.2)
+                    # often while the hull says nothing (before its first state, or a SITL started
+                    # again, which answers only once it has heard from us)
+                    quiet = node.last_odometry is None or now - node.last_odometry[1] > 1.0
+                    next_beat = now + (0.2 if quiet else 1.0)
                 drain()
                 if not clock.lockstep:
                     node.deliver(time.monotonic(), node.now_sim())
@@ -215,6 +225,11 @@ def run_agent(
                         tick, signing=None if signing_key is None else signing.counts(conn), mavlink=mav_in.summary()
                     )
                     break
+                if not node.started and tick.step > 0:
+                    # the hull's clock runs already: this agent was started again mid-run (fleet up's
+                    # fault schedule, or by hand); it joins at once, from the hull's odometry
+                    node.started = True
+                    log.warning("vehicle-agent %d: the hull is at t = %.1f s already; joining the run", cfg.id, tick.t)
                 if not node.started:
                     held_start = hull_state  # the hull holds t_0 until our first command
                     node.restart_controller()  # initialise from the state held at the start

@@ -58,6 +58,13 @@ def run_options() -> argparse.ArgumentParser:
     parser.add_argument(
         "--impair-seed", type=arguments.seed, help="seed of the impairment draws (default: the scenario's, or 0)"
     )
+    parser.add_argument(
+        "--faults",
+        metavar="NAME|FILE",
+        help="add a fault file's [[faults]] to the scenario: a shipped one (router-kill-2s, router-kill-10s, "
+        "agent-restart, hull-restart, recorder-restart; fleet/faults/) or a TOML path. Kill faults run under "
+        "fleet up with a realtime clock, silence faults under fleet sim (docs/design.md 'Restarts')",
+    )
     aware = parser.add_mutually_exclusive_group()
     aware.add_argument(
         "--delay-aware",
@@ -75,6 +82,16 @@ def run_options() -> argparse.ArgumentParser:
     )
 
     return parser
+
+
+def scenario_from(args: argparse.Namespace):
+    """The scenario the command line names, with the faults of ``--faults`` added."""
+    from fleet.scenario import load_faults, load_scenario, with_faults
+
+    scenario = load_scenario(args.scenario)
+    if getattr(args, "faults", None):
+        scenario = with_faults(scenario, load_faults(args.faults)[0])
+    return scenario
 
 
 def force_pair(text: str) -> tuple[float, float]:

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
-from fleet.cli.common import force_pair, options_from, report, run_options
+from fleet.cli.common import force_pair, options_from, report, run_options, scenario_from
 
 
 def register(sub) -> None:
@@ -41,14 +42,15 @@ def run_sim(args: argparse.Namespace) -> int:
     from fleet.cli.progress import Progress
     from fleet.results.metrics import summarize
     from fleet.results.output import write_run
-    from fleet.scenario import load_scenario
     from fleet.sim import simulate
 
-    scenario = load_scenario(args.scenario)
+    scenario = scenario_from(args)
     options = options_from(args, scenario)
     options = replace(options, external_force_ned_n=args.external_force, wire=args.wire_quantisation)
     if options.uncontrolled:
         scenario.with_uncontrolled(options.uncontrolled)  # unknown ids fail here, before running
+    if kills := [f for f in scenario.faults if f.kind == "kill"]:
+        print(f"fleet sim: {len(kills)} kill fault(s) ignored: they stop processes (fleet up)", file=sys.stderr)
     progress = Progress(f"sim {scenario.name}", enabled=not args.quiet)
     start = time.perf_counter()
     result = simulate(scenario, options, progress=progress)

@@ -110,6 +110,18 @@ def register(sub) -> None:
     si.add_argument("--jobs", type=arguments.count, help="worker processes (default: one per core)")
     si.add_argument("--out", type=Path, default=Path("runs/silence"), help="output directory (default runs/silence)")
 
+    fa = sub.add_parser(
+        "faults",
+        help="each fault file (router, agent, hull, recorder killed and restarted) on the crossings as processes",
+        description="Runs each hull's four-vessel crossing under fleet up (realtime:4, 600 s, braking rows, the "
+        "silent-peer rule) once per fault file of fleet/faults and once without ('none'), one run after the "
+        "other (each run is a whole fleet of processes). Prints one line per run and writes faults.csv: smallest "
+        "distance / d_min, arrival, messages lost against what was published, the recorder's outage counters.",
+    )
+    fa.add_argument("--vessel", choices=VESSEL_CHOICES, default="both")
+    fa.add_argument("--faults", help="comma list of fault files (default: none and every shipped one)")
+    fa.add_argument("--out", type=Path, default=Path("runs/faults"), help="output directory (default runs/faults)")
+
     bench = sub.add_parser(
         "bench",
         help="benchmarks (print a table; CVXPY needed for 'allocation')",
@@ -130,6 +142,7 @@ def register(sub) -> None:
     ev.set_defaults(run=run_evaluate)
     sw.set_defaults(run=run_sweep)
     si.set_defaults(run=run_silence)
+    fa.set_defaults(run=run_faults)
     bench.set_defaults(run=run_bench)
 
 
@@ -203,6 +216,21 @@ def run_sweep(args: argparse.Namespace) -> int:
     for vessel in vessels:
         print(envelope_sentence(rows, vessel))
     print(f"\n{time.perf_counter() - start:.0f} s; sweep.csv (every run) and sweep.png in {args.out}/")
+    return EXIT_OK
+
+
+def run_faults(args: argparse.Namespace) -> int:
+    from fleet.studies.faults import fault_names, run_study
+
+    names = fault_names()
+    chosen = names if not args.faults else [f.strip() for f in args.faults.split(",")]
+    unknown = sorted(set(chosen) - set(names))
+    if unknown:
+        raise ConfigError(f"--faults: unknown {', '.join(unknown)}; shipped: {', '.join(names)}")
+    args.out.mkdir(parents=True, exist_ok=True)
+    rows = run_study(_vessels(args.vessel), chosen, args.out, say=lambda line: print(line, flush=True))
+    bad = [r for r in rows if not r["safe"] or not r["arrived"] or r["lost"]]
+    print(f"{len(rows)} runs, {len(bad)} below 0.98 d_min, not arrived or losing messages; {args.out / 'faults.csv'}")
     return EXIT_OK
 
 

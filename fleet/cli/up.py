@@ -9,7 +9,7 @@ from pathlib import Path
 
 from bridge import options
 from bridge.config import ConfigError
-from fleet.cli.common import EXIT_FAILED_RUN, options_from, report, run_options
+from fleet.cli.common import EXIT_FAILED_RUN, options_from, report, run_options, scenario_from
 
 
 def register(sub) -> None:
@@ -46,9 +46,8 @@ def run_up(args: argparse.Namespace) -> int:
     from fleet.launch.launcher import ChildDied, run_fleet
     from fleet.results.metrics import summarize
     from fleet.results.output import write_run
-    from fleet.scenario import load_scenario
 
-    scenario = load_scenario(args.scenario)
+    scenario = scenario_from(args)
     options = options_from(args, scenario)
     if options.uncontrolled:
         scenario.with_uncontrolled(options.uncontrolled)
@@ -88,9 +87,18 @@ def run_up(args: argparse.Namespace) -> int:
         clock=str(clock),
         deadline_misses=run.deadline_misses,
         carried_ticks=run.carried_ticks,
+        filled_from_hulls=run.filled_from_hulls,
         lockstep_timeouts=run.lockstep_timeouts,
         died=run.died,
-        recording=None if run.recording is None else {"path": str(run.recording), "recorder_exit": run.recorder_exit},
+        recording=None
+        if run.recording is None
+        else {
+            "path": str(run.recording),
+            "files": [str(f) for f in run.recordings],
+            "recorder_exit": run.recorder_exit,
+        },
+        faults=run.faults,
+        diagnostics_unrecovered=run.diagnostics_unrecovered,
     )
     if run.died:
         summary["success"] = False
@@ -98,6 +106,12 @@ def run_up(args: argparse.Namespace) -> int:
     code = report(summary, scenario, wall, args.out, args.json)
     for reason in run.died:
         print(f"fleet up: {reason}; the run went on without it", file=sys.stderr)
+    if len(run.recordings) > 1 and not args.json:
+        print(
+            "  the recorder was started again: the run is in "
+            + ", ".join(str(f) for f in run.recordings)
+            + " (each but the last ends where its recorder was killed; docs/recordings.md)"
+        )
     if run.recording is not None and not args.json:
         state = "finalised" if run.recorder_exit == 0 else f"recorder exit {run.recorder_exit}"
         print(

@@ -82,7 +82,14 @@ def recorder_argv(
 
 
 def hull_argv(
-    python: str, *, config: Path, port: int, clock: Clock, key_file: Path, impairment: ImpairmentConfig
+    python: str,
+    *,
+    config: Path,
+    port: int,
+    clock: Clock,
+    key_file: Path,
+    impairment: ImpairmentConfig,
+    trajectory: Path | None = None,
 ) -> list[str]:
     return [
         python,
@@ -98,6 +105,7 @@ def hull_argv(
         str(os.getpid()),  # the launcher: a child that starts after it died still notices
         "--signing-key-file",
         str(key_file),
+        *([] if trajectory is None else ["--trajectory", str(trajectory)]),
         *impairment_argv(impairment),
     ]
 

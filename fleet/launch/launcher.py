@@ -22,7 +22,7 @@ import socket
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -32,8 +32,9 @@ from bridge.clock import Clock
 from bridge.process import RateLimitedLog
 from bridge.signing import write_key_file
 from bridge.zenoh_auth import read_credentials, write_fleet_credentials
-from bridge.zenoh_bus import all_states_key, client_config, clock_key, vessel_id_from_key
+from bridge.zenoh_bus import all_states_key, client_config, clock_key, recovering_subscriber, vessel_id_from_key
 from fleet.launch import argv
+from fleet.launch.faults import FaultSchedule
 from fleet.options import ResolvedRun, RunOptions, resolve
 from fleet.scenario import Scenario
 from fleet.sim import STATUS_CODES, Series, SimResult
@@ -91,6 +92,8 @@ class Child:
     proc: subprocess.Popen
     log_path: Path
     expected_exit: bool = False  # agents end by themselves; hulls and the router are stopped
+    argv: list[str] = field(default_factory=list)
+    killed: bool = False  # by a fault: its death is not a failure
 
 
 @dataclass
@@ -101,11 +104,15 @@ class FleetRun:
     died: list[str]  # agents that died during the run (the run went on without them)
     deadline_misses: int  # realtime: commands that left more than a control period after their state
     carried_ticks: int  # vessel-steps with no diagnostics, filled with the last known ones
+    filled_from_hulls: int = 0  # of those, steps whose state came from the hull's own trajectory log
     lockstep_timeouts: int = 0  # lockstep: steps an agent went on without some peer's state (not deterministic)
     final: dict = field(default_factory=dict)  # each agent's last diagnostics record (counters, latencies)
     recording: Path | None = None  # the run's MCAP file (None: not recorded)
     recorder_exit: int | None = None  # the recorder's exit code (0: file finalised)
     rejected_diagnostics: int = 0  # samples on a diagnostics key that were not an expected vessel's record
+    recordings: list[Path] = field(default_factory=list)  # every file: more than one if the recorder restarted
+    faults: list[dict] = field(default_factory=list)  # what the fault schedule did (fleet.launch.faults)
+    diagnostics_unrecovered: int = 0  # diagnostics records Zenoh's recovery knows were lost on the way to fleet up
 
 
 @dataclass
@@ -121,21 +128,48 @@ class Fleet:
     def __exit__(self, *exc) -> None:
         self.stop()
 
-    def spawn(self, name: str, argv: list[str], log_dir: Path, expected_exit: bool = False) -> Child:
+    def spawn(
+        self, name: str, argv: list[str], log_dir: Path, expected_exit: bool = False, append: bool = False
+    ) -> Child:
         log_path = log_dir / f"{name}.log"
-        handle = log_path.open("w")
+        handle = log_path.open("a" if append else "w")  # a process started again goes on in the same log
         proc = subprocess.Popen(
             argv, stdout=handle, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True
         )
         handle.close()
-        child = Child(name, proc, log_path, expected_exit)
+        child = Child(name, proc, log_path, expected_exit, list(argv))
         self.children.append(child)
         return child
+
+    def get(self, name: str) -> Child | None:
+        """The newest child of that name."""
+        return next((c for c in reversed(self.children) if c.name == name), None)
+
+    def kill(self, child: Child) -> None:
+        """SIGKILL, on purpose (a fault): the death is not reported as a failure."""
+        child.killed = True
+        child.proc.kill()
+        child.proc.wait()
+
+    def respawn(self, name: str, argv: list[str] | None = None) -> Child:
+        """Start a child of that name again (its old command line unless ``argv``), in place of the old one."""
+        old = self.get(name)
+        if old is None:
+            raise KeyError(name)
+        old.killed = True  # dead (or killed) and replaced: not a failure any more
+        if old.proc.poll() is None:
+            self.kill(old)
+        with old.log_path.open("a") as handle:
+            handle.write(f"--- fleet up: {name} started again ---\n")
+        self.children.remove(old)
+        return self.spawn(name, argv or old.argv, old.log_path.parent, old.expected_exit, append=True)
 
     def dead(self) -> list[tuple[Child, str]]:
         """Children that exited when they should not have, with a one-line reason."""
         out = []
         for child in self.children:
+            if child.killed:
+                continue
             code = child.proc.poll()
             if code is not None and (code != 0 or not child.expected_exit):
                 tail = child.log_path.read_text(errors="replace").strip().splitlines()[-2:]
@@ -202,6 +236,8 @@ def run_fleet(
 
     run = resolve(scenario, options)
     scenario = run.scenario
+    kills = tuple(f for f in scenario.faults if f.kind == "kill")
+    check_faults(scenario, clock)
     out_dir.mkdir(parents=True, exist_ok=True)
     logs = out_dir / "logs"
     logs.mkdir(exist_ok=True)
@@ -213,6 +249,9 @@ def run_fleet(
     credentials = write_fleet_credentials(out_dir / "zenoh", fleet, scenario.ids)
     stopping = [False]
     rejected_diagnostics = [0]
+    records: dict[int, dict[int, dict]] = {v.id: {} for v in scenario.vessels}
+    shared: dict = {"start_at": None, "unrecovered": 0}  # set by _observe: the fleet-wide start instant
+    recordings: list[Path] = []
 
     def on_signal(signum, frame):
         stopping[0] = True
@@ -224,28 +263,19 @@ def run_fleet(
             # so what belongs to a run can always be found, and tests can prove nothing is left behind
             scenario_copy = out_dir / "scenario.toml"
             scenario_copy.write_bytes(Path(scenario.source).read_bytes())
+            if scenario.faults:  # the scenario's and --faults' together: what this run carried out
+                (out_dir / "faults.toml").write_text(faults_toml(scenario.faults))
             procs.spawn("router", argv.router_argv(py, router, out_dir / "router.pid", credentials.router), logs)
             wait_for_tcp(router_port, time.monotonic() + 15.0)
             recording = out_dir / "run.mcap" if record else None
+            recorder_args = (py, scenario, options, clock, fleet, router, out_dir, logs, rerun_url, rerun_spawn)
             keys = out_dir / "keys"  # one MAVLink signing key per vessel, for this run only
             if keys.exists():
                 shutil.rmtree(keys)
             keys.mkdir(mode=0o700)
             if recording is not None:
-                _spawn_recorder(
-                    procs,
-                    py,
-                    scenario,
-                    options,
-                    clock,
-                    fleet,
-                    router,
-                    out_dir,
-                    logs,
-                    rerun_url,
-                    rerun_spawn,
-                    credentials,
-                )
+                _spawn_recorder(procs, *recorder_args, credentials, recording)
+                recordings.append(recording)
             for entry in scenario.vessels:
                 port = free_port(socket.SOCK_DGRAM)
                 cfg = run.agent_config(entry.id, fleet)
@@ -257,7 +287,13 @@ def run_fleet(
                 procs.spawn(
                     f"hull-{entry.id}",
                     argv.hull_argv(
-                        py, config=hull_path, port=port, clock=clock, key_file=key_file, impairment=impairment
+                        py,
+                        config=hull_path,
+                        port=port,
+                        clock=clock,
+                        key_file=key_file,
+                        impairment=impairment,
+                        trajectory=_trajectory_path(out_dir, entry.id),
                     ),
                     logs,
                 )
@@ -274,7 +310,21 @@ def run_fleet(
                 procs.spawn(f"agent-{entry.id}", agent, logs, expected_exit=True)
             if on_start is not None:
                 on_start(procs)
-            records, died = _observe(
+
+            def restart(name: str) -> None:
+                """Start a killed (or dead) child again (fleet.launch.faults says how each comes back)."""
+                if name == "recorder":
+                    path = out_dir / f"run-{len(recordings) + 1}.mcap"
+                    _spawn_recorder(procs, *recorder_args, credentials, path, respawn=True)
+                    recordings.append(path)
+                elif name.startswith("hull-"):
+                    vid = int(name.split("-")[1])
+                    procs.respawn(name, _resumed_hull_argv(procs.get(name).argv, run, vid, records, shared, out_dir))
+                else:
+                    procs.respawn(name)
+
+            schedule = FaultSchedule(kills, restart)
+            died = _observe(
                 zenoh,
                 client_config([router], read_credentials(credentials.users["launcher"])),
                 fleet,
@@ -284,12 +334,15 @@ def run_fleet(
                 progress,
                 status_line,
                 rejected_diagnostics,
+                records,
+                shared,
+                schedule,
             )
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     recorder_exit = procs.recorder_exit
-    result, carried = _assemble(run, records)
+    result, carried, filled = _assemble(run, records, out_dir)
     misses = sum(bool(r.get("late")) for per_vessel in records.values() for r in per_vessel.values())
     timeouts = sum(
         r.get("lockstep_timeouts", 0) for per_vessel in records.values() for r in per_vessel.values() if r.get("done")
@@ -300,18 +353,82 @@ def run_fleet(
         died=died,
         deadline_misses=misses,
         carried_ticks=carried,
+        filled_from_hulls=filled,
         lockstep_timeouts=timeouts,
         final=final,
         recording=recording,
         recorder_exit=recorder_exit,
         rejected_diagnostics=rejected_diagnostics[0],
+        recordings=recordings,
+        faults=[e.summary() for e in schedule.events],
+        diagnostics_unrecovered=shared["unrecovered"],
     )
 
 
+def faults_toml(faults) -> str:
+    import tomli_w
+
+    rows = [{k: v for k, v in asdict(f).items() if v is not None} for f in faults]
+    return tomli_w.dumps({"description": "the faults of this run", "faults": rows})
+
+
+def check_faults(scenario: Scenario, clock: Clock) -> None:
+    """The faults fleet up can carry out, or a ConfigError that says why not."""
+    from bridge.config import ConfigError
+
+    kinds = {f.kind for f in scenario.faults}
+    if "silence" in kinds:
+        raise ConfigError(
+            f"{scenario.name}: silence faults run in 'fleet sim' (and 'fleet silence'); fleet up runs kill faults"
+        )
+    if "kill" in kinds and clock.lockstep:
+        raise ConfigError(
+            f"{scenario.name}: kill faults need a realtime clock (--clock realtime:4): a lockstep fleet waits for "
+            "the killed process at every step, and its result would no longer be the deterministic one"
+        )
+
+
+def _resumed_hull_argv(argv_old: list[str], run: ResolvedRun, vid: int, records, shared, out_dir: Path) -> list[str]:
+    """A hull SITL's command line to start it again where its agent last saw it (plant.config.Resume)."""
+    from dataclasses import replace as with_fields
+
+    from plant.config import Resume
+
+    known = records[vid]
+    if not known or shared["start_at"] is None:
+        raise ChildDied(f"hull-{vid} was killed before its vessel reported a state: nothing to resume from")
+    last = known[max(known)]
+    resume = Resume(
+        float(last["t"]),
+        tuple(float(v) for v in last["x"]),
+        float(shared["start_at"]),
+        tuple(float(v) for v in last["u"]),
+    )
+    path = out_dir / f"hull-{vid}-resume.toml"
+    path.write_text(plant_config_toml(with_fields(run.plant_config(vid), resume=resume)))
+    argv_new = list(argv_old)
+    argv_new[argv_new.index("--config") + 1] = str(path)
+    return argv_new
+
+
 def _spawn_recorder(
-    procs, py, scenario, options, clock, fleet, router, out_dir, logs, rerun_url, rerun_spawn, credentials
+    procs,
+    py,
+    scenario,
+    options,
+    clock,
+    fleet,
+    router,
+    out_dir,
+    logs,
+    rerun_url,
+    rerun_spawn,
+    credentials,
+    path: Path,
+    respawn: bool = False,
 ) -> None:
-    """The recorder subscribes before any vessel exists, so it sees every message of the run."""
+    """The recorder subscribes before any vessel exists, so it sees every message of the run
+    (``wait``: until it says it is ready); a recorder started again writes ``path`` anew."""
     from fleet.launch.recording import recording_metadata, write_metadata_file
 
     meta_path = out_dir / "recording-metadata.json"
@@ -322,7 +439,7 @@ def _spawn_recorder(
         py,
         fleet=fleet,
         router=router,
-        out=out_dir / "run.mcap",
+        out=path,
         metadata_file=meta_path,
         attach=out_dir / "scenario.toml",
         ready_file=ready,
@@ -330,6 +447,9 @@ def _spawn_recorder(
         rerun_url=rerun_url,
         rerun_spawn=rerun_spawn,
     )
+    if respawn:
+        procs.respawn("recorder", command)
+        return
     child = procs.spawn("recorder", command, logs)
     deadline = time.monotonic() + 30.0
     while not ready.exists():
@@ -356,22 +476,37 @@ def _finished_silently(procs: Fleet, done: set[int], exited_at: dict[int, float]
     return out
 
 
-def _observe(zenoh, config, fleet: str, scenario: Scenario, procs: Fleet, stopping, progress, status_line, rejected):
-    """Collect every agent's diagnostics until all are done (or something goes wrong); ``rejected[0]``
-    counts samples that were not an expected vessel's diagnostics."""
+def _observe(
+    zenoh,
+    config,
+    fleet: str,
+    scenario: Scenario,
+    procs: Fleet,
+    stopping,
+    progress,
+    status_line,
+    rejected,
+    records: dict[int, dict[int, dict]],
+    shared: dict,
+    schedule: FaultSchedule,
+):
+    """Collect every agent's diagnostics into ``records`` until all are done (or something goes
+    wrong), carrying out the fault schedule on the way; ``rejected[0]`` counts samples that were
+    not an expected vessel's diagnostics; returns the agents that died."""
     inputs = scenario.spec().model.n_inputs
     steps = round(scenario.duration_s / scenario.control_period_s)
     # a realtime agent may act on a state past the end (skipped states); more than a minute past
     # it is a stamp from the future
     end_s = scenario.duration_s + DIAG_END_SLACK_S
-    records: dict[int, dict[int, dict]] = {v.id: {} for v in scenario.vessels}
     done: set[int] = set()
+    newest = {vid: max(r, default=-1) for vid, r in records.items()}  # each vessel's newest step on record
     died: list[str] = []
     exited_at: dict[int, float] = {}
     last_progress = -1
     refused = RateLimitedLog("fleet.launch", "fleet up")
     with zenoh.open(config) as session:
-        sub = session.declare_subscriber(f"fleet/{fleet}/vessel/*/diag", zenoh.handlers.FifoChannel(1 << 16))
+        # recovering: diagnostics published while the router was away come back from the agents' caches
+        sub = recovering_subscriber(session, f"fleet/{fleet}/vessel/*/diag", zenoh.handlers.FifoChannel(1 << 16))
         states = session.declare_subscriber(all_states_key(fleet), zenoh.handlers.RingChannel(1024))
         clock_pub = session.declare_publisher(clock_key(fleet))
         ready: set[int] = set()
@@ -380,7 +515,19 @@ def _observe(zenoh, config, fleet: str, scenario: Scenario, procs: Fleet, stoppi
             while len(done) < len(records):
                 if stopping[0]:
                     raise KeyboardInterrupt
+                slowest = min(newest.values())
+                for line in schedule.poll(procs, slowest * scenario.control_period_s if slowest >= 0 else None):
+                    print(f"fleet up: {line}", file=sys.stderr, flush=True)
+                for event in schedule.events:
+                    if event.planned and event.note == "not restarted" and event.target not in died:
+                        died.append(event.target)
+                        if event.target.startswith("hull-"):
+                            raise ChildDied(f"{event.target} was killed by a fault and not restarted: its vessel stops")
+                        done.add(int(event.target.split("-")[1]))  # the others go on without it
                 for child, reason in procs.dead():
+                    if schedule.died(child):
+                        print(f"fleet up: {reason}; started it again", file=sys.stderr, flush=True)
+                        continue
                     if child.name == "recorder":  # the vessels are fine; the record of them is not
                         if reason not in died:
                             died.append(reason)
@@ -399,6 +546,7 @@ def _observe(zenoh, config, fleet: str, scenario: Scenario, procs: Fleet, stoppi
                     # every vessel has published t_0: all start at one instant shortly ahead (system
                     # time, shared across hosts by NTP), so the hulls' clocks agree to about a millisecond
                     start_at = start_at or time.time() + START_LEAD_S
+                    shared["start_at"] = start_at
                     clock_pub.put(f"start {start_at!r}".encode())
                 sample = sub.try_recv()
                 if sample is None:
@@ -413,47 +561,65 @@ def _observe(zenoh, config, fleet: str, scenario: Scenario, procs: Fleet, stoppi
                     continue
                 step = round(record["t"] / scenario.control_period_s)
                 records[vid][step] = record
+                newest[vid] = max(newest[vid], step)
                 if record.get("done"):
                     done.add(vid)
-                slowest = min(max(r, default=-1) for r in records.values())
+                slowest = min(newest.values())
                 if progress is not None and slowest * 100 // max(steps, 1) != last_progress:
                     last_progress = slowest * 100 // max(steps, 1)
                     progress(min(1.0, slowest / max(steps, 1)))
                 if status_line is not None:
                     status_line(records)
         finally:
+            shared["unrecovered"] = sub.missed()
             sub.undeclare()
             states.undeclare()
             clock_pub.undeclare()
-    return records, died
+    return died
 
 
-def _assemble(run: ResolvedRun, records) -> tuple[SimResult, int]:
-    """The SimResult of the run, and how many vessel-steps were carried forward.
+def _trajectory_path(out_dir: Path, vid: int) -> Path:
+    return out_dir / f"hull-{vid}.trajectory.csv"
+
+
+def _assemble(run: ResolvedRun, records, out_dir: Path) -> tuple[SimResult, int, int]:
+    """The SimResult of the run, how many vessel-steps were carried forward, and how many of
+    those took the hull's own state from its trajectory file.
 
     A vessel-step without diagnostics (a realtime agent that acted only on a newer state,
-    or an agent that died) repeats the vessel's last known record: exact for a dead agent in
-    lockstep, where its hull does not move without commands; an approximation otherwise.
+    or an agent that was away) repeats the vessel's last known record, except for its state and
+    applied input, which the hull's own log (plant.sitl.TrajectoryLog) gives where it has them:
+    the smallest distance then counts where the hull really was while nobody reported it.
     """
+    from plant.sitl import read_trajectory
+
     scenario = run.scenario
     steps = round(scenario.duration_s / scenario.control_period_s)
     T, N, K = steps + 1, len(scenario.vessels), run.spec.model.n_inputs
     out = Series.empty(T, N, K)
     index = {vid: i for i, vid in enumerate(scenario.ids)}
-    carried = 0
+    carried = filled = 0
     for i, entry in enumerate(scenario.vessels):
         known = records[entry.id]
         if not known:
             raise RuntimeError(f"no diagnostics at all from vessel {entry.id}")
+        hull_log = None
         previous = known[min(known)]
         for k in range(T):
             rec = known.get(k)
+            own = None
             if rec is None:
                 rec = previous
                 carried += 1
+                if hull_log is None:
+                    hull_log = read_trajectory(_trajectory_path(out_dir, entry.id), K, scenario.control_period_s)
+                # a line stamped t_k holds x(t_k) and the input applied over the period before it
+                own = hull_log.get(k)
+                filled += own is not None
             previous = rec
-            out.x[k, i] = rec["x"]
-            out.u[k, i] = rec["u"]
+            out.x[k, i] = rec["x"] if own is None else own[0]
+            after = None if own is None else hull_log.get(k + 1)
+            out.u[k, i] = rec["u"] if after is None else after[1]
             if "status" in rec:
                 out.status[k, i] = STATUS_CODES[AllocationStatus(rec["status"])]
             if "tau_d" in rec:
@@ -468,18 +634,22 @@ def _assemble(run: ResolvedRun, records) -> tuple[SimResult, int]:
                     js = [index[pid] for pid in rec["peers"]]
                     out.row_slack[k, i, js] = rec["slack"]
                     out.row_active[k, i, js] = rec["row_active"]
-    return SimResult(
-        scenario=scenario,
-        spec=run.spec,
-        algorithm=run.algorithm,
-        cbf=run.cbf,
-        deadlock_resolution=run.deadlock.enabled,
-        barrier_rows=run.barrier_rows,
-        delay_aware=run.delay_aware,
-        impairment=run.impairment,
-        ids=scenario.ids,
-        controlled=np.array([e.controlled for e in scenario.vessels]),
-        goals=run.goals(),
-        t=np.arange(T) * scenario.control_period_s,
-        **out.arrays(),
-    ), carried
+    return (
+        SimResult(
+            scenario=scenario,
+            spec=run.spec,
+            algorithm=run.algorithm,
+            cbf=run.cbf,
+            deadlock_resolution=run.deadlock.enabled,
+            barrier_rows=run.barrier_rows,
+            delay_aware=run.delay_aware,
+            impairment=run.impairment,
+            ids=scenario.ids,
+            controlled=np.array([e.controlled for e in scenario.vessels]),
+            goals=run.goals(),
+            t=np.arange(T) * scenario.control_period_s,
+            **out.arrays(),
+        ),
+        carried,
+        filled,
+    )

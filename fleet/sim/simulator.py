@@ -167,7 +167,7 @@ def simulate(
 
     limits = ThrustLimits(model.limits.f_min_n, model.limits.f_max_n)
     k_thr = model.n_thrusters
-    faults = scenario.faults
+    faults = tuple(f for f in scenario.faults if f.kind == "silence")  # kill faults are fleet up's (processes)
     links = None
     if not run.impairment.is_null or faults:
         carry = [c.config.silence.after_s if c.config.silence_active else None for c in controllers]

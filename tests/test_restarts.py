@@ -1,0 +1,83 @@
+"""A fleet of processes that survives a killed agent, hull, router or recorder (fleet.launch.faults).
+
+Each test runs a two-vessel crossing as real processes with one kill fault from the scenario's
+``[[faults]]``, and checks what a user would: the run completes, every vessel arrives, no pair
+comes below 0.98 d_min (counting where the hulls really were while nobody reported them), and
+no process is left behind.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import pytest
+from helpers import leftovers
+
+from bridge.clock import parse_clock
+from fleet.launch.launcher import run_fleet
+from fleet.options import RunOptions
+from fleet.results.metrics import summarize
+from fleet.scenario import Fault, load_scenario
+from fleet.studies.encounters import deadlock_resolution
+from vehicle_agent.core.barrier import RowVariant
+
+pytestmark = pytest.mark.process
+
+CLOCK = "realtime:8"  # 400 s of crossing in 50 s of wall time; two vessels keep up with it here
+KILL_AT_S = 40.0  # under way, 40-50 m from the crossing point
+
+
+def _crossing(hull: str, fault: Fault):
+    sc = load_scenario(f"crossing-90-{hull}")
+    return replace(
+        sc,
+        barrier_rows=RowVariant.BRAKING,
+        deadlock_resolution=deadlock_resolution(hull),
+        faults=(fault,),
+    )
+
+
+def _judge(run, tmp_path):
+    summary = summarize(run.result)
+    assert run.died == []
+    assert summary["min_distance_m"] >= 0.98 * summary["d_min_m"], summary["min_distance_m"]
+    assert summary["arrived"], summary.get("final_position_error_m")
+    assert leftovers(str(tmp_path)) == []
+    return summary
+
+
+@pytest.mark.parametrize("hull", ["milliampere", "drillship"])
+def test_an_agent_killed_and_started_again_rejoins_and_arrives(tmp_path, hull):
+    fault = Fault("kill", vessel=2, from_s=KILL_AT_S, process="agent", restart_after_s=1.0)
+    run = run_fleet(_crossing(hull, fault), RunOptions(), parse_clock(CLOCK), tmp_path / "up", fleet=f"a{hull[:2]}")
+    _judge(run, tmp_path)
+    (event,) = run.faults
+    assert event["process"] == "agent-2" and event["killed_at_s"] >= KILL_AT_S and event["restarted_after_s"] >= 1.0
+    log = (tmp_path / "up" / "logs" / "agent-2.log").read_text()
+    assert "joining the run" in log  # the new agent found its hull running and took up from its odometry
+    # while the agent was away nobody reported vessel 2: its hull's own log filled those steps
+    assert run.carried_ticks > 0 and run.filled_from_hulls >= run.carried_ticks - 2 * 2
+    assert run.final[2]["counters"]["ticks"] > 0
+
+
+@pytest.mark.parametrize("hull", ["milliampere", "drillship"])
+def test_a_hull_killed_and_started_again_resumes_where_it_was(tmp_path, hull):
+    fault = Fault("kill", vessel=2, from_s=KILL_AT_S, process="hull", restart_after_s=1.0)
+    run = run_fleet(_crossing(hull, fault), RunOptions(), parse_clock(CLOCK), tmp_path / "up", fleet=f"h{hull[:2]}")
+    _judge(run, tmp_path)
+    (event,) = run.faults
+    assert event["process"] == "hull-2" and event["restarted_after_s"] >= 1.0
+    log = (tmp_path / "up" / "logs" / "hull-2.log").read_text()
+    assert "resumed at t = " in log
+    resumed_at = float(log.split("resumed at t = ")[1].split(" s")[0])
+    # the restarted SITL takes up on the fleet's clock: at least a second of wall time (8 s of the
+    # run) after the kill, not where its agent last saw it
+    assert resumed_at >= event["killed_at_s"] + 8.0 - 0.2
+    # no jump where it took up: the state it resumed from was carried forward, not reset
+    x = run.result.x[:, 1, :2]
+    k = round(resumed_at / run.result.scenario.control_period_s)
+    import numpy as np
+
+    steps = np.linalg.norm(np.diff(x[k - 5 : k + 5], axis=0), axis=1)
+    speed_limit = 2.5 if hull == "milliampere" else 1.5  # m/s, above either hull's top speed
+    assert steps.max() <= speed_limit * run.result.scenario.control_period_s * 2
