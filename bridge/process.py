@@ -151,3 +151,46 @@ def setup_logging(level: str = "info", json_lines: bool = False) -> None:
     root = logging.getLogger()
     root.handlers[:] = [handler]
     root.setLevel(level.upper())
+
+
+_WATCHED: list = []
+
+
+def exit_watchdog(orphaned: Callable[[], bool], grace_s: float, name: str) -> None:
+    """End the process for sure once it has been told to stop (SIGTERM, SIGINT) or its parent has
+    gone, if it has not ended by itself ``grace_s`` later.
+
+    The stop flag's handler is Python: it runs only when the main thread is back in the
+    interpreter. A main thread stuck in native code (a Zenoh session that never finishes opening
+    or closing; a fresh-clone test once found a router so, orphaned, in an untimed futex wait)
+    never gets there and never exits. This thread does not depend on it: the signal reaches it
+    through ``signal.set_wakeup_fd``, which the C-level handler writes to at once, and it polls
+    the parent itself. Call it from the main thread, after the signal handlers are installed.
+    """
+    import select
+    import socket
+    import threading
+
+    reader, writer = socket.socketpair()
+    reader.setblocking(False)
+    writer.setblocking(False)
+    signal.set_wakeup_fd(writer.fileno(), warn_on_full_buffer=False)
+    _WATCHED.append((reader, writer))  # the sockets live as long as the process (a closed fd would take the wakeup)
+
+    def watch() -> None:
+        while True:
+            ready, _, _ = select.select([reader], [], [], 0.5)
+            told = False
+            if ready:
+                try:
+                    told = any(b in (signal.SIGTERM, signal.SIGINT) for b in reader.recv(64))
+                except BlockingIOError:
+                    pass
+            if told or orphaned():
+                break
+        time.sleep(grace_s)
+        logging.getLogger(__name__).error("%s: still running %g s after being told to stop; exiting now", name, grace_s)
+        logging.shutdown()
+        os._exit(3)
+
+    threading.Thread(target=watch, name="exit-watchdog", daemon=True).start()

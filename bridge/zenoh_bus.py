@@ -35,8 +35,14 @@ import zenoh
 
 TX_QUEUE_BATCHES = 16
 # what a vessel's publisher keeps for observers that missed samples: 4096 diagnostics records
-# are 410 s of a 10 Hz run (a 10 s outage at realtime:32); a MAVLink tap has about 4 frames a tick
+# are 410 s of a 10 Hz run; the busiest key, the MAVLink tap from the hull, has about 2 frames a
+# tick (ODOMETRY, ACTUATOR_OUTPUT_STATUS, a heartbeat a second): 200 s
 CACHE_SAMPLES = 4096
+# what a subscriber that starts late (a recorder started again) asks each cache for: the whole
+# of every cache at once is 16 keys x 4096 samples for four vessels, more than the 10 s Zenoh
+# gives a history query once the recorder's queue pushes back; 1000 is 100 s of a 10 Hz key,
+# 50 s of the busiest MAVLink tap
+HISTORY_SAMPLES = 1000
 HEARTBEAT_S = 0.5  # a publisher says how far it has counted this often, so a gap at its end shows too
 RECONNECT_MAX_MS = 1000  # a client whose router went away tries again at least this often
 _NAME = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
@@ -129,7 +135,7 @@ def recovering_subscriber(session, key: str, handler):
         session,
         key,
         handler,
-        history=ext.HistoryConfig(detect_late_publishers=True),
+        history=ext.HistoryConfig(detect_late_publishers=True, max_samples=HISTORY_SAMPLES),
         recovery=ext.RecoveryConfig(heartbeat=True),
     )
     lost = [0]

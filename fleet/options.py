@@ -20,7 +20,7 @@ import numpy as np
 from bridge.impairment import ImpairmentConfig
 from fleet.scenario import Environment, Scenario, goal_pose
 from plant.config import PlantConfig
-from vehicle_agent.agent_config import AgentConfig, GoalPose
+from vehicle_agent.agent_config import AgentConfig, GoalPose, SilentWindow
 from vehicle_agent.core.allocation import Algorithm
 from vehicle_agent.core.barrier import BarrierParams, RowVariant
 from vehicle_agent.core.controller import ControllerConfig
@@ -98,6 +98,11 @@ class ResolvedRun:
             staleness_accel_m_s2=sc.staleness_accel_m_s2,
             load_reserve_fraction=sc.load_reserve_fraction,
             silence=sc.silence,
+            silent=tuple(
+                SilentWindow(f.from_s, f.to_s, f.behaviour)
+                for f in sc.faults
+                if f.kind == "silence" and f.vessel == vessel_id
+            ),
         )
 
     def plant_config(self, vessel_id: int) -> PlantConfig:

@@ -85,7 +85,8 @@ KILLABLE = ("router", "recorder", "agent", "hull")
 class Fault:
     """One entry of a scenario's ``[[faults]]`` (docs/design.md "Silent peers" and "Restarts").
 
-    ``silence`` (``fleet sim``): nobody hears vessel ``vessel`` from ``from_s`` until ``to_s``
+    ``silence`` (``fleet sim``; ``fleet up`` for ``follow`` and ``brake``, carried out by the
+    silent vessel's own agent): nobody hears vessel ``vessel`` from ``from_s`` until ``to_s``
     (unset: the end), while it ``behaviour``: ``follow`` (its controller runs on and still hears
     the others), ``constant_velocity`` (its hull keeps the velocity and heading it had at
     ``from_s``, no control) or ``brake`` (it hears nobody either and is stopped: it brakes to

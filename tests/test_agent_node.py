@@ -195,3 +195,40 @@ def test_a_command_is_the_controllers_output_and_the_final_one_is_disarmed(tmp_p
     last = node.final_command(tick)
     assert not last.armed and np.all(last.thrust_n == 0.0)
     np.testing.assert_array_equal(last.azimuth_rad, node.u_last[2:])
+
+
+@pytest.mark.parametrize("behaviour", ["follow", "brake"])
+def test_a_silence_fault_carried_out_by_the_agent_gives_the_simulators_run(tmp_path, behaviour):
+    """fleet up runs a silence fault in the silent vessel's own agent (it stops publishing; with
+    brake it also stops listening and is stopped); fleet sim runs it on its links. Same core, same
+    trajectories: the milliAmpere crossing with braking rows, vessel 2 silent from 20 s to 45 s."""
+    from dataclasses import replace
+
+    from fleet.scenario import Fault
+    from vehicle_agent.core.barrier import RowVariant
+
+    base = load_scenario(short_scenario(tmp_path, "crossing-milliampere", 60.0))
+    scenario = replace(base, barrier_rows=RowVariant.BRAKING, faults=(Fault("silence", 2, 20.0, 45.0, behaviour),))
+    reference = simulate(scenario)
+    bus = MemoryBus()
+    nodes, hulls = _fleet(scenario, bus)
+    x = [np.array([hulls[v].x for v in scenario.ids])]
+    while True:
+        ticks = {vid: nodes[vid].on_own_state(hull_state(hulls[vid]), bus.wall) for vid in nodes}
+        if any(t.final for t in ticks.values()):
+            break
+        for vid, node in nodes.items():
+            if missing := node.missing_peers(ticks[vid].t):  # lockstep: waited for once, then not
+                node.go_on_without(missing, ticks[vid].t)
+            node.deliver(ticks[vid].t, ticks[vid].t)
+            cmd = node.act(ticks[vid])
+            hulls[vid].apply(np.concatenate([cmd.thrust_n, cmd.azimuth_rad]), armed=cmd.armed)
+            hulls[vid].advance()
+        bus.wall += 0.1
+        x.append(np.array([hulls[v].x for v in scenario.ids]))
+    x = np.array(x)
+    assert np.max(np.abs(x - reference.x)) < 1e-9
+    silent = nodes[2].counters
+    assert silent.muted_states == 250  # 20.0 <= t < 45.0
+    assert silent.deaf_dropped == (3 * 250 if behaviour == "brake" else 0)
+    assert reference.holding.any()  # the others held for the lost vessel: the rule was exercised

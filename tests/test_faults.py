@@ -69,15 +69,18 @@ def test_a_fault_file_with_a_wrong_key_or_vessel_is_a_config_error(tmp_path):
         load_faults("nope")
 
 
-def test_fleet_up_refuses_kill_faults_in_lockstep_and_silence_faults_outright():
+def test_fleet_up_refuses_kill_faults_in_lockstep_and_a_silence_it_cannot_carry_out():
     sc = load_scenario("crossing-milliampere")
     kill = replace(sc, faults=(Fault("kill", process="router", from_s=5.0, restart_after_s=1.0),))
     with pytest.raises(ConfigError, match="need a realtime clock"):
         check_faults(kill, parse_clock("lockstep"))
     check_faults(kill, parse_clock("realtime:4"))
-    silent = replace(sc, faults=(Fault("silence", vessel=2, from_s=5.0),))
-    with pytest.raises(ConfigError, match="fleet sim"):
-        check_faults(silent, parse_clock("realtime:4"))
+    coasting = replace(sc, faults=(Fault("silence", vessel=2, from_s=5.0, behaviour="constant_velocity"),))
+    with pytest.raises(ConfigError, match="only 'fleet sim' can"):
+        check_faults(coasting, parse_clock("realtime:4"))
+    for behaviour in ("follow", "brake"):  # the agent goes quiet by itself, in either clock
+        quiet = Fault("silence", vessel=2, from_s=5.0, behaviour=behaviour)
+        check_faults(replace(sc, faults=(quiet,)), parse_clock("lockstep"))
 
 
 # --- the schedule, on stand-in processes ----------------------------------------------------
@@ -254,3 +257,21 @@ def test_a_vessel_may_offer_a_cache_only_under_its_own_keys():
     for observer in ("recorder", "launcher"):
         policy = next(p for p in acl["policies"] if p["subjects"] == [observer])
         assert {"recover", "recover-deliveries"} <= set(policy["rules"])
+
+
+def test_a_vessels_silence_fault_reaches_its_agent_config_and_round_trips(tmp_path):
+    from fleet.options import resolve
+    from vehicle_agent.agent_config import SilentWindow, agent_config_toml, load_agent_config
+
+    sc = replace(
+        load_scenario("crossing-milliampere"),
+        faults=(Fault("silence", 2, 60.0, None, "brake"), Fault("silence", 3, 10.0, 20.0)),
+    )
+    run = resolve(sc)
+    cfg = run.agent_config(2, "F")
+    assert cfg.silent == (SilentWindow(60.0, None, "brake"),) and run.agent_config(1, "F").silent == ()
+    path = tmp_path / "agent.toml"
+    path.write_text(agent_config_toml(cfg))
+    assert load_agent_config(path) == cfg
+    with pytest.raises(ValueError, match="constant_velocity runs in fleet sim"):
+        SilentWindow(1.0, None, "constant_velocity")

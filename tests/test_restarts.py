@@ -19,18 +19,22 @@ from fleet.options import RunOptions
 from fleet.results.metrics import summarize
 from fleet.scenario import Fault, load_scenario
 from fleet.studies.encounters import deadlock_resolution
+from fleet.studies.faults import TOPICS, recorded_counts
+from recordings.mcap_file import read_metadata
 from vehicle_agent.core.barrier import RowVariant
 
 pytestmark = pytest.mark.process
 
-CLOCK = "realtime:8"  # 400 s of crossing in 50 s of wall time; two vessels keep up with it here
+CLOCK = "realtime:8"  # 300 s of crossing in 38 s of wall time; two vessels keep up with it here
 KILL_AT_S = 40.0  # under way, 40-50 m from the crossing point
+DURATION_S = 300.0  # both arrive by about 235 s undisturbed
 
 
 def _crossing(hull: str, fault: Fault):
     sc = load_scenario(f"crossing-90-{hull}")
     return replace(
         sc,
+        duration_s=DURATION_S,
         barrier_rows=RowVariant.BRAKING,
         deadlock_resolution=deadlock_resolution(hull),
         faults=(fault,),
@@ -81,3 +85,54 @@ def test_a_hull_killed_and_started_again_resumes_where_it_was(tmp_path, hull):
     steps = np.linalg.norm(np.diff(x[k - 5 : k + 5], axis=0), axis=1)
     speed_limit = 2.5 if hull == "milliampere" else 1.5  # m/s, above either hull's top speed
     assert steps.max() <= speed_limit * run.result.scenario.control_period_s * 2
+
+
+def test_a_router_killed_and_started_again_loses_nothing_on_record(tmp_path):
+    """The vessels go on without hearing each other for the outage (the silent-peer rule) and
+    the recording holds every message every agent published, before, during and after."""
+    fault = Fault("kill", process="router", from_s=KILL_AT_S, restart_after_s=1.0)
+    fleet = "rt"
+    run = run_fleet(_crossing("milliampere", fault), RunOptions(), parse_clock(CLOCK), tmp_path / "up", fleet=fleet)
+    _judge(run, tmp_path)
+    assert run.faults[0]["process"] == "router" and run.faults[0]["restarted_after_s"] >= 1.0
+    assert run.diagnostics_unrecovered == 0
+    counts = recorded_counts(run.recordings, fleet, {})
+    for vid, final in run.final.items():
+        for key in TOPICS:
+            assert counts.get((vid, key), 0) == final["published"][key], (vid, key)
+    recorder = read_metadata(run.recording)["recorder"]
+    assert int(recorder["outages"]) == 1 and float(recorder["outage_s"]) >= 0.9
+    assert int(recorder["unrecovered"]) == 0 and int(recorder["missed"]) == 0
+    # every vessel held while it heard nobody, and went on once it heard again
+    assert run.result.holding.any(axis=0).all()
+
+
+def test_a_process_stuck_where_no_signal_handler_runs_still_exits_when_told(tmp_path):
+    """The exit watchdog (bridge.process): a main thread that never returns to the interpreter
+    (here a lock nobody releases; in the wild a Zenoh session that never finished closing)
+    cannot run the stop flag's handler, and the process ends anyway, grace_s after SIGTERM."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script = (
+        "import threading, sys\n"
+        "from bridge.process import exit_watchdog, stop_flag\n"
+        "stop = stop_flag()\n"
+        "exit_watchdog(lambda: False, 0.5, 'stuck')\n"
+        "lock = threading.Lock(); lock.acquire()\n"
+        "print('stuck', flush=True)\n"
+        "lock.acquire()\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", script, str(tmp_path)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "stuck"
+        proc.send_signal(signal.SIGTERM)
+        began = time.monotonic()
+        code = proc.wait(timeout=10.0)
+        assert code == 3 and 0.4 < time.monotonic() - began < 5.0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()

@@ -37,7 +37,7 @@ from bridge.clock import Clock, parse_clock
 from bridge.config import ConfigError
 from bridge.impairment import ImpairmentConfig
 from bridge.mavlink_input import MavlinkInput
-from bridge.process import RateLimitedLog, StopFlag, orphan_check, setup_logging, stop_flag
+from bridge.process import RateLimitedLog, StopFlag, exit_watchdog, orphan_check, setup_logging, stop_flag
 from bridge.zenoh_bus import (
     all_states_key,
     clock_key,
@@ -54,6 +54,7 @@ from .peers import PEER_TIMEOUT_S
 log = logging.getLogger(LOGGER)
 
 INBOX_LIMIT = 4096  # Zenoh samples of one key waiting for the loop; beyond it the oldest is dropped (counted)
+WATCHDOG_GRACE_S = 5.0  # an agent stops in well under a second; fleet up waits 3 s before SIGKILL
 INBOX_KEYS = 1024  # keys the agent keeps a queue for (peer mode without access control: anyone may invent some)
 
 
@@ -340,6 +341,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, impairment_cli.ImpairmentError, signing.SigningError, ValueError) as exc:
         log.error("vehicle-agent: error: %s", exc)
         return 2
+    stop = stop_flag()
+    orphaned = orphan_check(args.exit_with_parent)
+    exit_watchdog(orphaned, WATCHDOG_GRACE_S, f"vehicle-agent {cfg.id}")  # even if zenoh never returns
     counters = run_agent(
         cfg,
         args.mavlink,
@@ -347,12 +351,12 @@ def main(argv: list[str] | None = None) -> int:
         clock,
         peer_wait_s=args.peer_wait,
         peer_timeout_s=args.peer_timeout,
-        stop=stop_flag(),
+        stop=stop,
         wait_start=args.wait_start,
         mavlink_tap=not args.no_mavlink_tap,
         impairment=links,
         signing_key=key,
-        orphaned=orphan_check(args.exit_with_parent),
+        orphaned=orphaned,
     )
     log.info(
         f"vehicle-agent {cfg.id}: {counters.ticks} ticks, peer messages {counters.peer_messages}, "

@@ -47,6 +47,33 @@ class GoalPose:
     yaw_deg: float
 
 
+SILENT_BEHAVIOURS = ("follow", "brake")
+
+
+@dataclass(frozen=True)
+class SilentWindow:
+    """A scenario's silence fault as this vessel's agent carries it out (fleet.scenario.Fault):
+    from ``from_s`` until ``to_s`` (None: the end) it publishes no state; with ``brake`` it also
+    hears nobody and is stopped (the backup, then station keeping, no rows)."""
+
+    from_s: float
+    to_s: float | None = None
+    behaviour: str = "follow"
+
+    def __post_init__(self) -> None:
+        if self.behaviour not in SILENT_BEHAVIOURS:
+            raise ValueError(
+                f"silent behaviour {self.behaviour!r}: one of {', '.join(SILENT_BEHAVIOURS)} (an agent cannot make "
+                "its hull coast; constant_velocity runs in fleet sim)"
+            )
+        ends_before = self.to_s is not None and self.to_s <= self.from_s
+        if not (math.isfinite(self.from_s) and self.from_s >= 0) or ends_before:
+            raise ValueError("a silent window needs 0 <= from_s < to_s")
+
+    def covers(self, t_s: float) -> bool:
+        return self.from_s <= t_s and (self.to_s is None or t_s < self.to_s)
+
+
 @dataclass(frozen=True)
 class AgentConfig:
     vessel: str
@@ -66,6 +93,7 @@ class AgentConfig:
     staleness_accel_m_s2: float | None = None  # the neighbour acceleration bound of that margin (None: hull's max)
     load_reserve_fraction: float = 0.1  # braking rows: steady load tolerated, fraction of one thruster's f_max
     silence: SilencePolicy = field(default_factory=SilencePolicy)  # peers unheard for long (core/silence.py)
+    silent: tuple[SilentWindow, ...] = ()  # when this vessel itself goes silent (a scenario's silence faults)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "algorithm", Algorithm(self.algorithm))
@@ -119,6 +147,10 @@ def agent_config_toml(cfg: AgentConfig) -> str:
     return tomli_w.dumps(_without_none(asdict(cfg)))
 
 
-def _without_none(table: dict) -> dict:
+def _without_none(value):
     """TOML has no null: an absent key is the default (every optional setting defaults to None)."""
-    return {k: _without_none(v) if isinstance(v, dict) else v for k, v in table.items() if v is not None}
+    if isinstance(value, dict):
+        return {k: _without_none(v) for k, v in value.items() if v is not None}
+    if isinstance(value, list | tuple):
+        return [_without_none(v) for v in value]
+    return value

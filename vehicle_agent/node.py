@@ -55,6 +55,8 @@ class AgentCounters:
     mavlink_rejected: int = 0
     deadline_misses: int = 0  # the command left more than one control period after its state arrived
     skipped_states: int = 0  # realtime: states overtaken by a newer one before we could act
+    muted_states: int = 0  # own states not published: a silence fault (AgentConfig.silent)
+    deaf_dropped: int = 0  # peer samples not listened to: a silence fault with behaviour brake
 
 
 class ArrivalLog:
@@ -176,6 +178,9 @@ class AgentNode:
         wall = self.wall() if wall is None else wall
         return self.last_odometry[0] + (wall - self.last_odometry[1]) * self.clock.speed
 
+    def _silent(self, t_s: float | None, behaviours=("follow", "brake")) -> bool:
+        return t_s is not None and any(w.behaviour in behaviours and w.covers(t_s) for w in self.cfg.silent)
+
     # --- peers -----------------------------------------------------------------------------
 
     def _tally(self, pid: int, verdict: str) -> None:
@@ -205,6 +210,10 @@ class AgentNode:
             self.counters.peer_rejected += 1
             self._tally(pid, "id_mismatch")
             self.rate_limited("id_mismatch", f"a state claiming id {peer_state.id} under peer {pid}'s key")
+            return
+        if cfg.silent and self._silent(peer_state.stamp_s, ("brake",)):
+            self.counters.deaf_dropped += 1  # deaf by a silence fault: it hears no state of that time
+            self._tally(pid, "deaf")
             return
         self.counters.peer_messages += 1
         verdict = self.peers.check(peer_state, self.now_sim(arrived))
@@ -292,7 +301,10 @@ class AgentNode:
             self.state = self.controller.initial_state(self.own_known[1])
         vel = ned_velocity(x)
         state = VesselState(self.cfg.id, self.seq, t, float(x[0]), float(x[1]), float(vel[0]), float(vel[1]))
-        self.publish("state", encode_state(state))
+        if self.cfg.silent and self._silent(t):
+            self.counters.muted_states += 1  # a silence fault: nobody hears this vessel now
+        else:
+            self.publish("state", encode_state(state))
         self.seq += 1
         return Tick(t, step, x, received, final=self.steps is not None and step >= self.steps)
 
@@ -315,7 +327,8 @@ class AgentNode:
         peer_ids, rows, ages = self.peers.snapshot(t)
         reference = self.state.reference.eta_d
         cooperative = np.array([pid in self.cooperative_ids for pid in peer_ids], dtype=bool)
-        self.state, out = self.controller.step(self.state, self.own_known[1], rows, cooperative, ages)
+        stop = bool(self.cfg.silent) and self._silent(t, ("brake",))  # stopped outright, as fleet sim's brake fault
+        self.state, out = self.controller.step(self.state, self.own_known[1], rows, cooperative, ages, stop=stop)
         self.u_last = out.u
         command = self._command(t, out.u, True)
         wall = (sent or self.wall)()

@@ -62,8 +62,9 @@ def run_options() -> argparse.ArgumentParser:
         "--faults",
         metavar="NAME|FILE",
         help="add a fault file's [[faults]] to the scenario: a shipped one (router-kill-2s, router-kill-10s, "
-        "agent-restart, hull-restart, recorder-restart; fleet/faults/) or a TOML path. Kill faults run under "
-        "fleet up with a realtime clock, silence faults under fleet sim (docs/design.md 'Restarts')",
+        "agent-restart, hull-restart, recorder-restart, silent-vessel-2; fleet/faults/) or a TOML path. Kill "
+        "faults run under fleet up with a realtime clock; silence faults under fleet sim, and under fleet up "
+        "when the vessel follows or brakes (docs/design.md 'Restarts')",
     )
     aware = parser.add_mutually_exclusive_group()
     aware.add_argument(

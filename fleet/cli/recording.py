@@ -78,7 +78,7 @@ def register(sub) -> None:
 
 
 def run_record(args: argparse.Namespace) -> int:
-    from bridge.process import orphan_check, stop_flag
+    from bridge.process import exit_watchdog, orphan_check, stop_flag
     from fleet.launch.recording import load_metadata_file, vessels_metadata
     from recordings.recorder import record, run_metadata_base
 
@@ -120,16 +120,20 @@ def run_record(args: argparse.Namespace) -> int:
                 flush=True,
             )
 
+    stop = stop_flag()
+    orphaned = orphan_check(args.exit_with_parent)
+    # a recorder may drain a backlog for a while (fleet up gives it 60 s), but not for ever
+    exit_watchdog(orphaned, 90.0, "fleet record")
     stats = record(
         config,
         args.fleet,
         args.out,
-        stop=stop_flag(),
+        stop=stop,
         metadata=metadata,
         attachments=attachments,
         ready_file=args.ready_file,
         duration_s=args.duration,
-        orphaned=orphan_check(args.exit_with_parent),
+        orphaned=orphaned,
         on_record=live.on_record if live else None,
         progress=progress,
     )

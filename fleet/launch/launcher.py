@@ -377,9 +377,10 @@ def check_faults(scenario: Scenario, clock: Clock) -> None:
     from bridge.config import ConfigError
 
     kinds = {f.kind for f in scenario.faults}
-    if "silence" in kinds:
+    if any(f.kind == "silence" and f.behaviour == "constant_velocity" for f in scenario.faults):
         raise ConfigError(
-            f"{scenario.name}: silence faults run in 'fleet sim' (and 'fleet silence'); fleet up runs kill faults"
+            f"{scenario.name}: a constant_velocity silence makes the hull coast with no control, which only "
+            "'fleet sim' can; fleet up runs silence faults that follow or brake (the agent goes quiet)"
         )
     if "kill" in kinds and clock.lockstep:
         raise ConfigError(

@@ -14,6 +14,8 @@ import signal
 import sys
 import threading
 
+WATCHDOG_GRACE_S = 5.0  # a router closes in well under a second; fleet up waits 3 s before SIGKILL
+
 
 def serve_router(
     listen: list[str],
@@ -31,7 +33,7 @@ def serve_router(
 
     import zenoh
 
-    from bridge.process import orphan_check
+    from bridge.process import exit_watchdog, orphan_check
     from bridge.zenoh_auth import CredentialsError, read_router_auth
     from bridge.zenoh_bus import router_config
 
@@ -51,12 +53,13 @@ def serve_router(
     stopped = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stopped.set())
     signal.signal(signal.SIGINT, lambda *_: stopped.set())
+    orphaned = orphan_check(exit_with_parent, parent=parent)
+    exit_watchdog(orphaned, WATCHDOG_GRACE_S, "fleet router")  # even if zenoh's open or close never returns
     with zenoh.open(router_config(listen, auth)):
         if pid_file:
             with open(pid_file, "w") as handle:
                 handle.write(f"{os.getpid()}\n")
         print(f"fleet router: listening on {', '.join(listen)}", file=sys.stderr, flush=True)
-        orphaned = orphan_check(exit_with_parent, parent=parent)
         while not stopped.wait(0.5) and not orphaned():
             pass
     return 0
