@@ -38,10 +38,8 @@ TX_QUEUE_BATCHES = 16
 # are 410 s of a 10 Hz run; the busiest key, the MAVLink tap from the hull, has about 2 frames a
 # tick (ODOMETRY, ACTUATOR_OUTPUT_STATUS, a heartbeat a second): 200 s
 CACHE_SAMPLES = 4096
-# what a subscriber that starts late (a recorder started again) asks each cache for: the whole
-# of every cache at once is 16 keys x 4096 samples for four vessels, more than the 10 s Zenoh
-# gives a history query once the recorder's queue pushes back; 1000 is 100 s of a 10 Hz key,
-# 50 s of the busiest MAVLink tap
+# what a subscriber that starts late (a recorder started again) asks each cache for: 100 s of
+# a 10 Hz key, 50 s of the busiest MAVLink tap (fetch_caches)
 HISTORY_SAMPLES = 1000
 HEARTBEAT_S = 0.5  # a publisher says how far it has counted this often, so a gap at its end shows too
 RECONNECT_MAX_MS = 1000  # a client whose router went away tries again at least this often
@@ -126,18 +124,12 @@ def recoverable_publisher(session, key: str, congestion_control=None, cache_samp
 
 
 def recovering_subscriber(session, key: str, handler):
-    """A subscriber that asks recoverable publishers for the samples it missed (and, when it
-    starts, for what they hold already); returns it, with ``missed()``: samples nobody could
-    give back (a publisher's cache had moved on), counted by Zenoh's miss listener."""
+    """A subscriber that asks recoverable publishers for the samples it missed; returns it, with
+    ``missed()``: samples nobody could give back (a publisher's cache had moved on), counted by
+    Zenoh's miss listener. What the publishers held before it started: :func:`fetch_caches`."""
     from zenoh import ext
 
-    sub = ext.declare_advanced_subscriber(
-        session,
-        key,
-        handler,
-        history=ext.HistoryConfig(detect_late_publishers=True, max_samples=HISTORY_SAMPLES),
-        recovery=ext.RecoveryConfig(heartbeat=True),
-    )
+    sub = ext.declare_advanced_subscriber(session, key, handler, recovery=ext.RecoveryConfig(heartbeat=True))
     lost = [0]
     listener = sub.sample_miss_listener(lambda miss: lost.__setitem__(0, lost[0] + miss.nb))
     return RecoveringSubscriber(sub, listener, lost)
@@ -156,6 +148,24 @@ class RecoveringSubscriber:
     def undeclare(self) -> None:
         self._listener.undeclare()
         self._sub.undeclare()
+
+
+def fetch_caches(session, key: str, max_samples: int = HISTORY_SAMPLES, timeout_s: float = 10.0):
+    """The samples the recoverable publishers under ``key`` still hold, their last ``max_samples``
+    each, by a plain query of their caches.
+
+    Zenoh's own history for a late subscriber (``HistoryConfig``) loses a publisher's history
+    whenever one of its live samples reaches the subscriber before the history does: four
+    vessels publishing while a recorder started gave the whole history for some keys and none
+    for others, and a restarted recorder lost 333-2 253 of 121 000 messages. Asked this way,
+    every cache answers in full; the live samples that overlap are repeats a reader skips.
+    """
+    import zenoh
+
+    selector = f"{key}/@adv/pub/**?_anyke;_max={int(max_samples)}"
+    for reply in session.get(selector, timeout=timeout_s, consolidation=zenoh.ConsolidationMode.NONE):
+        if reply.ok is not None:
+            yield reply.ok
 
 
 def connected_to_router(session) -> bool:

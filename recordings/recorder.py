@@ -46,7 +46,7 @@ from pathlib import Path
 from bridge import diagnostics, vessel_state
 from bridge import mavlink_profile as mp
 from bridge.process import StopFlag
-from bridge.zenoh_bus import connected_to_router, recovering_subscriber
+from bridge.zenoh_bus import connected_to_router, fetch_caches, recovering_subscriber
 
 from .mcap_file import RecordingWriter, Schema
 
@@ -101,6 +101,7 @@ class RecorderStats:
     outages: int = 0
     outage_s: float = 0.0
     unrecovered: int = 0  # samples Zenoh's recovery knows were published and could not fetch
+    from_caches: int = 0  # samples fetched on start from what the vessels' caches held (a late recorder)
 
 
 def run_metadata_base() -> dict[str, str]:
@@ -380,6 +381,12 @@ def record(
                 stats.max_batch = max(stats.max_batch, n)
                 return n
 
+            # a recorder that starts while the fleet runs (started again after it died, or by
+            # hand): first what the vessels' caches still hold (nothing at a fleet's start)
+            for sample in fetch_caches(session, f"fleet/{fleet}/**"):
+                sink.write(time.time_ns(), str(sample.key_expr), sample.payload.to_bytes())
+                stats.received += 1
+                stats.from_caches += 1
             if ready_file is not None:
                 Path(ready_file).write_text("ready\n")
             try:

@@ -520,11 +520,13 @@ def _observe(
                 for line in schedule.poll(procs, slowest * scenario.control_period_s if slowest >= 0 else None):
                     print(f"fleet up: {line}", file=sys.stderr, flush=True)
                 for event in schedule.events:
-                    if event.planned and event.note == "not restarted" and event.target not in died:
-                        died.append(event.target)
-                        if event.target.startswith("hull-"):
-                            raise ChildDied(f"{event.target} was killed by a fault and not restarted: its vessel stops")
-                        done.add(int(event.target.split("-")[1]))  # the others go on without it
+                    reason = f"{event.target} was killed by a fault and not restarted"
+                    if event.planned and event.note == "not restarted" and reason not in died:
+                        died.append(reason)
+                        if event.target == "router" or event.target.startswith("hull-"):
+                            raise ChildDied(f"{reason}: the run cannot go on")
+                        if event.target.startswith("agent-"):
+                            done.add(int(event.target.split("-")[1]))  # the others go on without it
                 for child, reason in procs.dead():
                     if schedule.died(child):
                         print(f"fleet up: {reason}; started it again", file=sys.stderr, flush=True)
