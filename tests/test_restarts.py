@@ -87,20 +87,29 @@ def test_a_hull_killed_and_started_again_resumes_where_it_was(tmp_path, hull):
     assert steps.max() <= speed_limit * run.result.scenario.control_period_s * 2
 
 
-def test_a_router_killed_and_started_again_loses_nothing_on_record(tmp_path):
-    """The vessels go on without hearing each other for the outage (the silent-peer rule) and
-    the recording holds every message every agent published, before, during and after."""
-    fault = Fault("kill", process="router", from_s=KILL_AT_S, restart_after_s=1.0)
+def test_a_recorder_and_then_the_router_killed_and_started_again_lose_nothing_on_record(tmp_path):
+    """The recorder dies at 30 s and comes back a wall second later, writing run-2.mcap, which
+    begins with what the vessels' caches hold; the router dies at 60 s and comes back a wall
+    second later, and the vessels go on deaf meanwhile (the silent-peer rule). The two files,
+    joined, hold every message every agent published, and the second recorder names the outage."""
+    faults = (
+        Fault("kill", process="recorder", from_s=30.0, restart_after_s=1.0),
+        Fault("kill", process="router", from_s=60.0, restart_after_s=1.0),
+    )
     fleet = "rt"
-    run = run_fleet(_crossing("milliampere", fault), RunOptions(), parse_clock(CLOCK), tmp_path / "up", fleet=fleet)
+    sc = replace(_crossing("milliampere", faults[0]), faults=faults)
+    run = run_fleet(sc, RunOptions(), parse_clock(CLOCK), tmp_path / "up", fleet=fleet)
     _judge(run, tmp_path)
-    assert run.faults[0]["process"] == "router" and run.faults[0]["restarted_after_s"] >= 1.0
+    assert [e["process"] for e in run.faults] == ["recorder", "router"]
+    assert all(e["restarted_after_s"] >= 1.0 for e in run.faults)
+    assert [p.name for p in run.recordings] == ["run.mcap", "run-2.mcap"] and run.recorder_exit == 0
     assert run.diagnostics_unrecovered == 0
     counts = recorded_counts(run.recordings, fleet, {})
     for vid, final in run.final.items():
         for key in TOPICS:
             assert counts.get((vid, key), 0) == final["published"][key], (vid, key)
-    recorder = read_metadata(run.recording)["recorder"]
+    recorder = read_metadata(run.recordings[-1])["recorder"]
+    assert int(recorder["from_caches"]) > 0  # it began with what the caches held
     assert int(recorder["outages"]) == 1 and float(recorder["outage_s"]) >= 0.9
     assert int(recorder["unrecovered"]) == 0 and int(recorder["missed"]) == 0
     # every vessel held while it heard nobody, and went on once it heard again
