@@ -241,8 +241,13 @@ def test_realtime_fleet_is_safe_and_reports_deadline_misses(tmp_path):
 
 def test_killing_an_agent_mid_run(tmp_path):
     """SIGKILL to one agent: its hull goes to zero thrust within its timeout, the others go on and
-    keep their distance, and the death is reported."""
+    keep their distance, and the death is reported. The distance counts where the dead vessel's
+    hull really drifted (its own trajectory log): with the paper's rows the others hold it still
+    where last heard of after the peer timeout, and it drifted into them (0.663 d_min); braking
+    rows carry it forward at its last velocity and take it whole (the silent-peer rule)."""
     import signal
+
+    from vehicle_agent.core.barrier import RowVariant
 
     sc = load_scenario(_short(tmp_path, "crossing-drillship", 80.0))
     held: dict = {}
@@ -258,7 +263,7 @@ def test_killing_an_agent_mid_run(tmp_path):
 
     run = run_fleet(
         sc,
-        RunOptions(),
+        RunOptions(barrier_rows=RowVariant.BRAKING),
         parse_clock("realtime:5"),
         tmp_path / "up",
         fleet=f"k{tmp_path.name[-8:]}",
@@ -275,6 +280,7 @@ def test_killing_an_agent_mid_run(tmp_path):
     b = float(line.split("command from t = ")[1].split(" s")[0])
     assert 0.0 < a - b <= 1.0 + 0.1 + 1e-9
     assert 20.0 < b < 60.0  # it died mid-run (at 35 % of 80 s), not at the start or the end
+    assert run.filled_from_hulls > 0.9 * run.carried_ticks > 0  # the dead vessel's steps, from its hull
     summary = summarize(run.result)
     assert summary["min_distance_m"] >= 0.98 * summary["d_min_m"]
     assert _leftovers(str(tmp_path)) == []

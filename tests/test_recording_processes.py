@@ -200,8 +200,11 @@ def test_a_recorder_killed_outright_loses_at_most_the_last_second(tmp_path):
     run = run_fleet(scenario, RunOptions(), parse_clock("realtime:4"), tmp_path / "up", fleet="kill", on_start=on_start)
     witness[0].send_signal(signal.SIGTERM)
     assert witness[0].wait(timeout=20) == 0
-    assert killed_at and run.recorder_exit == -signal.SIGKILL
-    assert any(r.startswith("recorder exited with code -9") for r in run.died)  # reported, the vessels went on
+    assert killed_at and run.recorder_exit == 0
+    # fleet up started it again (fleet.launch.faults): a second file, and the death on record
+    assert [f.name for f in run.recordings] == ["run.mcap", "run-2.mcap"] and run.died == []
+    (event,) = run.faults
+    assert event["process"] == "recorder" and not event["planned"] and "code -9" in event["note"]
     assert summarize(run.result)["min_distance_m"] >= 0.98 * scenario.barrier_params(scenario.spec()).d_min_m
 
     torn = tmp_path / "up" / "run.mcap"
@@ -218,6 +221,13 @@ def test_a_recorder_killed_outright_loses_at_most_the_last_second(tmp_path):
         f"killed file: {len(kept)} messages; witness: {len(older)} older than 1 s, {newer} newer; lost {len(missing)}"
     )
     assert missing == [], f"{len(missing)} of {len(older)} messages older than 1 s lost, e.g. {missing[:3]}"
+    # and the two files together hold every vessel message the witness has: the second began with
+    # what the vessels' caches held
+    raw = ("/state", "/diag", "/mavlink/to_hull", "/mavlink/from_hull")
+    both = kept | {(c.topic, m.data) for c, _s, m in iter_messages(tmp_path / "up" / "run-2.mcap")}
+    seen = [(c.topic, m.data) for c, _s, m in iter_messages(witness_path) if c.topic.endswith(raw)]
+    gone = [t for t, d in seen if (t, d) not in both]
+    assert gone == [], f"{len(gone)} of {len(seen)} vessel messages in neither file, e.g. {gone[:3]}"
     assert leftovers(str(tmp_path)) == []
 
 

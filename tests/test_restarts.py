@@ -25,9 +25,9 @@ from vehicle_agent.core.barrier import RowVariant
 
 pytestmark = pytest.mark.process
 
-CLOCK = "realtime:8"  # 300 s of crossing in 38 s of wall time; two vessels keep up with it here
+CLOCK = "realtime:8"  # 400 s of crossing in 50 s of wall time (at 10x a milliAmpere hull restart once did not arrive)
 KILL_AT_S = 40.0  # under way, 40-50 m from the crossing point
-DURATION_S = 300.0  # both arrive by about 235 s undisturbed
+DURATION_S = 400.0  # both arrive by about 235 s undisturbed; a vessel whose agent restarted, later
 
 
 def _crossing(hull: str, fault: Fault):

@@ -63,7 +63,7 @@ def recorded_counts(files: list[Path], fleet: str, since_unix: dict[int, float])
 
     prefix = f"fleet/{fleet}/vessel/"
     wanted: set[str] = set()  # topics already found to be one of the counted keys
-    seen: set[tuple[str, int, bytes]] = set()
+    seen: set[tuple[str, bytes]] = set()
     counts: dict[tuple[int, str], int] = {}
 
     def want(topic: str) -> bool:
@@ -78,12 +78,15 @@ def recorded_counts(files: list[Path], fleet: str, since_unix: dict[int, float])
         return False
 
     for path in files:
-        for topic, log_time, publish_time, data in iter_payloads(path, want):
+        for topic, log_time, _publish_time, data in iter_payloads(path, want):
             vid_text, _, key = topic[len(prefix) :].partition("/")
             vid = int(vid_text)
             if log_time < since_unix.get(vid, 0.0) * 1e9:
                 continue
-            ident = (topic, publish_time, hashlib.blake2b(data, digest_size=16).digest())
+            # by content: every payload is unique (a state's seq and stamp, a record's t, a signed
+            # frame's timestamp); a repeat's publish time can differ between files (a heartbeat
+            # takes the recorder's latest time of its vessel)
+            ident = (topic, hashlib.blake2b(data, digest_size=16).digest())
             if ident in seen:  # a file that began with what the caches held repeats the last one's end
                 continue
             seen.add(ident)
