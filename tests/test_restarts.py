@@ -4,6 +4,10 @@ Each test runs a two-vessel crossing as real processes with one kill fault from 
 ``[[faults]]``, and checks what a user would: the run completes, every vessel arrives, no pair
 comes below 0.98 d_min (counting where the hulls really were while nobody reported them), and
 no process is left behind.
+
+The agent and hull restarts (four fleets, 4 minutes) are a lane of their own, ``make
+test-restarts``, so that ``make test`` stays well inside 15 minutes on two cores; the recorder
+and router restart runs in ``make test``.
 """
 
 from __future__ import annotations
@@ -50,6 +54,7 @@ def _judge(run, tmp_path):
     return summary
 
 
+@pytest.mark.restarts  # a lane of its own (make test-restarts): four fleets of 50 s each
 @pytest.mark.parametrize("hull", ["milliampere", "drillship"])
 def test_an_agent_killed_and_started_again_rejoins_and_arrives(tmp_path, hull):
     fault = Fault("kill", vessel=2, from_s=KILL_AT_S, process="agent", restart_after_s=1.0)
@@ -64,6 +69,7 @@ def test_an_agent_killed_and_started_again_rejoins_and_arrives(tmp_path, hull):
     assert run.final[2]["counters"]["ticks"] > 0
 
 
+@pytest.mark.restarts
 @pytest.mark.parametrize("hull", ["milliampere", "drillship"])
 def test_a_hull_killed_and_started_again_resumes_where_it_was(tmp_path, hull):
     fault = Fault("kill", vessel=2, from_s=KILL_AT_S, process="hull", restart_after_s=1.0)
