@@ -9,6 +9,7 @@ and the file (see ``bridge.config``).
 from __future__ import annotations
 
 import math
+from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
@@ -262,23 +263,34 @@ def goal_pose(entry: VesselEntry) -> np.ndarray:
     return np.array([entry.goal.north_m, entry.goal.east_m, math.radians(yaw_deg)])
 
 
-def shipped_scenarios() -> list[str]:
-    files = resources.files("fleet").joinpath("scenarios")
+def _shipped(folder: str) -> list[str]:
+    files = resources.files("fleet").joinpath(folder)
     return sorted(p.name.removesuffix(".toml") for p in files.iterdir() if p.name.endswith(".toml"))
+
+
+def shipped_scenarios() -> list[str]:
+    return _shipped("scenarios")
+
+
+@contextmanager
+def _named_toml(folder: str, what: str, name_or_path: str | Path):
+    """The path of a shipped TOML of ``fleet/<folder>`` by name, or of a file by path."""
+    text = str(name_or_path)
+    path = Path(text)
+    if text.endswith(".toml") or path.exists():
+        yield path
+        return
+    names = _shipped(folder)
+    if text not in names:
+        raise ConfigError(f"unknown {what} '{text}': shipped ones are {', '.join(names)} (or give a .toml path)")
+    with resources.as_file(resources.files("fleet").joinpath(folder, f"{text}.toml")) as shipped:
+        yield shipped
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
     """A shipped scenario by name (see ``fleet scenarios``) or a TOML file by path."""
-    text = str(name_or_path)
-    path = Path(text)
-    if not text.endswith(".toml") and not path.exists():
-        names = shipped_scenarios()
-        if text not in names:
-            raise ConfigError(f"unknown scenario '{text}': shipped ones are {', '.join(names)} (or give a .toml path)")
-        ref = resources.files("fleet").joinpath("scenarios", f"{text}.toml")
-        with resources.as_file(ref) as p:
-            return _parse(p)
-    return _parse(path)
+    with _named_toml("scenarios", "scenario", name_or_path) as path:
+        return _parse(path)
 
 
 def _parse(path: Path) -> Scenario:
@@ -314,22 +326,13 @@ class FaultFile:
 
 
 def shipped_faults() -> list[str]:
-    files = resources.files("fleet").joinpath("faults")
-    return sorted(p.name.removesuffix(".toml") for p in files.iterdir() if p.name.endswith(".toml"))
+    return _shipped("faults")
 
 
 def load_faults(name_or_path: str | Path) -> tuple[tuple[Fault, ...], bytes]:
     """The faults of a shipped fault file by name or of a TOML file by path, and the file's bytes."""
-    text = str(name_or_path)
-    path = Path(text)
-    if not text.endswith(".toml") and not path.exists():
-        names = shipped_faults()
-        if text not in names:
-            raise ConfigError(f"unknown faults '{text}': shipped ones are {', '.join(names)} (or give a .toml path)")
-        ref = resources.files("fleet").joinpath("faults", f"{text}.toml")
-        with resources.as_file(ref) as p:
-            return load_faults(p)
-    return from_mapping(FaultFile, load_toml(path), where=str(path)).faults, path.read_bytes()
+    with _named_toml("faults", "faults", name_or_path) as path:
+        return from_mapping(FaultFile, load_toml(path), where=str(path)).faults, path.read_bytes()
 
 
 def with_faults(scenario: Scenario, faults: tuple[Fault, ...]) -> Scenario:

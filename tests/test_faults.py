@@ -129,7 +129,7 @@ def test_a_kill_waits_for_simulation_time_and_the_restart_for_wall_time():
     assert started == ["router"] and lines[0].startswith("fault: started router again")
     schedule.poll(procs, 95.0, now=20.0)  # the agent: killed, never started again
     assert procs.killed == ["router", "agent-2"] and started == ["router"]
-    assert [e.note for e in schedule.events] == ["", "not restarted"]
+    assert [e.note for e in schedule.events] == ["", "not restarted"] and schedule.abandoned == ["agent-2"]
     schedule.poll(procs, 200.0, now=30.0)  # each fault fires once
     assert procs.killed == ["router", "agent-2"]
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+import numpy as np
 import pytest
 from helpers import leftovers
 
@@ -54,15 +55,22 @@ def _judge(run, tmp_path):
     return summary
 
 
+def _restarted(tmp_path, hull: str, process: str):
+    """Vessel 2's ``process`` killed at KILL_AT_S and started again a wall second later: the run
+    (judged), the fault's summary entry, and the process's log."""
+    fault = Fault("kill", vessel=2, from_s=KILL_AT_S, process=process, restart_after_s=1.0)
+    fleet = f"{process[0]}{hull[:2]}"
+    run = run_fleet(_crossing(hull, fault), RunOptions(), parse_clock(CLOCK), tmp_path / "up", fleet=fleet)
+    _judge(run, tmp_path)
+    (event,) = run.faults
+    return run, event, (tmp_path / "up" / "logs" / f"{process}-2.log").read_text()
+
+
 @pytest.mark.restarts  # a lane of its own (make test-restarts): four fleets of 50 s each
 @pytest.mark.parametrize("hull", ["milliampere", "drillship"])
 def test_an_agent_killed_and_started_again_rejoins_and_arrives(tmp_path, hull):
-    fault = Fault("kill", vessel=2, from_s=KILL_AT_S, process="agent", restart_after_s=1.0)
-    run = run_fleet(_crossing(hull, fault), RunOptions(), parse_clock(CLOCK), tmp_path / "up", fleet=f"a{hull[:2]}")
-    _judge(run, tmp_path)
-    (event,) = run.faults
+    run, event, log = _restarted(tmp_path, hull, "agent")
     assert event["process"] == "agent-2" and event["killed_at_s"] >= KILL_AT_S and event["restarted_after_s"] >= 1.0
-    log = (tmp_path / "up" / "logs" / "agent-2.log").read_text()
     assert "joining the run" in log  # the new agent found its hull running and took up from its odometry
     # while the agent was away nobody reported vessel 2: its hull's own log filled those steps
     assert run.carried_ticks > 0 and run.filled_from_hulls >= run.carried_ticks - 2 * 2
@@ -72,22 +80,16 @@ def test_an_agent_killed_and_started_again_rejoins_and_arrives(tmp_path, hull):
 @pytest.mark.restarts
 @pytest.mark.parametrize("hull", ["milliampere", "drillship"])
 def test_a_hull_killed_and_started_again_resumes_where_it_was(tmp_path, hull):
-    fault = Fault("kill", vessel=2, from_s=KILL_AT_S, process="hull", restart_after_s=1.0)
-    run = run_fleet(_crossing(hull, fault), RunOptions(), parse_clock(CLOCK), tmp_path / "up", fleet=f"h{hull[:2]}")
-    _judge(run, tmp_path)
-    (event,) = run.faults
+    run, event, log = _restarted(tmp_path, hull, "hull")
     assert event["process"] == "hull-2" and event["restarted_after_s"] >= 1.0
-    log = (tmp_path / "up" / "logs" / "hull-2.log").read_text()
     assert "resumed at t = " in log
     resumed_at = float(log.split("resumed at t = ")[1].split(" s")[0])
     # the restarted SITL takes up on the fleet's clock: at least a second of wall time (8 s of the
     # run) after the kill, not where its agent last saw it
     assert resumed_at >= event["killed_at_s"] + 8.0 - 0.2
-    # no jump where it took up: the state it resumed from was carried forward, not reset
+    # no jump where it took up: the state it resumed from was run forward, not reset
     x = run.result.x[:, 1, :2]
     k = round(resumed_at / run.result.scenario.control_period_s)
-    import numpy as np
-
     steps = np.linalg.norm(np.diff(x[k - 5 : k + 5], axis=0), axis=1)
     speed_limit = 2.5 if hull == "milliampere" else 1.5  # m/s, above either hull's top speed
     assert steps.max() <= speed_limit * run.result.scenario.control_period_s * 2

@@ -60,6 +60,7 @@ class FaultSchedule:
     faults: tuple[Fault, ...]
     restart: Callable[[str], None]
     events: list[FaultEvent] = field(default_factory=list)
+    abandoned: list[str] = field(default_factory=list)  # killed for good: the caller takes them off
     _pending: list[tuple[float, str, FaultEvent]] = field(default_factory=list)  # (due, name, event)
     _fired: set[int] = field(default_factory=set)
     _unplanned: int = 0
@@ -84,6 +85,7 @@ class FaultSchedule:
                 self._pending.append((now + fault.restart_after_s, fault.target, event))
             else:
                 event.note = "not restarted"
+                self.abandoned.append(fault.target)
         for entry in list(self._pending):
             due, name, event = entry
             if now >= due:

@@ -519,14 +519,14 @@ def _observe(
                 slowest = min(newest.values())
                 for line in schedule.poll(procs, slowest * scenario.control_period_s if slowest >= 0 else None):
                     print(f"fleet up: {line}", file=sys.stderr, flush=True)
-                for event in schedule.events:
-                    reason = f"{event.target} was killed by a fault and not restarted"
-                    if event.planned and event.note == "not restarted" and reason not in died:
-                        died.append(reason)
-                        if event.target == "router" or event.target.startswith("hull-"):
-                            raise ChildDied(f"{reason}: the run cannot go on")
-                        if event.target.startswith("agent-"):
-                            done.add(int(event.target.split("-")[1]))  # the others go on without it
+                while schedule.abandoned:
+                    target = schedule.abandoned.pop(0)
+                    reason = f"{target} was killed by a fault and not restarted"
+                    died.append(reason)
+                    if target == "router" or target.startswith("hull-"):
+                        raise ChildDied(f"{reason}: the run cannot go on")
+                    if target.startswith("agent-"):
+                        done.add(int(target.split("-")[1]))  # the others go on without it
                 for child, reason in procs.dead():
                     if schedule.died(child):
                         print(f"fleet up: {reason}; started it again", file=sys.stderr, flush=True)
