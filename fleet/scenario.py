@@ -77,9 +77,10 @@ class Environment:
     force_east_n: float = 0.0
 
 
-FAULT_KINDS = ("silence", "kill")
+FAULT_KINDS = ("silence", "kill", "freeze")
 SILENT_BEHAVIOURS = ("follow", "constant_velocity", "brake")
 KILLABLE = ("router", "recorder", "agent", "hull")
+FREEZABLE = ("hull",)
 
 
 @dataclass(frozen=True)
@@ -98,6 +99,11 @@ class Fault:
     reaches ``from_s``, and is started again ``restart_after_s`` wall seconds later (unset:
     never). Wall seconds, because that is what a process restart takes; at realtime:4 a 2 s
     outage is 8 s of the run.
+
+    ``freeze`` (``fleet up``, realtime clocks): vessel ``vessel``'s ``hull`` SITL gets SIGSTOP
+    once the fleet's simulation time reaches ``from_s`` and SIGCONT ``thaw_after_s`` wall
+    seconds later: a simulator that hangs, with the vessel still moving on the water. Woken, the
+    hull steps the periods it missed (``plant.server.HullServer.tick_due``).
     """
 
     kind: str
@@ -107,6 +113,7 @@ class Fault:
     behaviour: str = "follow"
     process: str | None = None
     restart_after_s: float | None = None
+    thaw_after_s: float | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in FAULT_KINDS:
@@ -120,9 +127,22 @@ class Fault:
                 raise ValueError(f"fault behaviour {self.behaviour!r}: one of {', '.join(SILENT_BEHAVIOURS)}")
             if self.to_s is not None and not self.to_s > self.from_s:
                 raise ValueError("fault to_s must be after from_s")
-            if self.process is not None or self.restart_after_s is not None:
-                raise ValueError("process and restart_after_s belong to kill faults")
+            if self.process is not None or self.restart_after_s is not None or self.thaw_after_s is not None:
+                raise ValueError("process, restart_after_s and thaw_after_s belong to kill and freeze faults")
             return
+        if self.kind == "freeze":
+            if self.process not in FREEZABLE or self.vessel is None:
+                raise ValueError(f"a freeze fault names its vessel and a process: one of {', '.join(FREEZABLE)}")
+            if self.to_s is not None or self.restart_after_s is not None:
+                raise ValueError("a freeze fault has no to_s or restart_after_s: it ends after thaw_after_s (wall)")
+            if self.thaw_after_s is None or not (math.isfinite(self.thaw_after_s) and self.thaw_after_s > 0):
+                raise ValueError(
+                    "a freeze fault needs thaw_after_s > 0 wall seconds (a process stopped for good "
+                    "would hold the run up for good)"
+                )
+            return
+        if self.thaw_after_s is not None:
+            raise ValueError("thaw_after_s belongs to freeze faults")
         if self.process not in KILLABLE:
             raise ValueError(f"kill fault process {self.process!r}: one of {', '.join(KILLABLE)}")
         if (self.vessel is None) == (self.process in ("agent", "hull")):
@@ -140,7 +160,7 @@ class Fault:
 
     @property
     def target(self) -> str:
-        """The child process a kill fault hits, by its name under fleet up."""
+        """The child process a kill or freeze fault hits, by its name under fleet up."""
         return self.process if self.vessel is None else f"{self.process}-{self.vessel}"
 
 

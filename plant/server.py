@@ -31,6 +31,7 @@ from bridge.impairment import ImpairedChannel, ImpairmentConfig, link_name
 from .hull import CommandHold, Hull
 
 LOGGER = "plant.sitl"
+CATCH_UP_LIMIT_S = 600.0  # simulation seconds a late hull steps at once to be on the clock again
 
 
 @dataclass
@@ -39,6 +40,7 @@ class HullCounters:
     rejected: int = 0  # inputs refused: datagrams (bridge.mavlink_input) and commands with unusable content
     stale_commands: int = 0
     failsafe_ticks: int = 0
+    late_periods: int = 0  # realtime: periods stepped late, to catch up with the wall clock
     signing: dict | None = None  # signed link: frames accepted and rejected (bridge.signing.counts)
     inputs: dict | None = None  # every datagram's verdict, and the accepted frames refused for their content
 
@@ -112,14 +114,32 @@ class HullServer:
             self.hold.offer(cmd, cmd.sim_time_s, self.hull.time_s)  # fresh from its arrival
 
     def tick_due(self, now: float) -> bool:
-        """Realtime: step a control period if one is due; True if it did (report the state)."""
+        """Realtime: step every control period that is due; True if any was (report the state).
+
+        A hull that woke late (a loaded machine, or a process stopped and continued) steps the
+        periods it missed at once, each with the command the hold decides on then (the last one
+        until the command timeout, then zero thrust), so that its clock stays the fleet's: the
+        water did not wait for the process. Only the newest state is reported. More than
+        ``CATCH_UP_LIMIT_S`` of simulation time behind (a machine suspended for long), it steps
+        one period and restarts its clock from now (logged) rather than block that long.
+        """
         if self.clock.lockstep or not self.started or now < self.next_tick:
             return False
-        self._step()
         period = self.clock.period_wall(self.hull.period_s)
-        self.next_tick += period
-        if self.next_tick < now:  # fell behind by more than a period: do not try to catch up
-            self.next_tick = now + period
+        missed = int((now - self.next_tick) / period)  # periods due before the one due now
+        limit = round(CATCH_UP_LIMIT_S / self.hull.period_s)
+        if missed > limit:
+            self.log.warning(
+                "hull-sitl: %.1f s of simulation time behind the wall clock at t = %.2f s; not caught up",
+                missed * self.hull.period_s,
+                self.hull.time_s,
+            )
+            missed = 0
+            self.next_tick = now
+        self.counters.late_periods += missed
+        for _ in range(missed + 1):
+            self._step()
+            self.next_tick += period
         return True
 
     def _step(self) -> None:

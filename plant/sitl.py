@@ -307,7 +307,8 @@ def main(argv: list[str] | None = None) -> int:
     trajectory.close()
     log.info(
         f"hull-sitl {cfg.id}: stopped at t = {hull.time_s:.1f} s; commands {counters.commands}, "
-        f"rejected {counters.rejected}, stale {counters.stale_commands}, fail-safe ticks {counters.failsafe_ticks}"
+        f"rejected {counters.rejected}, stale {counters.stale_commands}, fail-safe ticks {counters.failsafe_ticks}, "
+        f"late periods {counters.late_periods}"
         + ("" if counters.signing is None else f"; signing {counters.signing}")
         + f"; inputs {json.dumps(counters.inputs, sort_keys=True)}"
     )

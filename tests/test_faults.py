@@ -52,8 +52,25 @@ def test_a_kill_fault_that_cannot_be_carried_out_is_refused_with_why(fields, mes
 
 
 def test_a_silence_fault_takes_no_restart():
-    with pytest.raises(ValueError, match="belong to kill faults"):
+    with pytest.raises(ValueError, match="belong to kill and freeze faults"):
         Fault("silence", vessel=2, from_s=10.0, restart_after_s=1.0)
+
+
+@pytest.mark.parametrize(
+    "kind, fields, message",
+    [
+        ("freeze", {"process": "hull"}, "names its vessel and a process: one of hull"),
+        ("freeze", {"process": "router"}, "names its vessel and a process"),
+        ("freeze", {"process": "hull", "vessel": 2}, "needs thaw_after_s > 0"),
+        ("freeze", {"process": "hull", "vessel": 2, "thaw_after_s": 0.0}, "needs thaw_after_s > 0"),
+        ("freeze", {"process": "hull", "vessel": 2, "thaw_after_s": 1.0, "restart_after_s": 1.0}, "no to_s or"),
+        ("kill", {"process": "hull", "vessel": 2, "thaw_after_s": 1.0}, "thaw_after_s belongs to freeze"),
+    ],
+)
+def test_a_freeze_fault_names_a_hull_and_when_it_goes_on(kind, fields, message):
+    with pytest.raises(ValueError, match=message):
+        Fault(kind, from_s=10.0, **fields)
+    assert Fault("freeze", vessel=2, process="hull", from_s=10.0, thaw_after_s=2.0).target == "hull-2"
 
 
 def test_a_fault_file_with_a_wrong_key_or_vessel_is_a_config_error(tmp_path):
@@ -74,6 +91,10 @@ def test_fleet_up_refuses_kill_faults_in_lockstep_and_a_silence_it_cannot_carry_
     kill = replace(sc, faults=(Fault("kill", process="router", from_s=5.0, restart_after_s=1.0),))
     with pytest.raises(ConfigError, match="need a realtime clock"):
         check_faults(kill, parse_clock("lockstep"))
+    freeze = replace(sc, faults=(Fault("freeze", vessel=2, process="hull", from_s=5.0, thaw_after_s=1.0),))
+    with pytest.raises(ConfigError, match="freeze faults need a realtime clock"):
+        check_faults(freeze, parse_clock("lockstep"))
+    check_faults(freeze, parse_clock("realtime:4"))
     check_faults(kill, parse_clock("realtime:4"))
     coasting = replace(sc, faults=(Fault("silence", vessel=2, from_s=5.0, behaviour="constant_velocity"),))
     with pytest.raises(ConfigError, match="only 'fleet sim' can"):
@@ -89,9 +110,13 @@ def test_fleet_up_refuses_kill_faults_in_lockstep_and_a_silence_it_cannot_carry_
 class _Proc:
     def __init__(self, code=None):
         self.returncode = code
+        self.signals: list[int] = []
 
     def poll(self):
         return self.returncode
+
+    def send_signal(self, sig):
+        self.signals.append(sig)
 
 
 class _Child:
@@ -132,6 +157,22 @@ def test_a_kill_waits_for_simulation_time_and_the_restart_for_wall_time():
     assert [e.note for e in schedule.events] == ["", "not restarted"] and schedule.abandoned == ["agent-2"]
     schedule.poll(procs, 200.0, now=30.0)  # each fault fires once
     assert procs.killed == ["router", "agent-2"]
+
+
+def test_a_freeze_stops_the_hull_at_simulation_time_and_continues_it_after_wall_time():
+    import signal
+
+    procs = _Procs("hull-2")
+    schedule = FaultSchedule((Fault("freeze", vessel=2, process="hull", from_s=60.0, thaw_after_s=2.0),), print)
+    assert schedule.poll(procs, 59.0, now=0.0) == []
+    assert schedule.poll(procs, 60.1, now=10.0) == ["fault: stopped hull-2 (SIGSTOP) at t = 60.1 s"]
+    hull = procs.get("hull-2").proc
+    assert hull.signals == [signal.SIGSTOP] and schedule.poll(procs, 60.1, now=11.9) == []
+    lines = schedule.poll(procs, 60.1, now=12.0)
+    assert hull.signals == [signal.SIGSTOP, signal.SIGCONT] and lines[0].startswith("fault: continued hull-2 (SIGCONT)")
+    (event,) = [e.summary() for e in schedule.events]
+    assert event["kind"] == "freeze" and event["at_s"] == 60.1 and event["back_unix"] is not None
+    assert procs.killed == [] and schedule.abandoned == []
 
 
 def test_a_router_or_recorder_that_dies_by_itself_is_started_again_a_few_times_but_not_an_agent():

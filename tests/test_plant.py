@@ -155,3 +155,28 @@ def test_realtime_server_starts_on_the_first_armed_command_and_ticks_on_the_wall
         wall += 0.01
         stepped += server.tick_due(wall + 1e-9)
     assert hull.step == 20 and server.hold.failsafe_ticks == 20 - 11 and hull.applied[0] == 0.0
+
+
+def test_a_realtime_hull_that_woke_late_steps_the_periods_it_missed_and_keeps_the_clock():
+    """A process stopped for 0.5 wall s (SIGSTOP, a loaded machine) at realtime:10: the water
+    did not wait. It steps the 50 periods at once, the last command for the 1 s command
+    timeout and zero thrust after, and the next period is due where it was always due."""
+    hull, server = _server("realtime:10")
+    server.on_command(_command(0.0, 100.0, False), now=1.0)
+    server.deliver(1.0)
+    assert server.tick_due(1.010) and hull.step == 1
+    assert server.tick_due(1.515) and hull.step == 51 and server.counters.late_periods == 49
+    assert hull.applied[0] == 0.0 and server.hold.failsafe_ticks == 51 - 11
+    assert server.next_tick == pytest.approx(1.520) and not server.tick_due(1.519) and server.tick_due(1.520 + 1e-9)
+
+
+def test_a_hull_far_behind_the_clock_restarts_it_rather_than_block(caplog):
+    from plant.server import CATCH_UP_LIMIT_S
+
+    hull, server = _server("realtime:10")
+    server.on_command(_command(0.0, 100.0, False), now=1.0)
+    server.deliver(1.0)
+    late = 1.01 + 2 * CATCH_UP_LIMIT_S / 10  # twice the limit behind (a wall second is 10 of the run)
+    with caplog.at_level("WARNING", logger="plant.sitl"):
+        assert server.tick_due(late) and hull.step == 1 and server.counters.late_periods == 0
+    assert "not caught up" in caplog.text and server.next_tick == pytest.approx(late + 0.01)

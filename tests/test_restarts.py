@@ -70,7 +70,7 @@ def _restarted(tmp_path, hull: str, process: str):
 @pytest.mark.parametrize("hull", ["milliampere", "drillship"])
 def test_an_agent_killed_and_started_again_rejoins_and_arrives(tmp_path, hull):
     run, event, log = _restarted(tmp_path, hull, "agent")
-    assert event["process"] == "agent-2" and event["killed_at_s"] >= KILL_AT_S and event["restarted_after_s"] >= 1.0
+    assert event["process"] == "agent-2" and event["at_s"] >= KILL_AT_S and event["back_after_s"] >= 1.0
     assert "joining the run" in log  # the new agent found its hull running and took up from its odometry
     # while the agent was away nobody reported vessel 2: its hull's own log filled those steps
     assert run.carried_ticks > 0 and run.filled_from_hulls >= run.carried_ticks - 2 * 2
@@ -81,18 +81,40 @@ def test_an_agent_killed_and_started_again_rejoins_and_arrives(tmp_path, hull):
 @pytest.mark.parametrize("hull", ["milliampere", "drillship"])
 def test_a_hull_killed_and_started_again_resumes_where_it_was(tmp_path, hull):
     run, event, log = _restarted(tmp_path, hull, "hull")
-    assert event["process"] == "hull-2" and event["restarted_after_s"] >= 1.0
+    assert event["process"] == "hull-2" and event["back_after_s"] >= 1.0
     assert "resumed at t = " in log
     resumed_at = float(log.split("resumed at t = ")[1].split(" s")[0])
     # the restarted SITL takes up on the fleet's clock: at least a second of wall time (8 s of the
     # run) after the kill, not where its agent last saw it
-    assert resumed_at >= event["killed_at_s"] + 8.0 - 0.2
+    assert resumed_at >= event["at_s"] + 8.0 - 0.2
     # no jump where it took up: the state it resumed from was run forward, not reset
     x = run.result.x[:, 1, :2]
     k = round(resumed_at / run.result.scenario.control_period_s)
     steps = np.linalg.norm(np.diff(x[k - 5 : k + 5], axis=0), axis=1)
     speed_limit = 2.5 if hull == "milliampere" else 1.5  # m/s, above either hull's top speed
     assert steps.max() <= speed_limit * run.result.scenario.control_period_s * 2
+
+
+@pytest.mark.restarts
+def test_a_hull_frozen_and_continued_catches_up_with_the_fleet_and_is_heard_again(tmp_path):
+    """Vessel 2's hull SITL stopped (SIGSTOP) for 1.5 wall seconds, 12 s of the run: woken, it
+    steps the periods it missed and its states are current again, so its peer takes them."""
+    fault = Fault("freeze", vessel=2, from_s=KILL_AT_S, process="hull", thaw_after_s=1.5)
+    run = run_fleet(_crossing("milliampere", fault), RunOptions(), parse_clock(CLOCK), tmp_path / "up", fleet="fz")
+    _judge(run, tmp_path)
+    (event,) = run.faults
+    assert event["kind"] == "freeze" and event["back_after_s"] >= 1.5
+    log = (tmp_path / "up" / "logs" / "hull-2.log").read_text()
+    late = int(log.split("late periods ")[1].split(";")[0])
+    assert late >= 0.9 * 1.5 * 80  # 80 periods a wall second at 8x
+    # nobody reported vessel 2 while its hull slept (its agent had no odometry): the hull's log fills it
+    assert run.carried_ticks > 0 and run.filled_from_hulls >= run.carried_ticks - 2 * 2
+    x = run.result.x[:, 1, :2]
+    steps = np.linalg.norm(np.diff(x, axis=0), axis=1)
+    assert steps.max() <= 2.5 * run.result.scenario.control_period_s * 2  # no jump where it woke
+    # vessel 1 heard vessel 2 all the way to the end: the states after the thaw were not stale
+    heard = run.final[1]["inputs"]["peers"]["2"]
+    assert heard.get("stale", 0) < 10 and heard["offered"] >= 0.9 * run.final[2]["counters"]["ticks"]
 
 
 def test_a_recorder_and_then_the_router_killed_and_started_again_lose_nothing_on_record(tmp_path):
@@ -109,7 +131,7 @@ def test_a_recorder_and_then_the_router_killed_and_started_again_lose_nothing_on
     run = run_fleet(sc, RunOptions(), parse_clock(CLOCK), tmp_path / "up", fleet=fleet)
     _judge(run, tmp_path)
     assert [e["process"] for e in run.faults] == ["recorder", "router"]
-    assert all(e["restarted_after_s"] >= 1.0 for e in run.faults)
+    assert all(e["back_after_s"] >= 1.0 for e in run.faults)
     assert [p.name for p in run.recordings] == ["run.mcap", "run-2.mcap"] and run.recorder_exit == 0
     assert run.diagnostics_unrecovered == 0
     counts = recorded_counts(run.recordings, fleet, {})

@@ -1,7 +1,9 @@
-"""``fleet up``'s fault schedule: the scenario's ``kill`` faults, carried out on the running processes.
+"""``fleet up``'s fault schedule: the scenario's ``kill`` and ``freeze`` faults, carried out on
+the running processes.
 
-    simulation time (the slowest vessel's newest diagnostics) reaches from_s --> SIGKILL the process
-    restart_after_s wall seconds later                                      --> start it again
+    simulation time (the slowest vessel's newest diagnostics) reaches from_s --> SIGKILL (kill) or SIGSTOP (freeze)
+    restart_after_s wall seconds later                                      --> start it again (kill)
+    thaw_after_s wall seconds later                                         --> SIGCONT (freeze)
 
 What each process does when it comes back (docs/design.md "Restarts"):
 
@@ -11,8 +13,11 @@ What each process does when it comes back (docs/design.md "Restarts"):
   the caches hold, so the files overlap instead of leaving a hole.
 - ``agent``: the same command line; it finds its hull running and joins at once, from the
   hull's odometry (vehicle_agent.agent).
-- ``hull``: a new hull TOML with ``[resume]``: the last state its agent reported, carried
-  forward at constant velocity to the fleet's present instant (plant.config.Resume).
+- ``hull``: a new hull TOML with ``[resume]``: the last state and command its agent reported,
+  integrated to the fleet's present instant with that command for the command timeout and
+  zero thrust after (plant.sitl.resume).
+- a frozen ``hull``: continued, it steps the periods it missed the same way and is on the
+  fleet's clock again (plant.server.HullServer.tick_due).
 
 A router or recorder that dies when no fault said so is started again at once, up to
 ``UNPLANNED_RESTARTS`` times: the fleet is better off with them than without.
@@ -20,6 +25,7 @@ A router or recorder that dies when no fault said so is started again at once, u
 
 from __future__ import annotations
 
+import signal
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -36,19 +42,21 @@ class FaultEvent:
 
     target: str
     planned: bool
-    killed_at_s: float | None = None  # simulation time when it was killed (None: it died by itself)
-    killed_wall: float | None = None  # monotonic
-    restarted_after_s: float | None = None  # wall seconds from the kill to the new process's start
-    restarted_unix: float | None = None  # system time of the new process's start
+    kind: str = "kill"  # kill, freeze, or died (nobody planned it)
+    at_s: float | None = None  # simulation time when it was killed or stopped (None: it died by itself)
+    at_wall: float | None = None  # monotonic
+    back_after_s: float | None = None  # wall seconds until it ran again (restarted, or continued)
+    back_unix: float | None = None  # system time it ran again
     note: str = ""
 
     def summary(self) -> dict:
         return {
             "process": self.target,
+            "kind": self.kind,
             "planned": self.planned,
-            "killed_at_s": None if self.killed_at_s is None else round(self.killed_at_s, 3),
-            "restarted_after_s": None if self.restarted_after_s is None else round(self.restarted_after_s, 3),
-            "restarted_unix": self.restarted_unix,
+            "at_s": None if self.at_s is None else round(self.at_s, 3),
+            "back_after_s": None if self.back_after_s is None else round(self.back_after_s, 3),
+            "back_unix": self.back_unix,
             "note": self.note,
         }
 
@@ -62,11 +70,12 @@ class FaultSchedule:
     events: list[FaultEvent] = field(default_factory=list)
     abandoned: list[str] = field(default_factory=list)  # killed for good: the caller takes them off
     _pending: list[tuple[float, str, FaultEvent]] = field(default_factory=list)  # (due, name, event)
+    _frozen: dict[str, object] = field(default_factory=dict)  # name -> the stopped child
     _fired: set[int] = field(default_factory=set)
     _unplanned: int = 0
 
     def poll(self, procs, sim_t: float | None, now: float | None = None) -> list[str]:
-        """Kill what is due, restart what has waited long enough; lines to report."""
+        """Kill or stop what is due, restart or continue what has waited long enough; lines to report."""
         now = time.monotonic() if now is None else now
         lines = []
         for i, fault in enumerate(self.faults):
@@ -74,10 +83,16 @@ class FaultSchedule:
                 continue
             self._fired.add(i)
             child = procs.get(fault.target)
-            event = FaultEvent(fault.target, True, killed_at_s=sim_t, killed_wall=now)
+            event = FaultEvent(fault.target, True, kind=fault.kind, at_s=sim_t, at_wall=now)
             self.events.append(event)
             if child is None or child.proc.poll() is not None:
                 event.note = "was not running"
+                continue
+            if fault.kind == "freeze":
+                child.proc.send_signal(signal.SIGSTOP)
+                self._frozen[fault.target] = child
+                self._pending.append((now + fault.thaw_after_s, fault.target, event))
+                lines.append(f"fault: stopped {fault.target} (SIGSTOP) at t = {sim_t:.1f} s")
                 continue
             procs.kill(child)
             lines.append(f"fault: killed {fault.target} at t = {sim_t:.1f} s")
@@ -90,11 +105,20 @@ class FaultSchedule:
             due, name, event = entry
             if now >= due:
                 self._pending.remove(entry)
-                event.restarted_unix = time.time()
-                self.restart(name)
-                event.restarted_after_s = time.monotonic() - event.killed_wall
-                lines.append(f"fault: started {name} again after {event.restarted_after_s:.1f} s")
+                event.back_unix = time.time()
+                if event.kind == "freeze":
+                    self._thaw(name)
+                    lines.append(f"fault: continued {name} (SIGCONT) after {time.monotonic() - event.at_wall:.1f} s")
+                else:
+                    self.restart(name)
+                    lines.append(f"fault: started {name} again after {time.monotonic() - event.at_wall:.1f} s")
+                event.back_after_s = time.monotonic() - event.at_wall
         return lines
+
+    def _thaw(self, name: str) -> None:
+        child = self._frozen.pop(name, None)
+        if child is not None and child.proc.poll() is None:
+            child.proc.send_signal(signal.SIGCONT)
 
     def died(self, child, now: float | None = None) -> bool:
         """A child died by itself: True if it was started again (a router or a recorder)."""
@@ -105,9 +129,9 @@ class FaultSchedule:
             return True  # a planned restart is coming
         self._unplanned += 1
         now = time.monotonic() if now is None else now
-        event = FaultEvent(name, False, killed_wall=now, note=f"exited with code {child.proc.returncode}")
+        event = FaultEvent(name, False, kind="died", at_wall=now, note=f"exited with code {child.proc.returncode}")
         self.events.append(event)
-        event.restarted_unix = time.time()
+        event.back_unix = time.time()
         self.restart(name)
-        event.restarted_after_s = time.monotonic() - now
+        event.back_after_s = time.monotonic() - now
         return True

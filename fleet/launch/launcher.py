@@ -203,6 +203,7 @@ class Fleet:
         for child in children:
             if child.proc.poll() is None:
                 child.proc.send_signal(signal.SIGTERM)
+                child.proc.send_signal(signal.SIGCONT)  # a process stopped by a freeze fault gets it too
         deadline = time.monotonic() + grace_s
         for child in children:
             try:
@@ -236,7 +237,7 @@ def run_fleet(
 
     run = resolve(scenario, options)
     scenario = run.scenario
-    kills = tuple(f for f in scenario.faults if f.kind == "kill")
+    kills = tuple(f for f in scenario.faults if f.kind in ("kill", "freeze"))
     check_faults(scenario, clock)
     out_dir.mkdir(parents=True, exist_ok=True)
     logs = out_dir / "logs"
@@ -382,11 +383,13 @@ def check_faults(scenario: Scenario, clock: Clock) -> None:
             f"{scenario.name}: a constant_velocity silence makes the hull coast with no control, which only "
             "'fleet sim' can; fleet up runs silence faults that follow or brake (the agent goes quiet)"
         )
-    if "kill" in kinds and clock.lockstep:
-        raise ConfigError(
-            f"{scenario.name}: kill faults need a realtime clock (--clock realtime:4): a lockstep fleet waits for "
-            "the killed process at every step, and its result would no longer be the deterministic one"
-        )
+    for kind in ("kill", "freeze"):
+        if kind in kinds and clock.lockstep:
+            raise ConfigError(
+                f"{scenario.name}: {kind} faults need a realtime clock (--clock realtime:4): a lockstep fleet waits "
+                f"for the {'killed' if kind == 'kill' else 'stopped'} process at every step, and its result would "
+                "no longer be the deterministic one"
+            )
 
 
 def _resumed_hull_argv(argv_old: list[str], run: ResolvedRun, vid: int, records, shared, out_dir: Path) -> list[str]:

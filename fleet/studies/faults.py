@@ -116,9 +116,9 @@ def run_case(vessel: str, fault: str, out_dir: Path) -> dict:
     wall = time.perf_counter() - started
     s = summarize(run.result)
     restarted = {
-        int(e["process"].split("-")[1]): e["restarted_unix"]
+        int(e["process"].split("-")[1]): e["back_unix"]
         for e in run.faults
-        if e["process"].startswith("agent-") and e.get("restarted_unix") is not None
+        if e["process"].startswith("agent-") and e.get("back_unix") is not None
     }
     counts = recorded_counts(run.recordings, fleet, restarted)
     published = lost = 0
