@@ -1,7 +1,7 @@
 # make demo  - the milliAmpere crossing as a fleet of processes, recorded and replayed into Rerun
 #              (runs/up/), then every case of the paper with Table I and Figs. 2-4 (runs/paper/)
 # make test  - lint (ruff) and the whole default test suite (what CI runs, about 12 minutes on 2 cores)
-# make test-restarts - an agent, then a hull, killed and started again under fleet up, both hulls (4 minutes)
+# make test-restarts - an agent, then a hull, killed and started again under fleet up, both hulls, and a hull frozen (5 minutes)
 # make check - lint and the fast lane: every test that starts no process and runs no full scenario (< 2 min)
 # make bench - allocation QP against CVXPY, and the simulator's real-time factor
 # make bench-scale - 4 to 32 vessels as processes at 1x (about 6 minutes)

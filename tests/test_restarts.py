@@ -1,13 +1,13 @@
 """A fleet of processes that survives a killed agent, hull, router or recorder (fleet.launch.faults).
 
-Each test runs a two-vessel crossing as real processes with one kill fault from the scenario's
+Each test runs a two-vessel crossing as real processes with one kill or freeze fault from the scenario's
 ``[[faults]]``, and checks what a user would: the run completes, every vessel arrives, no pair
 comes below 0.98 d_min (counting where the hulls really were while nobody reported them), and
 no process is left behind.
 
-The agent and hull restarts (four fleets, 4 minutes) are a lane of their own, ``make
-test-restarts``, so that ``make test`` stays well inside 15 minutes on two cores; the recorder
-and router restart runs in ``make test``.
+The agent and hull restarts and the frozen hull (five fleets, 5 minutes) are a lane of their
+own, ``make test-restarts``, so that ``make test`` stays well inside 15 minutes on two cores;
+the recorder and router restart runs in ``make test``.
 """
 
 from __future__ import annotations
