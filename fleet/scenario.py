@@ -21,6 +21,7 @@ from bridge.impairment import ImpairmentConfig, ImpairmentError
 from bridge.impairment import from_table as impairment_from_table
 from bridge.vessel_state import MAX_ID
 from plant.config import ExternalForce, PlantConfig, StartPose
+from recordings.geodesy import DEFAULT_ORIGIN
 from vehicle_agent.core.allocation import Algorithm
 from vehicle_agent.core.barrier import BarrierParams, RowVariant
 from vehicle_agent.core.deadlock import DeadlockResolution
@@ -75,6 +76,21 @@ class Environment:
 
     force_north_n: float = 0.0
     force_east_n: float = 0.0
+
+
+@dataclass(frozen=True)
+class GeodeticOrigin:
+    """Where the scenario's NED origin is on the earth (WGS84 degrees), for recordings that put the
+    vessels on a map (recordings.foxglove). Default: Trondheim harbour, where milliAmpere sails."""
+
+    latitude_deg: float = DEFAULT_ORIGIN[0]
+    longitude_deg: float = DEFAULT_ORIGIN[1]
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.latitude_deg) and -89.0 <= self.latitude_deg <= 89.0):
+            raise ValueError("origin latitude_deg must be within -89..89 (a NED plane at a pole has no east)")
+        if not (math.isfinite(self.longitude_deg) and -180.0 <= self.longitude_deg <= 180.0):
+            raise ValueError("origin longitude_deg must be within -180..180")
 
 
 FAULT_KINDS = ("silence", "kill", "freeze")
@@ -205,6 +221,7 @@ class Scenario:
     # peers unheard for long (vehicle_agent/core/silence.py), and the faults the simulator injects
     silence: SilencePolicy = field(default_factory=SilencePolicy)
     faults: tuple[Fault, ...] = ()
+    origin: GeodeticOrigin = field(default_factory=GeodeticOrigin)  # the [origin] table
 
     def __post_init__(self) -> None:
         if self.duration_s <= 0 or self.control_period_s <= 0 or self.physics_step_s <= 0:

@@ -102,6 +102,9 @@ class RecorderStats:
     outage_s: float = 0.0
     unrecovered: int = 0  # samples Zenoh's recovery knows were published and could not fetch
     from_caches: int = 0  # samples fetched on start from what the vessels' caches held (a late recorder)
+    foxglove_written: int = 0  # messages on the Foxglove channels (recordings.foxglove), within ``written``
+    foxglove_errors: int = 0  # records the Foxglove messages could not be made from (the record is kept)
+    cpu_s: float = 0.0  # CPU time of the recorder process while it recorded (user and system)
 
 
 def run_metadata_base() -> dict[str, str]:
@@ -109,7 +112,7 @@ def run_metadata_base() -> dict[str, str]:
     from importlib import metadata
 
     versions = {}
-    for dist in ("cbf-fleet", "numpy", "osqp", "pymavlink", "eclipse-zenoh", "mcap", "rerun-sdk"):
+    for dist in ("cbf-fleet", "numpy", "osqp", "pymavlink", "eclipse-zenoh", "mcap", "rerun-sdk", "foxglove-sdk"):
         try:
             versions[dist] = metadata.version(dist)
         except metadata.PackageNotFoundError:
@@ -151,13 +154,16 @@ def _git_commit() -> str:
 class SampleWriter:
     """Decodes one Zenoh sample by its key and writes it (pure of Zenoh: tests feed it bytes)."""
 
-    def __init__(self, writer: RecordingWriter, fleet: str, on_record=None):
+    def __init__(self, writer: RecordingWriter, fleet: str, on_record=None, foxglove=None, foxglove_live=None):
         self.writer = writer
+        self.foxglove = foxglove  # recordings.foxglove.FoxgloveChannels: Foxglove's channels beside ours
+        self.foxglove_live = foxglove_live  # recordings.foxglove.LiveServer: the same, served live
         self.prefix = f"fleet/{fleet}/"
         self.stats = RecorderStats()
         self.last_sim_ns: dict[int, int] = {}
         self.on_record = on_record  # live view: on_record(kind, vessel_id, record dict)
         self.live_error: str | None = None
+        self.foxglove_error: str | None = None
         self._parsers: dict[str, object] = {}  # one MAVLink parser per link direction (they are costly to make)
         self._state_seq: dict[int, list[int]] = {}  # [last seq, messages in order] per stream (_sequence)
         self._link_seq: dict[tuple[str, int, int], list[int]] = {}
@@ -210,8 +216,11 @@ class SampleWriter:
             raise _Undecodable(f"a state of vessel {state.id} under vessel {vid}'s key")
         self._sequence(self._state_seq, vid, state.seq, None)
         record = state.to_json()
-        self._put(key, STATE_SCHEMA, log_ns, self._sim_ns(vid, state.stamp_s), json.dumps(record).encode())
+        sim_ns = self._sim_ns(vid, state.stamp_s)
+        self._put(key, STATE_SCHEMA, log_ns, sim_ns, json.dumps(record).encode())
         self._live("state", vid, record)
+        if self.foxglove is not None:
+            self._derived(self.foxglove.on_state, vid, record, log_ns, sim_ns)
 
     def _diag(self, log_ns, key, vid, payload) -> None:
         try:
@@ -223,8 +232,30 @@ class SampleWriter:
         data = payload
         if b"NaN" in payload or b"Infinity" in payload:  # Python's json writes these; JSON has no such tokens
             data = json.dumps(mp.json_safe(record), allow_nan=False).encode()
-        self._put(key, DIAG_SCHEMA, log_ns, self._sim_ns(vid, float(record["t"])), data)
+        sim_ns = self._sim_ns(vid, float(record["t"]))
+        self._put(key, DIAG_SCHEMA, log_ns, sim_ns, data)
         self._live("diag", vid, record)
+        if self.foxglove is not None:
+            self._derived(self.foxglove.on_diag, vid, record, log_ns, sim_ns)
+
+    def _derived(self, derive, vid: int, record: dict, log_ns: int, sim_ns: int) -> None:
+        """Foxglove's messages of one record, into the file and to the live server; a record they
+        cannot be made from is counted (``foxglove_errors``) and the recording goes on."""
+        try:
+            messages = derive(vid, record, log_ns)
+        except Exception as exc:  # a derived view; the record itself is already written
+            self.stats.foxglove_errors += 1
+            self.foxglove_error = f"{type(exc).__name__}: {exc}"
+            return
+        for m in messages:
+            self._put(m.topic, m.schema, log_ns, sim_ns, m.data)
+            self.stats.foxglove_written += 1
+            if self.foxglove_live is not None:
+                try:
+                    self.foxglove_live.send(m, log_ns)
+                except Exception as exc:  # the live view is optional; the file is not
+                    self.foxglove_live = None
+                    self.live_error = f"foxglove: {type(exc).__name__}: {exc}"
 
     def _mavlink(self, log_ns, key, vid, payload) -> None:
         parser = self._parsers.get(key)
@@ -344,21 +375,37 @@ def record(
     progress=None,
     flush_interval_s: float = 0.5,
     drain_s: float = 0.3,
+    foxglove: bool = True,
+    foxglove_live=None,
 ) -> RecorderStats:
     """Record until ``stop`` is set (or ``duration_s`` of wall time); the file is finalised on every way out.
 
     On the way out the recorder keeps writing until no sample has arrived for ``drain_s`` (at
     most 2 s), so the last messages of a run that just ended are not cut off.
+
+    ``foxglove``: write Foxglove's channels beside the project's (recordings.foxglove);
+    ``foxglove_live``: a ``recordings.foxglove.LiveServer`` that gets the same messages (they are
+    written to the file as well).
     """
     import zenoh
 
+    cpu_started = time.process_time()
     writer = RecordingWriter(path, flush_interval_s=flush_interval_s)
     for name, data in (metadata or {}).items():
         writer.metadata(name, data)
     for name, data in (attachments or {}).items():
         writer.attachment(name, data)
     writer.flush()  # the metadata is on disk before the first message
-    sink = SampleWriter(writer, fleet, on_record)
+    channels = None
+    if foxglove or foxglove_live is not None:  # what is served live is on record too
+        from .foxglove import FoxgloveChannels, origin_from_metadata
+        from .replay import from_metadata
+
+        rec = from_metadata(metadata or {}, Path(path))
+        channels = FoxgloveChannels(rec.geometry, rec.d_min_m, origin_from_metadata(rec.run))
+        for topic, schema in channels.topics() if foxglove_live is not None else ():
+            foxglove_live.declare(topic, schema)
+    sink = SampleWriter(writer, fleet, on_record, foxglove=channels, foxglove_live=foxglove_live)
     stats = sink.stats
     started = time.monotonic()
     last_report = started
@@ -420,10 +467,16 @@ def record(
                 link.check(time.monotonic(), stats, final=True)
                 sub.undeclare()
     finally:
+        stats.cpu_s = round(time.process_time() - cpu_started, 3)
         if link is not None and link.outages:
             writer.metadata("outages", {str(i): json.dumps(o) for i, o in enumerate(link.outages)})
         writer.metadata(
-            "recorder", {**{k: str(v) for k, v in asdict(stats).items()}, "live_view_error": str(sink.live_error)}
+            "recorder",
+            {
+                **{k: str(v) for k, v in asdict(stats).items()},
+                "live_view_error": str(sink.live_error),
+                "foxglove_error": str(sink.foxglove_error),
+            },
         )
         writer.metadata("channel_counts", {k: str(v) for k, v in writer.counts.items()})
         writer.close()

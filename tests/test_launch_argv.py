@@ -62,9 +62,10 @@ def test_router_and_recorder_argv():
         attach=Path("/r/scenario.toml"),
         ready_file=Path("/r/ready"),
         credentials_file=Path("/c"),
-        rerun_url="rerun+http://127.0.0.1:9876/proxy",
+        options=argv.RecorderOptions(rerun_url="rerun+http://127.0.0.1:9876/proxy", foxglove="127.0.0.1:8765"),
     )
     rec = fleet_parser().parse_args(cmd[3:])
     assert rec.command == "record" and rec.out == Path("/r/run.mcap") and rec.attach == [Path("/r/scenario.toml")]
     assert rec.zenoh_connect == ["tcp/127.0.0.1:7447"] and rec.zenoh_credentials_file == Path("/c")
     assert rec.rerun_url.startswith("rerun+http") and not rec.rerun and rec.quiet
+    assert rec.foxglove == "127.0.0.1:8765" and not rec.no_foxglove_channels

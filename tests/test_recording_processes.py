@@ -27,6 +27,7 @@ from fleet.launch.launcher import free_port, run_fleet, wait_for_tcp
 from fleet.options import RunOptions
 from fleet.results.metrics import summarize
 from fleet.scenario import load_scenario
+from fleet.studies.bench import foxglove_client
 from recordings.mcap_file import has_summary, iter_messages, read_metadata, recover
 
 pytestmark = pytest.mark.process  # every test here starts processes
@@ -98,6 +99,62 @@ def test_recording_holds_exactly_what_the_run_sent(recorded):
     assert int(stats["written"]) == sum(counts.values())
     check = subprocess.run([RERUN, "mcap", "check", str(path)], capture_output=True, text=True)
     assert check.returncode == 0, check.stdout + check.stderr
+
+
+def test_foxglove_channels_put_every_vessel_on_the_map_at_every_tick(recorded):
+    """Foxglove's channels beside ours, read back with the mcap reader and protobuf: well-known
+    schemas by name, one LocationFix per vessel per state that converts back to the state's NED
+    position within 1 cm, one SceneUpdate and FrameTransform per vessel per control period."""
+    from test_foxglove import decoder
+
+    from recordings.geodesy import geodetic_to_ned
+
+    out, summary = recorded
+    path = out / "run.mcap"
+    known = {"foxglove.LocationFix", "foxglove.FrameTransform", "foxglove.SceneUpdate"}
+    classes = {}
+    states: dict[tuple[int, int], tuple[float, float]] = {}  # (vessel, publish time) -> north, east
+    fixes: dict[int, list] = {}
+    scenes: Counter[str] = Counter()
+    transforms: Counter[str] = Counter()
+    diags: Counter[int] = Counter()
+    published: Counter[int] = Counter()  # states (t_0 may be said twice)
+    separation = []
+    for channel, schema, message in iter_messages(path, allow_torn=False):
+        topic = channel.topic
+        if topic.endswith("/state"):
+            rec = json.loads(message.data)
+            states[(rec["id"], message.publish_time)] = (rec["north_m"], rec["east_m"])
+            published[rec["id"]] += 1
+        elif topic.endswith("/diag"):
+            diags[int(topic.split("/")[3])] += 1
+        if not topic.startswith("foxglove/"):
+            continue
+        if channel.message_encoding == "protobuf":
+            assert schema.name in known and schema.encoding == "protobuf", topic
+            cls = classes.setdefault(schema.name, decoder(schema.name, schema.data))
+            msg = cls.FromString(message.data)
+            if schema.name == "foxglove.LocationFix":
+                fixes.setdefault(int(msg.frame_id.split("_")[1]), []).append((message.publish_time, msg))
+            elif schema.name == "foxglove.SceneUpdate":
+                scenes[msg.entities[0].id] += 1
+            else:
+                transforms[msg.child_frame_id] += 1
+        else:
+            assert channel.message_encoding == "json" and schema.encoding == "jsonschema", topic
+            if topic == "foxglove/separation":
+                separation.append(json.loads(message.data)["min_distance_m"])
+    assert set(classes) == known and sorted(fixes) == [1, 2, 3, 4]
+    for vid, got in fixes.items():
+        assert len(got) == published[vid]  # one per state published
+        assert len({t for t, _ in got}) == STEPS + 1  # every tick of the run, t_0 to the end
+        worst = max(
+            abs(complex(*geodetic_to_ned(m.latitude, m.longitude)) - complex(*states[(vid, t)])) for t, m in got
+        )
+        assert worst < 0.01, (vid, worst)
+        assert scenes[f"vessel-{vid}"] == diags[vid] and transforms[f"vessel_{vid}"] == diags[vid]
+    # the smallest distance, from the recording's states alone (float32 positions), is the run's
+    assert len(separation) == STEPS + 1 and min(separation) == pytest.approx(summary["min_distance_m"], abs=1e-4)
 
 
 def test_replay_verifies_and_reads_back_as_dataframes(recorded, tmp_path):
@@ -287,4 +344,67 @@ def test_live_view_streams_to_a_rerun_server(tmp_path):
         assert {f"/map/vessels/{vid}", f"/map/vessels/{vid}/thrusters", f"/map/trails/{vid}"} <= entities
     name = next(c for c in frame.columns if c.startswith("/plots/distance/min:") and c.endswith("scalars"))
     assert frame[name].notna().sum() == 201  # every step of the 20 s run
+    assert leftovers(str(tmp_path)) == []
+
+
+def test_fleet_up_serves_the_run_live_to_a_foxglove_client(tmp_path):
+    """fleet up --foxglove: a client subscribed to vessel 2's LocationFix gets every tick from its
+    subscription to the end of the run, in order, the same bytes the recording holds. The server
+    declares every channel as it starts, so a client that connects before the vessels start
+    (here: while the agents start up) sees every tick."""
+    from test_foxglove import decoder
+
+    port = free_port()
+    received: list = []
+    errors: list = []
+    topic = "foxglove/vessel/2/location"
+    client = threading.Thread(
+        target=foxglove_client,
+        args=(
+            port,
+            time.monotonic() + 240,
+            {topic},
+            lambda _t, log, data, schema: received.append((log, data, schema)),
+        ),
+        kwargs={"errors": errors},
+        daemon=True,
+    )
+    client.start()
+    scenario = _short(tmp_path, duration_s=20.0)
+    out = tmp_path / "up"
+    proc = subprocess.run(
+        [
+            *FLEET,
+            "up",
+            str(scenario),
+            "--out",
+            str(out),
+            "--quiet",
+            "--fleet",
+            "fox",
+            "--foxglove",
+            f"127.0.0.1:{port}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 1, proc.stderr[-2000:]  # cut short of arrival
+    client.join(timeout=30)
+    assert not client.is_alive() and errors == []
+    assert received, "the client got no message"
+    name, data = received[0][2]
+    cls = decoder(name, data)
+    fixes = [cls.FromString(payload) for _log, payload, _s in received]
+    stamps = [float(next(kv.value for kv in f.metadata if kv.key == "t_s")) for f in fixes]
+    steps = np.round(np.array(stamps) / 0.1).astype(int)
+    # the t_0 state may be said twice; after it, one message per tick, in order, to the last one
+    steps = steps[np.r_[True, np.diff(steps) != 0]]
+    assert (np.diff(steps) == 1).all() and steps[0] == 0 and steps[-1] == 200, steps
+    recorded = [
+        (message.log_time, message.data)
+        for channel, _schema, message in iter_messages(out / "run.mcap", allow_torn=False)
+        if channel.topic == "foxglove/vessel/2/location"
+    ]
+    assert [(log, data) for log, data, _s in received] == recorded[-len(received) :]  # the same bytes as on record
     assert leftovers(str(tmp_path)) == []

@@ -33,6 +33,16 @@ def register(sub) -> None:
     rec.add_argument("--ready-file", type=Path, help="write this file once subscribed (fleet up waits for it)")
     rec.add_argument("--rerun", action="store_true", help="also stream a live view to a spawned Rerun viewer")
     rec.add_argument("--rerun-url", metavar="URL", help="live view to this Rerun gRPC endpoint (implies --rerun)")
+    rec.add_argument(
+        "--foxglove",
+        metavar="HOST:PORT",
+        help="also serve the Foxglove channels live over the Foxglove WebSocket protocol (e.g. 127.0.0.1:8765)",
+    )
+    rec.add_argument(
+        "--no-foxglove-channels",
+        action="store_true",
+        help="write only the project's own channels, not Foxglove's LocationFix, FrameTransform and SceneUpdate",
+    )
     rec.add_argument("--quiet", action="store_true", help="no progress lines")
 
     replay = sub.add_parser(
@@ -72,6 +82,14 @@ def register(sub) -> None:
     tlog.add_argument(
         "--direction", choices=["both", "to_hull", "from_hull"], default="both", help="which side (default both)"
     )
+    layout = recs_sub.add_parser(
+        "foxglove-layout",
+        help="write a Foxglove layout for N vessels (map, 3D scene, distance and barrier plots)",
+        description="Writes the Foxglove layout (import it in Foxglove: Layouts, Import from file) for vessels "
+        "1..N. The one for four vessels is shipped as recordings/layouts/foxglove-crossing.json.",
+    )
+    layout.add_argument("--vessels", type=arguments.vessel_id, default=4, metavar="N", help="vessel count (default 4)")
+    layout.add_argument("--out", type=Path, required=True, help="the .json file to write")
     rec.set_defaults(run=run_record)
     replay.set_defaults(run=run_replay)
     recs.set_defaults(run=run_recordings)
@@ -111,11 +129,30 @@ def run_record(args: argparse.Namespace) -> int:
         except Exception as exc:  # no viewer to be had: record anyway
             print(f"fleet record: no live view ({type(exc).__name__}: {exc}); recording goes on", file=sys.stderr)
 
+    foxglove_live = None
+    if args.foxglove:
+        from recordings.foxglove import LiveServer, parse_address
+
+        if args.no_foxglove_channels:
+            raise ConfigError("fleet record: --foxglove serves the Foxglove channels; drop --no-foxglove-channels")
+        try:
+            foxglove_live = LiveServer(*parse_address(args.foxglove))
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
+        except Exception as exc:  # the port is taken, or the like: a live view the user asked for
+            raise ConfigError(f"--foxglove {args.foxglove}: {type(exc).__name__}: {exc}") from None
+        print(
+            f"fleet record: Foxglove live view on ws://{args.foxglove.rpartition(':')[0] or '127.0.0.1'}:"
+            f"{foxglove_live.port}",
+            file=sys.stderr,
+            flush=True,
+        )
+
     def progress(stats, elapsed):
         if not args.quiet:
             print(
                 f"fleet record: {elapsed:.0f} s, {stats.received} samples ({stats.received / elapsed:.0f}/s), "
-                f"written {stats.written}, dropped {stats.dropped}, queue max {stats.max_queue}",
+                f"written {stats.written}, dropped {stats.dropped}, largest batch {stats.max_batch}",
                 file=sys.stderr,
                 flush=True,
             )
@@ -136,7 +173,11 @@ def run_record(args: argparse.Namespace) -> int:
         orphaned=orphaned,
         on_record=live.on_record if live else None,
         progress=progress,
+        foxglove=not args.no_foxglove_channels,
+        foxglove_live=foxglove_live,
     )
+    if foxglove_live is not None:
+        foxglove_live.close()
     if live is not None:
         try:
             live.close()
@@ -181,6 +222,12 @@ def run_replay(args: argparse.Namespace) -> int:
 def run_recordings(args: argparse.Namespace) -> int:
     from recordings import mcap_file
 
+    if args.recordings_command == "foxglove-layout":
+        from recordings.foxglove_layout import layout
+
+        args.out.write_text(layout(range(1, args.vessels + 1)) + "\n")
+        print(f"fleet recordings: {args.out}: a Foxglove layout for vessels 1-{args.vessels}")
+        return EXIT_OK
     if not args.file.is_file():
         raise ConfigError(f"fleet recordings: no such file {args.file}")
     if args.recordings_command == "recover":

@@ -138,6 +138,12 @@ def register(sub) -> None:
     bench.add_argument(
         "--samples", type=arguments.count, default=2000, help="allocation: QP instances per case (default 2000)"
     )
+    bench.add_argument(
+        "--replay-seconds",
+        type=float,
+        default=600.0,
+        help="recording: simulated seconds of the recording the replay is timed on (default 600; 0: skip the replay)",
+    )
     paper.set_defaults(run=run_paper)
     ev.set_defaults(run=run_evaluate)
     sw.set_defaults(run=run_sweep)
@@ -269,4 +275,8 @@ def run_bench(args: argparse.Namespace) -> int:
         sizes = tuple(int(v) for v in args.sizes.split(","))
     except ValueError:
         raise ConfigError(f"--sizes {args.sizes!r}: a comma list of integers") from None
-    return bench.main(args.what, samples=args.samples, sizes=sizes, seconds=args.seconds)
+    if args.replay_seconds < 0:
+        raise ConfigError("--replay-seconds must be >= 0")
+    return bench.main(
+        args.what, samples=args.samples, sizes=sizes, seconds=args.seconds, replay_seconds=args.replay_seconds
+    )

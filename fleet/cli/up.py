@@ -37,12 +37,26 @@ def register(sub) -> None:
         metavar="URL",
         help="live view to this Rerun gRPC endpoint, e.g. rerun+http://127.0.0.1:9876/proxy (implies --rerun)",
     )
+    up.add_argument(
+        "--foxglove",
+        nargs="?",
+        const="127.0.0.1:8765",
+        metavar="HOST:PORT",
+        help="serve the run live to Foxglove (open ws://HOST:PORT in Foxglove; default 127.0.0.1:8765), "
+        "from the recorder: the vessels on a map, the 3D scene, distances and barrier values",
+    )
+    up.add_argument(
+        "--no-foxglove-channels",
+        action="store_true",
+        help="record only the project's own channels, not Foxglove's (LocationFix, FrameTransform, SceneUpdate, ...)",
+    )
     up.set_defaults(run=run_up)
 
 
 def run_up(args: argparse.Namespace) -> int:
     from bridge.clock import parse_clock
     from fleet.cli.progress import FleetStatus
+    from fleet.launch.argv import RecorderOptions
     from fleet.launch.launcher import ChildDied, run_fleet
     from fleet.results.metrics import summarize
     from fleet.results.output import write_run
@@ -51,6 +65,17 @@ def run_up(args: argparse.Namespace) -> int:
     options = options_from(args, scenario)
     if options.uncontrolled:
         scenario.with_uncontrolled(options.uncontrolled)
+    if args.foxglove is not None:
+        if args.no_foxglove_channels:
+            raise ConfigError("fleet up: --foxglove serves the Foxglove channels; drop --no-foxglove-channels")
+        if args.no_record:
+            raise ConfigError("fleet up: --foxglove is served by the recorder; drop --no-record")
+        from recordings.foxglove import parse_address
+
+        try:
+            parse_address(args.foxglove)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
     try:
         clock = parse_clock(args.clock)
     except ValueError as exc:
@@ -72,8 +97,7 @@ def run_up(args: argparse.Namespace) -> int:
             fleet=args.fleet,
             status_line=status,
             record=not args.no_record,
-            rerun_url=args.rerun_url,
-            rerun_spawn=args.rerun,
+            recorder=RecorderOptions(args.rerun_url, args.rerun, args.foxglove, not args.no_foxglove_channels),
         )
     except ChildDied as exc:
         print(

@@ -7,6 +7,7 @@ with the child's own parser, so the launcher cannot drift from what its children
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 from bridge.clock import Clock
@@ -38,6 +39,23 @@ def router_argv(python: str, listen: str, pid_file: Path, auth_file: Path) -> li
     ]
 
 
+@dataclass(frozen=True)
+class RecorderOptions:
+    """What the recorder writes besides the project's channels and what it serves while the run
+    goes: Foxglove's channels (``foxglove_channels``), a Rerun viewer (spawned, or at
+    ``rerun_url``) and the Foxglove WebSocket server at ``foxglove`` (HOST:PORT)."""
+
+    rerun_url: str | None = None
+    rerun_spawn: bool = False
+    foxglove: str | None = None
+    foxglove_channels: bool = True
+
+    def recorder_flags(self) -> list[str]:
+        flags = ["--rerun-url", self.rerun_url] if self.rerun_url else ["--rerun"] if self.rerun_spawn else []
+        flags += ["--foxglove", self.foxglove] if self.foxglove else []
+        return flags + ([] if self.foxglove_channels else ["--no-foxglove-channels"])
+
+
 def recorder_argv(
     python: str,
     *,
@@ -48,8 +66,7 @@ def recorder_argv(
     attach: Path,
     ready_file: Path,
     credentials_file: Path,
-    rerun_url: str | None = None,
-    rerun_spawn: bool = False,
+    options: RecorderOptions | None = None,
 ) -> list[str]:
     argv = [
         python,
@@ -74,11 +91,7 @@ def recorder_argv(
         "--zenoh-credentials-file",
         str(credentials_file),
     ]
-    if rerun_url:
-        argv += ["--rerun-url", rerun_url]
-    elif rerun_spawn:
-        argv += ["--rerun"]
-    return argv
+    return argv + (options or RecorderOptions()).recorder_flags()
 
 
 def hull_argv(

@@ -224,14 +224,14 @@ def run_fleet(
     status_line=None,
     on_start=None,
     record: bool = True,
-    rerun_url: str | None = None,
-    rerun_spawn: bool = False,
+    recorder: argv.RecorderOptions | None = None,
 ) -> FleetRun:
     """Start the processes, run the scenario to its end, stop everything, return the result.
 
     ``on_start(fleet)`` is called once every process is up (tests use it to inject faults).
     With ``record`` a recorder writes every message to ``out_dir/run.mcap`` (docs/recordings.md);
-    ``rerun_url`` / ``rerun_spawn`` make it stream a live view too.
+    ``recorder`` (fleet.launch.argv.RecorderOptions) says what it writes besides the project's
+    channels and what it serves live.
     """
     import zenoh
 
@@ -269,7 +269,7 @@ def run_fleet(
             procs.spawn("router", argv.router_argv(py, router, out_dir / "router.pid", credentials.router), logs)
             wait_for_tcp(router_port, time.monotonic() + 15.0)
             recording = out_dir / "run.mcap" if record else None
-            recorder_args = (py, scenario, options, clock, fleet, router, out_dir, logs, rerun_url, rerun_spawn)
+            recorder_args = (py, scenario, options, clock, fleet, router, out_dir, logs, recorder)
             keys = out_dir / "keys"  # one MAVLink signing key per vessel, for this run only
             if keys.exists():
                 shutil.rmtree(keys)
@@ -425,8 +425,7 @@ def _spawn_recorder(
     router,
     out_dir,
     logs,
-    rerun_url,
-    rerun_spawn,
+    recorder_options,
     credentials,
     path: Path,
     respawn: bool = False,
@@ -448,8 +447,7 @@ def _spawn_recorder(
         attach=out_dir / "scenario.toml",
         ready_file=ready,
         credentials_file=credentials.users["recorder"],
-        rerun_url=rerun_url,
-        rerun_spawn=rerun_spawn,
+        options=recorder_options,
     )
     if respawn:
         procs.respawn("recorder", command)

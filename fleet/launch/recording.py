@@ -51,6 +51,8 @@ def recording_metadata(scenario: Scenario, options, clock, fleet: str) -> dict[s
         "d_min_m": str(scenario.barrier_params(spec).d_min_m),
         "control_period_s": str(scenario.control_period_s),
         "duration_s": str(scenario.duration_s),
+        "origin_latitude_deg": repr(scenario.origin.latitude_deg),
+        "origin_longitude_deg": repr(scenario.origin.longitude_deg),
     }
     return {"run": run, "vessels": vessels_metadata(scenario)}
 

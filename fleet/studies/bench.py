@@ -436,20 +436,78 @@ def bench_scale(sizes: tuple[int, ...], seconds: float, out=print) -> bool:
     return ok and sc.duration_s / wall >= 10.0
 
 
+def foxglove_client(port: int, deadline: float, topics=None, on_message=None, errors=None) -> dict[str, int]:
+    """A Foxglove WebSocket client (the ``websockets`` library, the protocol's few messages written
+    here): waits for the server at 127.0.0.1:``port``, subscribes to every advertised channel (or
+    those in ``topics``), calls ``on_message(topic, log_ns, payload, (schema name, schema bytes))``
+    and returns the messages per topic once the server goes away (or at ``deadline``)."""
+    import base64
+    import json
+    import struct
+
+    from websockets.exceptions import ConnectionClosed
+    from websockets.sync.client import connect
+
+    counts: dict[str, int] = {}
+    while True:
+        try:
+            ws = connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], open_timeout=2)
+            break
+        except OSError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.05)
+    channels: dict[int, tuple[str, tuple[str, bytes]]] = {}  # subscription id -> topic, schema
+    try:
+        with ws:
+            while time.monotonic() < deadline:
+                frame = ws.recv(timeout=max(0.1, deadline - time.monotonic()))
+                if isinstance(frame, str):
+                    msg = json.loads(frame)
+                    wanted = [
+                        ch
+                        for ch in (msg.get("channels", []) if msg.get("op") == "advertise" else [])
+                        if topics is None or ch["topic"] in topics
+                    ]
+                    for ch in wanted:
+                        schema = (ch["schemaName"], base64.b64decode(ch["schema"]) if ch["schema"] else b"")
+                        channels[ch["id"]] = (ch["topic"], schema)
+                    if wanted:
+                        subs = [{"id": ch["id"], "channelId": ch["id"]} for ch in wanted]
+                        ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+                elif frame[0] == 1:  # message data: opcode, subscription id, log time, payload
+                    sub, log_ns = struct.unpack_from("<IQ", frame, 1)
+                    topic, schema = channels[sub]
+                    counts[topic] = counts.get(topic, 0) + 1
+                    if on_message is not None:
+                        on_message(topic, log_ns, frame[13:], schema)
+    except ConnectionClosed:
+        pass  # the server stopped: the run is over
+    except Exception as exc:
+        if errors is None:
+            raise
+        errors.append(f"{type(exc).__name__}: {exc}")
+    return counts
+
+
 def bench_recording(
     out=print, vessels: int = 32, seconds: float = 60.0, replay_vessels: int = 16, replay_seconds: float = 600.0
 ) -> bool:
     """Recorder throughput with a realtime fleet, and replay speed of a long recording.
 
     Baselines from the same runs: what the agents say they published (their final diagnostics
-    count every put) against what the recorder wrote; and a bare read of the MCAP file (decode
-    only) against the full replay into a .rrd.
+    count every put) against what the recorder wrote; the same fleet recorded without Foxglove's
+    channels, with them, and with them served live to a client subscribed to all of them (the
+    recorder's CPU time per received sample, against the first); and a bare read of the MCAP file
+    (decode only) against the full replay into a .rrd.
     """
     import tempfile
+    import threading
     from pathlib import Path
 
     from bridge.clock import parse_clock
-    from fleet.launch.launcher import run_fleet
+    from fleet.launch.argv import RecorderOptions
+    from fleet.launch.launcher import free_port, run_fleet
     from fleet.options import RunOptions
     from fleet.scenario import load_scenario
     from recordings import replay as rp
@@ -460,28 +518,56 @@ def bench_recording(
         path = Path(tmp) / f"circle-{vessels}.toml"
         path.write_text(circle_scenario_toml(vessels, seconds))
         sc = load_scenario(path)
-        out(f"recorder: {vessels} vessels as processes, realtime 1x, {seconds:g} s, every message recorded")
-        start = time.monotonic()
-        run = run_fleet(sc, RunOptions(), parse_clock("realtime"), Path(tmp) / "rt", fleet=f"rec{vessels}")
-        wall = time.monotonic() - start
-        stats = read_metadata(Path(tmp) / "rt" / "run.mcap")["recorder"]
-        published = sum(sum(r.get("published", {}).values()) for r in run.final.values())
-        received, dropped, written = (int(stats[k]) for k in ("received", "dropped", "written"))
-        missed = int(stats.get("missed", 0))
+        out(
+            f"recorder: {vessels} vessels as processes, realtime 1x, {seconds:g} s, every message recorded; "
+            "three runs: without Foxglove's channels, with them, with them served live to one client"
+        )
         header = (
-            f"{'published':>10} {'received':>10} {'missed':>7} {'dropped':>8} {'MCAP msgs':>10} {'samples/s':>10} "
-            f"{'msgs/s':>9} {'batch max':>9}"
+            f"{'foxglove':>14} {'published':>10} {'received':>10} {'missed':>7} {'dropped':>8} {'MCAP msgs':>10} "
+            f"{'msgs/s':>9} {'batch max':>9} {'CPU s':>6} {'us/sample':>9} {'ratio':>6} {'live msgs':>9}"
         )
+        base_us = None
+        rows = []
+        for name, port in (("off", None), ("channels", None), ("channels+live", free_port())):
+            options = RecorderOptions(foxglove_channels=name != "off", foxglove=f"127.0.0.1:{port}" if port else None)
+            client, live, errors = None, {}, []
+            if port is not None:
+                deadline = time.monotonic() + seconds + 300
+                client = threading.Thread(
+                    target=lambda p=port, d=deadline, c=live, e=errors: c.update(foxglove_client(p, d, errors=e)),
+                    daemon=True,
+                )
+                client.start()
+            start = time.monotonic()
+            run = run_fleet(
+                sc, RunOptions(), parse_clock("realtime"), Path(tmp) / name, fleet=f"rec{vessels}", recorder=options
+            )
+            wall = time.monotonic() - start
+            if client is not None:
+                client.join(timeout=60)
+            stats = read_metadata(Path(tmp) / name / "run.mcap")["recorder"]
+            published = sum(sum(r.get("published", {}).values()) for r in run.final.values())
+            received, dropped, written = (int(stats[k]) for k in ("received", "dropped", "written"))
+            missed = int(stats.get("missed", 0))
+            cpu_s = float(stats.get("cpu_s", "nan"))
+            us = cpu_s / max(received, 1) * 1e6
+            base_us = base_us or us
+            live_msgs = sum(live.values()) if port is not None else None
+            rows.append(
+                f"{name:>14} {published:10d} {received:10d} {missed:7d} {dropped:8d} {written:10d} "
+                f"{written / wall:9.0f} {int(stats['max_batch']):9d} {cpu_s:6.1f} {us:9.1f} {us / base_us:6.2f} "
+                + (f"{live_msgs:9d}" if live_msgs is not None else f"{'-':>9}")
+                + (f"  client: {errors[0]}" if errors else "")
+            )
+            ok &= dropped == 0 and missed == 0 and not errors
         _table_header(out, header)
+        for row in rows:
+            out(row)
         out(
-            f"{published:10d} {received:10d} {missed:7d} {dropped:8d} {written:10d} {received / wall:10.0f} "
-            f"{written / wall:9.0f} {int(stats['max_batch']):9d}"
+            "received / published: the start grants are received but not 'published'; 'missed' counts gaps in the "
+            "VesselState and MAVLink sequence numbers (lost before the recorder); CPU s: the recorder process's, "
+            "all its threads (Zenoh's and the Foxglove server's too); ratio: us/sample against 'off'"
         )
-        out(
-            f"received / published = {received / max(published, 1):.4f}; 'missed' counts gaps in the VesselState and "
-            "MAVLink sequence numbers (lost before the recorder); the start grants are received but not 'published'"
-        )
-        ok &= dropped == 0 and missed == 0
         if replay_seconds <= 0:
             return ok
 
@@ -519,14 +605,20 @@ def bench_recording(
     return ok
 
 
-def main(what: str, samples: int = 2000, sizes: tuple[int, ...] = (4, 8, 16, 32), seconds: float = 60.0) -> int:
+def main(
+    what: str,
+    samples: int = 2000,
+    sizes: tuple[int, ...] = (4, 8, 16, 32),
+    seconds: float = 60.0,
+    replay_seconds: float = 600.0,
+) -> int:
     out = lambda line: print(line, flush=True)  # noqa: E731
     if what == "allocation":
         met = bench_allocation(samples, out)
     elif what == "scale":
         met = bench_scale(sizes, seconds, out)
     elif what == "recording":
-        met = bench_recording(out, seconds=seconds)
+        met = bench_recording(out, seconds=seconds, replay_seconds=replay_seconds)
     else:
         met = bench_sim(out)
     out("all targets met" if met else "some target missed (see above)")
