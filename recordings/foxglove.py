@@ -112,7 +112,11 @@ def _yaw_quaternion(theta: float) -> Quaternion:
 
 
 def _finite(*values) -> bool:
-    return all(isinstance(v, (int, float)) and math.isfinite(v) for v in values)
+    """Every value a finite number (JSON gives int or float; anything else is not one)."""
+    try:
+        return all(map(math.isfinite, values)) and not any(isinstance(v, (bool, str)) for v in values)
+    except TypeError:  # None, a list, a string: not a number
+        return False
 
 
 @dataclass(frozen=True)
@@ -216,7 +220,7 @@ class FoxgloveChannels:
         ]
         peers, h = record.get("peers"), record.get("h")
         if isinstance(peers, list) and isinstance(h, list):
-            values = {str(p): v for p, v in zip(peers, h, strict=False) if _finite(v)}
+            values = {str(p): v for p, v in zip(peers, h, strict=False) if type(v) in (float, int) and math.isfinite(v)}
             t = record.get("t")
             barriers = {"t_s": t, "h": values, "min_h": min(values.values()) if values else None}
             out.append(Message(f"foxglove/vessel/{vid}/barriers", BARRIERS_SCHEMA, json.dumps(barriers).encode()))

@@ -350,20 +350,43 @@ def send_distance(rec: Recording, stream) -> tuple[np.ndarray, np.ndarray]:
     return t, dmin
 
 
-def blueprint():
+def map_extent(rec: Recording, margin_m: float | None = None) -> tuple[list[float], list[float]] | None:
+    """The map's (x, y) ranges that hold every vessel's track, start and goal, with a margin (by
+    default half of d_min and a hull's length), as the map draws them: x east, y = -north."""
+    points = [tr.ne for tr in rec.tracks.values() if tr.ne.size]
+    points += [np.array([g.goal[:2]], dtype=float) for g in rec.geometry.values() if g.goal]
+    if not points:
+        return None
+    xy = _to_map(*np.concatenate(points).T)
+    if margin_m is None:
+        margin_m = rec.d_min_m / 2 + max((g.length_m for g in rec.geometry.values()), default=5.0)
+    lo, hi = xy.min(axis=0) - margin_m, xy.max(axis=0) + margin_m
+    return [float(lo[0]), float(hi[0])], [float(lo[1]), float(hi[1])]
+
+
+def blueprint(extent: tuple[list[float], list[float]] | None = None):
+    """The replay's layout: the map (fitted to ``extent``, see :func:`map_extent`) and the time
+    series, each over the whole run (its x axis too, not a window that follows the cursor), with
+    playback paused on the sim_time timeline."""
     import rerun as rr
     import rerun.blueprint as rrb
 
-    whole_run = rr.VisibleTimeRange(
-        "sim_time", start=rr.TimeRangeBoundary.infinite(), end=rr.TimeRangeBoundary.infinite()
+    def whole(kind):
+        return kind("sim_time", start=rr.TimeRangeBoundary.infinite(), end=rr.TimeRangeBoundary.infinite())
+
+    whole_run = whole(rr.VisibleTimeRange)
+    axis = rrb.TimeAxis(
+        link=rrb.components.LinkAxis.Independent,
+        view_range=rrb.components.TimeRange(start=rr.TimeRangeBoundary.infinite(), end=rr.TimeRangeBoundary.infinite()),
     )
 
     def series(origin: str, name: str):
-        return rrb.TimeSeriesView(origin=origin, name=name, time_ranges=[whole_run])
+        return rrb.TimeSeriesView(origin=origin, name=name, time_ranges=[whole_run], axis_x=axis)
 
+    bounds = None if extent is None else rrb.VisualBounds2D(x_range=extent[0], y_range=extent[1])
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial2DView(origin="map", name="Map (north up, east right)"),
+            rrb.Spatial2DView(origin="map", name="Map (north up, east right)", visual_bounds=bounds),
             rrb.Vertical(
                 series("plots/distance", "Smallest distance vs d_min [m]"),
                 series("plots/barrier", "Barrier h^ij (as vessel i saw it)"),
@@ -379,7 +402,7 @@ def blueprint():
             column_shares=[3, 2],
         ),
         rrb.BlueprintPanel(state="collapsed"),
-        rrb.TimePanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed", timeline="sim_time", play_state="paused"),
         rrb.SelectionPanel(state="collapsed"),
     )
 
@@ -427,12 +450,15 @@ def replay(
         server = rr.GrpcServerSink(bind_ip=bind, port=grpc_port)
         url = server.uri
         sinks.append(server)
-    stream.set_sinks(*sinks, default_blueprint=blueprint())
+    layout = blueprint(map_extent(rec))
+    stream.set_sinks(*sinks, default_blueprint=layout)
     if web:
         rr.serve_web_viewer(web_port=web_port, open_browser=False, connect_to=url)
     info = build(rec, stream)
-    stream.send_blueprint(blueprint())
+    stream.send_blueprint(layout)
     stream.flush()
+    if spawn:
+        _cursor_to_start(f"rerun+http://127.0.0.1:{grpc_port}/proxy", log)
     out = {
         "messages": rec.messages,
         "vessels": len(rec.tracks),
@@ -440,7 +466,7 @@ def replay(
         **info,
     }
     if web:
-        log(f"fleet replay: open http://{bind}:{web_port}/?url={url} (Ctrl-C stops serving)")
+        log(f"fleet replay: open {web_viewer_url(bind, web_port, url)} (Ctrl-C stops serving)")
         if serve_forever:
             import time
 
@@ -451,3 +477,22 @@ def replay(
                 pass
     stream.disconnect()
     return out
+
+
+def web_viewer_url(host: str, web_port: int, grpc_url: str) -> str:
+    """The web viewer's address for a served replay, with the time cursor at the run's start
+    (a blueprint cannot place the cursor; a viewer URL's ``#when=`` can)."""
+    from urllib.parse import quote
+
+    return f"http://{host}:{web_port}/?url={quote(grpc_url, safe=':/')}#when=sim_time@0s"
+
+
+def _cursor_to_start(viewer_url: str, log) -> None:
+    """A spawned viewer: move its time cursor to t = 0 (Rerun's experimental ViewerClient; a
+    viewer that does not take it keeps its own cursor, which is no reason to fail the replay)."""
+    try:
+        from rerun.experimental import ViewerClient
+
+        ViewerClient.connect(viewer_url).set_time("sim_time", duration=0.0, play_state="paused")
+    except Exception as exc:
+        log(f"fleet replay: the viewer's time cursor stays where it is ({type(exc).__name__}: {exc})")

@@ -165,3 +165,21 @@ def test_missed_counts_gaps_in_running_streams_not_what_others_say_under_the_key
     for seq in rng.integers(0, 256, 500):  # random frames of some other sender
         rec._sequence(links, ("k", 251, 1), int(seq), 256)
     assert rec.stats.missed == 2  # the stranger's numbers never ran in order for long (seeded draw)
+
+
+def test_the_replay_map_is_fitted_to_every_track_and_goal():
+    from recordings.replay import Recording, Track, VesselGeometry, blueprint, map_extent
+
+    def track(ne):
+        ne = np.array(ne, dtype=float)
+        empty = np.zeros(0)
+        return Track(np.arange(len(ne)) * 0.1, ne, empty, np.zeros((0, 6)), np.zeros((0, 4)), np.zeros((0, 3)),
+                     empty, empty, {}, {})  # fmt: skip
+
+    geometry = {1: VesselGeometry(length_m=5.0, goal=[80.0, 0.0, 0.0]), 2: VesselGeometry(length_m=5.0)}
+    tracks = {1: track([[0.0, 0.0], [40.0, 10.0]]), 2: track([[50.0, -30.0], [20.0, 20.0]])}
+    rec = Recording(Path("r.mcap"), {}, geometry, tracks, 0, 10.0)
+    # the map draws x = east, y = -north; margin d_min / 2 + a hull's length = 10 m
+    assert map_extent(rec) == ([-40.0, 30.0], [-90.0, 10.0])
+    assert map_extent(Recording(Path("r.mcap"), {}, {}, {}, 0, 10.0)) is None
+    blueprint(map_extent(rec))  # the Rerun blueprint takes the bounds

@@ -470,7 +470,9 @@ def foxglove_client(port: int, deadline: float, topics=None, on_message=None, er
                         if topics is None or ch["topic"] in topics
                     ]
                     for ch in wanted:
-                        schema = (ch["schemaName"], base64.b64decode(ch["schema"]) if ch["schema"] else b"")
+                        text = ch.get("schema", "")  # base64 for binary schemas (protobuf), else as it is
+                        binary = ch.get("schemaEncoding") in ("protobuf", "flatbuffer")
+                        schema = (ch["schemaName"], base64.b64decode(text) if binary else text.encode())
                         channels[ch["id"]] = (ch["topic"], schema)
                     if wanted:
                         subs = [{"id": ch["id"], "channelId": ch["id"]} for ch in wanted]
