@@ -560,6 +560,7 @@ def bench_recording(
                 f"{written / wall:9.0f} {int(stats['max_batch']):9d} {cpu_s:6.1f} {us:9.1f} {us / base_us:6.2f} "
                 + (f"{live_msgs:9d}" if live_msgs is not None else f"{'-':>9}")
                 + (f"  client: {errors[0]}" if errors else "")
+                + (f"  fleet up: {'; '.join(run.died)}" if run.died else "")
             )
             ok &= dropped == 0 and missed == 0 and not errors
         _table_header(out, header)
