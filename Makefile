@@ -2,6 +2,7 @@
 #              (runs/up/), then every case of the paper with Table I and Figs. 2-4 (runs/paper/)
 # make test  - lint (ruff) and the whole default test suite (what CI runs, about 12 minutes on 2 cores)
 # make test-restarts - an agent, then a hull, killed and started again under fleet up, both hulls, and a hull frozen (5 minutes)
+# make test-cluster  - fleet evaluate on a Dask scheduler and two workers started as processes, a worker killed, --resume (3 minutes)
 # make check - lint and the fast lane: every test that starts no process and runs no full scenario (< 2 min)
 # make bench - allocation QP against CVXPY, and the simulator's real-time factor
 # make bench-scale - 4 to 32 vessels as processes at 1x (about 6 minutes)
@@ -17,7 +18,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-dev
 BENCH_STAMP := $(VENV)/.installed-bench
 
-.PHONY: demo test test-restarts check lint lock fuzz bench bench-scale bench-recording clean
+.PHONY: demo test test-restarts test-cluster check lint lock fuzz bench bench-scale bench-recording clean
 
 $(STAMP): pyproject.toml requirements/dev.lock
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -61,6 +62,9 @@ fuzz: $(STAMP)
 
 test-restarts: $(STAMP)
 	$(BIN)/python -m pytest -m restarts tests/test_restarts.py
+
+test-cluster: $(STAMP)
+	$(BIN)/python -m pytest -m cluster tests/test_dask_studies.py
 
 bench: $(BENCH_STAMP)
 	$(BIN)/fleet bench allocation

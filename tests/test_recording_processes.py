@@ -234,6 +234,7 @@ def test_a_recorder_killed_outright_loses_at_most_the_last_second(tmp_path):
         credentials = recorder.proc.args[recorder.proc.args.index("--zenoh-credentials-file") + 1]
         ready = tmp_path / "witness.ready"
         quiet = ["--ready-file", str(ready), "--quiet", "--exit-with-parent", "--zenoh-credentials-file", credentials]
+        quiet.append("--no-foxglove-channels")  # what crossed Zenoh; derived messages carry each recorder's clock
         proc = subprocess.Popen(
             [*FLEET, "record", "--fleet", "kill", "--zenoh-connect", router, "--out", str(witness_path), *quiet],
             stdout=subprocess.DEVNULL,

@@ -21,6 +21,35 @@ def _vessels(choice: str) -> tuple[str, ...]:
     return HULLS if choice == "both" else (choice,)
 
 
+def _engine_options(parser) -> None:
+    """Where a study's runs go: --jobs (a local Dask cluster), --scheduler, --resume."""
+    parser.add_argument(
+        "--jobs", type=arguments.count, help="worker processes of the local cluster (default: one per core)"
+    )
+    parser.add_argument(
+        "--scheduler",
+        metavar="tcp://HOST:PORT",
+        help="run on this Dask cluster instead of a local one (its workers need the project installed; "
+        "docs/deployment.md)",
+    )
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="take the runs a previous (interrupted) study stored in OUT/runs and run only the rest; a run is "
+        "the same when its scenario file's content and options are",
+    )
+
+
+def _engine(args):
+    from fleet.studies.parallel import Engine
+
+    if args.scheduler and args.jobs:
+        raise ConfigError("--jobs sizes the local cluster; a --scheduler cluster has the workers it has")
+    if args.scheduler and not args.scheduler.startswith(("tcp://", "tls://", "inproc://")):
+        raise ConfigError(f"--scheduler {args.scheduler!r}: a Dask scheduler address, e.g. tcp://10.0.0.5:8786")
+    return Engine(jobs=args.jobs, scheduler=args.scheduler, resume=args.resume)
+
+
 def register(sub) -> None:
     paper = sub.add_parser(
         "paper",
@@ -30,7 +59,7 @@ def register(sub) -> None:
         "and no-CBF checks; writes figures and Table I.",
     )
     paper.add_argument("--out", type=Path, default=Path("runs/paper"), help="output directory (default: runs/paper)")
-    paper.add_argument("--jobs", type=arguments.count, help="worker processes (default: one per core)")
+    _engine_options(paper)
 
     ev = sub.add_parser(
         "evaluate",
@@ -66,7 +95,7 @@ def register(sub) -> None:
     )
     ev.add_argument("--no-library", action="store_true", help="random encounters only")
     ev.add_argument("--deadlock-resolution", default="on,off", help="comma list of on/off (default on,off)")
-    ev.add_argument("--jobs", type=arguments.count, help="worker processes (default: one per core)")
+    _engine_options(ev)
     ev.add_argument("--out", type=Path, default=Path("runs/evaluate"), help="output directory (default runs/evaluate)")
 
     sw = sub.add_parser(
@@ -90,7 +119,7 @@ def register(sub) -> None:
         choices=[v.value for v in RowVariant],
         help="barrier rows (default: the scenario's; the crossings use paper)",
     )
-    sw.add_argument("--jobs", type=arguments.count, help="worker processes (default: one per core)")
+    _engine_options(sw)
     sw.add_argument("--out", type=Path, default=Path("runs/sweep"), help="output directory (default runs/sweep)")
 
     si = sub.add_parser(
@@ -107,7 +136,7 @@ def register(sub) -> None:
         default="follow,constant_velocity,brake",
         help="comma list of what the silent vessel does (default follow,constant_velocity,brake)",
     )
-    si.add_argument("--jobs", type=arguments.count, help="worker processes (default: one per core)")
+    _engine_options(si)
     si.add_argument("--out", type=Path, default=Path("runs/silence"), help="output directory (default runs/silence)")
 
     fa = sub.add_parser(
@@ -176,7 +205,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
         loads=floats(args.load, "--load", 0.0, 0.9),
         uncontrolled=args.uncontrolled,
         library=not args.no_library,
-        jobs=args.jobs,
+        jobs=_engine(args),
         log=lambda line: print(line, file=sys.stderr, flush=True),
     )
     print()
@@ -212,7 +241,7 @@ def run_sweep(args: argparse.Namespace) -> int:
         barriers=barriers,
         jitter_s=args.jitter,
         rows=args.barrier_rows,
-        jobs=args.jobs,
+        jobs=_engine(args),
         log=lambda line: print(line, file=sys.stderr, flush=True),
     )
     print()
@@ -250,7 +279,7 @@ def run_silence(args: argparse.Namespace) -> int:
         raise ConfigError(f"--behaviours {args.behaviours!r}: a comma list of {', '.join(SILENT_BEHAVIOURS)}")
     start = time.perf_counter()
     log = lambda line: print(line, file=sys.stderr, flush=True)  # noqa: E731
-    rows = run_silence(vessels, args.out, args.jobs, log=log, behaviours=behaviours)
+    rows = run_silence(vessels, args.out, _engine(args), log=log, behaviours=behaviours)
     print()
     for line in format_table(rows):
         print(line)
@@ -265,7 +294,7 @@ def run_silence(args: argparse.Namespace) -> int:
 def run_paper(args: argparse.Namespace) -> int:
     from fleet.studies.paper import run_paper as paper
 
-    return paper(args.out, jobs=args.jobs, log=lambda line: print(line, flush=True))
+    return paper(args.out, jobs=_engine(args), log=lambda line: print(line, flush=True))
 
 
 def run_bench(args: argparse.Namespace) -> int:

@@ -30,7 +30,7 @@ from fleet.results.metrics import summarize
 from fleet.scenario import load_scenario
 from fleet.sim import simulate
 from fleet.studies import encounters
-from fleet.studies.parallel import run_logged, write_csv
+from fleet.studies.parallel import Engine, run_logged, write_csv
 
 ROWS = ("paper", "shared", "braking")
 DEADLOCK = (True, False)
@@ -258,7 +258,7 @@ def evaluate(
     loads=(0.0,),
     uncontrolled: bool = False,
     library: bool = True,
-    jobs: int | None = None,
+    jobs: Engine | int | None = None,
     log=print,
 ) -> list[dict]:
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -272,7 +272,9 @@ def evaluate(
             f"{outcome(r):11s} min {r['min_distance_ratio']:.3f} d_min relaxed {r['relaxed_ticks']}"
         )
 
-    results = run_logged(run_case, todo, jobs, describe, log, "fleet evaluate")
+    results = run_logged(run_case, todo, jobs, describe, log, "fleet evaluate", store_dir=out_dir / "runs")
+    if not results:
+        raise RuntimeError(f"fleet evaluate: every one of the {len(todo)} runs raised (above)")
     results.sort(
         key=lambda r: (
             r["vessel"],

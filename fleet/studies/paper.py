@@ -27,7 +27,7 @@ from fleet.results.output import write_run
 from fleet.scenario import load_scenario
 from fleet.sim import SimResult, simulate
 from fleet.studies.encounters import deadlock_resolution
-from fleet.studies.parallel import run_parallel
+from fleet.studies.parallel import Engine, run_outcomes
 from vehicle_agent.core.allocation import Algorithm
 from vehicle_agent.core.barrier import RowVariant
 from vehicle_agent.vessel_spec import load_vessel
@@ -131,16 +131,20 @@ def _run_case(case: Case) -> tuple[Case, SimResult, dict[str, Any]]:
     return case, result, summarize(result)
 
 
-def run_paper(out_dir: Path, jobs: int | None = None, log=print) -> int:
+def run_paper(out_dir: Path, jobs: Engine | int | None = None, log=print) -> int:
     """Run every case, write figures and tables under ``out_dir``; 0 if every reproduction succeeded."""
     from fleet.results.plots import paper_figure
 
     out_dir.mkdir(parents=True, exist_ok=True)
     cases = paper_cases()
-    jobs = jobs or min(len(cases), os.cpu_count() or 1)
+    engine = jobs if isinstance(jobs, Engine) else Engine(jobs=jobs or min(len(cases), os.cpu_count() or 1))
     done: dict[str, tuple[Case, SimResult, dict[str, Any]]] = {}
-    log(f"running {len(cases)} cases on {jobs} worker processes")
-    for n, (case, result, summary) in enumerate(run_parallel(_run_case, cases, jobs), start=1):
+    log(f"running {engine.describe(len(cases))}")
+    runs = run_outcomes(_run_case, cases, engine, out_dir / "runs")
+    for n, (_item, outcome, failure, _stored) in enumerate(runs, start=1):
+        if failure is not None:  # every case is needed for the figures and Table I
+            raise RuntimeError(f"{failure.item}: {failure.error}\n{failure.traceback}")
+        case, result, summary = outcome
         done[case.name] = (case, result, summary)
         write_run(result, summary, out_dir / case.name)
         log(

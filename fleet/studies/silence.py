@@ -25,7 +25,7 @@ from fleet.results.metrics import summarize
 from fleet.scenario import Fault, load_scenario
 from fleet.sim import simulate
 from fleet.studies.encounters import deadlock_resolution
-from fleet.studies.parallel import run_logged, write_csv
+from fleet.studies.parallel import Engine, run_logged, write_csv
 from vehicle_agent.core.barrier import RowVariant
 
 SCENARIOS = {"milliampere": "crossing-milliampere", "drillship": "crossing-drillship"}
@@ -122,10 +122,14 @@ def describe(r: dict) -> str:
     )
 
 
-def run_silence(vessels, out_dir: Path, jobs: int | None = None, log=print, behaviours=BEHAVIOURS) -> list[dict]:
+def run_silence(
+    vessels, out_dir: Path, jobs: Engine | int | None = None, log=print, behaviours=BEHAVIOURS
+) -> list[dict]:
     out_dir.mkdir(parents=True, exist_ok=True)
     todo = cases(vessels, behaviours)
-    rows = run_logged(run_case, todo, jobs, describe, log, "fleet silence")
+    rows = run_logged(run_case, todo, jobs, describe, log, "fleet silence", store_dir=out_dir / "runs")
+    if not rows:
+        raise RuntimeError(f"fleet silence: every one of the {len(todo)} runs raised (above)")
     order = {c.name: i for i, c in enumerate(todo)}
     rows.sort(key=lambda r: order[Case(r["vessel"], r["behaviour"], r["onset_s"], _duration(r)).name])
     write_csv(out_dir / "silence.csv", rows)

@@ -24,7 +24,7 @@ from fleet.options import RunOptions
 from fleet.results.metrics import summarize
 from fleet.scenario import load_scenario
 from fleet.sim import simulate
-from fleet.studies.parallel import run_logged, write_csv
+from fleet.studies.parallel import Engine, run_logged, write_csv
 
 DELAYS = (0.0, 0.1, 0.2, 0.5, 1.0, 1.5, 2.0)
 LOSSES = (0.0, 0.2, 0.4, 0.6, 0.8)
@@ -271,7 +271,7 @@ def sweep(
     barriers=BARRIERS,
     jitter_s: float = 0.0,
     rows: str | None = None,
-    jobs: int | None = None,
+    jobs: Engine | int | None = None,
     log=print,
 ) -> list[dict]:
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -284,7 +284,9 @@ def sweep(
             f"seed {r['seed']}  {flag:11s} min {r['min_distance_ratio']:.3f} d_min"
         )
 
-    results = run_logged(run_point, todo, jobs, describe, log, "fleet sweep")
+    results = run_logged(run_point, todo, jobs, describe, log, "fleet sweep", store_dir=out_dir / "runs")
+    if not results:
+        raise RuntimeError(f"fleet sweep: every one of the {len(todo)} runs raised (above)")
     results.sort(key=lambda r: (r["vessel"], r["barrier"], r["delay_s"], r["loss"], r["seed"]))
     write_csv(out_dir / "sweep.csv", results)
     plot(results, out_dir / "sweep.png")
