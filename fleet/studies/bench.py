@@ -17,10 +17,12 @@ Timings on a shared machine are noisy: compare ratios within one run, not across
 
 from __future__ import annotations
 
+import json
 import math
 import statistics
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -354,6 +356,76 @@ class _ProcSampler:
         return list(peak.values())
 
 
+def _payload_sizes(mcap: Path, fleet: str) -> tuple[int, list[int]]:
+    """Mean sizes of a vessel's diagnostics and of its two MAVLink tap payloads in a recording."""
+    from recordings.mcap_file import iter_messages
+
+    sums: dict[str, list[int]] = {"diag": [0, 0], "mavlink/to_hull": [0, 0], "mavlink/from_hull": [0, 0]}
+    prefix = f"fleet/{fleet}/vessel/"
+    for channel, _schema, message in iter_messages(mcap):
+        if not channel.topic.startswith(prefix):
+            continue
+        kind = channel.topic[len(prefix) :].split("/", 1)[-1]
+        if kind in sums:
+            sums[kind][0] += len(message.data)
+            sums[kind][1] += 1
+
+    def mean(kind: str, default: int) -> int:
+        total, n = sums[kind]
+        return round(total / n) if n else default
+
+    return mean("diag", 900), [mean("mavlink/to_hull", 70), mean("mavlink/from_hull", 80)]
+
+
+def bench_floor(n: int, seconds: float, diag_bytes: int, tap_bytes: list[int], tmp: Path) -> dict:
+    """``n`` bare processes (fleet.studies.floor) through a router of their own: CPU of them all
+    and the router (cores, over the steady part), late ticks, peer latency p50 and worst p99."""
+    import subprocess
+    import sys
+
+    from fleet.launch.launcher import free_port, wait_for_tcp
+
+    port = free_port()
+    router = f"tcp/127.0.0.1:{port}"
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-m", "fleet.cli", "router", "--listen", router, "--exit-with-parent"],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+    ]
+    results = []
+    try:
+        wait_for_tcp(port, time.monotonic() + 30)
+        t0 = time.time() + 3.0 + 0.1 * n  # every process up and subscribed before the first tick
+        mono0 = time.monotonic() + (t0 - time.time())
+        taps = ",".join(str(b) for b in tap_bytes)
+        for vid in range(1, n + 1):
+            command = [sys.executable, "-m", "fleet.studies.floor", "--router", router, "--fleet", f"floor{n}",
+                       "--id", str(vid), "--t0", repr(t0), "--seconds", repr(seconds), "--diag-bytes",
+                       str(diag_bytes), "--tap-bytes", taps, "--out", str(tmp / f"floor-{n}-{vid}.json")]  # fmt: skip
+            procs.append(subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        sampler = _ProcSampler()
+        sampler.start([p.pid for p in procs])
+        for proc in procs[1:]:
+            proc.wait(timeout=seconds + 60 + 0.1 * n)
+        sampler.stop()
+        for vid in range(1, n + 1):
+            results.append(json.loads((tmp / f"floor-{n}-{vid}.json").read_text()))
+    finally:
+        for proc in procs:
+            if proc.poll() is None:
+                proc.terminate()
+                proc.wait(timeout=10)
+    lat = [r for r in results if r["p50_ms"] is not None]
+    return {
+        "cpu": sampler.cpu_cores_between(mono0 + 2.0, mono0 + seconds - 1.0),
+        "late": 100.0 * sum(r["late"] for r in results) / max(1, sum(r["ticks"] for r in results)),
+        "p50": statistics.median(r["p50_ms"] for r in lat) if lat else float("nan"),
+        "p99": max(r["p99_ms"] for r in lat) if lat else float("nan"),
+    }
+
+
 def bench_scale(sizes: tuple[int, ...], seconds: float, out=print) -> bool:
     import tempfile
     from pathlib import Path
@@ -371,6 +443,7 @@ def bench_scale(sizes: tuple[int, ...], seconds: float, out=print) -> bool:
     )
     _table_header(out, header)
     ok = True
+    floors = []
     with tempfile.TemporaryDirectory(prefix="fleet-bench-") as tmp:
         for n in sizes:
             path = Path(tmp) / f"circle-{n}.toml"
@@ -413,6 +486,26 @@ def bench_scale(sizes: tuple[int, ...], seconds: float, out=print) -> bool:
                 ok &= late < 1.0 and p50 < 5.0 and p99 < 50.0
             if n == 32:
                 ok &= s["min_distance_ratio"] >= 0.98
+            diag_bytes, tap_bytes = _payload_sizes(Path(tmp) / f"up-{n}" / "run.mcap", f"bench{n}")
+            floor = bench_floor(n, seconds, diag_bytes, tap_bytes, Path(tmp))
+            floors.append((n, cpu, late, p50, p99, floor, diag_bytes, tap_bytes))
+        out("")
+        out(
+            "the floor: as many bare processes through a router of their own, each waking at the agents' instants "
+            "and publishing a tick's messages at the sizes the fleet's recording measured (state, diagnostics, "
+            "two MAVLink taps), taking the peers' states (fleet.studies.floor); CPU of them and the router"
+        )
+        header = (
+            f"{'vessels':>7} {'floor CPU':>9} {'fleet/floor':>11} {'floor late':>10} {'floor p50':>9} "
+            f"{'floor p99':>9} {'p50 ratio':>9} {'diag B':>6}"
+        )
+        _table_header(out, header)
+        for n, cpu, _late, p50, _p99, floor, diag_bytes, _taps in floors:
+            ratio = cpu / floor["cpu"] if floor["cpu"] > 0 else float("nan")
+            out(
+                f"{n:7d} {floor['cpu']:9.2f} {ratio:11.2f} {floor['late']:9.2f}% {floor['p50']:7.1f}ms "
+                f"{floor['p99']:7.1f}ms {p50 / floor['p50']:9.1f} {diag_bytes:6d}"
+            )
         sc = load_scenario("crossing-milliampere")
         marks = {}
 
