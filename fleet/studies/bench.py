@@ -405,7 +405,7 @@ def bench_floor(n: int, seconds: float, diag_bytes: int, tap_bytes: list[int], t
                        "--id", str(vid), "--t0", repr(t0), "--seconds", repr(seconds), "--diag-bytes",
                        str(diag_bytes), "--tap-bytes", taps, "--out", str(tmp / f"floor-{n}-{vid}.json")]  # fmt: skip
             procs.append(subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-        sampler = _ProcSampler()
+        sampler = _ProcSampler(every_s=min(2.0, seconds / 8))
         sampler.start([p.pid for p in procs])
         for proc in procs[1:]:
             proc.wait(timeout=seconds + 60 + 0.1 * n)
@@ -419,7 +419,7 @@ def bench_floor(n: int, seconds: float, diag_bytes: int, tap_bytes: list[int], t
                 proc.wait(timeout=10)
     lat = [r for r in results if r["p50_ms"] is not None]
     return {
-        "cpu": sampler.cpu_cores_between(mono0 + 2.0, mono0 + seconds - 1.0),
+        "cpu": sampler.cpu_cores_between(mono0 + min(2.0, seconds / 4), mono0 + seconds - min(1.0, seconds / 4)),
         "late": 100.0 * sum(r["late"] for r in results) / max(1, sum(r["ticks"] for r in results)),
         "p50": statistics.median(r["p50_ms"] for r in lat) if lat else float("nan"),
         "p99": max(r["p99_ms"] for r in lat) if lat else float("nan"),
