@@ -137,8 +137,21 @@ class _Store:
         tmp.replace(self.directory / f"{key}.pkl")
 
 
+# A worker's own bookkeeping shares its process (and the GIL) with the run: Dask's statistical
+# profiler samples the running thread every 10 ms and the system monitor reads psutil every
+# 0.5 s. Neither is of use to a study; with them on, 12 runs took 14 % longer than on the pool
+# this replaced.
+QUIET_WORKERS = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.system-monitor.interval": "5s",
+}
+
+
 def _client(engine: Engine):
+    import dask
     from dask.distributed import Client, LocalCluster
+
+    dask.config.set(QUIET_WORKERS)
 
     if engine.scheduler:
         return Client(engine.scheduler, timeout="30s"), None
