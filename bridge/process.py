@@ -3,6 +3,7 @@ parent goes, and log through ``logging``, refusals at most once per kind every 1
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import json
 import logging
@@ -194,3 +195,28 @@ def exit_watchdog(orphaned: Callable[[], bool], grace_s: float, name: str) -> No
         os._exit(3)
 
     threading.Thread(target=watch, name="exit-watchdog", daemon=True).start()
+
+
+PROFILE_ENV = "CBF_FLEET_PROFILE_DIR"
+
+
+@contextlib.contextmanager
+def profiled(name: str):
+    """With ``CBF_FLEET_PROFILE_DIR`` set, profile the block (cProfile) and write
+    ``<dir>/<name>-<pid>.prof`` when it ends; otherwise nothing. For finding what a process's
+    ticks cost (``python -m pstats FILE``), e.g. every agent of a ``fleet up`` run:
+    ``CBF_FLEET_PROFILE_DIR=/tmp/prof fleet up ...``."""
+    directory = os.environ.get(PROFILE_ENV)
+    if not directory:
+        yield
+        return
+    import cProfile
+
+    profile = cProfile.Profile()
+    profile.enable()
+    try:
+        yield
+    finally:
+        profile.disable()
+        os.makedirs(directory, exist_ok=True)
+        profile.dump_stats(os.path.join(directory, f"{name}-{os.getpid()}.prof"))

@@ -75,10 +75,11 @@ class HullServer:
         self.log = logging.getLogger(LOGGER)
 
     def poll_timeout(self, now: float, longest: float = 0.02) -> float:
-        """How long the loop may wait for a frame before something is due."""
+        """How long the loop may wait for a frame before something is due (before its clock has
+        started, only a delivery can be: no tick is due, however long the start takes)."""
         if self.clock.lockstep:
             return longest
-        timeout = max(0.0, min(longest, self.next_tick - now))
+        timeout = max(0.0, min(longest, self.next_tick - now)) if self.started else longest
         if (pending := self.link.next_due()) is not None:
             timeout = max(0.0, min(timeout, pending - now))
         return timeout

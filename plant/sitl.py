@@ -34,7 +34,7 @@ from bridge import mavlink_profile as mp
 from bridge.clock import Clock, parse_clock
 from bridge.impairment import ImpairmentConfig
 from bridge.mavlink_input import MavlinkInput
-from bridge.process import RateLimitedLog, StopFlag, orphan_check, setup_logging, stop_flag
+from bridge.process import RateLimitedLog, StopFlag, orphan_check, profiled, setup_logging, stop_flag
 
 from .config import PlantConfig, Resume, load_plant_config
 from .hull import Hull
@@ -289,21 +289,22 @@ def main(argv: list[str] | None = None) -> int:
         running_from = resume(hull, cfg.resume, clock, time.time(), time.monotonic(), trajectory, args.command_timeout)
         back = cfg.resume.time_s
         log.warning("hull-sitl %d: resumed at t = %.1f s from its state at %.1f s", cfg.id, hull.time_s, back)
-    counters = serve(
-        hull,
-        args.mavlink,
-        clock,
-        command_timeout_s=args.command_timeout,
-        system_id=args.system_id or cfg.id,
-        stop=stop_flag(),
-        gcs_endpoint=args.gcs,
-        orphaned=orphan_check(args.exit_with_parent),
-        impairment=links,
-        vessel_id=cfg.id,
-        signing_key=key,
-        running_from=running_from,
-        on_step=trajectory,
-    )
+    with profiled(f"hull-{cfg.id}"):
+        counters = serve(
+            hull,
+            args.mavlink,
+            clock,
+            command_timeout_s=args.command_timeout,
+            system_id=args.system_id or cfg.id,
+            stop=stop_flag(),
+            gcs_endpoint=args.gcs,
+            orphaned=orphan_check(args.exit_with_parent),
+            impairment=links,
+            vessel_id=cfg.id,
+            signing_key=key,
+            running_from=running_from,
+            on_step=trajectory,
+        )
     trajectory.close()
     log.info(
         f"hull-sitl {cfg.id}: stopped at t = {hull.time_s:.1f} s; commands {counters.commands}, "

@@ -157,6 +157,15 @@ def test_realtime_server_starts_on_the_first_armed_command_and_ticks_on_the_wall
     assert hull.step == 20 and server.hold.failsafe_ticks == 20 - 11 and hull.applied[0] == 0.0
 
 
+def test_a_realtime_hull_waiting_for_its_start_waits_in_the_poll_instead_of_spinning():
+    _hull, server = _server("realtime:10")
+    # long past the first period it would have had: still no armed command, so nothing is due
+    assert server.poll_timeout(5.0) == pytest.approx(0.02) and not server.tick_due(5.0)
+    server.on_command(_command(0.0, 100.0, False), now=5.0)
+    server.deliver(5.0)
+    assert server.poll_timeout(5.004) == pytest.approx(0.006)  # started: the next period is due at 5.01
+
+
 def test_a_realtime_hull_that_woke_late_steps_the_periods_it_missed_and_keeps_the_clock():
     """A process stopped for 0.5 wall s (SIGSTOP, a loaded machine) at realtime:10: the water
     did not wait. It steps the 50 periods at once, the last command for the 1 s command

@@ -37,7 +37,15 @@ from bridge.clock import Clock, parse_clock
 from bridge.config import ConfigError
 from bridge.impairment import ImpairmentConfig
 from bridge.mavlink_input import MavlinkInput
-from bridge.process import RateLimitedLog, StopFlag, exit_watchdog, orphan_check, setup_logging, stop_flag
+from bridge.process import (
+    RateLimitedLog,
+    StopFlag,
+    exit_watchdog,
+    orphan_check,
+    profiled,
+    setup_logging,
+    stop_flag,
+)
 from bridge.zenoh_bus import (
     all_states_key,
     clock_key,
@@ -344,20 +352,21 @@ def main(argv: list[str] | None = None) -> int:
     stop = stop_flag()
     orphaned = orphan_check(args.exit_with_parent)
     exit_watchdog(orphaned, WATCHDOG_GRACE_S, f"vehicle-agent {cfg.id}")  # even if zenoh never returns
-    counters = run_agent(
-        cfg,
-        args.mavlink,
-        zconfig,
-        clock,
-        peer_wait_s=args.peer_wait,
-        peer_timeout_s=args.peer_timeout,
-        stop=stop,
-        wait_start=args.wait_start,
-        mavlink_tap=not args.no_mavlink_tap,
-        impairment=links,
-        signing_key=key,
-        orphaned=orphaned,
-    )
+    with profiled(f"agent-{cfg.id}"):
+        counters = run_agent(
+            cfg,
+            args.mavlink,
+            zconfig,
+            clock,
+            peer_wait_s=args.peer_wait,
+            peer_timeout_s=args.peer_timeout,
+            stop=stop,
+            wait_start=args.wait_start,
+            mavlink_tap=not args.no_mavlink_tap,
+            impairment=links,
+            signing_key=key,
+            orphaned=orphaned,
+        )
     log.info(
         f"vehicle-agent {cfg.id}: {counters.ticks} ticks, peer messages {counters.peer_messages}, "
         f"rejected {counters.peer_rejected}, unknown ids {counters.peer_unknown_id}, "
