@@ -49,12 +49,10 @@ from foxglove.messages import (
 
 from .geodesy import DEFAULT_ORIGIN, ned_to_geodetic
 from .mcap_file import Schema
-from .replay import VesselGeometry
+from .replay import VesselGeometry, colour
 
 WORLD = "world"
 MAX_PENDING_INSTANTS = 64  # instants held while waiting for every vessel's state of that instant
-
-PALETTE = [(0.12, 0.47, 0.71), (1.0, 0.5, 0.05), (0.17, 0.63, 0.17), (0.84, 0.15, 0.16), (0.58, 0.4, 0.74)]
 
 
 def _proto(cls) -> Schema:
@@ -103,7 +101,8 @@ def _stamp(ns: int) -> Timestamp:
 
 
 def _colour(vid: int, a: float = 1.0) -> Color:
-    r, g, b = PALETTE[(vid - 1) % len(PALETTE)]
+    """The vessel's colour in the Rerun replay too (recordings.replay.colour)."""
+    r, g, b = (c / 255 for c in colour(vid))
     return Color(r=r, g=g, b=b, a=a)
 
 
@@ -228,10 +227,10 @@ class FoxgloveChannels:
 
     def _scene(self, vid: int, record: dict, stamp: Timestamp) -> SceneUpdate:
         geo = self.geometry.get(vid) or VesselGeometry(d_min_m=self.d_min_m)
-        colour = _colour(vid)
+        hull_colour = _colour(vid)
         lines = [
             LinePrimitive(
-                type=LinePrimitiveLineType.LineLoop, points=self._outline(vid, geo), thickness=0.08, color=colour
+                type=LinePrimitiveLineType.LineLoop, points=self._outline(vid, geo), thickness=0.08, color=hull_colour
             )
         ]
         if self._circle is not None:

@@ -371,14 +371,10 @@ def blueprint(extent: tuple[list[float], list[float]] | None = None):
     import rerun as rr
     import rerun.blueprint as rrb
 
-    def whole(kind):
-        return kind("sim_time", start=rr.TimeRangeBoundary.infinite(), end=rr.TimeRangeBoundary.infinite())
-
-    whole_run = whole(rr.VisibleTimeRange)
-    axis = rrb.TimeAxis(
-        link=rrb.components.LinkAxis.Independent,
-        view_range=rrb.components.TimeRange(start=rr.TimeRangeBoundary.infinite(), end=rr.TimeRangeBoundary.infinite()),
-    )
+    inf = rr.TimeRangeBoundary.infinite()
+    whole_run = rr.VisibleTimeRange("sim_time", start=inf, end=inf)
+    whole_axis = rrb.components.TimeRange(start=inf, end=inf)
+    axis = rrb.TimeAxis(link=rrb.components.LinkAxis.Independent, view_range=whole_axis)
 
     def series(origin: str, name: str):
         return rrb.TimeSeriesView(origin=origin, name=name, time_ranges=[whole_run], axis_x=axis)

@@ -61,10 +61,10 @@ def run_options() -> argparse.ArgumentParser:
     parser.add_argument(
         "--faults",
         metavar="NAME|FILE",
-        help="add a fault file's [[faults]] to the scenario: a shipped one (router-kill-2s, router-kill-10s, "
-        "agent-restart, hull-restart, recorder-restart, silent-vessel-2; fleet/faults/) or a TOML path. Kill "
-        "faults run under fleet up with a realtime clock; silence faults under fleet sim, and under fleet up "
-        "when the vessel follows or brakes (docs/design.md 'Restarts')",
+        help="add a fault file's [[faults]] to the scenario: a shipped one by name (the files of fleet/faults/; "
+        "an unknown name lists them) or a TOML path. Kill and freeze faults run under fleet up with a realtime "
+        "clock; silence faults under fleet sim, and under fleet up when the vessel follows or brakes "
+        "(docs/design.md 'Restarts')",
     )
     aware = parser.add_mutually_exclusive_group()
     aware.add_argument(

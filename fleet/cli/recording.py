@@ -136,17 +136,14 @@ def run_record(args: argparse.Namespace) -> int:
         if args.no_foxglove_channels:
             raise ConfigError("fleet record: --foxglove serves the Foxglove channels; drop --no-foxglove-channels")
         try:
-            foxglove_live = LiveServer(*parse_address(args.foxglove))
+            host, port = parse_address(args.foxglove)
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
+        try:
+            foxglove_live = LiveServer(host, port)
         except Exception as exc:  # the port is taken, or the like: a live view the user asked for
             raise ConfigError(f"--foxglove {args.foxglove}: {type(exc).__name__}: {exc}") from None
-        print(
-            f"fleet record: Foxglove live view on ws://{args.foxglove.rpartition(':')[0] or '127.0.0.1'}:"
-            f"{foxglove_live.port}",
-            file=sys.stderr,
-            flush=True,
-        )
+        print(f"fleet record: Foxglove live view on ws://{host}:{foxglove_live.port}", file=sys.stderr, flush=True)
 
     def progress(stats, elapsed):
         if not args.quiet:

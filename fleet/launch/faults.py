@@ -108,11 +108,12 @@ class FaultSchedule:
                 event.back_unix = time.time()
                 if event.kind == "freeze":
                     self._thaw(name)
-                    lines.append(f"fault: continued {name} (SIGCONT) after {time.monotonic() - event.at_wall:.1f} s")
+                    done = f"continued {name} (SIGCONT)"
                 else:
                     self.restart(name)
-                    lines.append(f"fault: started {name} again after {time.monotonic() - event.at_wall:.1f} s")
+                    done = f"started {name} again"
                 event.back_after_s = time.monotonic() - event.at_wall
+                lines.append(f"fault: {done} after {event.back_after_s:.1f} s")
         return lines
 
     def _thaw(self, name: str) -> None:

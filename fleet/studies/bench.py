@@ -381,7 +381,6 @@ def bench_floor(n: int, seconds: float, diag_bytes: int, tap_bytes: list[int], t
     """``n`` bare processes (fleet.studies.floor) through a router of their own: CPU of them all
     and the router (cores, over the steady part), late ticks, peer latency p50 and worst p99."""
     import subprocess
-    import sys
 
     from fleet.launch.launcher import free_port, wait_for_tcp
 
@@ -428,7 +427,6 @@ def bench_floor(n: int, seconds: float, diag_bytes: int, tap_bytes: list[int], t
 
 def bench_scale(sizes: tuple[int, ...], seconds: float, out=print) -> bool:
     import tempfile
-    from pathlib import Path
 
     from bridge.clock import parse_clock
     from fleet.launch.launcher import run_fleet
@@ -488,7 +486,7 @@ def bench_scale(sizes: tuple[int, ...], seconds: float, out=print) -> bool:
                 ok &= s["min_distance_ratio"] >= 0.98
             diag_bytes, tap_bytes = _payload_sizes(Path(tmp) / f"up-{n}" / "run.mcap", f"bench{n}")
             floor = bench_floor(n, seconds, diag_bytes, tap_bytes, Path(tmp))
-            floors.append((n, cpu, late, p50, p99, floor, diag_bytes, tap_bytes))
+            floors.append((n, cpu, p50, floor, diag_bytes))
         out("")
         out(
             "the floor: as many bare processes through a router of their own, each waking at the agents' instants "
@@ -500,7 +498,7 @@ def bench_scale(sizes: tuple[int, ...], seconds: float, out=print) -> bool:
             f"{'floor p99':>9} {'p50 ratio':>9} {'diag B':>6}"
         )
         _table_header(out, header)
-        for n, cpu, _late, p50, _p99, floor, diag_bytes, _taps in floors:
+        for n, cpu, p50, floor, diag_bytes in floors:
             ratio = cpu / floor["cpu"] if floor["cpu"] > 0 else float("nan")
             out(
                 f"{n:7d} {floor['cpu']:9.2f} {ratio:11.2f} {floor['late']:9.2f}% {floor['p50']:7.1f}ms "
@@ -535,7 +533,6 @@ def foxglove_client(port: int, deadline: float, topics=None, on_message=None, er
     those in ``topics``), calls ``on_message(topic, log_ns, payload, (schema name, schema bytes))``
     and returns the messages per topic once the server goes away (or at ``deadline``)."""
     import base64
-    import json
     import struct
 
     from websockets.exceptions import ConnectionClosed
@@ -598,7 +595,6 @@ def bench_recording(
     """
     import tempfile
     import threading
-    from pathlib import Path
 
     from bridge.clock import parse_clock
     from fleet.launch.argv import RecorderOptions

@@ -273,8 +273,6 @@ def evaluate(
         )
 
     results = run_logged(run_case, todo, jobs, describe, log, "fleet evaluate", store_dir=out_dir / "runs")
-    if not results:
-        raise RuntimeError(f"fleet evaluate: every one of the {len(todo)} runs raised (above)")
     results.sort(
         key=lambda r: (
             r["vessel"],

@@ -27,7 +27,7 @@ from fleet.results.output import write_run
 from fleet.scenario import load_scenario
 from fleet.sim import SimResult, simulate
 from fleet.studies.encounters import deadlock_resolution
-from fleet.studies.parallel import Engine, run_outcomes
+from fleet.studies.parallel import Engine, run_parallel
 from vehicle_agent.core.allocation import Algorithm
 from vehicle_agent.core.barrier import RowVariant
 from vehicle_agent.vessel_spec import load_vessel
@@ -140,11 +140,9 @@ def run_paper(out_dir: Path, jobs: Engine | int | None = None, log=print) -> int
     engine = jobs if isinstance(jobs, Engine) else Engine(jobs=jobs or min(len(cases), os.cpu_count() or 1))
     done: dict[str, tuple[Case, SimResult, dict[str, Any]]] = {}
     log(f"running {engine.describe(len(cases))}")
-    runs = run_outcomes(_run_case, cases, engine, out_dir / "runs")
-    for n, (_item, outcome, failure, _stored) in enumerate(runs, start=1):
-        if failure is not None:  # every case is needed for the figures and Table I
-            raise RuntimeError(f"{failure.item}: {failure.error}\n{failure.traceback}")
-        case, result, summary = outcome
+    # every case is needed for the figures and Table I: the first run that raised stops the study
+    runs = run_parallel(_run_case, cases, engine=engine, store_dir=out_dir / "runs")
+    for n, (case, result, summary) in enumerate(runs, start=1):
         done[case.name] = (case, result, summary)
         write_run(result, summary, out_dir / case.name)
         log(

@@ -107,9 +107,8 @@ def run_key(fn: Callable, item: Any) -> str:
     """What identifies a run for ``--resume``: the function, the item's fields, and the content of
     its scenario file (a file edited since is a different run)."""
     fields = dataclasses.asdict(item) if dataclasses.is_dataclass(item) else {"item": item}
-    for path, data in _files_of(item).items():
+    for data in _files_of(item).values():
         fields["scenario"] = hashlib.sha256(data).hexdigest()
-        del path
     text = json.dumps({"fn": f"{fn.__module__}.{fn.__qualname__}", "item": fields}, sort_keys=True, default=repr)
     return hashlib.blake2b(text.encode(), digest_size=12).hexdigest()
 
@@ -210,23 +209,19 @@ def run_outcomes(
 
 
 def run_parallel(
-    fn: Callable[[Any], Any], items: Iterable[Any], jobs: int | None = None, engine: Engine | None = None
+    fn: Callable[[Any], Any],
+    items: Iterable[Any],
+    jobs: int | None = None,
+    engine: Engine | None = None,
+    store_dir: Path | None = None,
 ) -> Iterator[Any]:
     """``fn(item)`` for every item; yields results in completion order; the first run that raised
     stops the batch (for studies that need every run)."""
     engine = engine or Engine(jobs=jobs)
-    for _item, result, failure, _stored in run_outcomes(fn, items, engine):
+    for _item, result, failure, _stored in run_outcomes(fn, items, engine, store_dir):
         if failure is not None:
             raise RuntimeError(f"{failure.item}: {failure.error}\n{failure.traceback}")
         yield result
-
-
-class Results(list):
-    """The results of the runs that finished, and ``failures``: the runs that raised."""
-
-    def __init__(self, results: Iterable[Any] = (), failures: list[Failure] | None = None) -> None:
-        super().__init__(results)
-        self.failures = failures or []
 
 
 def run_logged(
@@ -237,11 +232,11 @@ def run_logged(
     log,
     what: str,
     store_dir: Path | None = None,
-) -> Results:
+) -> list:
     """Every run on the engine with a progress line as each finishes (``[n/N] elapsed  describe``);
     a run that raised gets its item and traceback in the log and is left out of the results;
     ``store_dir`` keeps finished runs for ``--resume``. Returns the results of the runs that
-    finished (this time or stored)."""
+    finished (this time or stored); a RuntimeError if there are none."""
     if not isinstance(engine, Engine):
         engine = Engine(jobs=engine)
     log(f"{what}: {engine.describe(len(items))}" + (f"; finished runs kept in {store_dir}" if store_dir else ""))
@@ -260,7 +255,9 @@ def run_logged(
         log(f"{what}: {stored} of {len(items)} runs taken from {store_dir} (--resume)")
     if failures:
         log(f"{what}: {len(failures)} of {len(items)} runs raised (above); the tables leave them out")
-    return Results(results, failures)
+    if not results:
+        raise RuntimeError(f"{what}: every one of the {len(items)} runs raised (above)")
+    return results
 
 
 def write_csv(path: Path, rows: list[dict]) -> None:

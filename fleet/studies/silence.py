@@ -128,8 +128,6 @@ def run_silence(
     out_dir.mkdir(parents=True, exist_ok=True)
     todo = cases(vessels, behaviours)
     rows = run_logged(run_case, todo, jobs, describe, log, "fleet silence", store_dir=out_dir / "runs")
-    if not rows:
-        raise RuntimeError(f"fleet silence: every one of the {len(todo)} runs raised (above)")
     order = {c.name: i for i, c in enumerate(todo)}
     rows.sort(key=lambda r: order[Case(r["vessel"], r["behaviour"], r["onset_s"], _duration(r)).name])
     write_csv(out_dir / "silence.csv", rows)

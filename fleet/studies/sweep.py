@@ -285,8 +285,6 @@ def sweep(
         )
 
     results = run_logged(run_point, todo, jobs, describe, log, "fleet sweep", store_dir=out_dir / "runs")
-    if not results:
-        raise RuntimeError(f"fleet sweep: every one of the {len(todo)} runs raised (above)")
     results.sort(key=lambda r: (r["vessel"], r["barrier"], r["delay_s"], r["loss"], r["seed"]))
     write_csv(out_dir / "sweep.csv", results)
     plot(results, out_dir / "sweep.png")
