@@ -697,6 +697,52 @@ def bench_recording(
     return ok
 
 
+def bench_put(out=print, puts: int = 3000, payload_bytes: int = 1400, rounds: int = 2) -> bool:
+    """CPU per Zenoh put through a local router, on a plain publisher and on the advanced (cached)
+    one the vessels use, with a subscriber in the same process (its callbacks are counted too);
+    puts in bursts of 30 a millisecond apart. Medians of ``rounds``, the two kinds alternating."""
+    import subprocess
+
+    import zenoh
+
+    from bridge.zenoh_bus import client_config, recoverable_publisher
+    from fleet.launch.launcher import free_port, wait_for_tcp
+
+    port = free_port()
+    command = [sys.executable, "-m", "fleet.cli", "router", "--listen", f"tcp/127.0.0.1:{port}", "--exit-with-parent"]
+    router = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    cpu: dict[str, list[float]] = {"plain": [], "advanced": []}
+    received = [0]
+    try:
+        wait_for_tcp(port, time.monotonic() + 30)
+        endpoint = [f"tcp/127.0.0.1:{port}"]
+        with zenoh.open(client_config(endpoint)) as pub_session, zenoh.open(client_config(endpoint)) as sub_session:
+            sub = sub_session.declare_subscriber("bench/**", lambda _s: received.__setitem__(0, received[0] + 1))
+            payload = b"x" * payload_bytes
+            for kind in ["plain", "advanced"] * rounds:
+                key = f"bench/{kind}"
+                pub = pub_session.declare_publisher(key) if kind == "plain" else recoverable_publisher(pub_session, key)
+                time.sleep(0.3)  # the subscriber has seen the publisher
+                c0 = time.process_time()
+                for i in range(puts):
+                    pub.put(payload)
+                    if i % 30 == 29:
+                        time.sleep(0.001)
+                cpu[kind].append((time.process_time() - c0) / puts * 1e6)
+                pub.undeclare()
+                time.sleep(0.3)
+            sub.undeclare()
+    finally:
+        router.terminate()
+        router.wait(timeout=10)
+    out(f"Zenoh put, {payload_bytes} B, {puts} puts x {rounds} rounds, through a local router, subscriber in-process")
+    _table_header(out, f"{'publisher':>10} {'CPU per put':>12}")
+    for kind, values in cpu.items():
+        out(f"{kind:>10} {statistics.median(values):10.1f}us")
+    out(f"received {received[0]} of {puts * rounds * 2}")
+    return received[0] > 0
+
+
 def main(
     what: str,
     samples: int = 2000,
@@ -711,6 +757,8 @@ def main(
         met = bench_scale(sizes, seconds, out)
     elif what == "recording":
         met = bench_recording(out, seconds=seconds, replay_seconds=replay_seconds)
+    elif what == "put":
+        met = bench_put(out)
     else:
         met = bench_sim(out)
     out("all targets met" if met else "some target missed (see above)")
