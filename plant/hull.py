@@ -27,7 +27,7 @@ def plant_step(
     external_ned_n: tuple[float, float],
 ) -> State:
     """x(t_k+1) from x(t_k) with the thruster input ``u`` (already clamped) held over the period."""
-    tau = tuple(float(v) for v in thrust_map(model, u))
+    tau = tuple(thrust_map(model, u).tolist())
     return integrate(model, x, tau, period_s, physics_step_s, external_ned_n)
 
 
@@ -67,7 +67,7 @@ class Hull:
         else:
             lim = self.model.limits
             u = np.asarray(u, dtype=float)
-            self.applied = np.concatenate([np.clip(u[:k], lim.f_min_n, lim.f_max_n), u[k:]])
+            self.applied = np.concatenate([np.minimum(np.maximum(u[:k], lim.f_min_n), lim.f_max_n), u[k:]])
             self.armed = True
 
     def coast(self, velocity_ned: np.ndarray) -> None:

@@ -25,3 +25,31 @@ def test_the_put_benchmark_prices_both_publishers_and_everything_arrives():
     rows = {line.split()[0]: float(line.split()[1].removesuffix("us")) for line in lines if line.endswith("us")}
     assert set(rows) == {"plain", "advanced"} and all(v > 0 for v in rows.values())
     assert lines[-1] == "received 120 of 120"
+
+
+def test_the_simulator_benchmark_runs_a_baseline_worktree_and_compares_trajectories():
+    from fleet.studies.simbench import REPO, bench_sim_against
+
+    lines = []
+    # HEAD as the baseline: a worktree is made and removed, both trees run the same encounters
+    bench_sim_against("HEAD", repeats=1, out=lines.append, duration_s=2.0)
+    text = "\n".join(lines)
+    assert "baseline HEAD" in text and "faster than baseline HEAD" in text
+    # the work tree may differ from HEAD, but not in what two simulated seconds of these runs reach
+    assert "the same results" in text, text
+    assert not any("cbf-bench-sim-" in line for line in _worktrees(REPO))
+
+
+def test_a_baseline_that_is_no_commit_is_a_clear_error():
+    from fleet.studies.simbench import bench_sim_against
+
+    with pytest.raises(RuntimeError, match="git worktree add no-such-commit"):
+        bench_sim_against("no-such-commit", repeats=1, out=lambda line: None, duration_s=1.0)
+
+
+def _worktrees(repo) -> list[str]:
+    import subprocess
+
+    return subprocess.run(
+        ["git", "-C", str(repo), "worktree", "list"], capture_output=True, text=True, check=True
+    ).stdout.splitlines()

@@ -224,8 +224,18 @@ def thrust_map_and_jacobian(model: VesselModel, u: np.ndarray) -> tuple[np.ndarr
 
 
 def thrust_map(model: VesselModel, u: np.ndarray) -> np.ndarray:
-    """b(u) of eq. (26)."""
-    return thrust_map_and_jacobian(model, u)[0]
+    """b(u) of eq. (26): the force columns of :func:`thrust_map_and_jacobian`'s B times f.
+
+    B is laid out as there, (3, 2k) with the azimuth columns left unset: a matrix product's
+    rounding depends on the operand's memory layout, and b must be the same to the bit."""
+    k = model.n_thrusters
+    f, a = u[:k], u[k:]
+    c, s = np.cos(a), np.sin(a)
+    B = np.empty((3, 2 * k))
+    B[0, :k] = c
+    B[1, :k] = s
+    B[2, :k] = model.thruster_x * s - model.thruster_y * c
+    return B[:, :k] @ f
 
 
 def thrust_jacobian(model: VesselModel, u: np.ndarray) -> np.ndarray:

@@ -155,7 +155,9 @@ def register(sub) -> None:
         "bench",
         help="benchmarks (print a table; CVXPY needed for 'allocation')",
         description="allocation: QP step time against the same QP in CVXPY+OSQP; "
-        "sim: in-process real-time factor of the crossing scenarios; scale: N vessels as processes at 1x "
+        "sim: in-process real-time factor of the crossing scenarios, and wall time per simulated vessel-second on "
+        "random encounters against a git worktree of --baseline (same results required); "
+        "scale: N vessels as processes at 1x "
         "(CPU, late ticks, peer latency, memory) and the lockstep real-time factor; recording: recorder "
         "throughput with 32 vessels at 1x and replay speed of a 10-minute 16-vessel recording; put: CPU of one "
         "Zenoh put through a local router, plain and advanced (cached) publisher.",
@@ -167,6 +169,15 @@ def register(sub) -> None:
     )
     bench.add_argument(
         "--samples", type=arguments.count, default=2000, help="allocation: QP instances per case (default 2000)"
+    )
+    bench.add_argument(
+        "--baseline",
+        metavar="REV",
+        help="sim: the git commit the simulator is compared with, run from a worktree of it "
+        "(default: the commit its speed-up started from; 'none': no comparison)",
+    )
+    bench.add_argument(
+        "--repeats", type=arguments.count, default=3, help="sim: alternating passes per tree (default 3)"
     )
     bench.add_argument(
         "--replay-seconds",
@@ -308,5 +319,11 @@ def run_bench(args: argparse.Namespace) -> int:
     if args.replay_seconds < 0:
         raise ConfigError("--replay-seconds must be >= 0")
     return bench.main(
-        args.what, samples=args.samples, sizes=sizes, seconds=args.seconds, replay_seconds=args.replay_seconds
+        args.what,
+        samples=args.samples,
+        sizes=sizes,
+        seconds=args.seconds,
+        replay_seconds=args.replay_seconds,
+        baseline=args.baseline,
+        repeats=args.repeats,
     )

@@ -225,9 +225,9 @@ def simulate(
             out.tau_d[k, i] = decided.tau_d
             out.status[k, i] = STATUS_CODES[a.status]
             if a.h.size:
-                out.min_row_h[k, i] = float(np.min(a.h))
+                out.min_row_h[k, i] = min(a.h.tolist())
                 out.barrier_active[k, i] = a.any_active
-                out.max_slack[k, i] = float(np.max(a.slack))
+                out.max_slack[k, i] = max(a.slack.tolist())
                 out.row_slack[k, i, rows_of] = a.slack
                 out.row_active[k, i, rows_of] = a.active
             out.holding[k, i] = decided.holding

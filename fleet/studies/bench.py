@@ -10,7 +10,9 @@ allocation  For each vessel with 3 and 15 neighbours, a stream of QP instances (
             Then the braking rows on the same instances, timed beside the paper's rows
             in alternating passes of the same run (target: p50 within 1.5x, median ratio
             of 3 pairs of passes).
-sim         Real-time factor of each crossing scenario (median of 3 runs).
+sim         Real-time factor of each crossing scenario (median of 3 runs), then wall time per
+            simulated vessel-second on random encounters against a worktree of an earlier
+            commit, with the largest trajectory difference between the two (simbench.py).
 
 Timings on a shared machine are noisy: compare ratios within one run, not across runs.
 """
@@ -749,6 +751,8 @@ def main(
     sizes: tuple[int, ...] = (4, 8, 16, 32),
     seconds: float = 60.0,
     replay_seconds: float = 600.0,
+    baseline: str | None = None,
+    repeats: int = 3,
 ) -> int:
     out = lambda line: print(line, flush=True)  # noqa: E731
     if what == "allocation":
@@ -760,7 +764,11 @@ def main(
     elif what == "put":
         met = bench_put(out)
     else:
+        from fleet.studies.simbench import BASELINE, bench_sim_against
+
         met = bench_sim(out)
+        out("")
+        met = bench_sim_against(None if baseline == "none" else baseline or BASELINE, repeats, out) and met
     out("all targets met" if met else "some target missed (see above)")
     return 0
 

@@ -148,7 +148,7 @@ class AllocationResult:
 
     @property
     def any_active(self) -> bool:
-        return bool(np.any(self.active))
+        return True in self.active.tolist()
 
 
 class _Workspace:
@@ -294,7 +294,7 @@ class Allocator:
         self._R_rel = self._R - self._R_abs
         cols, rows_idx = np.tril_indices(K)
         self._p_rows, self._p_cols = rows_idx, cols  # H's upper triangle in CSC order
-        self._diag = np.arange(K) * (K + 1)  # flat indices of H's diagonal
+        self._p_flat = rows_idx * K + cols  # the same entries as flat indices
         self._inf = float(osqp.OSQP().constant("OSQP_INFTY"))
         self._workspaces: dict[int, _Workspace] = {}
         self._max_neighbours = max(0, int(max_neighbours))
@@ -386,13 +386,14 @@ class Allocator:
 
         # braking rows: the neighbours that do not brake for anyone (uncontrolled)
         alone_peers = np.ones(n_peers, dtype=bool) if share is None else np.asarray(share) >= 1.0
+        any_alone = True in alone_peers.tolist()
         alone = alone_peers if not len(disks) else np.concatenate((alone_peers, np.zeros(len(disks), dtype=bool)))
 
         def rows_at(accel):
             if braking is None:
                 return barrier_constraint_rows(barrier, x_arr[:2], own_vel, accel, peers, share, ages, accel_bound_m_s2)
             rows = braking_constraint_rows(barrier, braking, x_arr[:2], own_vel, accel, peers, share, ages)
-            if alone_peers.any():
+            if any_alone:
                 # a neighbour that does not brake for anyone gets the evasion row, whole (braking.py)
                 evade = evasion_constraint_rows(
                     barrier, braking, x_arr[:2], own_vel, accel, peers, ages, accel_bound_m_s2
@@ -433,7 +434,7 @@ class Allocator:
         # with braking rows, an evasion row (a neighbour that avoids nobody) outranks the braking
         # rows when no command meets them all: a controlled peer brakes for its half, that one does not
         priority = None
-        if exact and alone.any():
+        if exact and any_alone:
             priority = np.where(alone, EVASION_PRIORITY, 1.0)
         lin = self._linearise(u0, b0, B0, tau_d, rows, priority)
         S = lin.S
@@ -460,14 +461,14 @@ class Allocator:
                     break
                 b1 = thrust_map(model, u0 + du)
                 residual = exact_residual(b1)
-                if float(residual.min()) >= 0.0:
+                if min(residual.tolist()) >= 0.0:
                     break
                 miss = np.maximum(-residual, 0.0)
-                worst = float((miss / lin.norms).max())
+                worst = max((miss / lin.norms).tolist())
                 if worst <= 0.1 * s.relaxed_tolerance:  # met, to a tenth of what counts as relaxed
                     break
                 # the linearised rows themselves needed slack: raising their bounds cannot help
-                if float((lin.cx @ (du / S) - lin.lower - shift / lin.norms).min()) < -s.relaxed_tolerance:
+                if min((lin.cx @ (du / S) - lin.lower - shift / lin.norms).tolist()) < -s.relaxed_tolerance:
                     more = False
                     break
                 # each raise leaves a miss a fraction r of the last one (the linearisation error
@@ -497,8 +498,8 @@ class Allocator:
             # reach, and the backup's command is taken anyway.
             # (an evasion row's miss keeps it: its least violation is the command taken, and
             # the 2-cycle was seen there, random-milliampere-n4-s1045 with an uncontrolled vessel)
-            misses = residual is not None and float(residual.min()) < 0.0
-            evasion_missed = misses and bool((alone & (residual < 0.0)).any())
+            misses = residual is not None and min(residual.tolist()) < 0.0
+            evasion_missed = misses and True in (alone & (residual < 0.0)).tolist()
             misses = misses and not evasion_missed
             hold = self._exact_objective(u0, b0, tau_d)
             if b1 is None:
@@ -536,7 +537,7 @@ class Allocator:
             if exact:
                 residual = residual / norms  # in the units of the normalised rows
                 missed = -residual > s.relaxed_tolerance
-                if missed.any() and not (missed & alone).any():
+                if True in missed.tolist() and True not in (missed & alone).tolist():
                     # no command meets every braking row (the thrusters cannot get there within
                     # one period): head for the backup manoeuvre, which meets them all once
                     # reached (braking.py). Not when an evasion row is missed: braking does not
@@ -574,7 +575,7 @@ class Allocator:
             # max_iter, time limit or reduced accuracy: ADMM's iterate is used as it stands;
             # its primal residual is normally far smaller than its dual one (see docs/allocation.md)
             status = AllocationStatus.INACCURATE
-        elif n and float(shortfall.max()) > s.relaxed_tolerance:
+        elif n and max(shortfall.tolist()) > s.relaxed_tolerance:
             status = AllocationStatus.RELAXED
         else:
             status = AllocationStatus.SOLVED
@@ -608,7 +609,7 @@ class Allocator:
         # objective: 0.5 x'Px + q'x with du = S x
         BQ = B_lin.T * self._Q
         H = BQ @ B_lin
-        H.flat[self._diag] += self._R
+        H.ravel()[:: self._K + 1] += self._R  # H's diagonal (a view: H is a fresh C-ordered product)
         g = BQ @ (b_lin - tau_d) + self._R_abs * u0
         S = self._variable_scale(H)
         Hs = (2.0 * c) * (S[:, None] * H * S[None, :])
@@ -617,7 +618,7 @@ class Allocator:
         cx, lower, norms = _normalised(rows, S, priority) if rows is not None else (None, None, None)
         return _Linearised(
             S=S,
-            P_upper=Hs[self._p_rows, self._p_cols],
+            P_upper=Hs.take(self._p_flat),
             q=q_du,
             q_norm=math.sqrt(float(q_du @ q_du)),
             P_square=float(np.vdot(Hs, Hs)),
@@ -644,7 +645,7 @@ class Allocator:
             lower = lin.lower + shift / lin.norms
             # exact presolve: a row that every command in the box satisfies can never bind
             worst = np.minimum(cx * box_low, cx * box_high).sum(axis=1)
-            binding = np.flatnonzero(worst < lower)
+            binding = (worst < lower).nonzero()[0]
         nb = len(binding)
         ws = self._workspace(_capacity(nb))
         ws.Px[:-1] = lin.P_upper

@@ -333,7 +333,7 @@ def _rows_against_disks(params, env, own_pos, own_vel, accel, peer_centre, peer_
     diff = np.array((float(own_pos[0]) + vx * kappa0, float(own_pos[1]) + vy * kappa0)) - peer_centre  # (n, 2)
     gap = np.hypot(diff[:, 0], diff[:, 1])
     e = diff / np.maximum(gap, _MIN_SEPARATION_M)[:, None]
-    if n and gap.min() < _MIN_SEPARATION_M:
+    if n and min(gap.tolist()) < _MIN_SEPARATION_M:
         e[gap < _MIN_SEPARATION_M] = np.array([1.0, 0.0])
     h = gap - radius - peer_radius - params.d_min_m
     # g_i(a) = e . (v_i + Gc a) - gr . a  =  e . v_i + k . a,   k = Gc^T e - gr, with the own
@@ -347,7 +347,7 @@ def _rows_against_disks(params, env, own_pos, own_vel, accel, peer_centre, peer_
     reserve = env.load_accel_m_s2 * np.hypot(k[:, 0], k[:, 1])
     uncontrolled = share >= 1.0
     peer_motion = 0.0
-    if uncontrolled.any():  # an uncontrolled peer's envelope translates at its velocity
+    if True in uncontrolled.tolist():  # an uncontrolled peer's envelope translates at its velocity
         peer_motion = np.where(uncontrolled, -(e * peers[:, 2:4]).sum(axis=1), 0.0)
     own_free = k @ accel.free
     coefficients = k @ accel.gain

@@ -42,7 +42,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vessel_models.model import VesselModel, hydrodynamic_force, wrap_angle
+from vessel_models.model import VesselModel, hydrodynamic_force
 
 
 @dataclass(frozen=True)
@@ -77,6 +77,11 @@ class PidGains:
     K_i: np.ndarray
     integral_max: np.ndarray  # bound on |z| from integral_limit
 
+    def __post_init__(self) -> None:
+        # the gains as Python floats for the per-tick PID (control.nonlinear_pid)
+        object.__setattr__(self, "_lists", (self.K_d.tolist(), self.K_p.tolist(), self.K_i.tolist()))
+        object.__setattr__(self, "_bounds", tuple(float(v) for v in np.asarray(self.integral_max)))
+
 
 def pid_gains(params: PidParams) -> PidGains:
     omega_n = np.array([natural_frequency(w, z) for w, z in zip(params.omega_bw, params.zeta, strict=True)])
@@ -99,6 +104,14 @@ class ReferenceFilter:
     omega: np.ndarray
     period_s: float
     Phi: np.ndarray  # (3, 2, 2) state transition per DOF, in coordinates relative to the setpoint
+
+    def __post_init__(self) -> None:
+        # the per-tick functions work on Python floats (a 3-vector costs more as numpy arrays
+        # than its arithmetic): per DOF (w^2, 2 w, Phi00, Phi01, Phi10, Phi11), computed as the
+        # array expressions did, so every result is the same to the bit
+        w2, w2x = self.omega**2, 2.0 * self.omega
+        rows = [(float(w2[i]), float(w2x[i]), *(float(v) for v in np.asarray(self.Phi[i]).ravel())) for i in range(3)]
+        object.__setattr__(self, "_dof", tuple(rows))
 
 
 def make_reference_filter(gains: PidGains, params: PidParams, period_s: float) -> ReferenceFilter:
@@ -123,34 +136,45 @@ def reference_start(eta: np.ndarray) -> ReferenceState:
     return ReferenceState(eta_d=np.array(eta, dtype=float), eta_d_dot=np.zeros(3))
 
 
+def _wrap(angle_rad: float) -> float:
+    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi  # wrap_angle, inlined on the hot path
+
+
+def _error3(a, b) -> tuple[float, float, float]:
+    """a - b for 3-vectors (pose minus pose), yaw wrapped, as floats."""
+    a0, a1, a2 = a.tolist() if isinstance(a, np.ndarray) else a
+    b0, b1, b2 = b.tolist() if isinstance(b, np.ndarray) else b
+    return a0 - b0, a1 - b1, _wrap(a2 - b2)
+
+
 def reference_acceleration(filt: ReferenceFilter, ref: ReferenceState, target: np.ndarray) -> np.ndarray:
-    return filt.omega**2 * (_setpoint_error(target, ref.eta_d)) - 2.0 * filt.omega * ref.eta_d_dot
+    err = _error3(target, ref.eta_d)
+    dd = ref.eta_d_dot.tolist()
+    return np.array([d[0] * e - d[1] * v for d, e, v in zip(filt._dof, err, dd, strict=True)])
 
 
 def reference_step(filt: ReferenceFilter, ref: ReferenceState, target: np.ndarray) -> ReferenceState:
     """Advance the filter by one control period towards ``target`` (yaw taken the short way)."""
-    error = _setpoint_error(target, ref.eta_d)  # r - x, yaw wrapped
+    error = _error3(target, ref.eta_d)  # r - x, yaw wrapped
     # in coordinates relative to the setpoint (x' = x - r) the input is zero
-    Phi, x0, v0 = filt.Phi, -error, ref.eta_d_dot
-    eta_d = Phi[:, 0, 0] * x0 + Phi[:, 0, 1] * v0 + ref.eta_d + error  # back to absolute
-    eta_d_dot = Phi[:, 1, 0] * x0 + Phi[:, 1, 1] * v0
-    eta_d[2] = wrap_angle(float(eta_d[2]))
-    return ReferenceState(eta_d=eta_d, eta_d_dot=eta_d_dot)
+    eta_d, eta_d_dot = [], []
+    for d, err, x, v0 in zip(filt._dof, error, ref.eta_d.tolist(), ref.eta_d_dot.tolist(), strict=True):
+        x0 = -err
+        eta_d.append(d[2] * x0 + d[3] * v0 + x + err)  # back to absolute
+        eta_d_dot.append(d[4] * x0 + d[5] * v0)
+    eta_d[2] = _wrap(eta_d[2])
+    return ReferenceState(eta_d=np.array(eta_d), eta_d_dot=np.array(eta_d_dot))
 
 
 def _setpoint_error(target: np.ndarray, eta_d: np.ndarray) -> np.ndarray:
-    err = target - eta_d
-    err[2] = wrap_angle(float(err[2]))
-    return err
+    return np.array(_error3(target, eta_d))
 
 
 # --- nonlinear PID ----------------------------------------------------------------------
 
 
 def pose_error(eta: np.ndarray, eta_d: np.ndarray) -> np.ndarray:
-    e = eta - eta_d
-    e[2] = wrap_angle(float(e[2]))
-    return e
+    return np.array(_error3(eta, eta_d))
 
 
 def nonlinear_pid(
@@ -176,15 +200,24 @@ def nonlinear_pid(
     yaw = float(eta[2])
     c, s = math.cos(yaw), math.sin(yaw)
     u, v, r = float(nu[0]), float(nu[1]), float(nu[2])
-    eta_dot = np.array([c * u - s * v, s * u + c * v, r])
-    e = pose_error(eta, eta_d)
-    a = eta_d_ddot - gains.K_d * (eta_dot - eta_d_dot) - gains.K_p * e - gains.K_i * integral
+    eta_dot = (c * u - s * v, s * u + c * v, r)
+    e = _error3(eta, eta_d)
+    Kd, Kp, Ki = gains._lists
+    a = [
+        dd - kd * (ed - edd) - kp * ei - ki * z
+        for dd, kd, ed, edd, kp, ei, ki, z in zip(
+            eta_d_ddot.tolist(), Kd, eta_dot, eta_d_dot.tolist(), Kp, e, Ki, integral.tolist(), strict=True
+        )
+    ]
     if limit_along is not None and len(limit_along):
-        toward = float(np.max(np.asarray(limit_along) @ a[:2]))
+        toward = float(np.max(np.asarray(limit_along) @ np.array(a[:2])))
         if toward > accel_limit_m_s2:
-            a[:2] *= accel_limit_m_s2 / toward
+            scale = accel_limit_m_s2 / toward
+            a[0] *= scale
+            a[1] *= scale
     if accel_bias_ned is not None:
-        a = a + accel_bias_ned
+        bias = accel_bias_ned.tolist() if isinstance(accel_bias_ned, np.ndarray) else accel_bias_ned
+        a = [ai + bi for ai, bi in zip(a, bias, strict=True)]
     # nu_dot_cmd = R^T a - S(r) nu, with S(r) nu = [-r v, r u, 0]
     nu_dot = np.array([c * a[0] + s * a[1] + r * v, -s * a[0] + c * a[1] - r * u, a[2]])
     if hydro is None:
@@ -194,4 +227,7 @@ def nonlinear_pid(
 
 def integral_step(gains: PidGains, integral: np.ndarray, error: np.ndarray, period_s: float) -> np.ndarray:
     """z_{k+1} = clamp(z_k + T e_k), the clamp being the anti-windup bound."""
-    return np.clip(integral + period_s * error, -gains.integral_max, gains.integral_max)
+    out = []
+    for z, e, bound in zip(integral.tolist(), error.tolist(), gains._bounds, strict=True):
+        out.append(min(max(z + period_s * e, -bound), bound))
+    return np.array(out)

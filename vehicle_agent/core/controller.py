@@ -143,6 +143,11 @@ class VesselController:
             max_neighbours if config.use_barrier else 0,
             config.solver,
         )
+        # what the config's properties give, once (step reads them every control period)
+        self._silence_active = config.silence_active
+        self._accel_bound = config.accel_bound_m_s2
+        self._hold_range_m = config.silence.range_m(config.barrier.d_min_m)
+        self._goal_list = self.goal.tolist()
 
     @functools.cached_property
     def _backup(self):
@@ -183,9 +188,12 @@ class VesselController:
         eta, nu = x[:3], x[3:]
         ref, integral, goal = state.reference, state.integral, self.goal
         lost, hold, peer_ages = None, NOT_HOLDING, ages
-        if cfg.silence_active or stop:
-            lost = lost_peers(ages, len(peers), cfg.silence) if cfg.silence_active else np.zeros(len(peers), bool)
-            near = near_lost(eta[:2], peers, ages, lost, cfg.silence.range_m(cfg.barrier.d_min_m))
+        if (self._silence_active or stop) and ages is None and not stop and state.hold is NOT_HOLDING:
+            # every peer current and no hold to leave: what the branch below gives, without its work
+            lost = np.zeros(len(peers), bool)
+        elif self._silence_active or stop:
+            lost = lost_peers(ages, len(peers), cfg.silence) if self._silence_active else np.zeros(len(peers), bool)
+            near = near_lost(eta[:2], peers, ages, lost, self._hold_range_m)
             hold = next_hold(state.hold, near or stop, bool(lost.any()), cfg.control_period_s, cfg.silence)
             if stop and not hold.holding:  # a commanded stop does not run out
                 hold = HoldState(ticks=1)
@@ -217,10 +225,11 @@ class VesselController:
         limit = math.inf
         along = None
         if cfg.deadlock.enabled and not hold.holding:
-            to_goal = math.hypot(self.goal[0] - eta[0], self.goal[1] - eta[1])
-            course = float(eta[2])
+            g0, g1 = self._goal_list[0], self._goal_list[1]
+            e0, e1, course = float(eta[0]), float(eta[1]), float(eta[2])
+            to_goal = math.hypot(g0 - e0, g1 - e1)
             if cfg.deadlock.frame is BiasFrame.GOAL and to_goal > 0.0:
-                course = math.atan2(self.goal[1] - eta[1], self.goal[0] - eta[0])
+                course = math.atan2(g1 - e1, g0 - e0)
             bias[:2], _, ahead, push = deadlock_terms(
                 cfg.deadlock, cfg.barrier.d_min_m, eta[:2], course, dl_peers, to_goal
             )
@@ -257,7 +266,7 @@ class VesselController:
                 # whole, with an evasion row (braking.evading_peers)
                 handed = evading_peers(cfg.barrier, self.braking, eta[:2], ned_velocity(x), peers, cooperative)
                 share[handed] = 1.0
-        accel_bound = cfg.accel_bound_m_s2
+        accel_bound = self._accel_bound
         if ages is not None and accel_bound > 0:
             ages = np.minimum(np.asarray(ages, dtype=float), cfg.age_cap_s)
         else:

@@ -98,6 +98,10 @@ class DeadlockResolution:
         object.__setattr__(self, "frame", BiasFrame(self.frame))
 
 
+def _none() -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
+    return np.zeros(2), 0.0, np.zeros((0, 2)), np.zeros(2)
+
+
 def deadlock_terms(
     params: DeadlockResolution,
     d_min_m: float,
@@ -111,19 +115,20 @@ def deadlock_terms(
     NED, its weight w in [0, 1], unit NED vectors (m, 2) to every neighbour
     ahead within range (the directions ``yield_accel_m_s2`` holds the PID back along), and the
     push (2,) away from those within ``clearance_d_min`` (zero without it)."""
-    none = (np.zeros(2), 0.0, np.zeros((0, 2)), np.zeros(2))
     if not params.enabled or peers.shape[0] == 0 or params.accel_m_s2 == 0.0:
-        return none
+        return _none()
     c, s = math.cos(course_rad), math.sin(course_rad)
     dn = peers[:, 0] - own_pos[0]
     de = peers[:, 1] - own_pos[1]
     d = np.hypot(dn, de)
     near = (d < params.range_m) & (dn * c + de * s > 0.0)  # within range and ahead of the beam
-    if not near.any():
-        return none
+    near_list = near.tolist()  # (the small-array reductions below are cheaper on a list)
+    if True not in near_list:
+        return _none()
     span = max(params.range_m - d_min_m, 1e-9)
     fade = min(1.0, to_goal_m / d_min_m)
-    weight = min(1.0, (params.range_m - float(d[near].min())) / span) * fade
+    closest = min(dist for dist, is_near in zip(d.tolist(), near_list, strict=True) if is_near)
+    weight = min(1.0, (params.range_m - closest) / span) * fade
     bias = weight * params.accel_m_s2 * np.array((-s, c))
     ahead = near & (d > 0)
     directions = np.stack((dn[ahead], de[ahead]), axis=1) / d[ahead, None]
@@ -131,7 +136,8 @@ def deadlock_terms(
     if params.clearance_d_min is not None:
         # 1 at d_min, 0 at the clearance: with the PID held to yield towards the neighbour,
         # the vessel settles half-way and the bias takes it round
-        close = np.clip((params.clearance_d_min * d_min_m - d[ahead]) / ((params.clearance_d_min - 1) * d_min_m), 0, 1)
+        close = (params.clearance_d_min * d_min_m - d[ahead]) / ((params.clearance_d_min - 1) * d_min_m)
+        close = np.minimum(np.maximum(close, 0.0), 1.0)
         push = -2.0 * params.yield_accel_m_s2 * fade * (close @ directions)
         # the bias must not press the vessel into a neighbour it is backing away from: within
         # the clearance its component towards each one is taken out, in proportion to close

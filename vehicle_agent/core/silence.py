@@ -106,4 +106,6 @@ def next_hold(hold: HoldState, near: bool, any_lost: bool, period_s: float, poli
         return HoldState(ticks=hold.ticks + 1, pose=hold.pose)
     if near and not hold.expired:
         return HoldState(ticks=1)
-    return HoldState(expired=hold.expired and any_lost)
+    if hold.expired and any_lost:
+        return HoldState(expired=True)
+    return NOT_HOLDING

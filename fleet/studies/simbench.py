@@ -1,0 +1,179 @@
+"""``fleet bench sim``: the simulator's speed against an earlier commit, measured in the same run.
+
+The current tree and a git worktree of ``--baseline`` (default: the commit the simulator's
+speed-up started from) each run the same random encounters in a fresh interpreter, in
+alternating passes. Every pass reports wall and CPU time per simulated vessel-second and
+writes the trajectories; the table gives the medians, their ratio, and the largest difference
+between the two trees' trajectories (the speed-up must not change a result).
+
+The child program is passed with ``python -c`` and uses only what both trees have
+(``random_encounter``, ``load_scenario``, ``RunOptions``, ``simulate``), so any commit since
+the random encounters existed can be the baseline.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[2]
+BASELINE = "ea3a1f9"  # main when the simulator's speed-up began (issue: studies and fleets at scale)
+TARGET_RATIO = 2.0
+TOLERANCE_M = 1e-12  # the largest position difference between the trees that counts as the same result
+HULLS = ("milliampere", "drillship")
+SEEDS = range(1000, 1005)  # 4, 5, 6, 7 and 8 vessels, as fleet evaluate cycles them
+SIZES = (4, 5, 6, 7, 8)
+DURATION_S = 120.0
+
+# what each pass runs, in the tree on its PYTHONPATH: argv[1] a JSON job, argv[2] the .npz to write
+_CHILD = r"""
+import json, sys, time
+from dataclasses import replace
+from pathlib import Path
+import numpy as np
+from fleet.options import RunOptions
+from fleet.scenario import load_scenario
+from fleet.sim import simulate
+from fleet.studies import encounters
+
+job = json.loads(sys.argv[1])
+scratch = Path(job["scratch"])
+options = RunOptions(barrier_rows="braking", deadlock_resolution=True)
+
+def scenario(vessel, n, seed, duration):
+    name, text = encounters.random_encounter(vessel, n, seed)
+    path = scratch / f"{name}.toml"
+    path.write_text(text)
+    return name, replace(load_scenario(str(path)), duration_s=duration)
+
+for vessel in job["hulls"]:  # warm up: the braking constants' LPs are cached per process
+    simulate(scenario(vessel, 2, 1, 1.0)[1], options)
+report, arrays = {}, {}
+for vessel in job["hulls"]:
+    wall = cpu = vessel_s = 0.0
+    for n, seed in zip(job["sizes"], job["seeds"]):
+        name, sc = scenario(vessel, n, seed, job["duration_s"])
+        w, c = time.perf_counter(), time.process_time()
+        result = simulate(sc, options)
+        wall += time.perf_counter() - w
+        cpu += time.process_time() - c
+        vessel_s += n * sc.duration_s
+        arrays[name] = result.x
+    report[vessel] = {"wall_s": wall, "cpu_s": cpu, "vessel_s": vessel_s}
+np.savez(sys.argv[2], **arrays)
+print(json.dumps(report))
+"""
+
+
+@dataclass
+class Tree:
+    name: str
+    path: Path
+    wall_ms: dict[str, list[float]]  # hull: wall ms per simulated vessel-second, one per pass
+    cpu_ms: dict[str, list[float]]
+    arrays: dict[str, np.ndarray] | None = None
+
+
+def _pass(tree: Tree, job: dict, npz: Path) -> None:
+    env = {**os.environ, "PYTHONPATH": str(tree.path), "PYTHONHASHSEED": "0"}
+    done = subprocess.run(
+        [sys.executable, "-c", _CHILD, json.dumps(job), str(npz)],
+        cwd=tree.path,
+        env=env,
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    if done.returncode != 0:
+        raise RuntimeError(f"{tree.name} tree ({tree.path}): the simulator pass failed:\n{done.stderr[-3000:]}")
+    report = json.loads(done.stdout.strip().splitlines()[-1])
+    for hull, r in report.items():
+        tree.wall_ms.setdefault(hull, []).append(1000.0 * r["wall_s"] / r["vessel_s"])
+        tree.cpu_ms.setdefault(hull, []).append(1000.0 * r["cpu_s"] / r["vessel_s"])
+    with np.load(npz) as data:
+        tree.arrays = {k: data[k] for k in data.files}
+
+
+def _worktree(rev: str, where: Path) -> Path:
+    if shutil.which("git") is None or not (REPO / ".git").exists():
+        raise RuntimeError(f"the baseline needs git and a checkout ({REPO} is not one); pass --baseline none")
+    path = where / "baseline"
+    done = subprocess.run(
+        ["git", "-C", str(REPO), "worktree", "add", "--detach", str(path), rev], capture_output=True, text=True
+    )
+    if done.returncode != 0:
+        raise RuntimeError(f"git worktree add {rev}: {done.stderr.strip()}")
+    return path
+
+
+def bench_sim_against(
+    baseline: str | None = BASELINE, repeats: int = 3, out=print, duration_s: float = DURATION_S
+) -> bool:
+    """The table of the module docstring; True when the ratio reaches TARGET_RATIO with the same results."""
+    with tempfile.TemporaryDirectory(prefix="cbf-bench-sim-") as tmp:
+        tmp_path = Path(tmp)
+        trees = [Tree("current", REPO, {}, {})]
+        if baseline:
+            trees.append(Tree(f"baseline {baseline}", _worktree(baseline, tmp_path), {}, {}))
+        try:
+            job = {
+                "hulls": list(HULLS),
+                "sizes": list(SIZES),
+                "seeds": list(SEEDS),
+                "duration_s": duration_s,
+                "scratch": str(tmp_path),
+            }
+            out(
+                f"in-process simulator: random encounters of {SIZES[0]}-{SIZES[-1]} vessels (seeds {SEEDS[0]}-"
+                f"{SEEDS[-1]}), braking rows and deadlock resolution, first {duration_s:g} s; "
+                f"{repeats} alternating passes per tree"
+            )
+            for r in range(repeats):
+                for tree in trees:
+                    _pass(tree, job, tmp_path / f"{tree.name.split()[0]}-{r}.npz")
+                out(f"pass {r + 1}/{repeats} done")
+            return _report(trees, out)
+        finally:
+            if baseline:
+                subprocess.run(
+                    ["git", "-C", str(REPO), "worktree", "remove", "--force", str(trees[1].path)],
+                    capture_output=True,
+                    check=False,
+                )
+
+
+def _report(trees: list[Tree], out) -> bool:
+    header = f"{'hull':12s} {'tree':18s} {'wall ms / vessel-s':>18s} {'CPU ms / vessel-s':>17s}"
+    out(header)
+    out("-" * len(header))
+    for hull in HULLS:
+        for tree in trees:
+            wall, cpu = statistics.median(tree.wall_ms[hull]), statistics.median(tree.cpu_ms[hull])
+            out(f"{hull:12s} {tree.name:18s} {wall:18.3f} {cpu:17.3f}")
+    if len(trees) == 1:
+        out("no baseline: nothing to compare")
+        return True
+    current, base = trees
+    ratios = [statistics.median(base.wall_ms[h]) / statistics.median(current.wall_ms[h]) for h in HULLS]
+    worst = 0.0
+    for name, x in current.arrays.items():
+        other = base.arrays[name]
+        worst = max(worst, float(np.max(np.abs(x - other))) if x.shape == other.shape else float("inf"))
+    same = worst <= TOLERANCE_M
+    for hull, ratio in zip(HULLS, ratios, strict=True):
+        out(f"{hull}: {ratio:.2f}x faster than {base.name} (wall, median of passes)")
+    out(
+        f"trajectories: largest position difference {worst:.3g} m over {len(current.arrays)} runs "
+        f"({'the same results' if same else 'RESULTS DIFFER'}; tolerance {TOLERANCE_M:g} m)"
+    )
+    out(f"target: >= {TARGET_RATIO:g}x on both hulls with the same results")
+    return same and min(ratios) >= TARGET_RATIO
