@@ -35,6 +35,7 @@ from bridge.clock import Clock, parse_clock
 from bridge.impairment import ImpairmentConfig
 from bridge.mavlink_input import MavlinkInput
 from bridge.process import RateLimitedLog, StopFlag, orphan_check, profiled, setup_logging, stop_flag
+from bridge.tick_profile import TickProfile
 
 from .config import PlantConfig, Resume, load_plant_config
 from .hull import Hull
@@ -107,29 +108,38 @@ def serve(
     if running_from is not None and not clock.lockstep:
         server.started = True
         server.next_tick = running_from
+    prof = TickProfile(f"hull-{vid}")  # CPU per part of the loop, with CBF_FLEET_TICK_PROFILE set
 
     def report() -> None:
-        mav.send(mp.encode_odometry(mav, hull_state(hull)))
-        mav.send(mp.encode_actuator_status(mav, hull.time_s, hull.applied[:k], hull.applied[k:], limits))
+        with prof.part("MAVLink out"):
+            mav.send(mp.encode_odometry(mav, hull_state(hull)))
+            mav.send(mp.encode_actuator_status(mav, hull.time_s, hull.applied[:k], hull.applied[k:], limits))
+
+    def commands(frames) -> None:
+        nonlocal heard
+        for msg in frames:
+            heard = True  # an accepted frame: the address it came from is answered from now on
+            if msg.get_type() != "HIL_ACTUATOR_CONTROLS":
+                continue
+            try:
+                cmd = mp.decode_command(msg, k, limits)
+            except mp.WireError as exc:
+                link_in.refuse(exc.reason, str(exc))
+                continue
+            if (why := check_command(cmd, hull.time_s)) is not None:
+                link_in.refuse(*why)
+                continue
+            with prof.part("command and lockstep step"):
+                step_now = server.on_command(cmd, time.monotonic())
+            if step_now:
+                report()
 
     try:
         while not stop.is_set() and not orphaned():
-            frames = link_in.poll(server.poll_timeout(time.monotonic()))
-            now = time.monotonic()
-            for msg in frames:
-                heard = True  # an accepted frame: the address it came from is answered from now on
-                if msg.get_type() != "HIL_ACTUATOR_CONTROLS":
-                    continue
-                try:
-                    cmd = mp.decode_command(msg, k, limits)
-                except mp.WireError as exc:
-                    link_in.refuse(exc.reason, str(exc))
-                    continue
-                if (why := check_command(cmd, hull.time_s)) is not None:
-                    link_in.refuse(*why)
-                    continue
-                if server.on_command(cmd, time.monotonic()):
-                    report()
+            with prof.part("MAVLink in"):
+                frames = link_in.poll(server.poll_timeout(time.monotonic()))
+                now = time.monotonic()
+                commands(frames)
             server.deliver(time.monotonic())
             if gcs is not None:
                 if now >= next_gcs_beat:
@@ -140,13 +150,18 @@ def serve(
                         gcs.mav.send(gcs_msg)
                     next_gcs = now + 0.1
             if heard and now >= next_beat:
-                mav.send(mp.heartbeat(mav, hull=True, armed=hull.armed))
+                with prof.part("MAVLink out"):
+                    mav.send(mp.heartbeat(mav, hull=True, armed=hull.armed))
                 if not server.started:
                     report()
                 next_beat = now + (0.2 if not server.started else 1.0)
-            if server.tick_due(now) and heard:
+            with prof.part("physics"):
+                due = server.tick_due(now)
+            if due and heard:
                 report()
     finally:
+        prof.ticks = hull.step
+        prof.write()
         counters = server.counters
         if signing_key is not None:
             counters.signing = signing.counts(conn)

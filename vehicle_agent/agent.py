@@ -46,6 +46,7 @@ from bridge.process import (
     setup_logging,
     stop_flag,
 )
+from bridge.tick_profile import TickProfile
 from bridge.zenoh_bus import (
     all_states_key,
     clock_key,
@@ -93,6 +94,7 @@ def run_agent(
     else:
         signing.warn_unsigned(f"vehicle-agent {cfg.id}", mavlink_endpoint)
     mav = conn.mav
+    prof = TickProfile(f"agent-{cfg.id}")  # CPU per part of the loop, with CBF_FLEET_TICK_PROFILE set
     with zenoh.open(zenoh_config) as session:
         # lockstep: nothing may be lost (every observer can count on every message), so a full
         # queue waits instead of dropping; realtime keeps Zenoh's default of dropping
@@ -103,13 +105,13 @@ def run_agent(
             "state": recoverable_publisher(session, state_key(cfg.fleet, cfg.id), congestion),
             "diag": recoverable_publisher(session, vessel_key(cfg.fleet, cfg.id, "diag"), congestion),
         }
-        node = AgentNode(
-            cfg,
-            clock,
-            lambda topic, payload: publishers[topic].put(payload),
-            peer_timeout_s=peer_timeout_s,
-            impairment=impairment,
-        )
+        put_parts = {"state": "put state", "diag": "put diagnostics"}
+
+        def put(topic: str, payload: bytes) -> None:
+            with prof.part(put_parts.get(topic, "put MAVLink taps")):
+                publishers[topic].put(payload)
+
+        node = AgentNode(cfg, clock, put, peer_timeout_s=peer_timeout_s, impairment=impairment, profile=prof)
         # The callback only stamps and queues (never blocks, never calls Zenoh); the loop does the
         # work. A bounded deque drops the oldest when full, like a ring channel, but the arrival
         # time is taken when the sample arrives, not when the loop gets round to it.
@@ -117,6 +119,10 @@ def run_agent(
         inboxes: dict[str, deque[tuple[float, bytes]]] = {}
 
         def on_sample(sample) -> None:
+            with prof.part("peer callback"):
+                take(sample)
+
+        def take(sample) -> None:
             key = str(sample.key_expr)
             box = inboxes.get(key)
             if box is None:
@@ -145,10 +151,11 @@ def run_agent(
 
         def drain() -> None:
             """Raw arrivals into the node (its links apply the impairment: here, at the receiver)."""
-            for key, box in list(inboxes.items()):
-                while box:
-                    arrived, payload = box.popleft()
-                    node.on_peer_sample(key, payload, arrived)
+            with prof.part("peer states"):
+                for key, box in list(inboxes.items()):
+                    while box:
+                        arrived, payload = box.popleft()
+                        node.on_peer_sample(key, payload, arrived)
 
         mav_in = MavlinkInput(
             conn,
@@ -160,11 +167,16 @@ def run_agent(
         def next_frame(timeout: float):
             """The next accepted frame from the hull link, waiting up to ``timeout`` s for one."""
             if not frames:
-                frames.extend(mav_in.poll(timeout))
+                with prof.part("MAVLink in"):
+                    frames.extend(mav_in.poll(timeout))
             return frames.popleft() if frames else None
 
         def own_state(msg) -> mp.HullState | None:
             """The hull's state from ODOMETRY, or None (refused, counted) if it is unusable or from the future."""
+            with prof.part("MAVLink in"):
+                return checked_state(msg)
+
+        def checked_state(msg) -> mp.HullState | None:
             try:
                 hull_state = mp.decode_odometry(msg)
             except mp.WireError as exc:
@@ -178,20 +190,23 @@ def run_agent(
         limits = mp.ThrustLimits(node.model.limits.f_min_n, node.model.limits.f_max_n)
 
         def send(command: mp.ThrusterCommand) -> None:
-            mav.send(mp.encode_command(mav, command, limits))
+            with prof.part("MAVLink out"):
+                mav.send(mp.encode_command(mav, command, limits))
 
         try:
             while not stop.is_set() and not orphaned():
                 now = time.monotonic()
                 if now >= next_beat:
-                    mav.send(mp.heartbeat(mav, hull=False, armed=True))
+                    with prof.part("MAVLink out"):
+                        mav.send(mp.heartbeat(mav, hull=False, armed=True))
                     # often while the hull says nothing (before its first state, or a SITL started
                     # again, which answers only once it has heard from us)
                     quiet = node.last_odometry is None or now - node.last_odometry[1] > 1.0
                     next_beat = now + (0.2 if quiet else 1.0)
                 drain()
                 if not clock.lockstep:
-                    node.deliver(time.monotonic(), node.now_sim())
+                    with prof.part("peer states"):
+                        node.deliver(time.monotonic(), node.now_sim())
                 if not node.started:
                     while (grant := start_sub.try_recv()) is not None:
                         start_at = _start_instant(grant.payload.to_bytes())
@@ -224,9 +239,11 @@ def run_agent(
                             continue
                         node.counters.skipped_states += len(due) - 1
                         hull_state = max(due, key=lambda s: mp.time_usec(s.sim_time_s))
-                tick = node.on_own_state(hull_state, time.monotonic())
+                with prof.part("own state"):
+                    tick = node.on_own_state(hull_state, time.monotonic())
                 if tick is None:
                     continue
+                prof.tick()
                 if tick.final:
                     send(node.final_command(tick))
                     node.counters.mavlink_rejected = mav_in.rejected()
@@ -262,6 +279,7 @@ def run_agent(
             for pub in publishers.values():
                 pub.undeclare()
             node.counters.mavlink_rejected = mav_in.rejected()
+            prof.write()
     conn.close()
     return node.counters
 

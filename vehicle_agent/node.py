@@ -33,6 +33,7 @@ from bridge import mavlink_profile as mp
 from bridge.clock import Clock
 from bridge.impairment import ImpairedChannel, ImpairmentConfig, link_name
 from bridge.process import RateLimitedLog
+from bridge.tick_profile import TickProfile
 from bridge.vessel_state import StateDecodeError, VesselState, decode_state, encode_state
 from bridge.zenoh_bus import vessel_id_from_key
 from vessel_models.model import ned_velocity
@@ -113,8 +114,10 @@ class AgentNode:
         peer_timeout_s: float = PEER_TIMEOUT_S,
         impairment: ImpairmentConfig | None = None,
         wall: Callable[[], float] = time.monotonic,
+        profile: TickProfile | None = None,
     ) -> None:
         self.cfg = cfg
+        self.profile = profile or TickProfile("agent", directory=None)
         self.clock = clock
         self.wall = wall
         self.published: dict[str, int] = {}
@@ -328,13 +331,17 @@ class AgentNode:
         reference = self.state.reference.eta_d
         cooperative = np.array([pid in self.cooperative_ids for pid in peer_ids], dtype=bool)
         stop = bool(self.cfg.silent) and self._silent(t, ("brake",))  # stopped outright, as fleet sim's brake fault
-        self.state, out = self.controller.step(self.state, self.own_known[1], rows, cooperative, ages, stop=stop)
+        with self.profile.part("controller"):
+            self.state, out = self.controller.step(self.state, self.own_known[1], rows, cooperative, ages, stop=stop)
         self.u_last = out.u
         command = self._command(t, out.u, True)
         wall = (sent or self.wall)()
         late = not self.clock.lockstep and wall - tick.received > self.clock.period_wall(self.period)
         self.counters.deadline_misses += late
-        record = diagnostics.encode_tick(t, tick.x, out.u, out, late=late, peers=(peer_ids, ages), reference=reference)
+        with self.profile.part("encode diagnostics"):
+            record = diagnostics.encode_tick(
+                t, tick.x, out.u, out, late=late, peers=(peer_ids, ages), reference=reference
+            )
         self.publish("diag", record)
         self.counters.ticks = tick.step + 1
         return command

@@ -177,6 +177,11 @@ def register(sub) -> None:
         "(default: the commit its speed-up started from; 'none': no comparison)",
     )
     bench.add_argument(
+        "--tick-profile",
+        action="store_true",
+        help="scale: every agent and hull times the parts of its loop in CPU time; prints a table per size",
+    )
+    bench.add_argument(
         "--repeats", type=arguments.count, default=3, help="sim: alternating passes per tree (default 3)"
     )
     bench.add_argument(
@@ -326,4 +331,5 @@ def run_bench(args: argparse.Namespace) -> int:
         replay_seconds=args.replay_seconds,
         baseline=args.baseline,
         repeats=args.repeats,
+        tick_profile=args.tick_profile,
     )

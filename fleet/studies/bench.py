@@ -427,9 +427,11 @@ def bench_floor(n: int, seconds: float, diag_bytes: int, tap_bytes: list[int], t
     }
 
 
-def bench_scale(sizes: tuple[int, ...], seconds: float, out=print) -> bool:
+def bench_scale(sizes: tuple[int, ...], seconds: float, out=print, tick_profile: bool = False) -> bool:
+    import os
     import tempfile
 
+    from bridge import tick_profile as ticks
     from bridge.clock import parse_clock
     from fleet.launch.launcher import run_fleet
     from fleet.options import RunOptions
@@ -444,6 +446,7 @@ def bench_scale(sizes: tuple[int, ...], seconds: float, out=print) -> bool:
     _table_header(out, header)
     ok = True
     floors = []
+    profiles: dict[int, list[dict]] = {}
     with tempfile.TemporaryDirectory(prefix="fleet-bench-") as tmp:
         for n in sizes:
             path = Path(tmp) / f"circle-{n}.toml"
@@ -460,16 +463,24 @@ def bench_scale(sizes: tuple[int, ...], seconds: float, out=print) -> bool:
                     marks.setdefault("first", time.monotonic())
                 marks["last"] = time.monotonic()
 
-            run = run_fleet(
-                sc,
-                RunOptions(),
-                parse_clock("realtime"),
-                Path(tmp) / f"up-{n}",
-                fleet=f"bench{n}",
-                on_start=on_start,
-                status_line=status,
-            )
+            profile_dir = Path(tmp) / f"ticks-{n}"
+            if tick_profile:
+                os.environ[ticks.ENV] = str(profile_dir)
+            try:
+                run = run_fleet(
+                    sc,
+                    RunOptions(),
+                    parse_clock("realtime"),
+                    Path(tmp) / f"up-{n}",
+                    fleet=f"bench{n}",
+                    on_start=on_start,
+                    status_line=status,
+                )
+            finally:
+                os.environ.pop(ticks.ENV, None)
             sampler.stop()
+            if tick_profile:
+                profiles[n] = [json.loads(f.read_text()) for f in sorted(profile_dir.glob("*.json"))]
             s = summarize(run.result)
             cpu = sampler.cpu_cores_between(marks.get("first", 0.0), marks.get("last", 0.0))
             ticks = n * round(seconds / sc.control_period_s)
@@ -506,6 +517,8 @@ def bench_scale(sizes: tuple[int, ...], seconds: float, out=print) -> bool:
                 f"{n:7d} {floor['cpu']:9.2f} {ratio:11.2f} {floor['late']:9.2f}% {floor['p50']:7.1f}ms "
                 f"{floor['p99']:7.1f}ms {p50 / floor['p50']:9.1f} {diag_bytes:6d}"
             )
+        for n, reports in profiles.items():
+            _tick_tables(n, reports, out)
         sc = load_scenario("crossing-milliampere")
         marks = {}
 
@@ -527,6 +540,21 @@ def bench_scale(sizes: tuple[int, ...], seconds: float, out=print) -> bool:
         "lockstep >= 10x for 4 vessels"
     )
     return ok and sc.duration_s / wall >= 10.0
+
+
+def _tick_tables(n: int, reports: list[dict], out) -> None:
+    """The per-tick CPU of agents and hulls, part by part (bridge.tick_profile)."""
+    from bridge.tick_profile import per_tick_table
+
+    for kind in ("agent", "hull"):
+        mine = [r for r in reports if r["name"].startswith(f"{kind}-")]
+        if not mine:
+            continue
+        out("")
+        out(f"{n} vessels, {kind} tick: CPU per control period, median over {len(mine)} processes")
+        _table_header(out, f"{'part':28s} {'CPU ms/tick':>11s} {'share':>6s}")
+        for name, ms, share in per_tick_table(mine):
+            out(f"{name:28s} {ms:11.3f} {100 * share:5.1f}%")
 
 
 def foxglove_client(port: int, deadline: float, topics=None, on_message=None, errors=None) -> dict[str, int]:
@@ -753,12 +781,13 @@ def main(
     replay_seconds: float = 600.0,
     baseline: str | None = None,
     repeats: int = 3,
+    tick_profile: bool = False,
 ) -> int:
     out = lambda line: print(line, flush=True)  # noqa: E731
     if what == "allocation":
         met = bench_allocation(samples, out)
     elif what == "scale":
-        met = bench_scale(sizes, seconds, out)
+        met = bench_scale(sizes, seconds, out, tick_profile=tick_profile)
     elif what == "recording":
         met = bench_recording(out, seconds=seconds, replay_seconds=replay_seconds)
     elif what == "put":
