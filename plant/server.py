@@ -31,6 +31,7 @@ from bridge.impairment import ImpairedChannel, ImpairmentConfig, link_name
 from .hull import CommandHold, Hull
 
 LOGGER = "plant.sitl"
+IDLE_WAIT_S = 0.1  # the longest wait for input: how soon a stop is noticed when nothing else wakes the loop
 CATCH_UP_LIMIT_S = 600.0  # simulation seconds a late hull steps at once to be on the clock again
 
 
@@ -74,9 +75,13 @@ class HullServer:
         self.next_tick = wall_now + clock.period_wall(hull.period_s)
         self.log = logging.getLogger(LOGGER)
 
-    def poll_timeout(self, now: float, longest: float = 0.02) -> float:
+    def poll_timeout(self, now: float, longest: float = IDLE_WAIT_S) -> float:
         """How long the loop may wait for a frame before something is due (before its clock has
-        started, only a delivery can be: no tick is due, however long the start takes)."""
+        started, only a delivery can be: no tick is due, however long the start takes).
+
+        A frame wakes the loop at once; this only bounds the wait for what no frame brings (the
+        next period, a delayed delivery, a stop). Every wake-up costs CPU whether or not there is
+        work (tens of microseconds on a virtual machine), so it is not shorter than it must be."""
         if self.clock.lockstep:
             return longest
         timeout = max(0.0, min(longest, self.next_tick - now)) if self.started else longest

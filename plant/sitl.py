@@ -137,7 +137,10 @@ def serve(
     try:
         while not stop.is_set() and not orphaned():
             with prof.part("MAVLink in"):
-                frames = link_in.poll(server.poll_timeout(time.monotonic()))
+                wait = server.poll_timeout(time.monotonic())
+                if heard:  # the heartbeat is due too
+                    wait = min(wait, max(0.0, next_beat - time.monotonic()))
+                frames = link_in.poll(wait)
                 now = time.monotonic()
                 commands(frames)
             server.deliver(time.monotonic())

@@ -158,9 +158,11 @@ def test_realtime_server_starts_on_the_first_armed_command_and_ticks_on_the_wall
 
 
 def test_a_realtime_hull_waiting_for_its_start_waits_in_the_poll_instead_of_spinning():
+    from plant.server import IDLE_WAIT_S
+
     _hull, server = _server("realtime:10")
     # long past the first period it would have had: still no armed command, so nothing is due
-    assert server.poll_timeout(5.0) == pytest.approx(0.02) and not server.tick_due(5.0)
+    assert server.poll_timeout(5.0) == pytest.approx(IDLE_WAIT_S) and not server.tick_due(5.0)
     server.on_command(_command(0.0, 100.0, False), now=5.0)
     server.deliver(5.0)
     assert server.poll_timeout(5.004) == pytest.approx(0.006)  # started: the next period is due at 5.01

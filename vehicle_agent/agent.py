@@ -67,6 +67,10 @@ WATCHDOG_GRACE_S = 5.0  # an agent stops in well under a second; fleet up waits 
 INBOX_KEYS = 1024  # keys the agent keeps a queue for (peer mode without access control: anyone may invent some)
 
 
+BUSY_WAIT_S = 0.005  # the wait for a hull frame while the loop has other things to look at
+IDLE_WAIT_S = 0.1  # the longest wait when nothing but a frame can be due: how soon a stop is noticed
+
+
 def run_agent(
     cfg: AgentConfig,
     mavlink_endpoint: str,
@@ -189,6 +193,19 @@ def run_agent(
 
         limits = mp.ThrustLimits(node.model.limits.f_min_n, node.model.limits.f_max_n)
 
+        def wait_s(beat_at: float) -> float:
+            """How long the loop may wait for a hull frame. Realtime and running: until the heartbeat
+            or a delayed own state is due, at most IDLE_WAIT_S (a frame wakes it at once; peers'
+            states are taken when it acts). Before the start (its grant comes over Zenoh) and in
+            lockstep (waiting for the hull's reply): briefly."""
+            if clock.lockstep or not node.started:
+                return BUSY_WAIT_S
+            now = time.monotonic()
+            wait = min(IDLE_WAIT_S, beat_at - now)
+            if (due := node.own_link.next_due()) is not None:
+                wait = min(wait, due - now)
+            return max(0.0, wait)
+
         def send(command: mp.ThrusterCommand) -> None:
             with prof.part("MAVLink out"):
                 mav.send(mp.encode_command(mav, command, limits))
@@ -223,7 +240,7 @@ def run_agent(
                     # hull's clock starts within milliseconds of the others
                     hull_state, held_start = held_start, None
                 else:
-                    msg = next_frame(0.005)
+                    msg = next_frame(wait_s(next_beat))
                     if clock.lockstep:
                         if msg is None or msg.get_type() != "ODOMETRY" or (hull_state := own_state(msg)) is None:
                             continue
@@ -260,6 +277,12 @@ def run_agent(
                     held_start = hull_state  # the hull holds t_0 until our first command
                     node.restart_controller()  # initialise from the state held at the start
                     continue
+                if not clock.lockstep:
+                    # the peers' states that came since the loop last woke (it sleeps until a frame
+                    # or a heartbeat is due, not every few milliseconds), the newest there are
+                    drain()
+                    with prof.part("peer states"):
+                        node.deliver(time.monotonic(), node.now_sim())
                 if clock.lockstep:
                     deadline = time.monotonic() + peer_wait_s
                     while node.missing_peers(tick.t) and time.monotonic() < deadline:

@@ -431,7 +431,7 @@ def bench_scale(sizes: tuple[int, ...], seconds: float, out=print, tick_profile:
     import os
     import tempfile
 
-    from bridge import tick_profile as ticks
+    from bridge import tick_profile as tick_profile_mod
     from bridge.clock import parse_clock
     from fleet.launch.launcher import run_fleet
     from fleet.options import RunOptions
@@ -465,7 +465,7 @@ def bench_scale(sizes: tuple[int, ...], seconds: float, out=print, tick_profile:
 
             profile_dir = Path(tmp) / f"ticks-{n}"
             if tick_profile:
-                os.environ[ticks.ENV] = str(profile_dir)
+                os.environ[tick_profile_mod.ENV] = str(profile_dir)
             try:
                 run = run_fleet(
                     sc,
@@ -477,7 +477,7 @@ def bench_scale(sizes: tuple[int, ...], seconds: float, out=print, tick_profile:
                     status_line=status,
                 )
             finally:
-                os.environ.pop(ticks.ENV, None)
+                os.environ.pop(tick_profile_mod.ENV, None)
             sampler.stop()
             if tick_profile:
                 profiles[n] = [json.loads(f.read_text()) for f in sorted(profile_dir.glob("*.json"))]
