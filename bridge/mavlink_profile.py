@@ -252,6 +252,34 @@ def decode_actuator_status(msg, k: int, limits: ThrustLimits) -> tuple[float, np
     return msg.time_usec / 1e6, f, a
 
 
+class _Frames:
+    """Stands in for a connection's file while :func:`send_together` packs its frames."""
+
+    def __init__(self) -> None:
+        self.chunks: list[bytes] = []
+
+    def write(self, buf) -> None:
+        self.chunks.append(bytes(buf))
+
+
+def send_together(mav: mavlink.MAVLink, messages) -> None:
+    """Send ``messages`` as one write: over UDP, one datagram holding every frame.
+
+    Each frame is packed by ``mav.send`` as usual (its own sequence number, signature and send
+    callback, so the taps record every frame); only the writes are joined. MAVLink over UDP
+    allows several frames in a datagram, and every reader here takes them (bridge.mavlink_input).
+    One datagram instead of two is one wake-up fewer for the reader, which on a virtual machine
+    costs more CPU than the frames' parsing."""
+    real, frames = mav.file, _Frames()
+    mav.file = frames
+    try:
+        for msg in messages:
+            mav.send(msg)
+    finally:
+        mav.file = real
+    real.write(b"".join(frames.chunks))
+
+
 def heartbeat(mav: mavlink.MAVLink, *, hull: bool, armed: bool):
     return mav.heartbeat_encode(
         mavlink.MAV_TYPE_SURFACE_BOAT if hull else mavlink.MAV_TYPE_ONBOARD_CONTROLLER,

@@ -111,9 +111,10 @@ def serve(
     prof = TickProfile(f"hull-{vid}")  # CPU per part of the loop, with CBF_FLEET_TICK_PROFILE set
 
     def report() -> None:
-        with prof.part("MAVLink out"):
-            mav.send(mp.encode_odometry(mav, hull_state(hull)))
-            mav.send(mp.encode_actuator_status(mav, hull.time_s, hull.applied[:k], hull.applied[k:], limits))
+        with prof.part("MAVLink out"):  # both frames in one datagram: the agent wakes once for them
+            odometry = mp.encode_odometry(mav, hull_state(hull))
+            status = mp.encode_actuator_status(mav, hull.time_s, hull.applied[:k], hull.applied[k:], limits)
+            mp.send_together(mav, (odometry, status))
 
     def commands(frames) -> None:
         nonlocal heard

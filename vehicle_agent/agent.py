@@ -139,7 +139,8 @@ def run_agent(
                 node.counters.inbox_overflow += 1
             box.append((time.monotonic(), sample.payload.to_bytes()))
 
-        sub = session.declare_subscriber(all_states_key(cfg.fleet), on_sample)
+        # not our own puts (the session would hand them back): one callback fewer per tick
+        sub = session.declare_subscriber(all_states_key(cfg.fleet), on_sample, allowed_origin=zenoh.Locality.REMOTE)
         if mavlink_tap:  # every frame of the hull link, both directions, for recorders (docs/recordings.md)
             for direction in ("to_hull", "from_hull"):
                 publishers[f"mavlink/{direction}"] = recoverable_publisher(
