@@ -230,3 +230,30 @@ def test_vessel_state_over_zenoh_loopback():
         sub.undeclare()
         pub.undeclare()
     assert received == sent  # all 20, in order, each decoded to exactly what was sent
+
+
+def test_two_frames_sent_together_are_one_write_and_parse_as_sent():
+    from pymavlink.dialects.v20 import common as mavlink
+
+    class Writes:
+        def __init__(self):
+            self.writes = []
+
+        def write(self, buf):
+            self.writes.append(bytes(buf))
+
+    out = Writes()
+    sender = mavlink.MAVLink(out, srcSystem=3, srcComponent=1)
+    tapped = []
+    sender.set_send_callback(lambda msg: tapped.append(msg.get_type()))
+    state = mp.HullState(12.3, 4.0, -5.0, 0.25, 0.5, -0.1, 0.02)
+    limits = mp.ThrustLimits(-300.0, 500.0)
+    odometry = mp.encode_odometry(sender, state)
+    status = mp.encode_actuator_status(sender, 12.3, np.array([100.0, -50.0]), np.array([0.1, -0.2]), limits)
+    mp.send_together(sender, (odometry, status))
+    assert len(out.writes) == 1 and tapped == ["ODOMETRY", "ACTUATOR_OUTPUT_STATUS"]
+    frames = mp.parse_frames(out.writes[0])
+    assert [f.get_type() for f in frames] == ["ODOMETRY", "ACTUATOR_OUTPUT_STATUS"]
+    assert [f.get_seq() for f in frames] == [0, 1] and sender.seq == 2  # each frame numbered as mav.send does
+    assert mp.decode_odometry(frames[0]) == mp.quantise_state(state)
+    assert sender.file is out  # the connection's file is put back
