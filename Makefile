@@ -4,7 +4,7 @@
 # make test-restarts - an agent, then a hull, killed and started again under fleet up, both hulls, and a hull frozen (5 minutes)
 # make test-cluster  - fleet evaluate on a Dask scheduler and two workers started as processes, a worker killed, --resume (3 minutes)
 # make check - lint and the fast lane: every test that starts no process and runs no full scenario (< 2 min)
-# make bench - allocation QP against CVXPY, and the simulator's real-time factor
+# make bench - allocation QP against CVXPY, the simulator's real-time factor and its speed against a worktree of an earlier commit (about 8 minutes)
 # make bench-scale - 4 to 32 vessels as processes at 1x (about 6 minutes)
 # make fuzz  - 10 000 malformed inputs (hypothesis) + 2 000 random ones at every entry point of a running fleet
 # make bench-recording - recorder throughput (32 vessels at 1x), replay speed (10 min, 16 vessels)
