@@ -210,32 +210,33 @@ def thrust_map_and_jacobian(model: VesselModel, u: np.ndarray) -> tuple[np.ndarr
     trigonometry (this is the allocation hot path).
     """
     k = model.n_thrusters
-    f, a = u[:k], u[k:]
-    c, s = np.cos(a), np.sin(a)
+    f = u[:k]
+    B, c, s = _force_columns(model, u)
     lx, ly = model.thruster_x, model.thruster_y
-    B = np.empty((3, 2 * k))
-    B[0, :k] = c
-    B[1, :k] = s
-    B[2, :k] = lx * s - ly * c
     B[0, k:] = -f * s
     B[1, k:] = f * c
     B[2, k:] = f * (lx * c + ly * s)
     return B[:, :k] @ f, B
 
 
-def thrust_map(model: VesselModel, u: np.ndarray) -> np.ndarray:
-    """b(u) of eq. (26): the force columns of :func:`thrust_map_and_jacobian`'s B times f.
-
-    B is laid out as there, (3, 2k) with the azimuth columns left unset: a matrix product's
-    rounding depends on the operand's memory layout, and b must be the same to the bit."""
+def _force_columns(model: VesselModel, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """B of (3, 2k) with its force columns set (the azimuth columns left unset), and cos, sin of
+    the azimuths. Both maps take b = B[:, :k] @ f from this one layout: a matrix product's
+    rounding depends on its operand's memory layout, and b must be the same to the bit."""
     k = model.n_thrusters
-    f, a = u[:k], u[k:]
+    a = u[k:]
     c, s = np.cos(a), np.sin(a)
     B = np.empty((3, 2 * k))
     B[0, :k] = c
     B[1, :k] = s
     B[2, :k] = model.thruster_x * s - model.thruster_y * c
-    return B[:, :k] @ f
+    return B, c, s
+
+
+def thrust_map(model: VesselModel, u: np.ndarray) -> np.ndarray:
+    """b(u) of eq. (26), without the Jacobian's azimuth columns."""
+    k = model.n_thrusters
+    return _force_columns(model, u)[0][:, :k] @ u[:k]
 
 
 def thrust_jacobian(model: VesselModel, u: np.ndarray) -> np.ndarray:

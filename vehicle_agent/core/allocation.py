@@ -293,8 +293,7 @@ class Allocator:
         self._R = self._R_abs + np.concatenate([np.zeros(k), np.full(k, r_rel)])
         self._R_rel = self._R - self._R_abs
         cols, rows_idx = np.tril_indices(K)
-        self._p_rows, self._p_cols = rows_idx, cols  # H's upper triangle in CSC order
-        self._p_flat = rows_idx * K + cols  # the same entries as flat indices
+        self._p_flat = rows_idx * K + cols  # H's upper triangle in CSC order, as flat indices
         self._inf = float(osqp.OSQP().constant("OSQP_INFTY"))
         self._workspaces: dict[int, _Workspace] = {}
         self._max_neighbours = max(0, int(max_neighbours))

@@ -42,7 +42,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vessel_models.model import VesselModel, hydrodynamic_force
+from vessel_models.model import VesselModel, hydrodynamic_force, wrap_angle
 
 
 @dataclass(frozen=True)
@@ -136,15 +136,11 @@ def reference_start(eta: np.ndarray) -> ReferenceState:
     return ReferenceState(eta_d=np.array(eta, dtype=float), eta_d_dot=np.zeros(3))
 
 
-def _wrap(angle_rad: float) -> float:
-    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi  # wrap_angle, inlined on the hot path
-
-
 def _error3(a, b) -> tuple[float, float, float]:
     """a - b for 3-vectors (pose minus pose), yaw wrapped, as floats."""
     a0, a1, a2 = a.tolist() if isinstance(a, np.ndarray) else a
     b0, b1, b2 = b.tolist() if isinstance(b, np.ndarray) else b
-    return a0 - b0, a1 - b1, _wrap(a2 - b2)
+    return a0 - b0, a1 - b1, wrap_angle(a2 - b2)
 
 
 def reference_acceleration(filt: ReferenceFilter, ref: ReferenceState, target: np.ndarray) -> np.ndarray:
@@ -162,12 +158,8 @@ def reference_step(filt: ReferenceFilter, ref: ReferenceState, target: np.ndarra
         x0 = -err
         eta_d.append(d[2] * x0 + d[3] * v0 + x + err)  # back to absolute
         eta_d_dot.append(d[4] * x0 + d[5] * v0)
-    eta_d[2] = _wrap(eta_d[2])
+    eta_d[2] = wrap_angle(eta_d[2])
     return ReferenceState(eta_d=np.array(eta_d), eta_d_dot=np.array(eta_d_dot))
-
-
-def _setpoint_error(target: np.ndarray, eta_d: np.ndarray) -> np.ndarray:
-    return np.array(_error3(target, eta_d))
 
 
 # --- nonlinear PID ----------------------------------------------------------------------

@@ -188,7 +188,7 @@ class VesselController:
         eta, nu = x[:3], x[3:]
         ref, integral, goal = state.reference, state.integral, self.goal
         lost, hold, peer_ages = None, NOT_HOLDING, ages
-        if (self._silence_active or stop) and ages is None and not stop and state.hold is NOT_HOLDING:
+        if self._silence_active and not stop and ages is None and state.hold is NOT_HOLDING:
             # every peer current and no hold to leave: what the branch below gives, without its work
             lost = np.zeros(len(peers), bool)
         elif self._silence_active or stop:
