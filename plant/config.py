@@ -14,6 +14,11 @@ Example (``fleet plant-config crossing-milliampere --id 2`` prints one):
     north_n = 0.0
     east_n = 0.0
 
+``phase_s`` (default 0) shifts the hull's control instants to t_k = k T + phase_s on the
+fleet's clock: ``fleet up`` in realtime gives each vessel its own phase within the first half of
+the period, so that the hulls and agents of a fleet do not all wake at one instant
+(docs/design.md "Tick phases").
+
 ``[resume]`` (written by ``fleet up`` when it starts a hull again after its SITL died) starts
 the hull at ``time_s`` in ``state`` instead of at rest at t = 0; with ``fleet_start_unix``
 (realtime) the hull first integrates that state forward to the fleet's present instant as its
@@ -78,6 +83,7 @@ class PlantConfig:
     control_period_s: float = 0.1
     physics_step_s: float = 0.05
     external_force: ExternalForce = field(default_factory=ExternalForce)
+    phase_s: float = 0.0  # the hull's control instants are t_k = k control_period_s + phase_s
     resume: Resume | None = None
 
     def __post_init__(self) -> None:
@@ -88,6 +94,9 @@ class PlantConfig:
         ratio = self.control_period_s / self.physics_step_s
         if abs(ratio - round(ratio)) > 1e-9 or ratio > 1000:
             raise ValueError("physics_step_s must divide control_period_s (into at most 1000 steps)")
+        if not (math.isfinite(self.phase_s) and 0.0 <= self.phase_s < self.control_period_s / 2):
+            # below half a period, round(t / T) still names the instant's step everywhere
+            raise ValueError("phase_s must be >= 0 and less than half of control_period_s")
 
     def model(self) -> VesselModel:
         return load_model(self.vessel).model

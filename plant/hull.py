@@ -41,6 +41,7 @@ class Hull:
         period_s: float,
         physics_step_s: float,
         external_ned_n: tuple[float, float] = (0.0, 0.0),
+        phase_s: float = 0.0,
     ) -> None:
         self.model = model
         self.x: State = tuple(float(v) for v in x0)
@@ -50,10 +51,11 @@ class Hull:
         self.step = 0
         self.applied = np.zeros(model.n_inputs)
         self.armed = False
+        self.phase_s = phase_s  # its control instants are t_k = k T + phase_s (plant.config.PlantConfig)
 
     @property
     def time_s(self) -> float:
-        return self.step * self.period_s
+        return self.step * self.period_s + self.phase_s
 
     def apply(self, u: np.ndarray | None, armed: bool = True) -> None:
         """Take thruster input ``u`` = [f_1..f_k, alpha_1..alpha_k], thrust clamped to the hull's limits.

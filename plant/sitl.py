@@ -233,14 +233,15 @@ def resume(
     if clock.lockstep or state.fleet_start_unix is None:
         return None
     period_wall = clock.period_wall(hull.period_s)
-    present = max(hull.step, math.floor((now_unix - state.fleet_start_unix) / period_wall))
+    start = state.fleet_start_unix + clock.period_wall(hull.phase_s)  # the wall instant of its t_0
+    present = max(hull.step, math.floor((now_unix - start) / period_wall))
     held_until = hull.step + round(command_timeout_s / hull.period_s) if state.command else hull.step
     while hull.step < present:
         hull.apply(np.array(state.command) if hull.step < held_until else None)
         hull.advance()
         if on_step is not None:
             on_step(hull)
-    return now_mono + (state.fleet_start_unix + (present + 1) * period_wall - now_unix)
+    return now_mono + (start + (present + 1) * period_wall - now_unix)
 
 
 def parser() -> argparse.ArgumentParser:
@@ -301,7 +302,14 @@ def main(argv: list[str] | None = None) -> int:
         log.error("hull-sitl: error: %s", exc)
         return 2
     force = cfg.external_force
-    hull = Hull(cfg.model(), cfg.start_state(), cfg.control_period_s, cfg.physics_step_s, (force.north_n, force.east_n))
+    hull = Hull(
+        cfg.model(),
+        cfg.start_state(),
+        cfg.control_period_s,
+        cfg.physics_step_s,
+        (force.north_n, force.east_n),
+        cfg.phase_s,
+    )
     running_from = None
     trajectory = TrajectoryLog(args.trajectory)
     if cfg.resume is not None:

@@ -234,7 +234,10 @@ def run_agent(
                                 "bad_grant", "a sample on the clock key that is not 'start [unix seconds]'"
                             )
                         else:
-                            _sleep_until(start_at)  # the fleet starts together, not when each agent notices
+                            # the fleet starts together, not when each agent notices; a hull whose
+                            # t_0 has a phase (plant.config) starts that much later on the same clock
+                            phase = 0.0 if held_start is None else clock.period_wall(held_start.sim_time_s)
+                            _sleep_until(start_at + phase)
                             node.started = True
                 if node.started and held_start is not None:
                     # the fleet-wide start: act at once on the t_0 state already in hand, so every

@@ -182,6 +182,12 @@ def register(sub) -> None:
         help="scale: every agent and hull times the parts of its loop in CPU time; prints a table per size",
     )
     bench.add_argument(
+        "--aligned-ticks",
+        action="store_true",
+        help="scale: every hull (and floor process) ticks at the same instants, as before tick phases "
+        "(default: spread over the first half of the period, as fleet up does)",
+    )
+    bench.add_argument(
         "--repeats", type=arguments.count, default=3, help="sim: alternating passes per tree (default 3)"
     )
     bench.add_argument(
@@ -332,4 +338,5 @@ def run_bench(args: argparse.Namespace) -> int:
         baseline=args.baseline,
         repeats=args.repeats,
         tick_profile=args.tick_profile,
+        aligned=args.aligned_ticks,
     )

@@ -27,6 +27,12 @@ def register(sub) -> None:
     up.add_argument("--json", action="store_true", help="print the summary as one JSON object on stdout")
     up.add_argument("--quiet", action="store_true", help="no progress output")
     up.add_argument(
+        "--aligned-ticks",
+        action="store_true",
+        help="realtime: every hull ticks at the same instants (default: each vessel has its own phase within "
+        "the first half of the control period, so the processes do not all want the CPU at once)",
+    )
+    up.add_argument(
         "--no-record", action="store_true", help="do not record the run (default: OUT/run.mcap, every message)"
     )
     up.add_argument(
@@ -98,6 +104,7 @@ def run_up(args: argparse.Namespace) -> int:
             status_line=status,
             record=not args.no_record,
             recorder=RecorderOptions(args.rerun_url, args.rerun, args.foxglove, not args.no_foxglove_channels),
+            spread_phases=not args.aligned_ticks,
         )
     except ChildDied as exc:
         print(

@@ -225,13 +225,15 @@ def run_fleet(
     on_start=None,
     record: bool = True,
     recorder: argv.RecorderOptions | None = None,
+    spread_phases: bool = True,
 ) -> FleetRun:
     """Start the processes, run the scenario to its end, stop everything, return the result.
 
     ``on_start(fleet)`` is called once every process is up (tests use it to inject faults).
     With ``record`` a recorder writes every message to ``out_dir/run.mcap`` (docs/recordings.md);
     ``recorder`` (fleet.launch.argv.RecorderOptions) says what it writes besides the project's
-    channels and what it serves live.
+    channels and what it serves live. ``spread_phases`` (realtime only): each hull gets its own
+    tick phase (:func:`tick_phases`); False: every hull ticks at the same instants.
     """
     import zenoh
 
@@ -252,6 +254,7 @@ def run_fleet(
     rejected_diagnostics = [0]
     records: dict[int, dict[int, dict]] = {v.id: {} for v in scenario.vessels}
     shared: dict = {"start_at": None, "unrecovered": 0}  # set by _observe: the fleet-wide start instant
+    phases = tick_phases(scenario.ids, scenario.control_period_s, spread_phases and not clock.lockstep)
     recordings: list[Path] = []
 
     def on_signal(signum, frame):
@@ -283,7 +286,7 @@ def run_fleet(
                 cfg_path = out_dir / f"agent-{entry.id}.toml"
                 cfg_path.write_text(agent_config_toml(cfg))
                 hull_path = out_dir / f"hull-{entry.id}.toml"
-                hull_path.write_text(plant_config_toml(run.plant_config(entry.id)))
+                hull_path.write_text(plant_config_toml(_plant_config(run, entry.id, phases)))
                 key_file = write_key_file(keys / f"vessel-{entry.id}.key")
                 procs.spawn(
                     f"hull-{entry.id}",
@@ -320,7 +323,8 @@ def run_fleet(
                     recordings.append(path)
                 elif name.startswith("hull-"):
                     vid = int(name.split("-")[1])
-                    procs.respawn(name, _resumed_hull_argv(procs.get(name).argv, run, vid, records, shared, out_dir))
+                    again = _resumed_hull_argv(procs.get(name).argv, run, vid, records, shared, out_dir, phases)
+                    procs.respawn(name, again)
                 else:
                     procs.respawn(name)
 
@@ -343,7 +347,7 @@ def run_fleet(
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     recorder_exit = procs.recorder_exit
-    result, carried, filled = _assemble(run, records, out_dir)
+    result, carried, filled = _assemble(run, records, out_dir, phases)
     misses = sum(bool(r.get("late")) for per_vessel in records.values() for r in per_vessel.values())
     timeouts = sum(
         r.get("lockstep_timeouts", 0) for per_vessel in records.values() for r in per_vessel.values() if r.get("done")
@@ -392,7 +396,9 @@ def check_faults(scenario: Scenario, clock: Clock) -> None:
             )
 
 
-def _resumed_hull_argv(argv_old: list[str], run: ResolvedRun, vid: int, records, shared, out_dir: Path) -> list[str]:
+def _resumed_hull_argv(
+    argv_old: list[str], run: ResolvedRun, vid: int, records, shared, out_dir: Path, phases: dict[int, float]
+) -> list[str]:
     """A hull SITL's command line to start it again where its agent last saw it (plant.config.Resume)."""
     from dataclasses import replace as with_fields
 
@@ -409,7 +415,7 @@ def _resumed_hull_argv(argv_old: list[str], run: ResolvedRun, vid: int, records,
         tuple(float(v) for v in last["u"]),
     )
     path = out_dir / f"hull-{vid}-resume.toml"
-    path.write_text(plant_config_toml(with_fields(run.plant_config(vid), resume=resume)))
+    path.write_text(plant_config_toml(with_fields(_plant_config(run, vid, phases), resume=resume)))
     argv_new = list(argv_old)
     argv_new[argv_new.index("--config") + 1] = str(path)
     return argv_new
@@ -582,13 +588,46 @@ def _observe(
     return died
 
 
+def tick_phases(ids: tuple[int, ...], period_s: float, spread: bool = True) -> dict[int, float]:
+    """Each vessel's tick phase (plant.config.PlantConfig.phase_s), spread evenly over the first
+    half of the control period in the scenario's order (whole microseconds, as the wire stamps
+    time); all 0 without ``spread``. With every hull ticking at one instant, all of a fleet's
+    processes want the CPU at once and the last in the queue publishes late; spread, each
+    vessel's hull and agent run in their own slot (docs/design.md "Tick phases")."""
+    n = len(ids)
+    return {vid: round(i * period_s / (2 * n), 6) if spread else 0.0 for i, vid in enumerate(ids)}
+
+
+def _plant_config(run: ResolvedRun, vid: int, phases: dict[int, float]):
+    from dataclasses import replace as with_fields
+
+    return with_fields(run.plant_config(vid), phase_s=phases[vid])
+
+
+def on_grid(x: np.ndarray, phase_s: float, period_s: float) -> np.ndarray:
+    """One vessel's states sampled at t_k + phase_s, (T, 6), carried to the common instants t_k:
+    linear between the samples on either side (yaw by its wrapped difference). The first stays:
+    every hull holds its start state at rest until its first command."""
+    if phase_s == 0.0:
+        return x
+    frac = phase_s / period_s
+    out = x.copy()
+    step = x[1:] - x[:-1]
+    step[:, 2] = (step[:, 2] + np.pi) % (2.0 * np.pi) - np.pi
+    out[1:] = x[1:] - frac * step
+    out[1:, 2] = (out[1:, 2] + np.pi) % (2.0 * np.pi) - np.pi
+    return out
+
+
 def _trajectory_path(out_dir: Path, vid: int) -> Path:
     return out_dir / f"hull-{vid}.trajectory.csv"
 
 
-def _assemble(run: ResolvedRun, records, out_dir: Path) -> tuple[SimResult, int, int]:
+def _assemble(run: ResolvedRun, records, out_dir: Path, phases: dict[int, float]) -> tuple[SimResult, int, int]:
     """The SimResult of the run, how many vessel-steps were carried forward, and how many of
-    those took the hull's own state from its trajectory file.
+    those took the hull's own state from its trajectory file. A vessel whose hull ticked with a
+    phase has its states carried to the common instants (:func:`on_grid`), so that distances
+    between vessels are taken at one instant.
 
     A vessel-step without diagnostics (a realtime agent that acted only on a newer state,
     or an agent that was away) repeats the vessel's last known record, except for its state and
@@ -638,6 +677,7 @@ def _assemble(run: ResolvedRun, records, out_dir: Path) -> tuple[SimResult, int,
                     js = [index[pid] for pid in rec["peers"]]
                     out.row_slack[k, i, js] = rec["slack"]
                     out.row_active[k, i, js] = rec["row_active"]
+        out.x[:, i] = on_grid(out.x[:, i], phases.get(entry.id, 0.0), scenario.control_period_s)
     return (
         SimResult(
             scenario=scenario,

@@ -379,12 +379,16 @@ def _payload_sizes(mcap: Path, fleet: str) -> tuple[int, list[int]]:
     return mean("diag", 900), [mean("mavlink/to_hull", 70), mean("mavlink/from_hull", 80)]
 
 
-def bench_floor(n: int, seconds: float, diag_bytes: int, tap_bytes: list[int], tmp: Path) -> dict:
-    """``n`` bare processes (fleet.studies.floor) through a router of their own: CPU of them all
-    and the router (cores, over the steady part), late ticks, peer latency p50 and worst p99."""
+def bench_floor(
+    n: int, seconds: float, diag_bytes: int, tap_bytes: list[int], tmp: Path, spread_phases: bool = True
+) -> dict:
+    """``n`` bare processes (fleet.studies.floor) through a router of their own, ticking at the
+    phases the fleet's hulls had: CPU of them all and the router (cores, over the steady part),
+    late ticks, peer latency p50 and worst p99."""
     import subprocess
 
-    from fleet.launch.launcher import free_port, wait_for_tcp
+    from fleet.launch.launcher import free_port, tick_phases, wait_for_tcp
+    from fleet.studies.floor import PERIOD_S as FLOOR_PERIOD_S
 
     port = free_port()
     router = f"tcp/127.0.0.1:{port}"
@@ -401,10 +405,12 @@ def bench_floor(n: int, seconds: float, diag_bytes: int, tap_bytes: list[int], t
         t0 = time.time() + 3.0 + 0.1 * n  # every process up and subscribed before the first tick
         mono0 = time.monotonic() + (t0 - time.time())
         taps = ",".join(str(b) for b in tap_bytes)
+        phases = tick_phases(tuple(range(1, n + 1)), FLOOR_PERIOD_S, spread_phases)
         for vid in range(1, n + 1):
             command = [sys.executable, "-m", "fleet.studies.floor", "--router", router, "--fleet", f"floor{n}",
-                       "--id", str(vid), "--t0", repr(t0), "--seconds", repr(seconds), "--diag-bytes",
-                       str(diag_bytes), "--tap-bytes", taps, "--out", str(tmp / f"floor-{n}-{vid}.json")]  # fmt: skip
+                       "--id", str(vid), "--t0", repr(t0), "--phase", repr(phases[vid]), "--seconds", repr(seconds),
+                       "--diag-bytes", str(diag_bytes), "--tap-bytes", taps,
+                       "--out", str(tmp / f"floor-{n}-{vid}.json")]  # fmt: skip
             procs.append(subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         sampler = _ProcSampler(every_s=min(2.0, seconds / 8))
         sampler.start([p.pid for p in procs])
@@ -427,7 +433,9 @@ def bench_floor(n: int, seconds: float, diag_bytes: int, tap_bytes: list[int], t
     }
 
 
-def bench_scale(sizes: tuple[int, ...], seconds: float, out=print, tick_profile: bool = False) -> bool:
+def bench_scale(
+    sizes: tuple[int, ...], seconds: float, out=print, tick_profile: bool = False, aligned: bool = False
+) -> bool:
     import os
     import tempfile
 
@@ -475,6 +483,7 @@ def bench_scale(sizes: tuple[int, ...], seconds: float, out=print, tick_profile:
                     fleet=f"bench{n}",
                     on_start=on_start,
                     status_line=status,
+                    spread_phases=not aligned,
                 )
             finally:
                 os.environ.pop(tick_profile_mod.ENV, None)
@@ -498,7 +507,7 @@ def bench_scale(sizes: tuple[int, ...], seconds: float, out=print, tick_profile:
             if n == 32:
                 ok &= s["min_distance_ratio"] >= 0.98
             diag_bytes, tap_bytes = _payload_sizes(Path(tmp) / f"up-{n}" / "run.mcap", f"bench{n}")
-            floor = bench_floor(n, seconds, diag_bytes, tap_bytes, Path(tmp))
+            floor = bench_floor(n, seconds, diag_bytes, tap_bytes, Path(tmp), spread_phases=not aligned)
             floors.append((n, cpu, p50, floor, diag_bytes))
         out("")
         out(
@@ -782,12 +791,13 @@ def main(
     baseline: str | None = None,
     repeats: int = 3,
     tick_profile: bool = False,
+    aligned: bool = False,
 ) -> int:
     out = lambda line: print(line, flush=True)  # noqa: E731
     if what == "allocation":
         met = bench_allocation(samples, out)
     elif what == "scale":
-        met = bench_scale(sizes, seconds, out, tick_profile=tick_profile)
+        met = bench_scale(sizes, seconds, out, tick_profile=tick_profile, aligned=aligned)
     elif what == "recording":
         met = bench_recording(out, seconds=seconds, replay_seconds=replay_seconds)
     elif what == "put":

@@ -25,7 +25,17 @@ from bridge.vessel_state import VesselState, decode_state, encode_state
 PERIOD_S = 0.1
 
 
-def run(router: str, fleet: str, vid: int, t0: float, seconds: float, diag_bytes: int, tap_bytes, out: Path) -> None:
+def run(
+    router: str,
+    fleet: str,
+    vid: int,
+    t0: float,
+    seconds: float,
+    diag_bytes: int,
+    tap_bytes,
+    out: Path,
+    phase: float = 0.0,
+) -> None:
     import zenoh
 
     from bridge.zenoh_bus import client_config
@@ -46,7 +56,7 @@ def run(router: str, fleet: str, vid: int, t0: float, seconds: float, diag_bytes
         )
         k = max(0, int((time.time() - t0) / PERIOD_S) + 1)
         while k * PERIOD_S < seconds:
-            due = t0 + k * PERIOD_S
+            due = t0 + phase + k * PERIOD_S
             time.sleep(max(0.0, due - time.time()))
             while box:
                 arrived, payload = box.popleft()
@@ -81,13 +91,14 @@ def main(argv=None) -> int:
     parser.add_argument("--fleet", required=True)
     parser.add_argument("--id", type=int, required=True)
     parser.add_argument("--t0", type=float, required=True, help="the shared start, system time")
+    parser.add_argument("--phase", type=float, default=0.0, help="this process ticks at t0 + phase + k period")
     parser.add_argument("--seconds", type=float, required=True)
     parser.add_argument("--diag-bytes", type=int, default=900)
     parser.add_argument("--tap-bytes", default="70,80", help="comma list: sizes of the two MAVLink tap payloads")
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)
     taps = [int(v) for v in args.tap_bytes.split(",") if v]
-    run(args.router, args.fleet, args.id, args.t0, args.seconds, args.diag_bytes, taps, args.out)
+    run(args.router, args.fleet, args.id, args.t0, args.seconds, args.diag_bytes, taps, args.out, args.phase)
     return 0
 
 

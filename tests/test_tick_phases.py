@@ -1,0 +1,76 @@
+"""Tick phases: each hull of a realtime fleet has its control instants at t_k = k T + phase."""
+
+import math
+
+import numpy as np
+import pytest
+
+from bridge.clock import parse_clock
+from fleet.launch.launcher import on_grid, tick_phases
+from fleet.scenario import load_scenario
+from plant.config import PlantConfig, Resume, StartPose, load_plant_config, plant_config_toml
+from plant.hull import Hull
+from plant.sitl import hull_state, resume
+from vessel_models.loader import load_model
+
+
+def _hull(phase_s=0.0):
+    return Hull(load_model("milliampere").model, np.zeros(6), 0.1, 0.05, phase_s=phase_s)
+
+
+def test_the_phases_spread_over_the_first_half_period_in_whole_microseconds():
+    phases = tick_phases((3, 1, 7, 2), 0.1)
+    assert list(phases) == [3, 1, 7, 2]
+    assert list(phases.values()) == [0.0, 0.0125, 0.025, 0.0375]
+    assert all(round(p * 1e6) == p * 1e6 for p in tick_phases(tuple(range(1, 17)), 0.1).values())
+    assert max(tick_phases(tuple(range(1, 33)), 0.1).values()) < 0.05
+    assert set(tick_phases((1, 2, 3), 0.1, spread=False).values()) == {0.0}
+
+
+def test_a_hull_with_a_phase_stamps_every_instant_with_it_and_steps_the_same():
+    plain, shifted = _hull(), _hull(0.0375)
+    assert hull_state(shifted).sim_time_s == 0.0375  # its t_0: the agent starts that much after the fleet
+    for hull in (plain, shifted):
+        hull.apply(np.array([100.0, 100.0, 0.3, -0.2]))
+        for _ in range(7):
+            hull.advance()
+    assert shifted.x == plain.x  # the physics does not depend on where the clock's origin is
+    assert shifted.time_s == pytest.approx(0.7375) and round(shifted.time_s / 0.1) == 7
+
+
+def test_the_plant_config_carries_the_phase_and_refuses_one_of_half_a_period_or_more(tmp_path):
+    cfg = PlantConfig("milliampere", 2, StartPose(1.0, 2.0), phase_s=0.025)
+    path = tmp_path / "hull.toml"
+    path.write_text(plant_config_toml(cfg))
+    assert load_plant_config(path).phase_s == 0.025
+    assert load_scenario("crossing-milliampere").plant_config(1).phase_s == 0.0
+    for bad in (-0.01, 0.05, 0.2, math.nan):
+        with pytest.raises(ValueError, match="phase_s"):
+            PlantConfig("milliampere", 2, StartPose(1.0, 2.0), phase_s=bad)
+
+
+def test_a_resumed_hull_with_a_phase_keeps_it_on_the_fleet_clock():
+    # instants at t_k = k T + 0.03 s, last seen at t = 60.03 s, fleet started at unix 1000 at 4x:
+    # at unix 1017.01 (t = 68.04 s) the present period is step 680 (t = 68.03 s), and the next
+    # one ends at t = 68.13 s, unix 1000 + 68.13 / 4 = 1017.0325: 22.5 ms after now
+    state = Resume(60.03, (10.0, 20.0, 0.5, 1.0, 0.0, 0.0), fleet_start_unix=1000.0, command=(150.0, 150.0, 0.2, 0.2))
+    hull = _hull(0.03)
+    next_tick = resume(hull, state, parse_clock("realtime:4"), now_unix=1017.01, now_mono=500.0)
+    assert hull.step == 680 and hull.time_s == pytest.approx(68.03)
+    assert next_tick == pytest.approx(500.0225)
+
+
+def test_states_sampled_with_a_phase_are_carried_to_the_common_instants():
+    T, phase = 0.1, 0.025
+    t = np.arange(50) * T
+    truth = lambda s: np.column_stack(  # noqa: E731
+        [3.0 * s, 1.0 - 0.5 * s, (np.pi - 0.2 + 0.4 * s + np.pi) % (2 * np.pi) - np.pi, 0 * s + 3.0, 0 * s, 0 * s]
+    )
+    sampled = truth(t + phase)
+    grid = on_grid(sampled, phase, T)
+    # linear motion comes back exactly, the yaw across +-pi too
+    np.testing.assert_allclose(grid[1:, [0, 1, 3]], truth(t)[1:, [0, 1, 3]], atol=1e-12)
+    yaw_error = (grid[1:, 2] - truth(t)[1:, 2] + np.pi) % (2 * np.pi) - np.pi
+    assert np.max(np.abs(yaw_error)) < 1e-12 and np.all(np.abs(grid[:, 2]) <= np.pi)
+    assert np.array_equal(grid[0], sampled[0])  # t_0: every hull holds its start state until its first command
+    assert on_grid(sampled, 0.0, T) is sampled
