@@ -160,9 +160,10 @@ def register(sub) -> None:
         "scale: N vessels as processes at 1x "
         "(CPU, late ticks, peer latency, memory) and the lockstep real-time factor; recording: recorder "
         "throughput with 32 vessels at 1x and replay speed of a 10-minute 16-vessel recording; put: CPU of one "
-        "Zenoh put through a local router, plain and advanced (cached) publisher.",
+        "Zenoh put through a local router, plain and advanced (cached) publisher; sensitivity: how far the "
+        "simulator's trajectories move when one start coordinate moves by one unit in the last place.",
     )
-    bench.add_argument("what", choices=["allocation", "sim", "scale", "recording", "put"])
+    bench.add_argument("what", choices=["allocation", "sim", "scale", "recording", "put", "sensitivity"])
     bench.add_argument("--sizes", default="4,8,16,32", help="scale: fleet sizes (default 4,8,16,32)")
     bench.add_argument(
         "--seconds", type=arguments.positive_float, default=60.0, help="scale: simulated seconds per size (default 60)"

@@ -802,6 +802,11 @@ def main(
         met = bench_recording(out, seconds=seconds, replay_seconds=replay_seconds)
     elif what == "put":
         met = bench_put(out)
+    elif what == "sensitivity":
+        from fleet.studies.simbench import sensitivity
+
+        sensitivity(out)
+        return 0  # a measurement, no target
     else:
         from fleet.studies.simbench import BASELINE, bench_sim_against
 

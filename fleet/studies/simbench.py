@@ -177,3 +177,52 @@ def _report(trees: list[Tree], out) -> bool:
     )
     out(f"target: >= {TARGET_RATIO:g}x on both hulls with the same results")
     return same and min(ratios) >= TARGET_RATIO
+
+
+def sensitivity(
+    out=print, seeds: range = range(1000, 1010), duration_s: float = DURATION_S, hulls: tuple[str, ...] = HULLS
+) -> dict[str, list[float]]:
+    """How far the simulator's own trajectories move when one input moves by one unit in the last
+    place: each random encounter (as in the table above, braking rows and deadlock resolution) is
+    run twice, the second time with vessel 1's start north nudged to the next float. Prints the
+    largest position difference over the run per encounter; returns them by hull.
+
+    This is why a speed-up is held to the same trajectories to the bit (TOLERANCE_M): a change of
+    floating-point order is a change of that size, and the encounters amplify it to centimetres
+    and more, so no looser tolerance on trajectories tells a reordering from an error."""
+    from dataclasses import replace
+
+    from fleet.options import RunOptions
+    from fleet.scenario import load_scenario
+    from fleet.sim import simulate
+    from fleet.studies import encounters
+
+    options = RunOptions(barrier_rows="braking", deadlock_resolution=True)
+    worst: dict[str, list[float]] = {}
+    out(
+        f"sensitivity: random encounters (seeds {seeds[0]}-{seeds[-1]}, {SIZES[0]}-{SIZES[-1]} vessels), first "
+        f"{duration_s:g} s, run again with vessel 1's start north moved by one ulp"
+    )
+    out(f"{'hull':12s} {'encounter':34s} {'largest difference':>18s} {'at':>8s} {'at 60 s':>9s}")
+    with tempfile.TemporaryDirectory(prefix="cbf-sensitivity-") as tmp:
+        for hull in hulls:
+            for i, seed in enumerate(seeds):
+                name, text = encounters.random_encounter(hull, SIZES[i % len(SIZES)], seed)
+                path = Path(tmp) / f"{name}.toml"
+                path.write_text(text)
+                sc = replace(load_scenario(str(path)), duration_s=duration_s)
+                first = sc.vessels[0]
+                nudged_start = replace(first.start, north_m=float(np.nextafter(first.start.north_m, np.inf)))
+                nudged = replace(sc, vessels=(replace(first, start=nudged_start), *sc.vessels[1:]))
+                a, b = simulate(sc, options).x, simulate(nudged, options).x
+                gap = np.hypot(a[..., 0] - b[..., 0], a[..., 1] - b[..., 1]).max(axis=1)  # (T,): over vessels
+                worst.setdefault(hull, []).append(float(gap.max()))
+                at_60 = gap[min(len(gap) - 1, round(60.0 / sc.control_period_s))]
+                when = gap.argmax() * sc.control_period_s
+                out(f"{hull:12s} {name:34s} {gap.max():16.3g} m {when:6.1f} s {at_60:7.2g} m")
+    for hull, values in worst.items():
+        out(
+            f"{hull}: largest difference median {statistics.median(values):.3g} m, max {max(values):.3g} m "
+            f"over {len(values)} encounters"
+        )
+    return worst
