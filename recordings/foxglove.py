@@ -129,12 +129,21 @@ class FoxgloveChannels:
     """The Foxglove messages implied by each decoded record (``geometry``: the recording's
     ``vessels`` metadata, ``origin``: latitude and longitude of the scenario's NED origin)."""
 
-    def __init__(self, geometry: dict[int, VesselGeometry], d_min_m: float, origin=DEFAULT_ORIGIN) -> None:
+    def __init__(
+        self,
+        geometry: dict[int, VesselGeometry],
+        d_min_m: float,
+        origin=DEFAULT_ORIGIN,
+        period_s: float | None = None,
+    ) -> None:
         self.geometry = geometry
+        # with the control period, an instant is a step k: states stamped k T + phase (a realtime
+        # fleet's hulls tick at phases of their own) are carried to k T by their velocity
+        self.period_s = period_s if period_s is not None and period_s > 0 and math.isfinite(period_s) else None
         self.d_min_m = d_min_m
         self.origin = tuple(origin)
         self.ids = sorted(geometry)
-        self._pending: dict[int, dict[int, tuple[float, float]]] = {}  # instant (us) -> {vid: (north, east)}
+        self._pending: dict[int, dict[int, tuple[float, float]]] = {}  # instant (us, or step) -> {vid: (north, east)}
         self._last_instant = -1  # the newest instant a separation was given for
         self._outlines: dict[int, list[Point3]] = {}
         self._circle = self._ring(d_min_m / 2) if d_min_m > 0 else None
@@ -166,13 +175,20 @@ class FoxgloveChannels:
             metadata=[KeyValuePair(key="t_s", value=repr(float(t)))],  # the instant, in simulation time
         )
         out = [Message(f"foxglove/vessel/{vid}/location", LOCATION_SCHEMA, fix.encode())]
-        out.extend(self._separation(vid, t, north, east))
+        out.extend(self._separation(vid, t, north, east, v_north, v_east))
         return out
 
-    def _separation(self, vid: int, t: float, north: float, east: float) -> list[Message]:
+    def _separation(self, vid: int, t: float, north: float, east: float, v_north=None, v_east=None) -> list[Message]:
         if len(self.ids) < 2 or vid not in self.geometry:
             return []
-        key = round(t * 1e6)
+        if self.period_s is None:
+            key = round(t * 1e6)
+        else:
+            key = round(t / self.period_s)
+            ahead = t - key * self.period_s
+            if abs(ahead) > 1e-6 and _finite(v_north, v_east):  # the state is of k T + phase: back to k T
+                north, east = north - ahead * v_north, east - ahead * v_east
+            t = key * self.period_s
         if key <= self._last_instant:
             return []  # that instant is said already (a state published twice, t_0 at a start)
         held = self._pending.setdefault(key, {})
@@ -308,6 +324,15 @@ class FoxgloveChannels:
                 )
             )
         return arrows
+
+
+def period_from_metadata(run: dict[str, str]) -> float | None:
+    """The control period the recording's ``run`` metadata gives, or None."""
+    try:
+        period = float(run["control_period_s"])
+    except (KeyError, ValueError):
+        return None
+    return period if math.isfinite(period) and period > 0 else None
 
 
 def origin_from_metadata(run: dict[str, str]) -> tuple[float, float]:

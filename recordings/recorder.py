@@ -398,11 +398,12 @@ def record(
     writer.flush()  # the metadata is on disk before the first message
     channels = None
     if foxglove or foxglove_live is not None:  # what is served live is on record too
-        from .foxglove import FoxgloveChannels, origin_from_metadata
+        from .foxglove import FoxgloveChannels, origin_from_metadata, period_from_metadata
         from .replay import from_metadata
 
         rec = from_metadata(metadata or {}, Path(path))
-        channels = FoxgloveChannels(rec.geometry, rec.d_min_m, origin_from_metadata(rec.run))
+        origin, period = origin_from_metadata(rec.run), period_from_metadata(rec.run)
+        channels = FoxgloveChannels(rec.geometry, rec.d_min_m, origin, period)
         for topic, schema in channels.topics() if foxglove_live is not None else ():
             foxglove_live.declare(topic, schema)
     sink = SampleWriter(writer, fleet, on_record, foxglove=channels, foxglove_live=foxglove_live)

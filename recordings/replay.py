@@ -168,16 +168,37 @@ def _track(states: dict, diags: dict) -> Track:
 
 
 def min_distance_series(rec: Recording) -> tuple[np.ndarray, np.ndarray]:
-    """Smallest pairwise distance at every stamp that every vessel published a state for."""
+    """Smallest pairwise distance at every stamp of the first vessel's states where every vessel
+    has a state at that stamp or one on either side of it, less than 1.5 periods apart (linear
+    between the two: a realtime fleet's hulls tick at phases of their own, so their stamps
+    differ; docs/design.md "Tick phases")."""
     tracks = [tr for tr in rec.tracks.values() if tr.t_state.size]
     if len(tracks) < 2:
         return np.zeros(0), np.zeros(0)
     keys = [np.round(tr.t_state * 1e6).astype(np.int64) for tr in tracks]
-    common = keys[0]
-    for k in keys[1:]:
-        common = np.intersect1d(common, k)
-    pos = np.stack([tr.ne[np.searchsorted(k, common)] for tr, k in zip(tracks, keys, strict=True)], axis=1)
-    return common * 1e-6, smallest_pairwise(pos)
+    steps = np.diff(keys[0])
+    gap = 1.5 * float(np.median(steps)) if steps.size else 0.0
+    pos = np.stack([_positions_at(k, tr.ne, keys[0], gap) for tr, k in zip(tracks, keys, strict=True)], axis=1)
+    whole = np.isfinite(pos).all(axis=(1, 2))
+    return keys[0][whole] * 1e-6, smallest_pairwise(pos[whole])
+
+
+def _positions_at(stamps_us: np.ndarray, ne: np.ndarray, at_us: np.ndarray, gap_us: float) -> np.ndarray:
+    """(len(at_us), 2) positions at the instants ``at_us``: the sample at that stamp, or linear
+    between the samples on either side if they are at most ``gap_us`` apart; NaN otherwise."""
+    n = len(stamps_us)
+    out = np.full((len(at_us), 2), np.nan)
+    hi = np.searchsorted(stamps_us, at_us)  # the first sample at or after each instant
+    exact = (hi < n) & (stamps_us[np.minimum(hi, n - 1)] == at_us)
+    out[exact] = ne[hi[exact]]
+    between = ~exact & (hi > 0) & (hi < n)
+    lo_b, hi_b = hi[between] - 1, hi[between]
+    span = (stamps_us[hi_b] - stamps_us[lo_b]).astype(float)
+    w = (at_us[between] - stamps_us[lo_b]) / span
+    carried = ne[lo_b] + w[:, None] * (ne[hi_b] - ne[lo_b])
+    carried[span > gap_us] = np.nan
+    out[between] = carried
+    return out
 
 
 def smallest_pairwise(pos: np.ndarray) -> np.ndarray:

@@ -74,3 +74,48 @@ def test_states_sampled_with_a_phase_are_carried_to_the_common_instants():
     assert np.max(np.abs(yaw_error)) < 1e-12 and np.all(np.abs(grid[:, 2]) <= np.pi)
     assert np.array_equal(grid[0], sampled[0])  # t_0: every hull holds its start state until its first command
     assert on_grid(sampled, 0.0, T) is sampled
+
+
+def test_the_replay_takes_the_smallest_distance_across_vessels_of_different_phases():
+    from pathlib import Path
+
+    from recordings.replay import Recording, Track, min_distance_series
+
+    def track(stamps, north):
+        stamps = np.asarray(stamps, dtype=float)
+        ne = np.column_stack([north(stamps), np.zeros_like(stamps)])
+        empty = np.zeros((0, 6))
+        return Track(stamps, ne, np.zeros(0), empty, empty, empty[:, :3], np.zeros(0), np.zeros(0), {}, {})
+
+    k = np.arange(20)
+    a = track(k * 0.1, lambda t: 2.0 * t)  # phase 0, 2 m/s north
+    b = track(k * 0.1 + 0.025, lambda t: 30.0 - 3.0 * t)  # phase 25 ms, 3 m/s south
+    rec = Recording(Path("x.mcap"), {}, {}, {1: a, 2: b}, 0, 10.0)
+    t, d = min_distance_series(rec)
+    # the first vessel's stamps from the second's first sample on, the second carried to them
+    np.testing.assert_allclose(t, k[1:] * 0.1, atol=1e-9)
+    np.testing.assert_allclose(d, np.abs(30.0 - 5.0 * t), atol=1e-9)
+    # a gap of more than 1.5 periods in one vessel's states is not bridged
+    gappy = track(np.delete(k, [8, 9, 10]) * 0.1 + 0.025, lambda t: 30.0 - 3.0 * t)
+    t_gap, _ = min_distance_series(Recording(Path("x.mcap"), {}, {}, {1: a, 2: gappy}, 0, 10.0))
+    assert 0.9 in np.round(t, 6) and not np.any(np.isclose(t_gap, 0.9)) and np.any(np.isclose(t_gap, 1.2))
+
+
+def test_the_live_separation_joins_the_states_of_one_step_across_phases():
+    import json
+
+    from recordings.foxglove import FoxgloveChannels, period_from_metadata
+    from recordings.replay import VesselGeometry
+
+    geo = VesselGeometry(length_m=5.0, beam_m=2.8, thrusters_xy_m=[[-1.8, 0.0], [1.8, 0.0]], f_max_n=500.0,
+                         d_min_m=10.0, goal=[50.0, 0.0, 0.0])  # fmt: skip
+    ch = FoxgloveChannels({1: geo, 2: geo}, 10.0, period_s=period_from_metadata({"control_period_s": "0.1"}))
+    state = lambda vid, t, north, v_north: {  # noqa: E731
+        "id": vid, "seq": 0, "stamp_s": t, "north_m": north, "east_m": 0.0, "v_north_m_s": v_north, "v_east_m_s": 0.0
+    }  # fmt: skip
+    assert [m.topic for m in ch.on_state(1, state(1, 1.0, 10.0, 2.0), 0)] == ["foxglove/vessel/1/location"]
+    out = ch.on_state(2, state(2, 1.0375, 30.0, -4.0), 0)  # the same step, 37.5 ms later on its hull's clock
+    sep = json.loads(out[-1].data)
+    # vessel 2 was at 30.15 m at t = 1.0: 20.15 m from vessel 1
+    assert sep["t_s"] == pytest.approx(1.0) and sep["min_distance_m"] == pytest.approx(20.15, abs=1e-9)
+    assert period_from_metadata({}) is None and period_from_metadata({"control_period_s": "nan"}) is None
