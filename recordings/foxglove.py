@@ -326,15 +326,6 @@ class FoxgloveChannels:
         return arrows
 
 
-def period_from_metadata(run: dict[str, str]) -> float | None:
-    """The control period the recording's ``run`` metadata gives, or None."""
-    try:
-        period = float(run["control_period_s"])
-    except (KeyError, ValueError):
-        return None
-    return period if math.isfinite(period) and period > 0 else None
-
-
 def origin_from_metadata(run: dict[str, str]) -> tuple[float, float]:
     """The scenario's geodetic origin as the recording's ``run`` metadata says (default: Trondheim)."""
     try:

@@ -10,6 +10,7 @@ written first, whatever the viewer does.
 
 from __future__ import annotations
 
+import math
 import time
 from pathlib import Path
 
@@ -34,7 +35,10 @@ class LiveView:
         self.interval_s = interval_s
         self._states: dict[int, list] = {}
         self._diags: dict[int, list] = {}
-        self._positions: dict[int, dict[int, tuple[float, float]]] = {}  # stamp (us) -> {vid: (n, e)}
+        # instant -> {vid: (n, e)}: a step k with the control period (each state carried back to
+        # k T by its velocity: a realtime fleet's hulls tick at phases of their own), else a stamp in us
+        self._positions: dict[int, dict[int, tuple[float, float]]] = {}
+        self.period_s = rp.period_from_metadata(run)
         self._paths: dict[int, list] = {}
         self._last_send = time.monotonic()
         self.sent_batches = 0
@@ -52,9 +56,11 @@ class LiveView:
     def send(self) -> None:
         self._last_send = time.monotonic()
         for vid in sorted(set(self._states) | set(self._diags)):
-            states = {
-                round(r["stamp_s"] * 1e6): (r["stamp_s"], r["north_m"], r["east_m"]) for r in self._states.pop(vid, [])
-            }
+            records = self._states.pop(vid, [])
+            states = {round(r["stamp_s"] * 1e6): (r["stamp_s"], r["north_m"], r["east_m"]) for r in records}
+            for r in records:
+                key, at = self._instant(r)
+                self._positions.setdefault(key, {})[vid] = at
             diags = {round(r["t"] * 1e6): r for r in self._diags.pop(vid, [])}
             if vid not in self.rec.geometry:
                 self.rec.geometry[vid] = rp.VesselGeometry(d_min_m=self.rec.d_min_m)
@@ -63,7 +69,6 @@ class LiveView:
             if track.t_state.size:
                 path = self._paths.setdefault(vid, [])
                 for t, n, e in zip(track.t_state, track.ne[:, 0], track.ne[:, 1], strict=True):
-                    self._positions.setdefault(round(t * 1e6), {})[vid] = (n, e)
                     if not path or t - path[-1][0] >= 1.0:
                         path.append((t, n, e))
                 self._send_path(vid, float(track.t_state[-1]), track.ne[-1])
@@ -77,13 +82,26 @@ class LiveView:
         self.stream.set_time("sim_time", duration=t)
         self.stream.log(f"map/trails/{vid}", rr.LineStrips2D([pts], colors=[rp.colour(vid)], radii=0.12))
 
+    def _instant(self, r: dict) -> tuple[int, tuple[float, float]]:
+        """The instant a state belongs to and the vessel's position then."""
+        t, n, e = r["stamp_s"], r["north_m"], r["east_m"]
+        if self.period_s is None:
+            return round(t * 1e6), (n, e)
+        k = round(t / self.period_s)
+        ahead = t - k * self.period_s
+        vn, ve = r.get("v_north_m_s"), r.get("v_east_m_s")
+        if abs(ahead) > 1e-6 and all(isinstance(v, (int, float)) and math.isfinite(v) for v in (vn, ve)):
+            n, e = n - ahead * vn, e - ahead * ve
+        return k, (n, e)
+
     def _send_distances(self) -> None:
         expected = set(self.rec.geometry)
         done = sorted(k for k, v in self._positions.items() if set(v) >= expected)
         if not done or len(expected) < 2:
             return
         pos = np.array([[self._positions[key][v] for v in sorted(expected)] for key in done])
-        t, dmin = np.array(done) * 1e-6, rp.smallest_pairwise(pos)
+        t = np.array(done) * (1e-6 if self.period_s is None else self.period_s)
+        dmin = rp.smallest_pairwise(pos)
         for key in [k for k in self._positions if k <= done[-1]]:
             del self._positions[key]
         rp._scalars("plots/distance/min", t, dmin, self.stream)

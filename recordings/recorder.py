@@ -398,8 +398,8 @@ def record(
     writer.flush()  # the metadata is on disk before the first message
     channels = None
     if foxglove or foxglove_live is not None:  # what is served live is on record too
-        from .foxglove import FoxgloveChannels, origin_from_metadata, period_from_metadata
-        from .replay import from_metadata
+        from .foxglove import FoxgloveChannels, origin_from_metadata
+        from .replay import from_metadata, period_from_metadata
 
         rec = from_metadata(metadata or {}, Path(path))
         origin, period = origin_from_metadata(rec.run), period_from_metadata(rec.run)

@@ -93,6 +93,15 @@ class Recording:
         return max((float(tr.t_state[-1]) for tr in self.tracks.values() if tr.t_state.size), default=0.0)
 
 
+def period_from_metadata(run: dict[str, str]) -> float | None:
+    """The control period the recording's ``run`` metadata gives, or None."""
+    try:
+        period = float(run["control_period_s"])
+    except (KeyError, ValueError):
+        return None
+    return period if math.isfinite(period) and period > 0 else None
+
+
 def from_metadata(metadata: dict[str, dict[str, str]], path: Path, tracks=None, messages: int = 0) -> Recording:
     """A recording's run metadata, vessel geometry and d_min (what the replay and the live view draw from)."""
     run = metadata.get("run", {})

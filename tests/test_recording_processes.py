@@ -300,9 +300,11 @@ def _live_frame(saved: Path):
 
 
 @pytest.mark.filterwarnings("ignore:RRD file has no footer")  # a streamed .rrd has none; reading it whole is fine
-def test_live_view_streams_to_a_rerun_server(tmp_path):
+@pytest.mark.parametrize("clock", ["lockstep", "realtime:4"])
+def test_live_view_streams_to_a_rerun_server(tmp_path, clock):
     """fleet up --rerun-url: a headless Rerun server that saves what it receives gets the same
-    entities the replay makes, every step of the distance series included.
+    entities the replay makes, every step of the distance series included (in realtime, whose
+    hulls tick at phases of their own, every step that all vessels published a state for).
 
     The server streams to its file as data arrives; the test reads the file until it holds the
     whole run (deadline 60 s) and does not depend on how the server shuts down (it has been
@@ -321,8 +323,9 @@ def test_live_view_streams_to_a_rerun_server(tmp_path):
         wait_for_tcp(port, time.monotonic() + 30)
         scenario = _short(tmp_path, duration_s=20.0)
         live = ["--rerun-url", f"rerun+http://127.0.0.1:{port}/proxy"]
+        command = [*FLEET, "up", str(scenario), "--out", str(tmp_path / "up"), "--quiet", "--fleet", "live"]
         proc = subprocess.run(
-            [*FLEET, "up", str(scenario), "--out", str(tmp_path / "up"), "--quiet", "--fleet", "live", *live],
+            [*command, "--clock", clock, *live],
             capture_output=True,
             text=True,
             timeout=300,
@@ -333,7 +336,7 @@ def test_live_view_streams_to_a_rerun_server(tmp_path):
         while time.monotonic() < deadline:
             frame = _live_frame(saved)
             names = [] if frame is None else [c for c in frame.columns if c.startswith("/plots/distance/min:")]
-            if names and frame[names[0]].notna().sum() >= 201:
+            if names and frame[names[0]].notna().sum() >= (201 if clock == "lockstep" else 190):
                 break
             time.sleep(0.5)
     finally:
@@ -344,7 +347,8 @@ def test_live_view_streams_to_a_rerun_server(tmp_path):
     for vid in (1, 2, 3, 4):
         assert {f"/map/vessels/{vid}", f"/map/vessels/{vid}/thrusters", f"/map/trails/{vid}"} <= entities
     name = next(c for c in frame.columns if c.startswith("/plots/distance/min:") and c.endswith("scalars"))
-    assert frame[name].notna().sum() == 201  # every step of the 20 s run
+    steps = frame[name].notna().sum()
+    assert steps == 201 if clock == "lockstep" else 190 <= steps <= 201  # (nearly) every step of the 20 s run
     assert leftovers(str(tmp_path)) == []
 
 

@@ -104,8 +104,8 @@ def test_the_replay_takes_the_smallest_distance_across_vessels_of_different_phas
 def test_the_live_separation_joins_the_states_of_one_step_across_phases():
     import json
 
-    from recordings.foxglove import FoxgloveChannels, period_from_metadata
-    from recordings.replay import VesselGeometry
+    from recordings.foxglove import FoxgloveChannels
+    from recordings.replay import VesselGeometry, period_from_metadata
 
     geo = VesselGeometry(length_m=5.0, beam_m=2.8, thrusters_xy_m=[[-1.8, 0.0], [1.8, 0.0]], f_max_n=500.0,
                          d_min_m=10.0, goal=[50.0, 0.0, 0.0])  # fmt: skip
