@@ -364,3 +364,10 @@ def test_an_agent_that_exits_without_its_final_record_does_not_keep_fleet_up_wai
     assert _finished_silently(procs, set(), exited_at, 100.0) == []  # just noticed: give it time
     assert _finished_silently(procs, {3}, exited_at, 200.0) == []  # its record came
     assert _finished_silently(procs, set(), exited_at, 100.0 + FINAL_RECORD_WAIT_S + 0.1) == [3]
+    # on a slow host the final record can still be queued behind others: the wait runs only while
+    # nothing is queued
+    exited_at.clear()
+    assert _finished_silently(procs, set(), exited_at, 100.0) == []
+    assert _finished_silently(procs, set(), exited_at, 100.0 + FINAL_RECORD_WAIT_S + 0.1, backlog=True) == []
+    assert _finished_silently(procs, set(), exited_at, 100.0 + FINAL_RECORD_WAIT_S + 0.2) == []
+    assert _finished_silently(procs, set(), exited_at, 100.0 + 2 * FINAL_RECORD_WAIT_S + 0.2) == [3]

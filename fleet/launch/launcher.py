@@ -471,15 +471,23 @@ DIAG_END_SLACK_S = 60.0
 FINAL_RECORD_WAIT_S = 5.0
 
 
-def _finished_silently(procs: Fleet, done: set[int], exited_at: dict[int, float], now: float) -> list[int]:
-    """Agents that exited normally FINAL_RECORD_WAIT_S ago and whose final record has not come (lost
-    on the way, or refused): without this, fleet up would wait for it for ever."""
+def _finished_silently(
+    procs: Fleet, done: set[int], exited_at: dict[int, float], now: float, backlog: bool = False
+) -> list[int]:
+    """Agents that exited normally and whose final record has not come (lost on the way, or
+    refused) FINAL_RECORD_WAIT_S after they exited: without this, fleet up would wait for it for
+    ever. ``backlog``: diagnostics are still queued for fleet up to read; the wait runs only while
+    there are none (on a slow host the final records can be that far behind the exits)."""
     out = []
     for child in procs.children:
         if not child.name.startswith("agent-") or child.proc.poll() != 0:
             continue
         vid = int(child.name.split("-")[1])
-        if vid not in done and now - exited_at.setdefault(vid, now) > FINAL_RECORD_WAIT_S:
+        if vid in done:
+            continue
+        if backlog:
+            exited_at[vid] = now
+        elif now - exited_at.setdefault(vid, now) > FINAL_RECORD_WAIT_S:
             out.append(vid)
     return out
 
@@ -510,6 +518,7 @@ def _observe(
     newest = {vid: max(r, default=-1) for vid, r in records.items()}  # each vessel's newest step on record
     died: list[str] = []
     exited_at: dict[int, float] = {}
+    backlog = False  # the last read found a diagnostics record: more may be queued
     last_progress = -1
     refused = RateLimitedLog("fleet.launch", "fleet up")
     with zenoh.open(config) as session:
@@ -547,7 +556,7 @@ def _observe(
                     if reason not in died:
                         died.append(reason)
                         done.add(int(child.name.split("-")[1]))  # the others go on without it
-                for vid in _finished_silently(procs, done, exited_at, time.monotonic()):
+                for vid in _finished_silently(procs, done, exited_at, time.monotonic(), backlog):
                     died.append(f"agent-{vid} exited, but its final record never reached fleet up")
                     done.add(vid)
                 while (st := states.try_recv()) is not None:
@@ -559,6 +568,7 @@ def _observe(
                     shared["start_at"] = start_at
                     clock_pub.put(f"start {start_at!r}".encode())
                 sample = sub.try_recv()
+                backlog = sample is not None
                 if sample is None:
                     time.sleep(0.002)
                     continue
