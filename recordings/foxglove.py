@@ -49,7 +49,7 @@ from foxglove.messages import (
 
 from .geodesy import DEFAULT_ORIGIN, ned_to_geodetic
 from .mcap_file import Schema
-from .replay import VesselGeometry, colour
+from .replay import VesselGeometry, colour, state_instant
 
 WORLD = "world"
 MAX_PENDING_INSTANTS = 64  # instants held while waiting for every vessel's state of that instant
@@ -181,14 +181,7 @@ class FoxgloveChannels:
     def _separation(self, vid: int, t: float, north: float, east: float, v_north=None, v_east=None) -> list[Message]:
         if len(self.ids) < 2 or vid not in self.geometry:
             return []
-        if self.period_s is None:
-            key = round(t * 1e6)
-        else:
-            key = round(t / self.period_s)
-            ahead = t - key * self.period_s
-            if abs(ahead) > 1e-6 and _finite(v_north, v_east):  # the state is of k T + phase: back to k T
-                north, east = north - ahead * v_north, east - ahead * v_east
-            t = key * self.period_s
+        key, t, (north, east) = state_instant(self.period_s, t, north, east, v_north, v_east)
         if key <= self._last_instant:
             return []  # that instant is said already (a state published twice, t_0 at a start)
         held = self._pending.setdefault(key, {})

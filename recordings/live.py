@@ -10,7 +10,6 @@ written first, whatever the viewer does.
 
 from __future__ import annotations
 
-import math
 import time
 from pathlib import Path
 
@@ -84,15 +83,10 @@ class LiveView:
 
     def _instant(self, r: dict) -> tuple[int, tuple[float, float]]:
         """The instant a state belongs to and the vessel's position then."""
-        t, n, e = r["stamp_s"], r["north_m"], r["east_m"]
-        if self.period_s is None:
-            return round(t * 1e6), (n, e)
-        k = round(t / self.period_s)
-        ahead = t - k * self.period_s
-        vn, ve = r.get("v_north_m_s"), r.get("v_east_m_s")
-        if abs(ahead) > 1e-6 and all(isinstance(v, (int, float)) and math.isfinite(v) for v in (vn, ve)):
-            n, e = n - ahead * vn, e - ahead * ve
-        return k, (n, e)
+        key, _, at = rp.state_instant(
+            self.period_s, r["stamp_s"], r["north_m"], r["east_m"], r.get("v_north_m_s"), r.get("v_east_m_s")
+        )
+        return key, at
 
     def _send_distances(self) -> None:
         expected = set(self.rec.geometry)

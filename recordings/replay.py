@@ -102,6 +102,21 @@ def period_from_metadata(run: dict[str, str]) -> float | None:
     return period if math.isfinite(period) and period > 0 else None
 
 
+def state_instant(
+    period_s: float | None, t: float, north: float, east: float, v_north=None, v_east=None
+) -> tuple[int, float, tuple[float, float]]:
+    """The instant a vessel state belongs to, as (key, time, (north, east) then). With the control
+    period the key is the step k and a state stamped k T + phase (a realtime fleet's hulls tick at
+    phases of their own) is carried back to k T by its velocity; without it, the stamp in us."""
+    if period_s is None:
+        return round(t * 1e6), t, (north, east)
+    k = round(t / period_s)
+    ahead = t - k * period_s
+    if abs(ahead) > 1e-6 and all(isinstance(v, (int, float)) and math.isfinite(v) for v in (v_north, v_east)):
+        north, east = north - ahead * v_north, east - ahead * v_east
+    return k, k * period_s, (north, east)
+
+
 def from_metadata(metadata: dict[str, dict[str, str]], path: Path, tracks=None, messages: int = 0) -> Recording:
     """A recording's run metadata, vessel geometry and d_min (what the replay and the live view draw from)."""
     run = metadata.get("run", {})
