@@ -119,12 +119,16 @@ def test_a_hull_frozen_and_continued_catches_up_with_the_fleet_and_is_heard_agai
 
 def test_a_recorder_and_then_the_router_killed_and_started_again_lose_nothing_on_record(tmp_path):
     """The recorder dies at 30 s and comes back a wall second later, writing run-2.mcap, which
-    begins with what the vessels' caches hold; the router dies at 60 s and comes back a wall
+    begins with what the vessels' caches hold; the router dies at 150 s and comes back a wall
     second later, and the vessels go on deaf meanwhile (the silent-peer rule). The two files,
-    joined, hold every message every agent published, and the second recorder names the outage."""
+    joined, hold every message every agent published, and the second recorder names the outage.
+
+    The second recorder must be up before the router goes: a recorder takes 3-4 wall seconds to
+    start on a slow host, and with the router killed at 60 s (3.75 wall s after the recorder, at
+    8x) it sometimes was not, and saw no outage. 150 s leaves 15 wall seconds."""
     faults = (
         Fault("kill", process="recorder", from_s=30.0, restart_after_s=1.0),
-        Fault("kill", process="router", from_s=60.0, restart_after_s=1.0),
+        Fault("kill", process="router", from_s=150.0, restart_after_s=1.0),
     )
     fleet = "rt"
     sc = replace(_crossing("milliampere", faults[0]), faults=faults)
@@ -132,6 +136,9 @@ def test_a_recorder_and_then_the_router_killed_and_started_again_lose_nothing_on
     _judge(run, tmp_path)
     assert [e["process"] for e in run.faults] == ["recorder", "router"]
     assert all(e["back_after_s"] >= 1.0 for e in run.faults)
+    router_killed_unix = run.faults[1]["back_unix"] - run.faults[1]["back_after_s"]
+    recorder_ready_unix = (tmp_path / "up" / "recorder.ready").stat().st_mtime
+    assert recorder_ready_unix < router_killed_unix, "the second recorder was not up when the router was killed"
     assert [p.name for p in run.recordings] == ["run.mcap", "run-2.mcap"] and run.recorder_exit == 0
     assert run.diagnostics_unrecovered == 0
     counts = recorded_counts(run.recordings, fleet, {})
