@@ -27,6 +27,7 @@ import argparse
 import logging
 import math
 import sys
+import threading
 import time
 from collections import deque
 
@@ -69,6 +70,7 @@ INBOX_KEYS = 1024  # keys the agent keeps a queue for (peer mode without access 
 
 BUSY_WAIT_S = 0.005  # the wait for a hull frame while the loop has other things to look at
 IDLE_WAIT_S = 0.1  # the longest wait when nothing but a frame can be due: how soon a stop is noticed
+LOCKSTEP_LOOK_S = 0.05  # lockstep, waiting for peers: how soon a stop is noticed (a peer's state wakes it at once)
 
 
 def run_agent(
@@ -121,6 +123,7 @@ def run_agent(
         # time is taken when the sample arrives, not when the loop gets round to it.
         # one queue per key, so that a peer that floods us pushes out only its own states
         inboxes: dict[str, deque[tuple[float, bytes]]] = {}
+        arrived = threading.Event()  # set by every peer sample: lockstep waits on it, not on a timer
 
         def on_sample(sample) -> None:
             with prof.part("peer callback"):
@@ -138,6 +141,7 @@ def run_agent(
                 box.popleft()
                 node.counters.inbox_overflow += 1
             box.append((time.monotonic(), sample.payload.to_bytes()))
+            arrived.set()
 
         # not our own puts (the session would hand them back): one callback fewer per tick
         sub = session.declare_subscriber(all_states_key(cfg.fleet), on_sample, allowed_origin=zenoh.Locality.REMOTE)
@@ -195,15 +199,14 @@ def run_agent(
         limits = mp.ThrustLimits(node.model.limits.f_min_n, node.model.limits.f_max_n)
 
         def wait_s(beat_at: float) -> float:
-            """How long the loop may wait for a hull frame. Realtime and running: until the heartbeat
-            or a delayed own state is due, at most IDLE_WAIT_S (a frame wakes it at once; peers'
-            states are taken when it acts). Before the start (its grant comes over Zenoh) and in
-            lockstep (waiting for the hull's reply): briefly."""
-            if clock.lockstep or not node.started:
+            """How long the loop may wait for a hull frame. Running: until the heartbeat is due, or
+            in realtime a delayed own state, at most IDLE_WAIT_S (a frame wakes it at once; peers'
+            states are taken when it acts). Before the start (its grant comes over Zenoh): briefly."""
+            if not node.started:
                 return BUSY_WAIT_S
             now = time.monotonic()
             wait = min(IDLE_WAIT_S, beat_at - now)
-            if (due := node.own_link.next_due()) is not None:
+            if not clock.lockstep and (due := node.own_link.next_due()) is not None:
                 wait = min(wait, due - now)
             return max(0.0, wait)
 
@@ -288,12 +291,16 @@ def run_agent(
                     with prof.part("peer states"):
                         node.deliver(time.monotonic(), node.now_sim())
                 if clock.lockstep:
+                    # blocked until a peer's sample comes (cleared before the drain, so one that
+                    # comes during it wakes the next wait): a timer that woke every half
+                    # millisecond cost each waiting agent CPU the ones still computing needed
                     deadline = time.monotonic() + peer_wait_s
-                    while node.missing_peers(tick.t) and time.monotonic() < deadline:
-                        if stop.is_set() or orphaned():
-                            break
+                    while (left := deadline - time.monotonic()) > 0:
+                        arrived.clear()
                         drain()
-                        time.sleep(0.0005)
+                        if not node.missing_peers(tick.t) or stop.is_set() or orphaned():
+                            break
+                        arrived.wait(min(left, LOCKSTEP_LOOK_S))
                     if stop.is_set() or orphaned():
                         break  # told to stop, or fleet up is gone: not a peer's fault
                     if missing := node.missing_peers(tick.t):
