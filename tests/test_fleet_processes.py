@@ -230,6 +230,12 @@ def test_realtime_fleet_is_safe_and_reports_deadline_misses(tmp_path):
     counted = sum(final["counters"]["deadline_misses"] for final in run.final.values())
     assert run.deadline_misses <= counted <= run.deadline_misses + run.carried_ticks
     assert run.carried_ticks < 0.2 * run.result.x.shape[0] * 4
+    # what fleet up says of the timing: the same misses, over the records it holds, and every
+    # agent measured its peers' states on arrival
+    timing = run.timing(parse_clock("realtime:5"))
+    assert run.ticks_on_record + run.carried_ticks >= run.result.x.shape[0] * 4 - 4
+    assert timing["late_tick_percent"] == round(100 * run.deadline_misses / run.ticks_on_record, 3)
+    assert 0 < timing["peer_latency_p50_ms"] <= timing["peer_latency_p99_ms"]
     # the realtime run approximates the lockstep one: same encounter, the same places at 60 s
     # give or take the timing (measured 0.02-0.64 m at 5x on a loaded 2-core machine; at 10x,
     # on a day this machine ran 40 % slower, up to 2.3 m: that is why this runs at 5x)

@@ -12,6 +12,17 @@ from bridge.config import ConfigError
 from fleet.cli.common import EXIT_FAILED_RUN, options_from, report, run_options, scenario_from
 
 
+def timing_line(timing: dict) -> str:
+    """fleet up's line on a realtime run's timing (FleetRun.timing)."""
+    line = f"  timing: {timing['late_tick_percent']:.2f} % of ticks late"
+    if timing["peer_latency_p50_ms"] is not None:
+        line += (
+            f", peer states {timing['peer_latency_p50_ms']:.1f} ms old on arrival (median), "
+            f"{timing['peer_latency_p99_ms']:.1f} ms (99th percentile)"
+        )
+    return line + ("" if timing["kept_up"] else "; the host did not keep up")
+
+
 def register(sub) -> None:
     up = sub.add_parser(
         "up",
@@ -130,11 +141,21 @@ def run_up(args: argparse.Namespace) -> int:
         },
         faults=run.faults,
         diagnostics_unrecovered=run.diagnostics_unrecovered,
+        timing=run.timing(clock),
     )
     if run.died:
         summary["success"] = False
     write_run(run.result, summary, args.out)
     code = report(summary, scenario, wall, args.out, args.json)
+    if (timing := summary["timing"]) is not None and not args.json:
+        print(timing_line(timing))
+    if timing is not None and not timing["kept_up"]:
+        print(
+            f"fleet up: WARNING: this host did not keep up with {len(scenario.vessels)} vessels at {clock}: the "
+            "vessels acted on states the host had made old, so this is not what the fleet does in real time; "
+            "run fewer vessels, a slower clock (e.g. realtime:0.5) or --clock lockstep",
+            file=sys.stderr,
+        )
     for reason in run.died:
         print(f"fleet up: {reason}; the run went on without it", file=sys.stderr)
     if len(run.recordings) > 1 and not args.json:

@@ -19,6 +19,7 @@ import random
 import shutil
 import signal
 import socket
+import statistics
 import subprocess
 import sys
 import time
@@ -44,6 +45,10 @@ from vehicle_agent.core.allocation import AllocationStatus
 
 GRACE_S = 3.0
 START_LEAD_S = 0.5  # how far ahead of the grant the fleet-wide start instant lies
+# a realtime run kept up with its clock: at most this fraction of late ticks, and the peers' states
+# at most this many control periods old on arrival (the median); FleetRun.timing
+KEPT_UP_LATE_FRACTION = 0.01
+KEPT_UP_P50_PERIODS = 1.0
 
 
 class ChildDied(RuntimeError):
@@ -113,6 +118,32 @@ class FleetRun:
     recordings: list[Path] = field(default_factory=list)  # every file: more than one if the recorder restarted
     faults: list[dict] = field(default_factory=list)  # what the fault schedule did (fleet.launch.faults)
     diagnostics_unrecovered: int = 0  # diagnostics records Zenoh's recovery knows were lost on the way to fleet up
+    ticks_on_record: int = 0  # diagnostics records fleet up holds (one per agent and control period)
+
+    def timing(self, clock: Clock) -> dict | None:
+        """Realtime: whether the host kept up with the fleet (None in lockstep, which has no
+        deadlines). Late ticks are commands that left more than a period after their state came;
+        the peer latency is a peer's state's age in wall time when it reached an agent, the median
+        of the agents' medians and the largest of their 99th percentiles. More than
+        KEPT_UP_LATE_FRACTION late, or a median above KEPT_UP_P50_PERIODS control periods (of wall
+        time: at realtime:8 a period is 12.5 ms), and the vessels acted on states the host had
+        made old: the run is not what the fleet does in real time (docs/results.md: 32 vessels
+        on two cores came within 0.91 d_min that way, their states seconds old). The tail is
+        reported and not judged: a 99th percentile of a few periods comes with any busy host."""
+        if clock.lockstep:
+            return None
+        period_ms = 1e3 * clock.period_wall(self.result.scenario.control_period_s)
+        lat = [r["peer_latency_ms"] for r in self.final.values() if "peer_latency_ms" in r]
+        p50 = statistics.median(v["p50"] for v in lat) if lat else None
+        p99 = max(v["p99"] for v in lat) if lat else None
+        late = self.deadline_misses / self.ticks_on_record if self.ticks_on_record else 0.0
+        kept_up = late <= KEPT_UP_LATE_FRACTION and (p50 is None or p50 <= KEPT_UP_P50_PERIODS * period_ms)
+        return {
+            "late_tick_percent": round(100.0 * late, 3),
+            "peer_latency_p50_ms": None if p50 is None else round(p50, 2),
+            "peer_latency_p99_ms": None if p99 is None else round(p99, 2),
+            "kept_up": kept_up,
+        }
 
 
 @dataclass
@@ -367,6 +398,7 @@ def run_fleet(
         recordings=recordings,
         faults=[e.summary() for e in schedule.events],
         diagnostics_unrecovered=shared["unrecovered"],
+        ticks_on_record=sum(len(per_vessel) for per_vessel in records.values()),
     )
 
 

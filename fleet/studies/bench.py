@@ -493,9 +493,9 @@ def bench_scale(
             s = summarize(run.result)
             cpu = sampler.cpu_cores_between(marks.get("first", 0.0), marks.get("last", 0.0))
             ticks = n * round(seconds / sc.control_period_s)
-            lat = [r["peer_latency_ms"] for r in run.final.values() if "peer_latency_ms" in r]
-            p50 = statistics.median(v["p50"] for v in lat) if lat else float("nan")
-            p99 = max(v["p99"] for v in lat) if lat else float("nan")
+            timing = run.timing(parse_clock("realtime"))  # the peer latency as fleet up reports it
+            p50 = timing["peer_latency_p50_ms"] if timing["peer_latency_p50_ms"] is not None else float("nan")
+            p99 = timing["peer_latency_p99_ms"] if timing["peer_latency_p99_ms"] is not None else float("nan")
             rss = statistics.median(sampler.rss_mb()) if sampler.samples else float("nan")
             late = 100.0 * run.deadline_misses / ticks
             out(
