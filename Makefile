@@ -1,7 +1,7 @@
 # make demo  - the milliAmpere crossing as a fleet of processes, recorded and replayed into Rerun
 #              (runs/up/), then every case of the paper with Table I and Figs. 2-4 (runs/paper/)
-# make test  - lint (ruff) and the whole default test suite (what CI runs, about 12 minutes on 2 cores)
-# make test-restarts - an agent, then a hull, killed and started again under fleet up, both hulls, and a hull frozen (5 minutes)
+# make test  - lint (ruff) and the whole default test suite (what CI runs, about 14 minutes on 2 cores)
+# make test-restarts - an agent, then a hull, killed and started again under fleet up, both hulls, a hull frozen, a recorder and then the router killed (6 minutes)
 # make test-cluster  - fleet evaluate on a Dask scheduler and two workers started as processes, a worker killed, --resume (3 minutes)
 # make check - lint and the fast lane: every test that starts no process and runs no full scenario (< 2 min)
 # make bench - allocation QP against CVXPY, the simulator's real-time factor and its speed against a worktree of an earlier commit (about 8 minutes)
@@ -44,8 +44,15 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 
+# The default suite in two passes: the tests that start no process on both cores (simulations
+# and unit tests; each worker keeps its own cache of full runs), then the process tests one at a
+# time, because the realtime fleets among them measure deadlines and latencies that another
+# test's load would change. The opt-in lanes stay out of both, as pyproject.toml's addopts has it.
+OPT_IN := browser or netns or fuzz or restarts or cluster
+
 test: lint
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -m 'not process and not ($(OPT_IN))' -n 2 --dist worksteal
+	$(BIN)/python -m pytest -m 'process and not ($(OPT_IN))'
 
 check: lint
 	$(BIN)/python -m pytest -m 'not slow and not process'

@@ -6,8 +6,6 @@ Each run simulates 400 s of four vessels (about 4 s of CPU); runs are cached per
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import matplotlib
 import numpy as np
@@ -128,31 +126,19 @@ REQUIRED_KEYS = {
 }
 
 
-@pytest.mark.process
-def test_cli_json_exit_code_and_figure_of_a_deadlocked_run(tmp_path, run_case):
-    proc = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "fleet.cli",
-            "sim",
-            "crossing-drillship",
-            "--deadlock-resolution",
-            "off",
-            "--json",
-            "--out",
-            str(tmp_path),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert proc.returncode == 1, proc.stderr  # finished, but failed its criteria
-    summary = json.loads(proc.stdout)  # stdout is exactly one JSON object
+def test_cli_json_exit_code_and_figure_of_a_deadlocked_run(tmp_path, run_case, capsys):
+    """``fleet sim --json`` of a deadlocked run, called as the console entry point calls it (in this
+    process: what a subprocess would add, the interpreter's start, the process tests cover)."""
+    from fleet.cli import main
+
+    code = main(["sim", "crossing-drillship", "--deadlock-resolution", "off", "--json", "--out", str(tmp_path)])
+    out, err = capsys.readouterr()
+    assert code == 1, err  # finished, but failed its criteria
+    summary = json.loads(out)  # stdout is exactly one JSON object
     assert REQUIRED_KEYS <= set(summary)
     assert set(summary["utilization_percent"]) == {"max", "min", "mean"}
     assert summary["deadlock"] is True and summary["success"] is False
-    assert "sim crossing-drillship" in proc.stderr  # progress went to stderr
+    assert "sim crossing-drillship" in err  # progress went to stderr
     # the figure title carries the verdict: build it the same way and read the title back
     from fleet.results.plots import draw_run
 

@@ -5,9 +5,9 @@ Each test runs a two-vessel crossing as real processes with one kill or freeze f
 comes below 0.98 d_min (counting where the hulls really were while nobody reported them), and
 no process is left behind.
 
-The agent and hull restarts and the frozen hull (five fleets, 5 minutes) are a lane of their
-own, ``make test-restarts``, so that ``make test`` stays well inside 15 minutes on two cores;
-the recorder and router restart runs in ``make test``.
+These six fleets (6 minutes) are a lane of their own, ``make test-restarts``, so that ``make test``
+stays inside 15 minutes on two cores. ``make test`` keeps a recorder killed outright
+(tests/test_recording_processes.py) and the watchdog test at the end of this file.
 """
 
 from __future__ import annotations
@@ -117,6 +117,7 @@ def test_a_hull_frozen_and_continued_catches_up_with_the_fleet_and_is_heard_agai
     assert heard.get("stale", 0) < 10 and heard["offered"] >= 0.9 * run.final[2]["counters"]["ticks"]
 
 
+@pytest.mark.restarts
 def test_a_recorder_and_then_the_router_killed_and_started_again_lose_nothing_on_record(tmp_path):
     """The recorder dies at 30 s and comes back a wall second later, writing run-2.mcap, which
     begins with what the vessels' caches hold; the router dies at 150 s and comes back a wall
