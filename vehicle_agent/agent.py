@@ -68,7 +68,7 @@ WATCHDOG_GRACE_S = 5.0  # an agent stops in well under a second; fleet up waits 
 INBOX_KEYS = 1024  # keys the agent keeps a queue for (peer mode without access control: anyone may invent some)
 
 
-BUSY_WAIT_S = 0.005  # the wait for a hull frame while the loop has other things to look at
+BUSY_WAIT_S = 0.005  # the wait for a hull frame before the start, whose grant comes over Zenoh (wait_s)
 IDLE_WAIT_S = 0.1  # the longest wait when nothing but a frame can be due: how soon a stop is noticed
 LOCKSTEP_LOOK_S = 0.05  # lockstep, waiting for peers: how soon a stop is noticed (a peer's state wakes it at once)
 

@@ -147,15 +147,16 @@ def run_up(args: argparse.Namespace) -> int:
         summary["success"] = False
     write_run(run.result, summary, args.out)
     code = report(summary, scenario, wall, args.out, args.json)
-    if (timing := summary["timing"]) is not None and not args.json:
-        print(timing_line(timing))
-    if timing is not None and not timing["kept_up"]:
-        print(
-            f"fleet up: WARNING: this host did not keep up with {len(scenario.vessels)} vessels at {clock}: the "
-            "vessels acted on states the host had made old, so this is not what the fleet does in real time; "
-            "run fewer vessels, a slower clock (e.g. realtime:0.5) or --clock lockstep",
-            file=sys.stderr,
-        )
+    if (timing := summary["timing"]) is not None:  # realtime
+        if not args.json:
+            print(timing_line(timing))
+        if not timing["kept_up"]:
+            print(
+                f"fleet up: WARNING: this host did not keep up with {len(scenario.vessels)} vessels at {clock}: the "
+                "vessels acted on states the host had made old, so this is not what the fleet does in real time; "
+                "run fewer vessels, a slower clock (e.g. realtime:0.5) or --clock lockstep",
+                file=sys.stderr,
+            )
     for reason in run.died:
         print(f"fleet up: {reason}; the run went on without it", file=sys.stderr)
     if len(run.recordings) > 1 and not args.json:
