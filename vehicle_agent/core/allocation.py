@@ -449,8 +449,9 @@ class Allocator:
             residual = None
             last_miss = 0.0 if resume is None else resume["last_miss"]
             more = True  # whether raising the bounds further could still help
+            boxes = self._boxes(lin, f0, rate)
             for _ in range(passes if resume is None else s.corrections):
-                step = self._solve_linearised(lin, u0, f0, shift, rate)
+                step = self._solve_linearised(lin, boxes, u0, shift, rate)
                 if step is None:
                     return None
                 status_val, it, tm, du = step
@@ -626,50 +627,80 @@ class Allocator:
             norms=norms,
         )
 
-    def _solve_linearised(self, lin: _Linearised, u0, f0, shift, rate):
-        """One QP of :meth:`_linearise`'s problem with the rows' bounds raised by ``shift`` and
-        the rate limits ``rate``: (status_val, iterations, seconds, du), du clipped to the boxes;
-        None if OSQP gave no finite iterate."""
+    def _boxes(self, lin: _Linearised, f0, rate) -> _Boxes:
+        """The boxes (22c), (22d) in scaled units for the rate limits ``rate``, with what the
+        presolve and the slack's weight take from them: the same for every solve of one rate."""
+        k = self._k
+        lim = self.model.limits
+        f_min, f_max = lim.f_min_n, lim.f_max_n
+        r, S, f = rate.tolist(), lin.S.tolist(), f0.tolist()
+        # elementwise on floats, as numpy's maximum, minimum and division would round them
+        low = [max(-r[i], f_min - f[i]) / S[i] for i in range(k)] + [-r[i] / S[i] for i in range(k, self._K)]
+        high = [min(r[i], f_max - f[i]) / S[i] for i in range(k)] + [r[i] / S[i] for i in range(k, self._K)]
+        box_low, box_high = np.array(low), np.array(high)
+        worst = None
+        if lin.cx is not None:
+            # exact presolve: a row that every command in the box satisfies can never bind
+            worst = np.minimum(lin.cx * box_low, lin.cx * box_high).sum(axis=1)
+        # exact penalty: the weight must exceed what relaxing a unit-norm row can save, which
+        # is at most the cost gradient anywhere in the box, |q| + |P| |x|_max
+        reach = np.array([max(-lo, hi) for lo, hi in zip(low, high, strict=True)])
+        bound = lin.q_norm + math.sqrt(lin.P_square * float(reach @ reach))
+        s = self.settings
+        return _Boxes(
+            low=box_low,
+            high=box_high,
+            worst=worst,
+            slack_weight=max(s.slack_linear_weight, s.slack_weight_margin * bound),
+        )
+
+    def _solve_linearised(self, lin: _Linearised, boxes: _Boxes, u0, shift, rate):
+        """One QP of :meth:`_linearise`'s problem in the boxes of :meth:`_boxes` (of ``rate``)
+        with the rows' bounds raised by ``shift``: (status_val, iterations, seconds, du), du
+        clipped to the boxes; None if OSQP gave no finite iterate."""
         K, k = self._K, self._k
         lim = self.model.limits
-        s = self.settings
-        S = lin.S
-        # boxes (22c), (22d) in scaled units
-        box_low = np.concatenate((np.maximum(-rate[:k], lim.f_min_n - f0), -rate[k:])) / S
-        box_high = np.concatenate((np.minimum(rate[:k], lim.f_max_n - f0), rate[k:])) / S
-
         binding = _EMPTY_INT
         if lin.cx is not None:
-            cx = lin.cx
             lower = lin.lower + shift / lin.norms
-            # exact presolve: a row that every command in the box satisfies can never bind
-            worst = np.minimum(cx * box_low, cx * box_high).sum(axis=1)
-            binding = (worst < lower).nonzero()[0]
+            binding = (boxes.worst < lower).nonzero()[0]
         nb = len(binding)
         ws = self._workspace(_capacity(nb))
         ws.Px[:-1] = lin.P_upper
         ws.q[:K] = lin.q
-        # exact penalty: the weight must exceed what relaxing a unit-norm row can save, which
-        # is at most the cost gradient anywhere in the box, |q| + |P| |x|_max
-        reach = np.maximum(-box_low, box_high)
-        bound = lin.q_norm + math.sqrt(lin.P_square * float(reach @ reach))
-        ws.q[K] = max(s.slack_linear_weight, s.slack_weight_margin * bound)
-        ws.l[:K] = box_low
-        ws.u[:K] = box_high
+        ws.q[K] = boxes.slack_weight
+        ws.l[:K] = boxes.low
+        ws.u[:K] = boxes.high
         if nb:
-            ws.coefficients[:nb] = cx[binding]
+            ws.coefficients[:nb] = lin.cx[binding]
             ws.lower[:nb] = lower[binding]
         ws.coefficients[nb:] = 0.0
         ws.lower[nb:] = -self._inf
 
         status_val, iterations, solver_time, sol = ws.solve()
-        if sol is None or not math.isfinite(float(sol[:K].sum())):
+        if sol is None:
             return None
-        du = np.minimum(np.maximum(S * sol[:K], -rate), rate)
-        u = u0 + du
-        u[:k] = np.minimum(np.maximum(u[:k], lim.f_min_n), lim.f_max_n)
-        du = u - u0
-        return status_val, int(iterations), float(solver_time), du
+        x = sol[:K].tolist()
+        if not math.isfinite(sum(x)):
+            return None
+        # du = S x within the rate limits, then the thrusts within their limits (on floats: the
+        # elementwise steps numpy took, one by one)
+        f_min, f_max = lim.f_min_n, lim.f_max_n
+        du = []
+        for i, (xi, Si, ri, ui) in enumerate(zip(x, lin.S.tolist(), rate.tolist(), u0.tolist(), strict=True)):
+            u = ui + min(max(Si * xi, -ri), ri)
+            du.append((min(max(u, f_min), f_max) if i < k else u) - ui)
+        return status_val, int(iterations), float(solver_time), np.array(du)
+
+
+@dataclass(frozen=True, eq=False)
+class _Boxes:
+    """The boxes of one rate in scaled units, each row's least value over them, and the slack's weight."""
+
+    low: np.ndarray
+    high: np.ndarray
+    worst: np.ndarray | None  # (n,): min over the box of each normalised row (None: no rows)
+    slack_weight: float
 
 
 @dataclass(frozen=True, eq=False)

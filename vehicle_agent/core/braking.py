@@ -287,14 +287,33 @@ def braking_constraint_rows(
     """
     peers = np.asarray(peers, dtype=float).reshape(-1, 4)
     n = peers.shape[0]
-    share = np.ones(n) if share is None else np.asarray(share, dtype=float)
-    extra = 0.0
-    peer_pos = peers[:, :2]
-    if ages is not None:
-        extra = np.maximum(np.asarray(ages, dtype=float), 0.0)
-        peer_pos = peer_pos - peers[:, 2:4] * extra[:, None]  # back to where it was when it said so
-    peer_centre, peer_radius = _disks(env, peer_pos, peers[:, 2:4], extra)[:2]
-    return _rows_against_disks(params, env, own_pos, own_vel, accel, peer_centre, peer_radius, share, peers)
+    share = [1.0] * n if share is None else np.asarray(share, dtype=float).tolist()
+    # the peers' disks as _disks computes them, per peer in floats (the same operations in the
+    # same order; numpy's hypot, which math.hypot is not to the bit)
+    a_b = env.decel_m_s2
+    speed = np.hypot(peers[:, 2], peers[:, 3])
+    smoothed = np.hypot(speed, env.speed_smoothing_m_s).tolist()
+    rows = peers.tolist()
+    centres, radii = [], []
+    if ages is None:
+        T = env.reaction_s
+        linear, at_rest = env.current_spreads
+        for (pn, pe, vn, ve), s, s_eps in zip(rows, speed.tolist(), smoothed, strict=True):
+            kappa = T / 2 + s / (4 * a_b)
+            centres.append((pn + vn * kappa, pe + ve * kappa))
+            radii.append(s_eps * linear + s * s / (4 * a_b) + at_rest)
+    else:
+        # the state as received is carried back to where the peer was when it said so
+        extras = np.maximum(np.asarray(ages, dtype=float), 0.0).tolist()
+        for (pn, pe, vn, ve), s, s_eps, extra in zip(rows, speed.tolist(), smoothed, extras, strict=True):
+            T = env.reaction_s + extra
+            dv = env.velocity_spread_m_s(extra)
+            linear = T / 2 + dv / a_b
+            at_rest = env.position_spread_m(extra) + dv * dv / (2 * a_b)
+            kappa = T / 2 + s / (4 * a_b)
+            centres.append(((pn - vn * extra) + vn * kappa, (pe - ve * extra) + ve * kappa))
+            radii.append(s_eps * linear + s * s / (4 * a_b) + at_rest)
+    return _rows_against_disks(params, env, own_pos, own_vel, accel, centres, radii, share, rows)
 
 
 def obstacle_constraint_rows(
@@ -308,54 +327,72 @@ def obstacle_constraint_rows(
     """Braking rows against fixed disks (m, 3) [north, east, radius], taken whole: the own
     envelope kept d_min clear of each (a lost peer's envelope where it was last heard of,
     silence.py). ``distance_m`` is the distance to each disk's centre."""
-    disks = np.asarray(disks, dtype=float).reshape(-1, 3)
-    still = np.column_stack((disks[:, :2], np.zeros((len(disks), 2))))  # whole (share 1), not moving
-    return _rows_against_disks(
-        params, env, own_pos, own_vel, accel, disks[:, :2], disks[:, 2], np.ones(len(disks)), still
-    )
+    disks = np.asarray(disks, dtype=float).reshape(-1, 3).tolist()
+    still = [(n, e, 0.0, 0.0) for n, e, _ in disks]  # whole (share 1), not moving
+    centres = [(n, e) for n, e, _ in disks]
+    radii = [r for _, _, r in disks]
+    return _rows_against_disks(params, env, own_pos, own_vel, accel, centres, radii, [1.0] * len(disks), still)
 
 
-def _rows_against_disks(params, env, own_pos, own_vel, accel, peer_centre, peer_radius, share, peers) -> BarrierRows:
-    """The rows of :func:`braking_constraint_rows` once the other side's disks are known;
-    ``peers`` (n, 4) gives an uncontrolled peer's velocity and every peer's distance."""
-    n = peers.shape[0]
-    own_vel = np.asarray(own_vel, dtype=float)
-    vx, vy = float(own_vel[0]), float(own_vel[1])
+def _rows_against_disks(params, env, own_pos, own_vel, accel, centres, radii, share, peers) -> BarrierRows:
+    """The rows of :func:`braking_constraint_rows` once the other side's disks are known: lists
+    of their centres (north, east) and radii, the shares, and the peers' rows (north, east,
+    v_north, v_east) for an uncontrolled peer's velocity and every peer's distance.
+
+    Each row is a handful of operations on floats; a loop over the rows in Python takes a third
+    of the time numpy's calls on arrays of a few rows do. The sums and products are written in
+    the order numpy evaluated them, and the distances and the matrix products stay numpy's."""
+    n = len(peers)
     a_b = env.decel_m_s2
-    # the own envelope as _disks computes it (no extra reaction), in scalars: the same
-    # operations in the same order, without stacking the own vessel onto its peers
+    vx, vy = (float(v) for v in own_vel)
+    # the own envelope as _disks computes it (no extra reaction)
     T = env.reaction_s
     linear0, at_rest = env.current_spreads  # linear0 = dR / ds_eps
     s0 = float(np.hypot(vx, vy))
     s0_eps = float(np.hypot(s0, env.speed_smoothing_m_s))
     kappa0 = T / 2 + s0 / (4 * a_b)
     radius = s0_eps * linear0 + s0 * s0 / (4 * a_b) + at_rest
-    diff = np.array((float(own_pos[0]) + vx * kappa0, float(own_pos[1]) + vy * kappa0)) - peer_centre  # (n, 2)
-    gap = np.hypot(diff[:, 0], diff[:, 1])
-    e = diff / np.maximum(gap, _MIN_SEPARATION_M)[:, None]
-    if n and min(gap.tolist()) < _MIN_SEPARATION_M:
-        e[gap < _MIN_SEPARATION_M] = np.array([1.0, 0.0])
-    h = gap - radius - peer_radius - params.d_min_m
+    own_n, own_e = float(own_pos[0]), float(own_pos[1])
+    cn, ce = own_n + vx * kappa0, own_e + vy * kappa0
+    dn = [cn - c[0] for c in centres]
+    de = [ce - c[1] for c in centres]
+    gaps = np.hypot(dn, de).tolist()
     # g_i(a) = e . (v_i + Gc a) - gr . a  =  e . v_i + k . a,   k = Gc^T e - gr, with the own
     # envelope's gains (envelopes()): Gc = kappa I + v v^T / (4 a_b s), gr = (dR/ds_eps / s_eps + 1 / (2 a_b)) v
-    own_motion = e @ own_vel
-    along = own_motion / (4 * a_b * max(s0, _MIN_SEPARATION_M))
-    radius_gain = (linear0 / s0_eps + 1 / (2 * a_b)) * own_vel
-    k = kappa0 * e  # (n, 2)
-    k += along[:, None] * own_vel[None, :]
-    k -= radius_gain[None, :]
-    reserve = env.load_accel_m_s2 * np.hypot(k[:, 0], k[:, 1])
-    uncontrolled = share >= 1.0
-    peer_motion = 0.0
-    if True in uncontrolled.tolist():  # an uncontrolled peer's envelope translates at its velocity
-        peer_motion = np.where(uncontrolled, -(e * peers[:, 2:4]).sum(axis=1), 0.0)
-    own_free = k @ accel.free
-    coefficients = k @ accel.gain
-    lower = share * (-params.gamma_per_s * h) - peer_motion - own_motion - own_free + reserve
-    h_dot_free = own_motion + peer_motion + own_free
-    distance = np.hypot(own_pos[0] - peers[:, 0], own_pos[1] - peers[:, 1])
+    along_scale = 4 * a_b * max(s0, _MIN_SEPARATION_M)
+    rg = linear0 / s0_eps + 1 / (2 * a_b)
+    rgx, rgy = rg * vx, rg * vy
+    d_min = params.d_min_m
+    h, e = [], []
+    for x, y, gap, r in zip(dn, de, gaps, radii, strict=True):
+        h.append(gap - radius - r - d_min)
+        e.append((1.0, 0.0) if gap < _MIN_SEPARATION_M else (x / gap, y / gap))
+    e_arr = np.array(e, dtype=float).reshape(n, 2)
+    own_motion = (e_arr @ np.array((vx, vy))).tolist()  # numpy's product: a sum written out rounds differently
+    k = []
+    for (ex, ey), motion in zip(e, own_motion, strict=True):
+        along = motion / along_scale
+        k.append((kappa0 * ex + along * vx - rgx, kappa0 * ey + along * vy - rgy))
+    k_arr = np.array(k, dtype=float).reshape(n, 2)
+    reserve = (env.load_accel_m_s2 * np.hypot(k_arr[:, 0], k_arr[:, 1])).tolist()
+    own_free = (k_arr @ accel.free).tolist()
+    coefficients = k_arr @ accel.gain
+    rows = np.array(peers, dtype=float).reshape(n, 4)
+    distance = np.hypot(own_n - rows[:, 0], own_e - rows[:, 1])
+    gamma = params.gamma_per_s
+    lower, h_dot_free = [], []
+    for i in range(n):
+        # an uncontrolled peer's envelope translates at its velocity
+        peer_motion = -(e[i][0] * peers[i][2] + e[i][1] * peers[i][3]) if share[i] >= 1.0 else 0.0
+        lower.append(share[i] * (-gamma * h[i]) - peer_motion - own_motion[i] - own_free[i] + reserve[i])
+        h_dot_free.append(own_motion[i] + peer_motion + own_free[i])
     return BarrierRows(
-        h=h, h_dot_free=h_dot_free, coefficients=coefficients, lower=lower, distance_m=distance, accel_coefficients=k
+        h=np.array(h, dtype=float),
+        h_dot_free=np.array(h_dot_free, dtype=float),
+        coefficients=coefficients,
+        lower=np.array(lower, dtype=float),
+        distance_m=distance,
+        accel_coefficients=k_arr,
     )
 
 
