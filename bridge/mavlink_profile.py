@@ -404,12 +404,29 @@ def message_to_json(msg) -> dict:
 
 
 def message_to_json_bytes(msg) -> bytes:
-    """:func:`message_to_json` serialised; the common case (all fields finite) skips the clean-up pass."""
+    """:func:`message_to_json` serialised, with one pass over the fields instead of the recursive
+    clean-up: every ODOMETRY needs it (its covariances say "unknown" with a NaN)."""
     record = _fields(msg)
     try:
-        return json.dumps(record, allow_nan=False).encode()
-    except (ValueError, TypeError):  # NaN/inf, or bytes in a char field
+        return json.dumps(_strict_fields(record), allow_nan=False).encode()
+    except (ValueError, TypeError):  # anything the flat pass does not know: the general clean-up
         return json.dumps(json_safe(record)).encode()
+
+
+def _strict_fields(record: dict) -> dict:
+    """:func:`json_safe` of a message's fields, in place, for what a MAVLink message holds: numbers
+    and lists of numbers at the top level, text as bytes or str, and the header's dict of ints."""
+    for name, value in record.items():
+        kind = type(value)
+        if kind is float:
+            if not math.isfinite(value):
+                record[name] = None
+        elif kind is list:
+            if not all(map(math.isfinite, value)):  # a list of anything but numbers raises: the fallback
+                record[name] = [v if math.isfinite(v) else None for v in value]
+        elif kind is bytes:
+            record[name] = value.decode("ascii", errors="replace")
+    return record
 
 
 def frame_parser() -> mavlink.MAVLink:

@@ -146,6 +146,7 @@ class FoxgloveChannels:
         self._pending: dict[int, dict[int, tuple[float, float]]] = {}  # instant (us, or step) -> {vid: (north, east)}
         self._last_instant = -1  # the newest instant a separation was given for
         self._outlines: dict[int, list[Point3]] = {}
+        self._lines: dict[int, list[LinePrimitive]] = {}
         self._circle = self._ring(d_min_m / 2) if d_min_m > 0 else None
 
     def topics(self) -> list[tuple[str, Schema]]:
@@ -236,18 +237,26 @@ class FoxgloveChannels:
 
     def _scene(self, vid: int, record: dict, stamp: Timestamp) -> SceneUpdate:
         geo = self.geometry.get(vid) or VesselGeometry(d_min_m=self.d_min_m)
-        hull_colour = _colour(vid)
-        lines = [
-            LinePrimitive(
-                type=LinePrimitiveLineType.LineLoop, points=self._outline(vid, geo), thickness=0.08, color=hull_colour
-            )
-        ]
-        if self._circle is not None:
-            lines.append(
+        lines = self._lines.get(vid)
+        if lines is None:  # the outline and the d_min circle are the same every tick: made once
+            lines = [
                 LinePrimitive(
-                    type=LinePrimitiveLineType.LineLoop, points=self._circle, thickness=0.04, color=_colour(vid, 0.5)
+                    type=LinePrimitiveLineType.LineLoop,
+                    points=self._outline(vid, geo),
+                    thickness=0.08,
+                    color=_colour(vid),
                 )
-            )
+            ]
+            if self._circle is not None:
+                lines.append(
+                    LinePrimitive(
+                        type=LinePrimitiveLineType.LineLoop,
+                        points=self._circle,
+                        thickness=0.04,
+                        color=_colour(vid, 0.5),
+                    )
+                )
+            self._lines[vid] = lines
         body = SceneEntity(
             timestamp=stamp,
             frame_id=f"vessel_{vid}",

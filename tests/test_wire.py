@@ -257,3 +257,27 @@ def test_two_frames_sent_together_are_one_write_and_parse_as_sent():
     assert [f.get_seq() for f in frames] == [0, 1] and sender.seq == 2  # each frame numbered as mav.send does
     assert mp.decode_odometry(frames[0]) == mp.quantise_state(state)
     assert sender.file is out  # the connection's file is put back
+
+
+def test_json_of_a_frame_is_the_general_clean_up_of_its_fields():
+    """message_to_json_bytes cleans the fields in one flat pass; it must write what json_safe
+    does (non-finite floats as null, text as str), for the messages the fleet sends and for odd ones."""
+    import json
+
+    mav = mp.mavlink.MAVLink(None)
+    limits = mp.ThrustLimits(-300.0, 500.0)
+    state = mp.HullState(12.3, 4.0, -5.0, 0.25, 0.5, -0.1, 0.02)
+    messages = [
+        mp.encode_odometry(mav, state),  # its covariances start with NaN
+        mp.encode_actuator_status(mav, 12.3, np.array([100.0, -50.0]), np.array([0.1, -0.2]), limits),
+        mp.heartbeat(mav, hull=True, armed=True),
+        mp.mavlink.MAVLink_statustext_message(6, b"status \xff text", 0, 0),  # bytes in a char field
+        mp.mavlink.MAVLink_named_value_float_message(1, b"x", math.inf),  # a non-finite scalar
+        *mp.gcs_messages(mav, state),
+    ]
+    for msg in messages:
+        frame = _round_trip(msg)
+        want = json.dumps(mp.json_safe(mp._fields(frame))).encode()
+        assert mp.message_to_json_bytes(frame) == want, frame.get_type()
+        assert b"NaN" not in want and b"Infinity" not in want
+    assert b"null" in mp.message_to_json_bytes(_round_trip(messages[0]))

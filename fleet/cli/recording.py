@@ -96,7 +96,7 @@ def register(sub) -> None:
 
 
 def run_record(args: argparse.Namespace) -> int:
-    from bridge.process import exit_watchdog, orphan_check, stop_flag
+    from bridge.process import exit_watchdog, orphan_check, profiled, stop_flag
     from fleet.launch.recording import load_metadata_file, vessels_metadata
     from recordings.recorder import record, run_metadata_base
 
@@ -158,21 +158,22 @@ def run_record(args: argparse.Namespace) -> int:
     orphaned = orphan_check(args.exit_with_parent)
     # a recorder may drain a backlog for a while (fleet up gives it 60 s), but not for ever
     exit_watchdog(orphaned, 90.0, "fleet record")
-    stats = record(
-        config,
-        args.fleet,
-        args.out,
-        stop=stop,
-        metadata=metadata,
-        attachments=attachments,
-        ready_file=args.ready_file,
-        duration_s=args.duration,
-        orphaned=orphaned,
-        on_record=live.on_record if live else None,
-        progress=progress,
-        foxglove=not args.no_foxglove_channels,
-        foxglove_live=foxglove_live,
-    )
+    with profiled("recorder"):  # cProfile with CBF_FLEET_PROFILE_DIR set, as agents and hulls
+        stats = record(
+            config,
+            args.fleet,
+            args.out,
+            stop=stop,
+            metadata=metadata,
+            attachments=attachments,
+            ready_file=args.ready_file,
+            duration_s=args.duration,
+            orphaned=orphaned,
+            on_record=live.on_record if live else None,
+            progress=progress,
+            foxglove=not args.no_foxglove_channels,
+            foxglove_live=foxglove_live,
+        )
     if foxglove_live is not None:
         foxglove_live.close()
     if live is not None:
