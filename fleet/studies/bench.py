@@ -452,7 +452,7 @@ def bench_scale(
         f"{'latency p99':>11} {'RSS/proc':>9} {'min dist/d_min':>14}"
     )
     _table_header(out, header)
-    ok = True
+    measured: dict[int, dict[str, float]] = {}
     floors = []
     profiles: dict[int, list[dict]] = {}
     with tempfile.TemporaryDirectory(prefix="fleet-bench-") as tmp:
@@ -492,23 +492,20 @@ def bench_scale(
                 profiles[n] = [json.loads(f.read_text()) for f in sorted(profile_dir.glob("*.json"))]
             s = summarize(run.result)
             cpu = sampler.cpu_cores_between(marks.get("first", 0.0), marks.get("last", 0.0))
-            ticks = n * round(seconds / sc.control_period_s)
-            timing = run.timing(parse_clock("realtime"))  # the peer latency as fleet up reports it
+            timing = run.timing(parse_clock("realtime"))  # late ticks and peer latency as fleet up reports them
             p50 = timing["peer_latency_p50_ms"] if timing["peer_latency_p50_ms"] is not None else float("nan")
             p99 = timing["peer_latency_p99_ms"] if timing["peer_latency_p99_ms"] is not None else float("nan")
             rss = statistics.median(sampler.rss_mb()) if sampler.samples else float("nan")
-            late = 100.0 * run.deadline_misses / ticks
+            late = timing["late_tick_percent"]
             out(
                 f"{n:7d} {2 * n + 1:5d} {cpu:11.2f} {late:9.2f}% {p50:9.1f}ms {p99:9.1f}ms {rss:7.0f}MB "
                 f"{s['min_distance_ratio']:14.3f}"
             )
-            if n == 16:
-                ok &= late < 1.0 and p50 < 5.0 and p99 < 50.0
-            if n == 32:
-                ok &= s["min_distance_ratio"] >= 0.98
+            measured[n] = {"late": late, "p50": p50, "p99": p99, "min_ratio": s["min_distance_ratio"], "cpu": cpu}
             diag_bytes, tap_bytes = _payload_sizes(Path(tmp) / f"up-{n}" / "run.mcap", f"bench{n}")
             floor = bench_floor(n, seconds, diag_bytes, tap_bytes, Path(tmp), spread_phases=not aligned)
             floors.append((n, cpu, p50, floor, diag_bytes))
+            measured[n]["floor_ratio"] = cpu / floor["cpu"] if floor["cpu"] > 0 else float("nan")
         out("")
         out(
             "the floor: as many bare processes through a router of their own, each waking at the agents' instants "
@@ -544,11 +541,63 @@ def bench_scale(
         f"lockstep, 4 vessels, {sc.duration_s:g} s: {sc.duration_s / wall:.1f}x real time including start-up "
         f"({wall:.1f} s), {sc.duration_s / steady:.1f}x once running"
     )
-    out(
-        "targets: 16 vessels < 1 % late ticks, latency p50 < 5 ms and p99 < 50 ms; 32 vessels >= 0.98 d_min; "
-        "lockstep >= 10x for 4 vessels"
+    verdicts = scale_verdicts(measured, sc.duration_s / wall)
+    out("")
+    _table_header(out, f"{'target':<44} {'measured':>10} {'':>6}")
+    for target, value, met in verdicts:
+        out(f"{target:<44} {value:>10} {'met' if met else 'MISSED':>6}")
+    return all(met for _, _, met in verdicts)
+
+
+# The targets of the scale work (issue: studies and fleets at scale), by fleet size: (what, key,
+# bound, unit); every one is "below the bound" except the smallest distance and lockstep's speed.
+SCALE_TARGETS = {
+    16: (
+        ("late ticks", "late", 1.0, "%"),
+        ("peer latency p50", "p50", 5.0, "ms"),
+        ("peer latency p99", "p99", 50.0, "ms"),
+    ),
+    32: (("late ticks", "late", 1.0, "%"), ("peer latency p99", "p99", 100.0, "ms")),
+}
+FLOOR_RATIO_TARGET = 2.0  # CPU of the fleet per vessel within 2x of the floor's, at every size
+SAFE_RATIO = 0.98  # no pair below 0.98 d_min, at every size
+LOCKSTEP_TARGET_X = 10.0  # 4 vessels in lockstep, including start-up
+
+
+def scale_verdicts(measured: dict[int, dict[str, float]], lockstep_x: float) -> list[tuple[str, str, bool]]:
+    """(target, measured value, met) for every target that applies to the sizes measured.
+
+    ``measured``: per fleet size, ``late`` (%), ``p50`` and ``p99`` (ms), ``min_ratio`` (smallest
+    distance / d_min) and ``floor_ratio`` (fleet CPU / floor CPU). A value that is NaN (not
+    measured: no latency sample) misses its target."""
+    out = []
+    for n in sorted(measured):
+        m = measured[n]
+        for what, key, bound, unit in SCALE_TARGETS.get(n, ()):
+            out.append((f"{n} vessels: {what} < {bound:g} {unit}", f"{m[key]:.2f} {unit}", m[key] < bound))
+        ratio = m.get("floor_ratio", math.nan)
+        out.append(
+            (
+                f"{n} vessels: CPU within {FLOOR_RATIO_TARGET:g}x of the floor",
+                f"{ratio:.2f}x",
+                ratio <= FLOOR_RATIO_TARGET,
+            )
+        )
+        out.append(
+            (
+                f"{n} vessels: smallest distance >= {SAFE_RATIO} d_min",
+                f"{m['min_ratio']:.3f}",
+                m["min_ratio"] >= SAFE_RATIO,
+            )
+        )
+    out.append(
+        (
+            f"lockstep, 4 vessels: >= {LOCKSTEP_TARGET_X:g}x with start-up",
+            f"{lockstep_x:.1f}x",
+            lockstep_x >= LOCKSTEP_TARGET_X,
+        )
     )
-    return ok and sc.duration_s / wall >= 10.0
+    return out
 
 
 def _tick_tables(n: int, reports: list[dict], out) -> None:

@@ -1,0 +1,36 @@
+"""fleet bench scale's verdict: the targets of the scale work, each with what was measured (no process)."""
+
+from __future__ import annotations
+
+from fleet.studies.bench import scale_verdicts
+
+
+def test_scale_verdicts_are_the_targets_of_the_scale_work_each_with_its_value():
+    good = {"late": 0.0, "p50": 3.9, "p99": 25.2, "min_ratio": 1.278, "floor_ratio": 1.9}
+    verdicts = scale_verdicts({16: good, 32: dict(good, p50=25.0, p99=99.0)}, 10.7)
+    assert all(met for _, _, met in verdicts)
+    targets = [t for t, _, _ in verdicts]
+    assert targets == [
+        "16 vessels: late ticks < 1 %",
+        "16 vessels: peer latency p50 < 5 ms",
+        "16 vessels: peer latency p99 < 50 ms",
+        "16 vessels: CPU within 2x of the floor",
+        "16 vessels: smallest distance >= 0.98 d_min",
+        "32 vessels: late ticks < 1 %",
+        "32 vessels: peer latency p99 < 100 ms",
+        "32 vessels: CPU within 2x of the floor",
+        "32 vessels: smallest distance >= 0.98 d_min",
+        "lockstep, 4 vessels: >= 10x with start-up",
+    ]
+    # today's misses, one at a time, each named with what was measured
+    missed = scale_verdicts({16: dict(good, p50=5.7, floor_ratio=2.91), 32: dict(good, p99=189.5)}, 8.8)
+    assert [(t, v) for t, v, met in missed if not met] == [
+        ("16 vessels: peer latency p50 < 5 ms", "5.70 ms"),
+        ("16 vessels: CPU within 2x of the floor", "2.91x"),
+        ("32 vessels: peer latency p99 < 100 ms", "189.50 ms"),
+        ("lockstep, 4 vessels: >= 10x with start-up", "8.8x"),
+    ]
+    # no latency sample at all is not a pass; a size without latency targets still gets the floor
+    nan = scale_verdicts({8: dict(good, p50=float("nan"), floor_ratio=float("nan"))}, 12.0)
+    assert [t for t, _, met in nan if not met] == ["8 vessels: CPU within 2x of the floor"]
+    assert not scale_verdicts({16: dict(good, p50=float("nan"))}, 12.0)[1][2]
