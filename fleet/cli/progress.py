@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import sys
 import time
 from typing import TextIO
@@ -63,18 +64,27 @@ class FleetStatus:
         self._last_decile = -1
         self._lines = 0
         self._seen: dict[int, list[float]] = {}
+        self._known: dict[int, int] = {}  # per vessel: how many records the last call saw
+        self._newest: dict[int, int] = {}  # per vessel: its newest step
 
     def __call__(self, records: dict[int, dict[int, dict]]) -> None:
         if not self.enabled:
             return
         now = time.monotonic()
-        counts = {vid: len(r) for vid, r in records.items()}
-        for vid, n in counts.items():
+        for vid, r in records.items():
+            n = len(r)
             hist = self._seen.setdefault(vid, [])
             hist.append((now, n))
             while len(hist) > 2 and now - hist[0][0] > 2.0:
                 hist.pop(0)
-        slowest = min((max(r) if r else -1) for r in records.values())
+            known = self._known.get(vid, 0)
+            if n != known:
+                # the steps added since the last call are the dict's last keys: its newest step
+                # without going over every step of the run at every record (that was quadratic)
+                added = max(itertools.islice(reversed(r), n - known)) if n > known else max(r)
+                self._newest[vid] = max(self._newest.get(vid, -1), added) if n > known else added
+                self._known[vid] = n
+        slowest = min(self._newest.get(vid, -1) if r else -1 for vid, r in records.items())
         decile = max(0, slowest) * 10 // self.steps
         if self.tty:
             if now - self._last_draw < 0.25:
@@ -96,7 +106,7 @@ class FleetStatus:
     def _rows(self, records) -> list[str]:
         import math
 
-        latest = {vid: r[max(r)] for vid, r in records.items() if r}
+        latest = {vid: r[self._newest[vid]] for vid, r in records.items() if r}
         rows = []
         for vid in sorted(records):
             rec = latest.get(vid)

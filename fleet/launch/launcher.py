@@ -501,6 +501,7 @@ def _spawn_recorder(
 
 DIAG_END_SLACK_S = 60.0
 FINAL_RECORD_WAIT_S = 5.0
+RECORDS_PER_PASS = 256  # diagnostics records read per pass of fleet up's loop, at most
 
 
 def _finished_silently(
@@ -599,23 +600,27 @@ def _observe(
                     start_at = start_at or time.time() + START_LEAD_S
                     shared["start_at"] = start_at
                     clock_pub.put(f"start {start_at!r}".encode())
-                sample = sub.try_recv()
-                backlog = sample is not None
-                if sample is None:
+                # what is queued, up to a batch, before the checks above come round again: one
+                # record per pass fell behind a 32-vessel fleet (320 records a second)
+                taken = 0
+                while taken < RECORDS_PER_PASS and (sample := sub.try_recv()) is not None:
+                    taken += 1
+                    vid = vessel_id_from_key(sample.key_expr)
+                    record = diagnostics.decode(sample.payload.to_bytes(), inputs, end_s)
+                    if vid not in records or record is None:
+                        rejected[0] += 1  # not one of ours, or not diagnostics: counted, never fatal
+                        why = "not an expected vessel" if vid not in records else "not a diagnostics record"
+                        refused("diagnostics", f"a sample on {sample.key_expr}: {why}")
+                        continue
+                    step = round(record["t"] / scenario.control_period_s)
+                    records[vid][step] = record
+                    newest[vid] = max(newest[vid], step)
+                    if record.get("done"):
+                        done.add(vid)
+                backlog = taken > 0
+                if not taken:
                     time.sleep(0.002)
                     continue
-                vid = vessel_id_from_key(sample.key_expr)
-                record = diagnostics.decode(sample.payload.to_bytes(), inputs, end_s)
-                if vid not in records or record is None:
-                    rejected[0] += 1  # not one of ours, or not diagnostics: counted, never fatal
-                    why = "not an expected vessel" if vid not in records else "not a diagnostics record"
-                    refused("diagnostics", f"a sample on {sample.key_expr}: {why}")
-                    continue
-                step = round(record["t"] / scenario.control_period_s)
-                records[vid][step] = record
-                newest[vid] = max(newest[vid], step)
-                if record.get("done"):
-                    done.add(vid)
                 slowest = min(newest.values())
                 if progress is not None and slowest * 100 // max(steps, 1) != last_progress:
                     last_progress = slowest * 100 // max(steps, 1)
