@@ -34,3 +34,16 @@ def test_scale_verdicts_are_the_targets_of_the_scale_work_each_with_its_value():
     nan = scale_verdicts({8: dict(good, p50=float("nan"), floor_ratio=float("nan"))}, 12.0)
     assert [t for t, _, met in nan if not met] == ["8 vessels: CPU within 2x of the floor"]
     assert not scale_verdicts({16: dict(good, p50=float("nan"))}, 12.0)[1][2]
+
+
+def test_repeated_runs_are_judged_on_their_medians_and_a_run_without_a_value_is_no_value():
+    import math
+
+    from fleet.studies.bench import _median
+
+    assert _median([7.3, 3.9, 11.7]) == 7.3
+    assert math.isnan(_median([3.9, float("nan")]))  # a run with no latency sample cannot pass for one
+    assert not scale_verdicts(
+        {16: {"late": 0.0, "p50": _median([4.0, float("nan")]), "p99": 20.0, "min_ratio": 1.2, "floor_ratio": 1.5}},
+        11.0,
+    )[1][2]

@@ -189,7 +189,11 @@ def register(sub) -> None:
         "(default: spread over the first half of the period, as fleet up does)",
     )
     bench.add_argument(
-        "--repeats", type=arguments.count, default=3, help="sim: alternating passes per tree (default 3)"
+        "--repeats",
+        type=arguments.count,
+        default=None,
+        help="sim: alternating passes per tree (default 3); scale: runs of each fleet size, its floor and "
+        "lockstep, the targets judged on the medians (default 1)",
     )
     bench.add_argument(
         "--replay-seconds",

@@ -434,8 +434,15 @@ def bench_floor(
 
 
 def bench_scale(
-    sizes: tuple[int, ...], seconds: float, out=print, tick_profile: bool = False, aligned: bool = False
+    sizes: tuple[int, ...],
+    seconds: float,
+    out=print,
+    tick_profile: bool = False,
+    aligned: bool = False,
+    repeats: int = 1,
 ) -> bool:
+    """N vessels as processes at 1x, their floor, then lockstep; ``repeats`` runs of each, the
+    targets judged on the medians (the host's noise moves one run's latency 3x, docs/results.md)."""
     import os
     import tempfile
 
@@ -446,7 +453,8 @@ def bench_scale(
     from fleet.results.metrics import summarize
     from fleet.scenario import load_scenario
 
-    out(f"fleet of processes, realtime at 1x, 10 Hz control, {seconds:g} s per size; then lockstep, 4 vessels")
+    runs = f"{repeats} runs of each, medians judged" if repeats > 1 else "one run of each"
+    out(f"fleet of processes, realtime at 1x, 10 Hz control, {seconds:g} s per size; then lockstep, 4 vessels; {runs}")
     header = (
         f"{'vessels':>7} {'procs':>5} {'CPU [cores]':>11} {'late ticks':>10} {'latency p50':>11} "
         f"{'latency p99':>11} {'RSS/proc':>9} {'min dist/d_min':>14}"
@@ -456,22 +464,20 @@ def bench_scale(
     floors = []
     profiles: dict[int, list[dict]] = {}
     with tempfile.TemporaryDirectory(prefix="fleet-bench-") as tmp:
-        for n in sizes:
-            path = Path(tmp) / f"circle-{n}.toml"
-            path.write_text(circle_scenario_toml(n, seconds))
-            sc = load_scenario(path)
+
+        def fleet_run(n: int, rep: int, sc) -> dict[str, float]:
             sampler = _ProcSampler()
             marks: dict[str, float] = {}
 
-            def on_start(procs, sampler=sampler):
+            def on_start(procs):
                 sampler.start([c.proc.pid for c in procs.children])
 
-            def status(records, marks=marks):
+            def status(records):
                 if any(records.values()):
                     marks.setdefault("first", time.monotonic())
                 marks["last"] = time.monotonic()
 
-            profile_dir = Path(tmp) / f"ticks-{n}"
+            profile_dir = Path(tmp) / f"ticks-{n}-{rep}"
             if tick_profile:
                 os.environ[tick_profile_mod.ENV] = str(profile_dir)
             try:
@@ -479,8 +485,8 @@ def bench_scale(
                     sc,
                     RunOptions(),
                     parse_clock("realtime"),
-                    Path(tmp) / f"up-{n}",
-                    fleet=f"bench{n}",
+                    Path(tmp) / f"up-{n}-{rep}",
+                    fleet=f"bench{n}r{rep}",
                     on_start=on_start,
                     status_line=status,
                     spread_phases=not aligned,
@@ -489,23 +495,38 @@ def bench_scale(
                 os.environ.pop(tick_profile_mod.ENV, None)
             sampler.stop()
             if tick_profile:
-                profiles[n] = [json.loads(f.read_text()) for f in sorted(profile_dir.glob("*.json"))]
+                profiles.setdefault(n, []).extend(json.loads(f.read_text()) for f in sorted(profile_dir.glob("*.json")))
             s = summarize(run.result)
             cpu = sampler.cpu_cores_between(marks.get("first", 0.0), marks.get("last", 0.0))
             timing = run.timing(parse_clock("realtime"))  # late ticks and peer latency as fleet up reports them
             p50 = timing["peer_latency_p50_ms"] if timing["peer_latency_p50_ms"] is not None else float("nan")
             p99 = timing["peer_latency_p99_ms"] if timing["peer_latency_p99_ms"] is not None else float("nan")
             rss = statistics.median(sampler.rss_mb()) if sampler.samples else float("nan")
-            late = timing["late_tick_percent"]
-            out(
-                f"{n:7d} {2 * n + 1:5d} {cpu:11.2f} {late:9.2f}% {p50:9.1f}ms {p99:9.1f}ms {rss:7.0f}MB "
-                f"{s['min_distance_ratio']:14.3f}"
-            )
-            measured[n] = {"late": late, "p50": p50, "p99": p99, "min_ratio": s["min_distance_ratio"], "cpu": cpu}
-            diag_bytes, tap_bytes = _payload_sizes(Path(tmp) / f"up-{n}" / "run.mcap", f"bench{n}")
+            row = {"late": timing["late_tick_percent"], "p50": p50, "p99": p99, "min_ratio": s["min_distance_ratio"]}
+            row.update(cpu=cpu, rss=rss)
+            diag_bytes, tap_bytes = _payload_sizes(Path(tmp) / f"up-{n}-{rep}" / "run.mcap", f"bench{n}r{rep}")
             floor = bench_floor(n, seconds, diag_bytes, tap_bytes, Path(tmp), spread_phases=not aligned)
             floors.append((n, cpu, p50, floor, diag_bytes))
-            measured[n]["floor_ratio"] = cpu / floor["cpu"] if floor["cpu"] > 0 else float("nan")
+            row["floor_ratio"] = cpu / floor["cpu"] if floor["cpu"] > 0 else float("nan")
+            return row
+
+        def line(label: str, n: int, m: dict[str, float]) -> str:
+            return (
+                f"{label:>7} {2 * n + 1:5d} {m['cpu']:11.2f} {m['late']:9.2f}% {m['p50']:9.1f}ms {m['p99']:9.1f}ms "
+                f"{m['rss']:7.0f}MB {m['min_ratio']:14.3f}"
+            )
+
+        for n in sizes:
+            path = Path(tmp) / f"circle-{n}.toml"
+            path.write_text(circle_scenario_toml(n, seconds))
+            sc = load_scenario(path)
+            rows = []
+            for rep in range(repeats):  # the fleet and its floor run by turns, not all fleets first
+                rows.append(fleet_run(n, rep, sc))
+                out(line(str(n), n, rows[-1]))
+            measured[n] = {key: _median([r[key] for r in rows]) for key in rows[0]}
+            if repeats > 1:
+                out(line("median", n, measured[n]))
         out("")
         out(
             "the floor: as many bare processes through a router of their own, each waking at the agents' instants "
@@ -526,27 +547,45 @@ def bench_scale(
         for n, reports in profiles.items():
             _tick_tables(n, reports, out)
         sc = load_scenario("crossing-milliampere")
-        marks = {}
+        out("")
+        speeds = []
+        for rep in range(repeats):
+            marks = {}
 
-        def first(records, marks=marks):
-            if any(records.values()):
-                marks.setdefault("first", time.monotonic())
+            def first(records, marks=marks):
+                if any(records.values()):
+                    marks.setdefault("first", time.monotonic())
 
-        start = time.monotonic()
-        run_fleet(sc, RunOptions(), parse_clock("lockstep"), Path(tmp) / "lockstep", fleet="benchls", status_line=first)
-        wall = time.monotonic() - start
-        steady = time.monotonic() - marks.get("first", start)
+            start = time.monotonic()
+            run_fleet(
+                sc,
+                RunOptions(),
+                parse_clock("lockstep"),
+                Path(tmp) / f"lockstep-{rep}",
+                fleet=f"benchls{rep}",
+                status_line=first,
+            )
+            wall = time.monotonic() - start
+            steady = time.monotonic() - marks.get("first", start)
+            speeds.append(sc.duration_s / wall)
+            out(
+                f"lockstep, 4 vessels, {sc.duration_s:g} s: {sc.duration_s / wall:.1f}x real time including start-up "
+                f"({wall:.1f} s), {sc.duration_s / steady:.1f}x once running"
+            )
+    lockstep_x = _median(speeds)
+    if repeats > 1:
+        out(f"lockstep, median of {repeats}: {lockstep_x:.1f}x including start-up")
+    verdicts = scale_verdicts(measured, lockstep_x)
     out("")
-    out(
-        f"lockstep, 4 vessels, {sc.duration_s:g} s: {sc.duration_s / wall:.1f}x real time including start-up "
-        f"({wall:.1f} s), {sc.duration_s / steady:.1f}x once running"
-    )
-    verdicts = scale_verdicts(measured, sc.duration_s / wall)
-    out("")
-    _table_header(out, f"{'target':<44} {'measured':>10} {'':>6}")
+    _table_header(out, f"{'target' + (' (medians)' if repeats > 1 else ''):<44} {'measured':>10} {'':>6}")
     for target, value, met in verdicts:
         out(f"{target:<44} {value:>10} {'met' if met else 'MISSED':>6}")
     return all(met for _, _, met in verdicts)
+
+
+def _median(values: list[float]) -> float:
+    """The median of what was measured; NaN (not measured) if any run has no value."""
+    return math.nan if any(math.isnan(v) for v in values) else statistics.median(values)
 
 
 # The targets of the scale work (issue: studies and fleets at scale), by fleet size: (what, key,
@@ -838,7 +877,7 @@ def main(
     seconds: float = 60.0,
     replay_seconds: float = 600.0,
     baseline: str | None = None,
-    repeats: int = 3,
+    repeats: int | None = None,  # sim: 3 passes per tree; scale: 1 run of each
     tick_profile: bool = False,
     aligned: bool = False,
 ) -> int:
@@ -846,7 +885,7 @@ def main(
     if what == "allocation":
         met = bench_allocation(samples, out)
     elif what == "scale":
-        met = bench_scale(sizes, seconds, out, tick_profile=tick_profile, aligned=aligned)
+        met = bench_scale(sizes, seconds, out, tick_profile=tick_profile, aligned=aligned, repeats=repeats or 1)
     elif what == "recording":
         met = bench_recording(out, seconds=seconds, replay_seconds=replay_seconds)
     elif what == "put":
@@ -861,7 +900,7 @@ def main(
 
         met = bench_sim(out)
         out("")
-        met = bench_sim_against(None if baseline == "none" else baseline or BASELINE, repeats, out) and met
+        met = bench_sim_against(None if baseline == "none" else baseline or BASELINE, repeats or 3, out) and met
     out("all targets met" if met else "some target missed (see above)")
     return 0
 
