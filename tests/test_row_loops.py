@@ -19,6 +19,7 @@ from vehicle_agent.core.barrier import BarrierParams, BarrierRows, OwnAccelerati
 from vehicle_agent.core.braking import (
     _MIN_SEPARATION_M,
     BrakingEnvelope,
+    _disks,
     braking_constraint_rows,
     obstacle_constraint_rows,
 )
@@ -28,21 +29,6 @@ ENV = BrakingEnvelope(
     decel_m_s2=0.17, reaction_s=1.0, reaction_accel_m_s2=0.44, load_accel_m_s2=0.02, thrust_decay_s=0.2
 )
 PARAMS = BarrierParams(d_min_m=15.0, k_v_s=15.0, gamma_per_s=0.1)
-
-
-def _array_disks(env, pos, vel, extra):
-    a_b = env.decel_m_s2
-    T = env.reaction_s + extra
-    s = np.hypot(vel[:, 0], vel[:, 1])
-    s_eps = np.hypot(s, env.speed_smoothing_m_s)
-    if isinstance(extra, float) and extra == 0.0:
-        linear, at_rest = env.current_spreads
-    else:
-        dv = env.velocity_spread_m_s(extra)
-        linear = T / 2 + dv / a_b
-        at_rest = env.position_spread_m(extra) + dv * dv / (2 * a_b)
-    kappa = T / 2 + s / (4 * a_b)
-    return pos + vel * kappa[:, None], s_eps * linear + s * s / (4 * a_b) + at_rest
 
 
 def _array_rows(params, env, own_pos, own_vel, accel, peer_centre, peer_radius, share, peers):
@@ -90,7 +76,7 @@ def _array_braking_rows(params, env, own_pos, own_vel, accel, peers, share, ages
     if ages is not None:
         extra = np.maximum(ages, 0.0)
         peer_pos = peer_pos - peers[:, 2:4] * extra[:, None]
-    centre, radius = _array_disks(env, peer_pos, peers[:, 2:4], extra)
+    centre, radius = _disks(env, peer_pos, peers[:, 2:4], extra)[:2]  # the array form envelopes() uses
     return _array_rows(params, env, own_pos, own_vel, accel, centre, radius, share, peers)
 
 

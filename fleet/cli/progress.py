@@ -78,12 +78,14 @@ class FleetStatus:
             while len(hist) > 2 and now - hist[0][0] > 2.0:
                 hist.pop(0)
             known = self._known.get(vid, 0)
-            if n != known:
+            if n > known:
                 # the steps added since the last call are the dict's last keys: its newest step
                 # without going over every step of the run at every record (that was quadratic)
-                added = max(itertools.islice(reversed(r), n - known)) if n > known else max(r)
-                self._newest[vid] = max(self._newest.get(vid, -1), added) if n > known else added
-                self._known[vid] = n
+                added = max(itertools.islice(reversed(r), n - known))
+                self._newest[vid] = max(self._newest.get(vid, -1), added)
+            elif n < known:  # records taken away: look again at what is left
+                self._newest[vid] = max(r) if r else -1
+            self._known[vid] = n
         slowest = min(self._newest.get(vid, -1) if r else -1 for vid, r in records.items())
         decile = max(0, slowest) * 10 // self.steps
         if self.tty:

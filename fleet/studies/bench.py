@@ -502,8 +502,14 @@ def bench_scale(
             p50 = timing["peer_latency_p50_ms"] if timing["peer_latency_p50_ms"] is not None else float("nan")
             p99 = timing["peer_latency_p99_ms"] if timing["peer_latency_p99_ms"] is not None else float("nan")
             rss = statistics.median(sampler.rss_mb()) if sampler.samples else float("nan")
-            row = {"late": timing["late_tick_percent"], "p50": p50, "p99": p99, "min_ratio": s["min_distance_ratio"]}
-            row.update(cpu=cpu, rss=rss)
+            row = {
+                "late": timing["late_tick_percent"],
+                "p50": p50,
+                "p99": p99,
+                "min_ratio": s["min_distance_ratio"],
+                "cpu": cpu,
+                "rss": rss,
+            }
             diag_bytes, tap_bytes = _payload_sizes(Path(tmp) / f"up-{n}-{rep}" / "run.mcap", f"bench{n}r{rep}")
             floor = bench_floor(n, seconds, diag_bytes, tap_bytes, Path(tmp), spread_phases=not aligned)
             floors.append((n, cpu, p50, floor, diag_bytes))
