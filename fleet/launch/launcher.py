@@ -502,6 +502,9 @@ def _spawn_recorder(
 DIAG_END_SLACK_S = 60.0
 FINAL_RECORD_WAIT_S = 5.0
 RECORDS_PER_PASS = 256  # diagnostics records read per pass of fleet up's loop, at most
+# how often fleet up asks its children whether they are alive: on every pass of its loop (2-3 ms
+# apart) it polled each child twice, some 0.8 s of CPU over a 400 s lockstep crossing
+LIVENESS_EVERY_S = 0.02
 
 
 def _finished_silently(
@@ -553,6 +556,7 @@ def _observe(
     exited_at: dict[int, float] = {}
     backlog = False  # the last read found a diagnostics record: more may be queued
     last_progress = -1
+    next_liveness = 0.0
     refused = RateLimitedLog("fleet.launch", "fleet up")
     with zenoh.open(config) as session:
         # recovering: diagnostics published while the router was away come back from the agents' caches
@@ -576,7 +580,11 @@ def _observe(
                         raise ChildDied(f"{reason}: the run cannot go on")
                     if target.startswith("agent-"):
                         done.add(int(target.split("-")[1]))  # the others go on without it
-                for child, reason in procs.dead():
+                now = time.monotonic()
+                alive_checked = now >= next_liveness
+                if alive_checked:
+                    next_liveness = now + LIVENESS_EVERY_S
+                for child, reason in procs.dead() if alive_checked else ():
                     if schedule.died(child):
                         print(f"fleet up: {reason}; started it again", file=sys.stderr, flush=True)
                         continue
@@ -589,7 +597,7 @@ def _observe(
                     if reason not in died:
                         died.append(reason)
                         done.add(int(child.name.split("-")[1]))  # the others go on without it
-                for vid in _finished_silently(procs, done, exited_at, time.monotonic(), backlog):
+                for vid in _finished_silently(procs, done, exited_at, now, backlog) if alive_checked else ():
                     died.append(f"agent-{vid} exited, but its final record never reached fleet up")
                     done.add(vid)
                 while (st := states.try_recv()) is not None:
