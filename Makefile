@@ -2,6 +2,7 @@
 #              (runs/up/), then every case of the paper with Table I and Figs. 2-4 (runs/paper/)
 # make test  - lint (ruff) and the whole default test suite (what CI runs, about 14 minutes on 2 cores)
 # make test-restarts - an agent, then a hull, killed and started again under fleet up, both hulls, a hull frozen, a recorder and then the router killed (6 minutes)
+# make test-long     - the full 400 s versions of the lockstep reproductions that make test ends after the arrivals (3 minutes)
 # make test-cluster  - fleet evaluate on a Dask scheduler and two workers started as processes, a worker killed, --resume (3 minutes)
 # make check - lint and the fast lane: every test that starts no process and runs no full scenario (< 2 min)
 # make bench - allocation QP against CVXPY, the simulator's real-time factor and its speed against a worktree of an earlier commit (about 8 minutes)
@@ -18,7 +19,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-dev
 BENCH_STAMP := $(VENV)/.installed-bench
 
-.PHONY: demo test test-restarts test-cluster check lint lock fuzz bench bench-scale bench-recording clean
+.PHONY: demo test test-restarts test-cluster test-long check lint lock fuzz bench bench-scale bench-recording clean
 
 $(STAMP): pyproject.toml requirements/dev.lock
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -48,7 +49,7 @@ lint: $(STAMP)
 # and unit tests; each worker keeps its own cache of full runs), then the process tests one at a
 # time, because the realtime fleets among them measure deadlines and latencies that another
 # test's load would change. The opt-in lanes stay out of both, as pyproject.toml's addopts has it.
-OPT_IN := browser or netns or fuzz or restarts or cluster
+OPT_IN := browser or netns or fuzz or restarts or cluster or long
 
 test: lint
 	$(BIN)/python -m pytest -m 'not process and not ($(OPT_IN))' -n 2 --dist worksteal
@@ -72,6 +73,9 @@ test-restarts: $(STAMP)
 
 test-cluster: $(STAMP)
 	$(BIN)/python -m pytest -m cluster tests/test_dask_studies.py
+
+test-long: $(STAMP)
+	$(BIN)/python -m pytest -m long
 
 bench: $(BENCH_STAMP)
 	$(BIN)/fleet bench allocation

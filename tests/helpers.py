@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 import time
@@ -26,7 +27,10 @@ def leftovers(marker: str, wait_s: float = 5.0) -> list[str]:
 
 def short_scenario(directory: Path, name: str, duration_s: float) -> Path:
     """A shipped scenario cut to ``duration_s`` and written into ``directory``."""
-    text = (SHIPPED / f"{name}.toml").read_text().replace("duration_s = 400.0", f"duration_s = {duration_s}")
+    text, found = re.subn(
+        r"^duration_s = .*$", f"duration_s = {duration_s}", (SHIPPED / f"{name}.toml").read_text(), flags=re.M
+    )
+    assert found == 1, f"{name}.toml has no duration_s line to cut"
     path = directory / f"{name}-{int(duration_s)}s.toml"
     path.write_text(text)
     return path

@@ -48,14 +48,19 @@ def _reproduces(run, reference) -> None:
     np.testing.assert_allclose(run.result.u, reference.u, atol=limit)
 
 
-def test_delay_and_loss_on_every_peer_link_and_a_hull_link_that_drops(tmp_path):
-    """The full milliAmpere crossing, 200 ms delay and 20 % loss on every peer link, the
+@pytest.mark.parametrize(
+    "duration_s", [250.0, pytest.param(400.0, id="400s", marks=pytest.mark.long)], ids=lambda d: f"{d:g}s"
+)
+def test_delay_and_loss_on_every_peer_link_and_a_hull_link_that_drops(tmp_path, duration_s):
+    """The milliAmpere crossing, 200 ms delay and 20 % loss on every peer link, the
     delay-aware barrier; hull 1's command link drops for 10 s and comes back; agent 3's own
     state arrives 0.1 s late. Shows: the fleet reproduces the simulator; every delivered peer
     state is first used exactly 0.2 s after its stamp, later only by whole lost periods; the
     loss rates match 20 % within a 99.9 % bound; hull 1 fails safe for exactly the ticks its
-    newest command is older than the 1 s timeout; the fleet keeps >= 0.98 d_min."""
-    sc = load_scenario("crossing-milliampere")
+    newest command is older than the 1 s timeout; the fleet keeps >= 0.98 d_min. The default run
+    ends at 250 s, once every vessel has arrived (at 219-221 s; the barrier works from 26 s to
+    152 s); ``-m long`` runs the full 400 s."""
+    sc = load_scenario(short_scenario(tmp_path, "crossing-milliampere", duration_s))
     impairment = ImpairmentConfig(
         seed=11,
         rules=(

@@ -29,16 +29,26 @@ from fleet.sim import simulate
 pytestmark = pytest.mark.process  # every test here starts processes
 
 
-@pytest.mark.parametrize("scenario", ["crossing-drillship", "crossing-90-milliampere"])
-def test_lockstep_fleet_reproduces_the_simulator(tmp_path, scenario):
+@pytest.mark.parametrize(
+    ("scenario", "duration_s"),
+    [
+        pytest.param("crossing-drillship", 250.0, id="crossing-drillship"),
+        pytest.param("crossing-90-milliampere", 260.0, id="crossing-90-milliampere"),
+        pytest.param("crossing-drillship", 400.0, id="crossing-drillship-400s", marks=pytest.mark.long),
+        pytest.param("crossing-90-milliampere", 400.0, id="crossing-90-milliampere-400s", marks=pytest.mark.long),
+    ],
+)
+def test_lockstep_fleet_reproduces_the_simulator(tmp_path, scenario, duration_s):
     """fleet up --clock lockstep is the same computation as fleet sim with the wire's rounding:
     every vessel's position within 1e-6 m at every step of the simulator's states as ODOMETRY
     carries them (float32; the raw float64 states differ from those by up to 7e-7 m) and the same
-    commands, over the full 400 s crossing. The 90-degree
-    crossing uses the braking rows (the library's), so the agents' cooperative-peer lists, the
-    exact-thrust corrections and the deadlock resolution's settings are tested too.
+    commands. The default runs end once every vessel has arrived (the barrier works from 26 s to
+    119 s of the drillship crossing and from 30 s to 54 s of the 90-degree one; they arrive at
+    197 s and 234 s); ``-m long`` (make test-long) runs the full 400 s, station keeping included.
+    The 90-degree crossing uses the braking rows (the library's), so the agents' cooperative-peer
+    lists, the exact-thrust corrections and the deadlock resolution's settings are tested too.
     The milliAmpere crossing is reproduced the same way, under fuzzing, in test_fuzz.py."""
-    sc = load_scenario(scenario)
+    sc = load_scenario(str(_short(tmp_path, scenario, duration_s)) if duration_s != 400.0 else scenario)
     out = tmp_path / "up"
     run = run_fleet(sc, RunOptions(), parse_clock("lockstep"), out, fleet=f"t{tmp_path.name[-8:]}")
     assert run.died == [] and run.carried_ticks == 0 and run.deadline_misses == 0 and run.lockstep_timeouts == 0

@@ -7,12 +7,13 @@ sends malformed input to each entry point: the peer-state key, the diagnostics k
 tap key on Zenoh, every hull's and every agent's MAVLink port. Afterwards: no process died,
 each process's counters hold exactly the inputs sent to it, the recording holds every sample,
 and the trajectories are the simulator's without the fuzzer, so the smallest distance is the
-undisturbed one (>= 0.98 d_min). Both runs are the full 400 s crossing, so this is also the
-test that the milliAmpere fleet of processes reproduces the simulator (test_fleet_processes.py
-does the drillship and the 90-degree crossing).
+undisturbed one (>= 0.98 d_min). This is also the test that the milliAmpere fleet of processes
+reproduces the simulator (test_fleet_processes.py does the drillship and the 90-degree crossing).
 
-The default run sends 200 inputs per entry point; ``pytest -m fuzz`` (``make fuzz``) sends
-10 000 structured ones (hypothesis) plus 2 000 random byte strings per entry point.
+The default run sends 200 inputs per entry point and ends at 260 s, once every vessel has
+arrived (at 232 s; the barrier works from 27 s to 136 s); ``pytest -m fuzz`` (``make fuzz``)
+sends 10 000 structured ones (hypothesis) plus 2 000 random byte strings per entry point, over
+the full 400 s crossing.
 """
 
 from __future__ import annotations
@@ -56,7 +57,7 @@ def _refused(summary: dict) -> int:
 @pytest.mark.parametrize(
     ("n", "n_random", "duration_s"),
     [
-        pytest.param(150, 50, 400.0, id="smoke"),
+        pytest.param(150, 50, 260.0, id="smoke"),
         pytest.param(10_000, 2_000, 400.0, id="full", marks=pytest.mark.fuzz),
     ],
 )

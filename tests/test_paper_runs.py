@@ -128,22 +128,24 @@ REQUIRED_KEYS = {
 
 def test_cli_json_exit_code_and_figure_of_a_deadlocked_run(tmp_path, run_case, capsys):
     """``fleet sim --json`` of a deadlocked run, called as the console entry point calls it (in this
-    process: what a subprocess would add, the interpreter's start, the process tests cover)."""
+    process: what a subprocess would add, the interpreter's start, the process tests cover). The
+    milliAmpere's: the drillship's deadlock runs its QP to the iteration cap on most ticks, three
+    times the CPU for the same check (test_plain_method_deadlocks_and_says_so judges both hulls)."""
     from fleet.cli import main
 
-    code = main(["sim", "crossing-drillship", "--deadlock-resolution", "off", "--json", "--out", str(tmp_path)])
+    code = main(["sim", "crossing-milliampere", "--deadlock-resolution", "off", "--json", "--out", str(tmp_path)])
     out, err = capsys.readouterr()
     assert code == 1, err  # finished, but failed its criteria
     summary = json.loads(out)  # stdout is exactly one JSON object
     assert REQUIRED_KEYS <= set(summary)
     assert set(summary["utilization_percent"]) == {"max", "min", "mean"}
     assert summary["deadlock"] is True and summary["success"] is False
-    assert "sim crossing-drillship" in err  # progress went to stderr
+    assert "sim crossing-milliampere" in err  # progress went to stderr
     # the figure title carries the verdict: build it the same way and read the title back
     from fleet.results.plots import draw_run
 
     # the same run in-process (shared with the test above: the session caches it)
-    result, _ = run_case("crossing-drillship", RunOptions(algorithm=Algorithm.MODIFIED, deadlock_resolution=False))
+    result, _ = run_case("crossing-milliampere", RunOptions(algorithm=Algorithm.MODIFIED, deadlock_resolution=False))
     fig, (a, b) = matplotlib.pyplot.subplots(1, 2)
     draw_run(a, b, result, summary)
     assert "DEADLOCK" in a.get_title() and "SUCCESS" not in a.get_title()
