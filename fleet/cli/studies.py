@@ -161,7 +161,8 @@ def register(sub) -> None:
         "(CPU, late ticks, peer latency, memory) and the lockstep real-time factor; recording: recorder "
         "throughput with 32 vessels at 1x and replay speed of a 10-minute 16-vessel recording; put: CPU of one "
         "Zenoh put through a local router, plain and advanced (cached) publisher; sensitivity: how far the "
-        "simulator's trajectories move when one start coordinate moves by one unit in the last place.",
+        "simulator's trajectories move when one start coordinate moves by one unit in the last place (with "
+        "--outcomes N: how far the outcomes of N whole random encounters per hull move).",
     )
     bench.add_argument("what", choices=["allocation", "sim", "scale", "recording", "put", "sensitivity"])
     bench.add_argument("--sizes", default="4,8,16,32", help="scale: fleet sizes (default 4,8,16,32)")
@@ -195,6 +196,15 @@ def register(sub) -> None:
         help="sim: alternating passes per tree (default 3); scale: runs of each fleet size, its floor and "
         "lockstep, the targets judged on the medians (default 1)",
     )
+    bench.add_argument(
+        "--outcomes",
+        type=arguments.count,
+        metavar="N",
+        help="sensitivity: N random encounters per hull at full length (seeds 1000 on), each run again with the "
+        "ulp nudge on a local Dask cluster (--jobs); prints how far arrivals, smallest distances and last arrivals "
+        "move (30: about 25 min on 2 cores)",
+    )
+    bench.add_argument("--jobs", type=arguments.count, help="sensitivity --outcomes: worker processes (default: cores)")
     bench.add_argument(
         "--replay-seconds",
         type=float,
@@ -334,6 +344,8 @@ def run_bench(args: argparse.Namespace) -> int:
         raise ConfigError(f"--sizes {args.sizes!r}: a comma list of integers") from None
     if args.replay_seconds < 0:
         raise ConfigError("--replay-seconds must be >= 0")
+    if (args.outcomes or args.jobs) and args.what != "sensitivity":
+        raise ConfigError("--outcomes and --jobs are options of 'fleet bench sensitivity'")
     return bench.main(
         args.what,
         samples=args.samples,
@@ -344,4 +356,6 @@ def run_bench(args: argparse.Namespace) -> int:
         repeats=args.repeats,
         tick_profile=args.tick_profile,
         aligned=args.aligned_ticks,
+        outcomes=args.outcomes,
+        jobs=args.jobs,
     )

@@ -886,6 +886,8 @@ def main(
     repeats: int | None = None,  # sim: 3 passes per tree; scale: 1 run of each
     tick_profile: bool = False,
     aligned: bool = False,
+    outcomes: int | None = None,  # sensitivity: whole runs per hull instead of trajectories
+    jobs: int | None = None,
 ) -> int:
     out = lambda line: print(line, flush=True)  # noqa: E731
     if what == "allocation":
@@ -897,9 +899,13 @@ def main(
     elif what == "put":
         met = bench_put(out)
     elif what == "sensitivity":
-        from fleet.studies.simbench import sensitivity
+        from fleet.studies.parallel import Engine
+        from fleet.studies.simbench import outcome_sensitivity, sensitivity
 
-        sensitivity(out)
+        if outcomes:
+            outcome_sensitivity(out, runs=outcomes, engine=Engine(jobs=jobs))
+        else:
+            sensitivity(out)
         return 0  # a measurement, no target
     else:
         from fleet.studies.simbench import BASELINE, bench_sim_against

@@ -14,6 +14,7 @@ the random encounters existed can be the baseline.
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 import statistics
@@ -226,3 +227,117 @@ def sensitivity(
             f"over {len(values)} encounters"
         )
     return worst
+
+
+@dataclass(frozen=True)
+class NudgedRun:
+    """One random encounter at full length, as ``fleet evaluate`` runs it (braking rows, deadlock
+    resolution), with vessel 1's start north moved to the next float when ``nudged``."""
+
+    hull: str
+    seed: int
+    vessels: int
+    scenario: str  # the encounter's file (it travels with the run to a Dask worker)
+    nudged: bool
+
+
+def nudged_run(run: NudgedRun) -> dict:
+    """The outcomes of one :class:`NudgedRun`: what a study's table is made of."""
+    from dataclasses import replace
+
+    from fleet.options import RunOptions
+    from fleet.results.metrics import summarize
+    from fleet.scenario import load_scenario
+    from fleet.sim import simulate
+
+    sc = load_scenario(run.scenario)
+    if run.nudged:
+        first = sc.vessels[0]
+        start = replace(first.start, north_m=float(np.nextafter(first.start.north_m, np.inf)))
+        sc = replace(sc, vessels=(replace(first, start=start), *sc.vessels[1:]))
+    s = summarize(simulate(sc, RunOptions(barrier_rows="braking", deadlock_resolution=True)))
+    arrivals = [v["arrival_time_s"] for v in s["per_vessel"] if v["controlled"]]
+    return {
+        "hull": run.hull,
+        "seed": run.seed,
+        "vessels": run.vessels,
+        "nudged": run.nudged,
+        "min_distance_ratio": s["min_distance_ratio"],
+        "arrived": bool(s["arrived"]),
+        "success": bool(s["success"]),
+        "last_arrival_s": None if None in arrivals or not arrivals else max(arrivals),
+    }
+
+
+def outcome_shifts(rows: list[dict]) -> dict[str, dict]:
+    """Per hull, how far the outcomes moved between each encounter's plain and nudged run (rows
+    as :func:`nudged_run` returns them; an encounter with only one of its two runs is left out)."""
+    pairs: dict[tuple[str, int], dict[bool, dict]] = {}
+    for r in rows:
+        pairs.setdefault((r["hull"], r["seed"]), {})[r["nudged"]] = r
+    out: dict[str, dict] = {}
+    for (hull, _seed), pair in sorted(pairs.items()):
+        if len(pair) != 2:
+            continue
+        a, b = pair[False], pair[True]
+        h = out.setdefault(hull, {"runs": 0, "ratio_shift": [], "arrival_shift_s": [], "flips": 0})
+        h["runs"] += 1
+        h["ratio_shift"].append(abs(a["min_distance_ratio"] - b["min_distance_ratio"]))
+        h["flips"] += a["arrived"] != b["arrived"] or a["success"] != b["success"]
+        if a["last_arrival_s"] is not None and b["last_arrival_s"] is not None:
+            h["arrival_shift_s"].append(abs(a["last_arrival_s"] - b["last_arrival_s"]))
+        for key, r in (("plain", a), ("nudged", b)):
+            h.setdefault(f"worst_{key}", math.inf)
+            h[f"worst_{key}"] = min(h[f"worst_{key}"], r["min_distance_ratio"])
+            h[f"below_{key}"] = h.get(f"below_{key}", 0) + (r["min_distance_ratio"] < 0.98)
+            h[f"arrived_{key}"] = h.get(f"arrived_{key}", 0) + r["arrived"]
+    return out
+
+
+def outcome_sensitivity(
+    out=print, runs: int = 30, first_seed: int = 1000, hulls: tuple[str, ...] = HULLS, engine=None
+) -> dict[str, dict]:
+    """:func:`sensitivity` judged on whole runs: ``runs`` random encounters per hull (seeds from
+    ``first_seed``, 4-8 vessels as ``fleet evaluate`` cycles them, full length), each run twice,
+    the second time nudged by one ulp. Prints how far the outcomes a study reports move: arrivals
+    and successes that flip, the smallest distance of each run (in d_min), the last arrival. That
+    spread is the noise floor a reordered simulator's outcomes would be judged against."""
+    from fleet.studies import encounters
+    from fleet.studies.parallel import Engine, run_logged
+
+    engine = engine or Engine()
+    with tempfile.TemporaryDirectory(prefix="cbf-outcomes-") as tmp:
+        items = []
+        for hull in hulls:
+            for i in range(runs):
+                n = SIZES[i % len(SIZES)]
+                name, text = encounters.random_encounter(hull, n, first_seed + i)
+                path = Path(tmp) / f"{name}.toml"
+                path.write_text(text)
+                items += [NudgedRun(hull, first_seed + i, n, str(path), nudged) for nudged in (False, True)]
+        out(
+            f"outcome sensitivity: {runs} random encounters per hull (seeds {first_seed}-{first_seed + runs - 1}, "
+            f"{SIZES[0]}-{SIZES[-1]} vessels, full length, braking rows and deadlock resolution), each run again "
+            "with vessel 1's start north moved by one ulp"
+        )
+        describe = lambda r: (  # noqa: E731
+            f"{r['hull']} seed {r['seed']}{' nudged' if r['nudged'] else ''}: "
+            f"min {r['min_distance_ratio']:.6f} d_min, {'arrived' if r['arrived'] else 'NOT ARRIVED'}"
+        )
+        rows = run_logged(nudged_run, items, engine, describe, out, "outcome sensitivity")
+    shifts = outcome_shifts(rows)
+    header = (
+        f"{'hull':12s} {'runs':>4s} {'arrived':>9s} {'below 0.98':>10s} {'worst / d_min':>19s} {'flips':>5s} "
+        f"{'min-distance shift p50':>22s} {'max':>8s} {'last-arrival shift max':>22s}"
+    )
+    out(header)
+    out("-" * len(header))
+    for hull, h in shifts.items():
+        arrival = f"{max(h['arrival_shift_s']):.1f} s" if h["arrival_shift_s"] else "-"
+        out(
+            f"{hull:12s} {h['runs']:4d} {h['arrived_plain']:4d}/{h['arrived_nudged']:<4d} "
+            f"{h['below_plain']:4d}/{h['below_nudged']:<5d} {h['worst_plain']:9.5f}/{h['worst_nudged']:<9.5f} "
+            f"{h['flips']:5d} {statistics.median(h['ratio_shift']):22.2g} {max(h['ratio_shift']):8.2g} {arrival:>22s}"
+        )
+    out("columns: plain/nudged; shifts are per encounter, between its two runs, in d_min")
+    return shifts
