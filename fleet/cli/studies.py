@@ -202,7 +202,7 @@ def register(sub) -> None:
         metavar="N",
         help="sensitivity: N random encounters per hull at full length (seeds 1000 on), each run again with the "
         "ulp nudge on a local Dask cluster (--jobs); prints how far arrivals, smallest distances and last arrivals "
-        "move (30: about 25 min on 2 cores)",
+        "move (30: 19 min on 2 cores)",
     )
     bench.add_argument("--jobs", type=arguments.count, help="sensitivity --outcomes: worker processes (default: cores)")
     bench.add_argument(
