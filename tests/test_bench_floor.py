@@ -40,6 +40,19 @@ def test_the_simulator_benchmark_runs_a_baseline_worktree_and_compares_trajector
     assert not any("cbf-bench-sim-" in line for line in _worktrees(REPO))
 
 
+def test_the_simulator_benchmark_judges_outcomes_in_both_trees():
+    from fleet.studies.simbench import REPO, bench_sim_against
+
+    lines = []
+    bench_sim_against("HEAD", repeats=1, out=lines.append, duration_s=1.0, outcomes=1, outcome_duration_s=2.0)
+    text = "\n".join(lines)
+    for tree in ("current", "baseline HEAD"):  # one run per hull in each tree, each reported as it finishes
+        assert sum(line.startswith(f"  {tree} ") for line in lines) == 2, text
+    assert "milliampere: 1 runs, arrived 0/0 (baseline/current), 0 flipped" in text, text
+    assert "results: the same trajectories" in text, text
+    assert not any("cbf-bench-sim-" in line for line in _worktrees(REPO))
+
+
 def test_a_baseline_that_is_no_commit_is_a_clear_error():
     from fleet.studies.simbench import bench_sim_against
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from fleet.studies.simbench import outcome_shifts
+from fleet.studies.simbench import OUTCOME_TOLERANCE, outcome_shifts, outcome_verdict
 
 
 def _row(hull, seed, nudged, ratio, arrived=True, success=True, last=200.0):
@@ -45,3 +45,17 @@ def test_shifts_pair_each_encounter_and_count_flips_and_the_worst():
 def test_a_flipped_success_counts_even_when_both_arrived():
     shifts = outcome_shifts([_row("drillship", 7, False, 1.1), _row("drillship", 7, True, 1.1, success=False)])
     assert shifts["drillship"]["flips"] == 1
+
+
+def test_the_outcome_verdict_takes_no_flip_and_no_shift_beyond_the_tolerance():
+    def verdict(*pairs):
+        rows = []
+        for seed, (base, current) in enumerate(pairs):
+            rows.append(_row("milliampere", seed, False, base[0], arrived=base[1]))
+            rows.append(_row("milliampere", seed, True, *current))
+        return outcome_verdict(outcome_shifts(rows), out=lambda line: None)
+
+    assert verdict(((1.1, True), (1.1 + 0.9 * OUTCOME_TOLERANCE, True)), ((1.3, True), (1.3, True)))
+    assert not verdict(((1.1, True), (1.1 + 1.1 * OUTCOME_TOLERANCE, True)))  # moved too far
+    assert not verdict(((1.1, True), (1.1, False)))  # the same distance, but it no longer arrives
+    assert not outcome_verdict({}, out=lambda line: None)  # nothing compared is no verdict

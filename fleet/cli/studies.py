@@ -202,7 +202,8 @@ def register(sub) -> None:
         metavar="N",
         help="sensitivity: N random encounters per hull at full length (seeds 1000 on), each run again with the "
         "ulp nudge on a local Dask cluster (--jobs); prints how far arrivals, smallest distances and last arrivals "
-        "move (30: 19 min on 2 cores)",
+        "move (30: 19 min on 2 cores). sim: the same N encounters in both trees, the results judged on their "
+        "outcomes where the trajectories differ (the same arrivals, smallest distances within 5e-3 d_min)",
     )
     bench.add_argument("--jobs", type=arguments.count, help="sensitivity --outcomes: worker processes (default: cores)")
     bench.add_argument(
@@ -344,8 +345,10 @@ def run_bench(args: argparse.Namespace) -> int:
         raise ConfigError(f"--sizes {args.sizes!r}: a comma list of integers") from None
     if args.replay_seconds < 0:
         raise ConfigError("--replay-seconds must be >= 0")
-    if (args.outcomes or args.jobs) and args.what != "sensitivity":
-        raise ConfigError("--outcomes and --jobs are options of 'fleet bench sensitivity'")
+    if args.outcomes and args.what not in ("sensitivity", "sim"):
+        raise ConfigError("--outcomes is an option of 'fleet bench sensitivity' and 'fleet bench sim'")
+    if args.jobs and args.what != "sensitivity":
+        raise ConfigError("--jobs is an option of 'fleet bench sensitivity --outcomes'")
     return bench.main(
         args.what,
         samples=args.samples,

@@ -886,7 +886,7 @@ def main(
     repeats: int | None = None,  # sim: 3 passes per tree; scale: 1 run of each
     tick_profile: bool = False,
     aligned: bool = False,
-    outcomes: int | None = None,  # sensitivity: whole runs per hull instead of trajectories
+    outcomes: int | None = None,  # sensitivity and sim: whole runs per hull, judged on their outcomes
     jobs: int | None = None,
 ) -> int:
     out = lambda line: print(line, flush=True)  # noqa: E731
@@ -912,7 +912,8 @@ def main(
 
         met = bench_sim(out)
         out("")
-        met = bench_sim_against(None if baseline == "none" else baseline or BASELINE, repeats or 3, out) and met
+        tree = None if baseline == "none" else baseline or BASELINE
+        met = bench_sim_against(tree, repeats or 3, out, outcomes=outcomes) and met
     out("all targets met" if met else "some target missed (see above)")
     return 0
 

@@ -34,6 +34,11 @@ HULLS = ("milliampere", "drillship")
 SEEDS = range(1000, 1005)  # 4, 5, 6, 7 and 8 vessels, as fleet evaluate cycles them
 SIZES = (4, 5, 6, 7, 8)
 DURATION_S = 120.0
+# where the trajectories differ (a reordered computation), the documented tolerance on outcomes:
+# the same arrivals and successes, and each run's smallest distance within this many d_min of
+# the baseline's. 3.5 times the largest shift a one-ulp nudge of one start made in 60 full-length
+# encounters (fleet bench sensitivity --outcomes 30: 1.4e-3, milliAmpere), docs/results.md
+OUTCOME_TOLERANCE = 5e-3
 
 # what each pass runs, in the tree on its PYTHONPATH: argv[1] a JSON job, argv[2] the .npz to write
 _CHILD = r"""
@@ -72,6 +77,36 @@ for vessel in job["hulls"]:
     report[vessel] = {"wall_s": wall, "cpu_s": cpu, "vessel_s": vessel_s}
 np.savez(sys.argv[2], **arrays)
 print(json.dumps(report))
+"""
+
+# ``fleet bench sim --outcomes N``: N full-length encounters per hull in the tree on PYTHONPATH,
+# one JSON line of outcomes per run (argv[1] a JSON job)
+_OUTCOME_CHILD = r"""
+import json, sys
+from dataclasses import replace
+from pathlib import Path
+from fleet.options import RunOptions
+from fleet.results.metrics import summarize
+from fleet.scenario import load_scenario
+from fleet.sim import simulate
+from fleet.studies import encounters
+
+job = json.loads(sys.argv[1])
+options = RunOptions(barrier_rows="braking", deadlock_resolution=True)
+for hull in job["hulls"]:
+    for n, seed in zip(job["sizes"], job["seeds"]):
+        name, text = encounters.random_encounter(hull, n, seed)
+        path = Path(job["scratch"]) / f"{name}.toml"
+        path.write_text(text)
+        sc = load_scenario(str(path))
+        if job["duration_s"] is not None:
+            sc = replace(sc, duration_s=job["duration_s"])
+        s = summarize(simulate(sc, options))
+        arrivals = [v["arrival_time_s"] for v in s["per_vessel"] if v["controlled"]]
+        last = None if not arrivals or None in arrivals else max(arrivals)
+        row = {"hull": hull, "seed": seed, "vessels": n, "min_distance_ratio": s["min_distance_ratio"],
+               "arrived": bool(s["arrived"]), "success": bool(s["success"]), "last_arrival_s": last}
+        print(json.dumps(row), flush=True)
 """
 
 
@@ -117,9 +152,16 @@ def _worktree(rev: str, where: Path) -> Path:
 
 
 def bench_sim_against(
-    baseline: str | None = BASELINE, repeats: int = 3, out=print, duration_s: float = DURATION_S
+    baseline: str | None = BASELINE,
+    repeats: int = 3,
+    out=print,
+    duration_s: float = DURATION_S,
+    outcomes: int | None = None,
+    outcome_duration_s: float | None = None,
 ) -> bool:
-    """The table of the module docstring; True when the ratio reaches TARGET_RATIO with the same results."""
+    """The table of the module docstring; True when the ratio reaches TARGET_RATIO with the same
+    results: the same trajectories, or with ``outcomes`` (N full-length encounters per hull in
+    both trees) outcomes within OUTCOME_TOLERANCE where the trajectories differ."""
     with tempfile.TemporaryDirectory(prefix="cbf-bench-sim-") as tmp:
         tmp_path = Path(tmp)
         trees = [Tree("current", REPO, {}, {})]
@@ -142,7 +184,14 @@ def bench_sim_against(
                 for tree in trees:
                     _pass(tree, job, tmp_path / f"{tree.name.split()[0]}-{r}.npz")
                 out(f"pass {r + 1}/{repeats} done")
-            return _report(trees, out)
+            met, same = _report(trees, out)
+            if outcomes and len(trees) == 2:
+                rows = compare_outcomes(trees, outcomes, tmp_path, out, outcome_duration_s)
+                within = outcome_verdict(outcome_shifts(rows), out)
+                met = met or (within and _faster(trees))
+                verdict = "the same trajectories" if same else "outcomes within" if within else "OUTCOMES DIFFER"
+                out(f"results: {verdict} (outcome tolerance {OUTCOME_TOLERANCE:g} d_min)")
+            return met
         finally:
             if baseline:
                 subprocess.run(
@@ -162,7 +211,7 @@ def _report(trees: list[Tree], out) -> bool:
             out(f"{hull:12s} {tree.name:18s} {wall:18.3f} {cpu:17.3f}")
     if len(trees) == 1:
         out("no baseline: nothing to compare")
-        return True
+        return True, True
     current, base = trees
     ratios = [statistics.median(base.wall_ms[h]) / statistics.median(current.wall_ms[h]) for h in HULLS]
     worst = 0.0
@@ -177,7 +226,74 @@ def _report(trees: list[Tree], out) -> bool:
         f"({'the same results' if same else 'RESULTS DIFFER'}; tolerance {TOLERANCE_M:g} m)"
     )
     out(f"target: >= {TARGET_RATIO:g}x on both hulls with the same results")
-    return same and min(ratios) >= TARGET_RATIO
+    return same and min(ratios) >= TARGET_RATIO, same
+
+
+def _faster(trees: list[Tree]) -> bool:
+    current, base = trees
+    return all(
+        statistics.median(base.wall_ms[h]) / statistics.median(current.wall_ms[h]) >= TARGET_RATIO for h in HULLS
+    )
+
+
+def compare_outcomes(
+    trees: list[Tree], runs: int, scratch: Path, out=print, duration_s: float | None = None
+) -> list[dict]:
+    """``runs`` random encounters per hull (seeds from 1000; full length, or ``duration_s``) in each
+    tree, both trees at once (one process each: the outcomes are not timed); returns rows as
+    :func:`nudged_run` makes them, the baseline's with ``nudged`` False and the current tree's True."""
+    import threading
+
+    seeds = list(range(SEEDS[0], SEEDS[0] + runs))
+    sizes = [SIZES[i % len(SIZES)] for i in range(runs)]
+    out(
+        f"outcomes: {runs} random encounters per hull (seeds {seeds[0]}-{seeds[-1]}, "
+        f"{'full length' if duration_s is None else f'first {duration_s:g} s'}) in both trees; "
+        f"judged: the same arrivals and successes, smallest distances within {OUTCOME_TOLERANCE:g} d_min"
+    )
+    rows: list[dict] = []
+    errors: list[str] = []
+
+    def run(tree: Tree, is_current: bool) -> None:
+        where = scratch / f"outcomes-{'current' if is_current else 'baseline'}"
+        where.mkdir()
+        job = {"hulls": list(HULLS), "sizes": sizes, "seeds": seeds, "scratch": str(where), "duration_s": duration_s}
+        env = {**os.environ, "PYTHONPATH": str(tree.path), "PYTHONHASHSEED": "0"}
+        cmd = [sys.executable, "-c", _OUTCOME_CHILD, json.dumps(job)]
+        log = where / "stderr.txt"
+        with log.open("w") as err:
+            child = subprocess.Popen(cmd, cwd=tree.path, env=env, stdout=subprocess.PIPE, stderr=err, text=True)
+            for line in child.stdout:
+                row = {**json.loads(line), "nudged": is_current}
+                rows.append(row)
+                out(f"  {tree.name:18s} {row['hull']} seed {row['seed']}: min {row['min_distance_ratio']:.6f} d_min")
+        if child.wait() != 0:
+            errors.append(f"{tree.name} ({tree.path}): the outcome runs failed:\n{log.read_text()[-3000:]}")
+
+    threads = [threading.Thread(target=run, args=(tree, i == 0)) for i, tree in enumerate(trees)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    if errors:
+        raise RuntimeError("\n".join(errors))
+    return rows
+
+
+def outcome_verdict(shifts: dict[str, dict], out=print) -> bool:
+    """Print the baseline/current outcome table; True when no arrival or success flipped and every
+    run's smallest distance stayed within OUTCOME_TOLERANCE d_min."""
+    ok = True
+    for hull, h in shifts.items():
+        worst = max(h["ratio_shift"])
+        fine = h["flips"] == 0 and worst <= OUTCOME_TOLERANCE
+        ok = ok and fine
+        out(
+            f"{hull}: {h['runs']} runs, arrived {h['arrived_plain']}/{h['arrived_nudged']} (baseline/current), "
+            f"{h['flips']} flipped, smallest distance shift median {statistics.median(h['ratio_shift']):.2g} "
+            f"max {worst:.2g} d_min: {'within' if fine else 'OUTSIDE'} the tolerance"
+        )
+    return ok and bool(shifts)
 
 
 def sensitivity(
