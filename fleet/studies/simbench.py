@@ -4,10 +4,13 @@ The current tree and a git worktree of ``--baseline`` (default: the commit the s
 speed-up started from) each run the same random encounters in a fresh interpreter, in
 alternating passes. Every pass reports wall and CPU time per simulated vessel-second and
 writes the trajectories; the table gives the medians, their ratio, and the largest difference
-between the two trees' trajectories (the speed-up must not change a result).
+between the two trees' trajectories (the speed-up must not change a result). With ``--outcomes
+N`` both trees also run N full-length encounters per hull, and where the trajectories differ (a
+reordered computation) the results count as the same when the outcomes agree within
+OUTCOME_TOLERANCE; ``fleet bench sensitivity --outcomes`` measures the noise floor behind it.
 
 The child program is passed with ``python -c`` and uses only what both trees have
-(``random_encounter``, ``load_scenario``, ``RunOptions``, ``simulate``), so any commit since
+(``random_encounter``, ``load_scenario``, ``RunOptions``, ``simulate``, ``summarize``), so any commit since
 the random encounters existed can be the baseline.
 """
 
