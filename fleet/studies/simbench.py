@@ -187,11 +187,12 @@ def bench_sim_against(
                 for tree in trees:
                     _pass(tree, job, tmp_path / f"{tree.name.split()[0]}-{r}.npz")
                 out(f"pass {r + 1}/{repeats} done")
-            met, same = _report(trees, out)
+            fast, same = _report(trees, out)
+            met = fast and same
             if outcomes and len(trees) == 2:
                 rows = compare_outcomes(trees, outcomes, tmp_path, out, outcome_duration_s)
                 within = outcome_verdict(outcome_shifts(rows), out)
-                met = met or (within and _faster(trees))
+                met = fast and (same or within)
                 verdict = "the same trajectories" if same else "outcomes within" if within else "OUTCOMES DIFFER"
                 out(f"results: {verdict} (outcome tolerance {OUTCOME_TOLERANCE:g} d_min)")
             return met
@@ -204,7 +205,9 @@ def bench_sim_against(
                 )
 
 
-def _report(trees: list[Tree], out) -> bool:
+def _report(trees: list[Tree], out) -> tuple[bool, bool]:
+    """Print the table; (whether the speed-up reaches TARGET_RATIO on both hulls, whether the
+    trajectories are the same to TOLERANCE_M)."""
     header = f"{'hull':12s} {'tree':18s} {'wall ms / vessel-s':>18s} {'CPU ms / vessel-s':>17s}"
     out(header)
     out("-" * len(header))
@@ -229,14 +232,7 @@ def _report(trees: list[Tree], out) -> bool:
         f"({'the same results' if same else 'RESULTS DIFFER'}; tolerance {TOLERANCE_M:g} m)"
     )
     out(f"target: >= {TARGET_RATIO:g}x on both hulls with the same results")
-    return same and min(ratios) >= TARGET_RATIO, same
-
-
-def _faster(trees: list[Tree]) -> bool:
-    current, base = trees
-    return all(
-        statistics.median(base.wall_ms[h]) / statistics.median(current.wall_ms[h]) >= TARGET_RATIO for h in HULLS
-    )
+    return min(ratios) >= TARGET_RATIO, same
 
 
 def compare_outcomes(
