@@ -876,6 +876,12 @@ def bench_put(out=print, puts: int = 3000, payload_bytes: int = 1400, rounds: in
     return received[0] > 0
 
 
+def _table_header(out, header: str) -> None:
+    """A table's column names and a rule under them."""
+    out(header)
+    out("-" * len(header))
+
+
 def main(
     what: str,
     samples: int = 2000,
@@ -920,9 +926,3 @@ def main(
 
 if __name__ == "__main__":
     sys.exit(main(sys.argv[1] if len(sys.argv) > 1 else "allocation"))
-
-
-def _table_header(out, header: str) -> None:
-    """A table's column names and a rule under them."""
-    out(header)
-    out("-" * len(header))
