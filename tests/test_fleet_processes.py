@@ -48,7 +48,7 @@ def test_lockstep_fleet_reproduces_the_simulator(tmp_path, scenario, duration_s)
     The 90-degree crossing uses the braking rows (the library's), so the agents' cooperative-peer
     lists, the exact-thrust corrections and the deadlock resolution's settings are tested too.
     The milliAmpere crossing is reproduced the same way, under fuzzing, in test_fuzz.py."""
-    sc = load_scenario(str(_short(tmp_path, scenario, duration_s)) if duration_s != 400.0 else scenario)
+    sc = load_scenario(_short(tmp_path, scenario, duration_s))
     out = tmp_path / "up"
     run = run_fleet(sc, RunOptions(), parse_clock("lockstep"), out, fleet=f"t{tmp_path.name[-8:]}")
     assert run.died == [] and run.carried_ticks == 0 and run.deadline_misses == 0 and run.lockstep_timeouts == 0

@@ -83,7 +83,8 @@ print(json.dumps(report))
 """
 
 # ``fleet bench sim --outcomes N``: N full-length encounters per hull in the tree on PYTHONPATH,
-# one JSON line of outcomes per run (argv[1] a JSON job)
+# one JSON line of outcomes per run (argv[1] a JSON job). The row is nudged_run's, written out:
+# the baseline tree has no nudged_run to call
 _OUTCOME_CHILD = r"""
 import json, sys
 from dataclasses import replace
