@@ -72,16 +72,11 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from vessel_models.model import VesselModel, thrust_map, thrust_map_and_jacobian
+from vessel_models.model import VesselModel, hydrodynamic_force, thrust_map, thrust_map_and_jacobian
 
-from .barrier import BarrierParams, BarrierRows, barrier_constraint_rows, own_acceleration
-from .braking import (
-    BrakingEnvelope,
-    backup_command,
-    braking_constraint_rows,
-    evasion_constraint_rows,
-    obstacle_constraint_rows,
-)
+from . import kernels
+from .barrier import BarrierParams, BarrierRows, OwnAcceleration, barrier_constraint_rows
+from .braking import EVASION_RATE_PER_S, BrakingEnvelope, backup_command, obstacle_constraint_rows
 
 _EMPTY = np.zeros(0)
 _EMPTY_BOOL = np.zeros(0, dtype=bool)
@@ -235,21 +230,6 @@ def _fields(rows: BarrierRows) -> tuple[np.ndarray, ...]:
     return (rows.h, rows.h_dot_free, rows.coefficients, rows.lower, rows.distance_m, rows.accel_coefficients)
 
 
-def _normalised(rows, S: np.ndarray, priority: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The rows in scaled units x (du = S x), each of unit length: (cx, lower, norms).
-
-    ``priority`` (n,): a row of priority P gets length P instead, so that the one shared slack
-    relaxes it P times less than a unit row (``norms`` is divided by P, so shortfalls in these
-    units stay ``residual / norms``)."""
-    cx = rows.coefficients * S
-    norms = np.sqrt((cx * cx).sum(axis=1))
-    norms[norms <= 1e-12] = 1.0
-    if priority is not None:
-        norms = norms / priority
-    cx /= norms[:, None]
-    return cx, rows.lower / norms, norms
-
-
 def _capacity(rows: int) -> int:
     """Workspace sizes: 0, 1, 2, 4, 8, ... rows."""
     return 0 if rows <= 0 else 1 << (rows - 1).bit_length()
@@ -296,6 +276,9 @@ class Allocator:
         self._p_flat = rows_idx * K + cols  # H's upper triangle in CSC order, as flat indices
         self._inf = float(osqp.OSQP().constant("OSQP_INFTY"))
         self._workspaces: dict[int, _Workspace] = {}
+        self._envelope: BrakingEnvelope | None = None  # the last braking constants, as kernels read them
+        self._envelope_array = _EMPTY
+        self._no_rows = np.zeros((0, K))  # the coefficients of a tick without rows
         self._max_neighbours = max(0, int(max_neighbours))
         for rows in sorted({_capacity(r) for r in range(self._max_neighbours + 1)}):
             self._workspace(rows)
@@ -305,21 +288,16 @@ class Allocator:
         """The most neighbours seen or configured."""
         return self._max_neighbours
 
+    def _envelope_constants(self, braking: BrakingEnvelope) -> np.ndarray:
+        if braking is not self._envelope:
+            self._envelope, self._envelope_array = braking, kernels.envelope_constants(braking)
+        return self._envelope_array
+
     def _workspace(self, rows: int) -> _Workspace:
         ws = self._workspaces.get(rows)
         if ws is None:
             ws = self._workspaces[rows] = _Workspace(self._K, rows, self.settings)
         return ws
-
-    def _variable_scale(self, H: np.ndarray) -> np.ndarray:
-        """du = S x with S_i = 1 / sqrt(2 c H_ii): Jacobi scaling of the Hessian, every tick.
-
-        An azimuth's curvature is f_i^2 |.|_Q + r_rel, which swings by orders of magnitude
-        with the thrust; a fixed scale leaves ADMM crawling along the flat or stiff
-        azimuth directions. The floor keeps the basic problem (r_rel = 0) finite at f = 0.
-        """
-        diag = np.maximum(np.diagonal(H), self._curvature_floor)
-        return 1.0 / np.sqrt(2.0 * self._objective_scale * diag)
 
     # -- the per-tick call ---------------------------------------------------------------
 
@@ -391,18 +369,26 @@ class Allocator:
         def rows_at(accel):
             if braking is None:
                 return barrier_constraint_rows(barrier, x_arr[:2], own_vel, accel, peers, share, ages, accel_bound_m_s2)
-            rows = braking_constraint_rows(barrier, braking, x_arr[:2], own_vel, accel, peers, share, ages)
-            if any_alone:
-                # a neighbour that does not brake for anyone gets the evasion row, whole (braking.py)
-                evade = evasion_constraint_rows(
-                    barrier, braking, x_arr[:2], own_vel, accel, peers, ages, accel_bound_m_s2
-                )
-                rows = BarrierRows(
-                    *(
-                        np.where(alone_peers if a.ndim == 1 else alone_peers[:, None], a, b)
-                        for a, b in zip(_fields(evade), _fields(rows), strict=True)
-                    )
-                )
+            # the braking row of every peer, the evasion row of one that does not brake for anyone
+            # (braking.braking_constraint_rows, braking.evasion_constraint_rows), in one compiled pass
+            h, h_dot_free, lower, distance, coefficients, k_acc = kernels.braking_rows(
+                float(x_arr[0]),
+                float(x_arr[1]),
+                float(own_vel[0]),
+                float(own_vel[1]),
+                accel.free,
+                accel.gain,
+                peers,
+                np.ones(n_peers) if share is None else np.asarray(share, dtype=float),
+                _EMPTY if ages is None else np.asarray(ages, dtype=float),
+                ages is not None,
+                float(accel_bound_m_s2),
+                self._envelope_constants(braking),
+                barrier.d_min_m,
+                barrier.gamma_per_s,
+                EVASION_RATE_PER_S,
+            )
+            rows = BarrierRows(h, h_dot_free, coefficients, lower, distance, k_acc)
             if len(disks):
                 fixed = obstacle_constraint_rows(barrier, braking, x_arr[:2], own_vel, accel, disks)
                 rows = BarrierRows(
@@ -410,7 +396,14 @@ class Allocator:
                 )
             return rows
 
-        accel0 = own_acceleration(model, x_arr, b0, B0, hydro) if n else None
+        accel0 = None
+        if n:
+            if hydro is None:
+                hydro = hydrodynamic_force(model, float(x_arr[3]), float(x_arr[4]), float(x_arr[5]))
+            free, gain, R_M = kernels.own_acceleration(
+                yaw, uu, vv, float(x_arr[5]), model.M_inv, b0, np.asarray(hydro, dtype=float), B0
+            )
+            accel0 = OwnAcceleration(free=free, gain=gain)
 
         # The rows are linear in du through b(u0 + du) ~ b(u0) + B(u0) du (eq. 21). With braking
         # rows the returned command is checked against the exact thrust map; while it misses a
@@ -424,7 +417,6 @@ class Allocator:
             # both row variants are affine in the own acceleration, k . p_ddot >= bound, and
             # p_ddot moves with the thrust by R M^-1 b: the exact row at du is
             # k R M^-1 (b(u0 + du) - b(u0)) >= lower, one evaluation of b per check
-            R_M = np.array(((cy, -sy), (sy, cy))) @ model.M_inv[:2]
             thrust_gain = rows.accel_coefficients @ R_M  # (n, 3)
 
             def exact_residual(b1: np.ndarray) -> np.ndarray:
@@ -595,64 +587,69 @@ class Allocator:
     ) -> float:
         """(22a) or (24a) with the exact force b1 = b(u0 + du) instead of its linearisation
         (du None: holding u0, which has no rate term)."""
-        err = b1 - tau_d
-        u = u0 if du is None else u0 + du
-        value = err @ (self._Q * err) + (self._R_abs * u) @ u
-        if du is not None:
-            value += (self._R_rel * du) @ du
-        return float(value)
+        return kernels.exact_objective(
+            u0, b1, tau_d, u0 if du is None else du, du is not None, self._Q, self._R_abs, self._R_rel
+        )
 
     def _linearise(self, u0, b_lin, B_lin, tau_d, rows, priority=None) -> _Linearised:
         """The QP's objective and rows with b(u0 + du) = b_lin + B_lin du, in scaled units: what
-        every solve of one tick shares (only the rows' bounds and the boxes change between them)."""
-        c = self._objective_scale
-        # objective: 0.5 x'Px + q'x with du = S x
-        BQ = B_lin.T * self._Q
-        H = BQ @ B_lin
-        H.ravel()[:: self._K + 1] += self._R  # H's diagonal (a view: H is a fresh C-ordered product)
-        g = BQ @ (b_lin - tau_d) + self._R_abs * u0
-        S = self._variable_scale(H)
-        Hs = (2.0 * c) * (S[:, None] * H * S[None, :])
-        q_du = (2.0 * c) * S * g
-        # barrier rows (22b), normalised to unit length in x
-        cx, lower, norms = _normalised(rows, S, priority) if rows is not None else (None, None, None)
+        every solve of one tick shares (only the rows' bounds and the boxes change between them).
+        The objective is 0.5 x'Px + q'x with du = S x (kernels.linearise has the formulas); the
+        barrier rows (22b) are normalised to unit length in x."""
+        if rows is None:
+            coefficients, row_lower, weights = self._no_rows, _EMPTY, _EMPTY
+        else:
+            coefficients, row_lower = rows.coefficients, rows.lower
+            weights = np.ones(len(row_lower)) if priority is None else np.asarray(priority, dtype=float)
+        S, P, q, q_norm, P_square, cx, lower, norms = kernels.linearise(
+            B_lin,
+            b_lin,
+            tau_d,
+            u0,
+            self._Q,
+            self._R,
+            self._R_abs,
+            self._curvature_floor,
+            self._objective_scale,
+            coefficients,
+            row_lower,
+            weights,
+        )
+        has_rows = rows is not None
         return _Linearised(
             S=S,
-            P_upper=Hs.take(self._p_flat),
-            q=q_du,
-            q_norm=math.sqrt(float(q_du @ q_du)),
-            P_square=float(np.vdot(Hs, Hs)),
-            cx=cx,
-            lower=lower,
-            norms=norms,
+            P_upper=P.take(self._p_flat),
+            q=q,
+            q_norm=q_norm,
+            P_square=P_square,
+            cx=cx if has_rows else None,
+            lower=lower if has_rows else None,
+            norms=norms if has_rows else None,
         )
 
     def _boxes(self, lin: _Linearised, f0, rate) -> _Boxes:
         """The boxes (22c), (22d) in scaled units for the rate limits ``rate``, with what the
-        presolve and the slack's weight take from them: the same for every solve of one rate."""
-        k = self._k
+        presolve and the slack's weight take from them: the same for every solve of one rate.
+        Exact presolve: a row that every command in the box satisfies (its least value over the
+        box, ``worst``, is above its bound) can never bind. Exact penalty: the slack's weight
+        must exceed what relaxing a unit-norm row can save, which is at most the cost gradient
+        anywhere in the box, |q| + |P| |x|_max."""
         lim = self.model.limits
-        f_min, f_max = lim.f_min_n, lim.f_max_n
-        r, S, f = rate.tolist(), lin.S.tolist(), f0.tolist()
-        # elementwise on floats, as numpy's maximum, minimum and division would round them
-        low = [max(-r[i], f_min - f[i]) / S[i] for i in range(k)] + [-r[i] / S[i] for i in range(k, self._K)]
-        high = [min(r[i], f_max - f[i]) / S[i] for i in range(k)] + [r[i] / S[i] for i in range(k, self._K)]
-        box_low, box_high = np.array(low), np.array(high)
-        worst = None
-        if lin.cx is not None:
-            # exact presolve: a row that every command in the box satisfies can never bind
-            worst = np.minimum(lin.cx * box_low, lin.cx * box_high).sum(axis=1)
-        # exact penalty: the weight must exceed what relaxing a unit-norm row can save, which
-        # is at most the cost gradient anywhere in the box, |q| + |P| |x|_max
-        reach = np.array([max(-lo, hi) for lo, hi in zip(low, high, strict=True)])
-        bound = lin.q_norm + math.sqrt(lin.P_square * float(reach @ reach))
         s = self.settings
-        return _Boxes(
-            low=box_low,
-            high=box_high,
-            worst=worst,
-            slack_weight=max(s.slack_linear_weight, s.slack_weight_margin * bound),
+        low, high, worst, weight = kernels.boxes(
+            lin.S,
+            f0,
+            rate,
+            self._k,
+            lim.f_min_n,
+            lim.f_max_n,
+            self._no_rows if lin.cx is None else lin.cx,
+            lin.q_norm,
+            lin.P_square,
+            s.slack_linear_weight,
+            s.slack_weight_margin,
         )
+        return _Boxes(low=low, high=high, worst=None if lin.cx is None else worst, slack_weight=weight)
 
     def _solve_linearised(self, lin: _Linearised, boxes: _Boxes, u0, shift, rate):
         """One QP of :meth:`_linearise`'s problem in the boxes of :meth:`_boxes` (of ``rate``)
@@ -680,17 +677,10 @@ class Allocator:
         status_val, iterations, solver_time, sol = ws.solve()
         if sol is None:
             return None
-        x = sol[:K].tolist()
-        if not math.isfinite(sum(x)):
+        du, finite = kernels.clip_step(sol, lin.S, rate, u0, k, lim.f_min_n, lim.f_max_n)
+        if not finite:
             return None
-        # du = S x within the rate limits, then the thrusts within their limits (on floats: the
-        # elementwise steps numpy took, one by one)
-        f_min, f_max = lim.f_min_n, lim.f_max_n
-        du = []
-        for i, (xi, Si, ri, ui) in enumerate(zip(x, lin.S.tolist(), rate.tolist(), u0.tolist(), strict=True)):
-            u = ui + min(max(Si * xi, -ri), ri)
-            du.append((min(max(u, f_min), f_max) if i < k else u) - ui)
-        return status_val, int(iterations), float(solver_time), np.array(du)
+        return status_val, int(iterations), float(solver_time), du
 
 
 @dataclass(frozen=True, eq=False)

@@ -58,6 +58,8 @@ import numpy as np
 
 from vessel_models.model import VesselModel, hydrodynamic_force
 
+from . import kernels
+
 # Below this separation the direction n is undefined; the row then uses n along the
 # relative velocity (or north when both are zero). Vessels are never this close in practice.
 _MIN_SEPARATION_M = 1e-9
@@ -100,13 +102,13 @@ def own_acceleration(
     ``hydro`` is (C(nu) + D(nu)) nu if the caller has it already.
     """
     yaw, u, v, r = float(x[2]), float(x[3]), float(x[4]), float(x[5])
-    c, s = math.cos(yaw), math.sin(yaw)
     if hydro is None:
-        hydro = np.array(hydrodynamic_force(model, u, v, r))
-    # R2 M^-1[:2] in one 2 x 3 matrix: p_ddot = R2 (M^-1 (tau - hydro))[:2] + R2 [-r v, r u]
-    RM = np.array(((c, -s), (s, c))) @ model.M_inv[:2]
-    free = RM @ (b0 - hydro) + np.array((-c * r * v - s * r * u, -s * r * v + c * r * u))
-    return OwnAcceleration(free=free, gain=RM @ B0)
+        hydro = hydrodynamic_force(model, u, v, r)
+    # p_ddot = R2 (M^-1 (tau - hydro))[:2] + R2 [-r v, r u], with R2 M^-1[:2] as one 2 x 3 matrix
+    free, gain, _ = kernels.own_acceleration(
+        yaw, u, v, r, model.M_inv, np.asarray(b0, dtype=float), np.asarray(hydro, dtype=float), B0
+    )
+    return OwnAcceleration(free=free, gain=gain)
 
 
 @dataclass(frozen=True, eq=False)

@@ -65,6 +65,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import kernels
+
 
 class BiasFrame(enum.StrEnum):
     """What "ahead" and "starboard" are measured from (module docstring)."""
@@ -117,34 +119,18 @@ def deadlock_terms(
     push (2,) away from those within ``clearance_d_min`` (zero without it)."""
     if not params.enabled or peers.shape[0] == 0 or params.accel_m_s2 == 0.0:
         return _none()
-    c, s = math.cos(course_rad), math.sin(course_rad)
-    # per neighbour in floats (a handful of numpy calls on arrays of a few rows cost more); the
-    # distances stay numpy's hypot, which math.hypot is not to the bit
-    own_n, own_e = float(own_pos[0]), float(own_pos[1])
-    rows = peers.tolist()
-    dn = [row[0] - own_n for row in rows]
-    de = [row[1] - own_e for row in rows]
-    d = np.hypot(dn, de).tolist()
-    range_m = params.range_m
-    near = [di < range_m and x * c + y * s > 0.0 for x, y, di in zip(dn, de, d, strict=True)]
-    if True not in near:  # none within range and ahead of the beam
-        return _none()
-    span = max(range_m - d_min_m, 1e-9)
-    fade = min(1.0, to_goal_m / d_min_m)
-    closest = min(di for di, is_near in zip(d, near, strict=True) if is_near)
-    weight = min(1.0, (range_m - closest) / span) * fade
-    bias = weight * params.accel_m_s2 * np.array((-s, c))
-    ahead = [i for i, is_near in enumerate(near) if is_near and d[i] > 0]
-    directions = np.array([(dn[i] / d[i], de[i] / d[i]) for i in ahead], dtype=float).reshape(-1, 2)
-    push = np.zeros(2)
-    if params.clearance_d_min is not None:
-        # 1 at d_min, 0 at the clearance: with the PID held to yield towards the neighbour,
-        # the vessel settles half-way and the bias takes it round
-        clearance, scale = params.clearance_d_min * d_min_m, (params.clearance_d_min - 1) * d_min_m
-        close = np.array([min(max((clearance - d[i]) / scale, 0.0), 1.0) for i in ahead], dtype=float)
-        push = -2.0 * params.yield_accel_m_s2 * fade * (close @ directions)
-        # the bias must not press the vessel into a neighbour it is backing away from: within
-        # the clearance its component towards each one is taken out, in proportion to close
-        toward = directions @ bias
-        push -= (close * np.maximum(toward, 0.0)) @ directions
-    return bias, weight, directions, push
+    clearance = 0.0 if params.clearance_d_min is None else params.clearance_d_min
+    yield_accel = 0.0 if params.yield_accel_m_s2 is None else params.yield_accel_m_s2
+    return kernels.deadlock_terms(
+        params.accel_m_s2,
+        params.range_m,
+        d_min_m,
+        clearance,
+        yield_accel,
+        float(own_pos[0]),
+        float(own_pos[1]),
+        math.cos(course_rad),
+        math.sin(course_rad),
+        np.asarray(peers, dtype=float),
+        float(to_goal_m),
+    )

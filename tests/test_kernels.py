@@ -1,0 +1,193 @@
+"""The compiled kernels (vehicle_agent/core/kernels.py) compute what their readable forms do.
+
+Each kernel is checked against the numpy or float form it replaced, on random draws of every
+branch it has (stale and uncontrolled peers, a peer on top of the own vessel, rows that vanish,
+thrust at its limits, a non-finite iterate). The kernels sum in their own order, so they agree
+to rounding: 1e-12 relative, against the 1e-16 a reordered sum moves a result by.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from vehicle_agent.core import kernels
+from vehicle_agent.core.barrier import BarrierParams, OwnAcceleration
+from vehicle_agent.core.braking import (
+    EVASION_RATE_PER_S,
+    BrakingEnvelope,
+    braking_constraint_rows,
+    evasion_constraint_rows,
+)
+from vehicle_agent.vessel_spec import VESSEL_NAMES, load_vessel
+from vessel_models.model import hydrodynamic_force, thrust_map, thrust_map_and_jacobian
+
+ENV = BrakingEnvelope(
+    decel_m_s2=0.17,
+    reaction_s=1.0,
+    reaction_accel_m_s2=0.44,
+    load_accel_m_s2=0.02,
+    thrust_decay_s=0.2,
+    evasion_accel_m_s2=0.3,
+    pursuit_accel_m_s2=0.1,
+)
+PARAMS = BarrierParams(d_min_m=15.0, k_v_s=15.0, gamma_per_s=0.1)
+RTOL, ATOL = 1e-12, 1e-13
+
+
+def _close(got, want, what=""):
+    got, want = np.asarray(got, dtype=float), np.asarray(want, dtype=float)
+    assert got.shape == want.shape, what
+    scale = max(1.0, float(np.max(np.abs(want), initial=0.0)))
+    assert np.allclose(got, want, rtol=RTOL, atol=ATOL * scale), (what, float(np.max(np.abs(got - want))))
+
+
+@pytest.mark.parametrize("n", [0, 1, 3, 8])
+def test_braking_and_evasion_rows_in_one_pass_are_the_readable_rows(n):
+    rng = np.random.default_rng(20 + n)
+    consts = kernels.envelope_constants(ENV)
+    for _ in range(300):
+        own_pos = rng.normal(size=2) * 40.0
+        own_vel = rng.normal(size=2) * rng.choice([0.0, 0.05, 1.5])
+        peers = np.column_stack((own_pos + rng.normal(size=(n, 2)) * 40.0, rng.normal(size=(n, 2))))
+        if n and rng.random() < 0.2:
+            peers[0, :2] = own_pos  # on top of the own vessel: the fallback directions
+            peers[0, 2:] = 0.0
+        K = int(rng.choice([4, 12]))
+        accel = OwnAcceleration(free=rng.normal(size=2) * 0.05, gain=rng.normal(size=(2, K)) * 1e-3)
+        share = np.where(rng.random(n) < 0.4, 1.0, 0.5)
+        ages = None if rng.random() < 0.5 else rng.uniform(-0.05, 2.0, size=n)
+        bound = float(rng.choice([0.0, 0.05]))
+        got = kernels.braking_rows(
+            *own_pos,
+            *own_vel,
+            accel.free,
+            accel.gain,
+            peers,
+            share,
+            np.zeros(0) if ages is None else ages,
+            ages is not None,
+            bound,
+            consts,
+            PARAMS.d_min_m,
+            PARAMS.gamma_per_s,
+            EVASION_RATE_PER_S,
+        )
+        braking = braking_constraint_rows(PARAMS, ENV, own_pos, own_vel, accel, peers, share, ages)
+        evasion = evasion_constraint_rows(PARAMS, ENV, own_pos, own_vel, accel, peers, ages, bound)
+        alone = share >= 1.0
+        fields = ("h", "h_dot_free", "lower", "distance_m", "coefficients", "accel_coefficients")
+        for value, field in zip(got, fields, strict=True):
+            a, b = getattr(evasion, field), getattr(braking, field)
+            want = np.where(alone if a.ndim == 1 else alone[:, None], a, b)
+            _close(value, want, field)
+
+
+def _linearise_reference(B, b_lin, tau_d, u0, Q, R, R_abs, floor, c, coefficients, lower, priority):
+    """The objective and rows in scaled units as Allocator._linearise wrote them in numpy."""
+    H = B.T @ np.diag(Q) @ B + np.diag(R)
+    g = B.T @ (Q * (b_lin - tau_d)) + R_abs * u0
+    S = 1.0 / np.sqrt(2.0 * c * np.maximum(np.diagonal(H), floor))
+    P = 2.0 * c * (S[:, None] * H * S[None, :])
+    q = 2.0 * c * S * g
+    cx = coefficients * S
+    norms = np.sqrt((cx * cx).sum(axis=1))
+    norms[norms <= 1e-12] = 1.0
+    norms = norms / priority
+    return S, P, q, np.linalg.norm(q), float(np.vdot(P, P)), cx / norms[:, None], lower / norms, norms
+
+
+@pytest.mark.parametrize("vessel", VESSEL_NAMES)
+def test_linearised_objective_rows_and_boxes_are_the_numpy_forms(vessel):
+    model = load_vessel(vessel).model
+    lim = model.limits
+    k = model.n_thrusters
+    K = 2 * k
+    rng = np.random.default_rng(5)
+    Q, R_abs = np.array((1.0, 2.0, 30.0)), np.concatenate((np.full(k, 1e-3), np.zeros(k)))
+    R = R_abs + np.concatenate((np.zeros(k), np.full(k, 0.5)))
+    floor = np.concatenate((np.zeros(k), np.full(k, 4.0)))
+    rate = np.concatenate((np.full(k, lim.delta_f_max_n), np.full(k, lim.delta_alpha_max_rad)))
+    for _ in range(200):
+        n = int(rng.integers(0, 6))
+        u0 = np.concatenate((rng.uniform(lim.f_min_n, lim.f_max_n, k), rng.uniform(-math.pi, math.pi, k)))
+        if rng.random() < 0.2:
+            u0[:k] = 0.0  # no thrust: the azimuths' curvature is the floor
+        b0, B0 = thrust_map_and_jacobian(model, u0)
+        tau_d = rng.normal(size=3) * 50.0
+        coefficients = rng.normal(size=(n, K)) * 1e-3
+        if n and rng.random() < 0.2:
+            coefficients[0] = 0.0  # a row with no authority keeps its bound, unscaled
+        lower = rng.normal(size=n)
+        priority = np.where(rng.random(n) < 0.3, 10.0, 1.0)
+        args = (B0, b0, tau_d, u0, Q, R, R_abs, floor, 1.0 / lim.delta_f_max_n**2, coefficients, lower, priority)
+        got = kernels.linearise(*args)
+        want = _linearise_reference(*args)
+        for g, w, what in zip(got, want, ("S", "P", "q", "|q|", "|P|^2", "cx", "lower", "norms"), strict=True):
+            _close(g, w, what)
+        S, _, _, q_norm, P_square, cx, _, _ = got
+        f0 = np.clip(u0[:k], lim.f_min_n, lim.f_max_n)
+        low, high, worst, weight = kernels.boxes(
+            S, f0, rate, k, lim.f_min_n, lim.f_max_n, cx, q_norm, P_square, 10.0, 3.0
+        )
+        want_low = np.concatenate((np.maximum(-rate[:k], lim.f_min_n - f0), -rate[k:])) / S
+        want_high = np.concatenate((np.minimum(rate[:k], lim.f_max_n - f0), rate[k:])) / S
+        _close(low, want_low, "low")
+        _close(high, want_high, "high")
+        _close(worst, np.minimum(cx * want_low, cx * want_high).sum(axis=1), "worst")
+        reach = np.maximum(-want_low, want_high)
+        _close(weight, max(10.0, 3.0 * (q_norm + math.sqrt(P_square * float(reach @ reach)))), "weight")
+
+
+@pytest.mark.parametrize("vessel", VESSEL_NAMES)
+def test_thrust_map_jacobian_and_own_acceleration_are_the_matrix_forms(vessel):
+    model = load_vessel(vessel).model
+    k = model.n_thrusters
+    lx, ly = model.thruster_x, model.thruster_y
+    rng = np.random.default_rng(9)
+    for _ in range(100):
+        u = np.concatenate((rng.normal(size=k) * 100.0, rng.uniform(-4.0, 4.0, k)))
+        f, a = u[:k], u[k:]
+        c, s = np.cos(a), np.sin(a)
+        columns = np.vstack((c, s, lx * s - ly * c))
+        b, B = thrust_map_and_jacobian(model, u)
+        _close(b, columns @ f, "b")
+        _close(thrust_map(model, u), columns @ f, "thrust_map")
+        _close(B[:, :k], columns, "force columns")
+        _close(B[:, k:], np.vstack((-f * s, f * c, f * (lx * c + ly * s))), "azimuth columns")
+        x = np.concatenate((rng.normal(size=2) * 50.0, rng.uniform(-4.0, 4.0, 1), rng.normal(size=3) * 0.5))
+        hydro = np.array(hydrodynamic_force(model, *x[3:]))
+        free, gain, RM = kernels.own_acceleration(*x[2:], model.M_inv, b, hydro, B)
+        yaw, nu = x[2], x[3:]
+        R2 = np.array(((math.cos(yaw), -math.sin(yaw)), (math.sin(yaw), math.cos(yaw))))
+        rotation_rate = R2 @ np.array((-nu[2] * nu[1], nu[2] * nu[0]))  # d/dt R2 applied to nu[:2]
+        _close(RM, R2 @ model.M_inv[:2], "RM")
+        _close(free, R2 @ (model.M_inv @ (b - hydro))[:2] + rotation_rate, "free")
+        _close(gain, R2 @ model.M_inv[:2] @ B, "gain")
+
+
+def test_clip_step_keeps_the_rate_and_thrust_limits_and_refuses_a_non_finite_iterate():
+    k, K = 2, 4
+    S = np.array((2.0, 2.0, 0.5, 0.5))
+    rate = np.array((10.0, 10.0, 0.1, 0.1))
+    u0 = np.array((495.0, -10.0, 3.0, -3.0))
+    du, finite = kernels.clip_step(np.array((100.0, -2.0, 1.0, -0.1)), S, rate, u0, k, -400.0, 500.0)
+    assert finite
+    # thrust 1: +10 by rate, then 500 by its limit; thrust 2: -4; azimuths: 0.1 by rate, -0.05
+    _close(du, (5.0, -4.0, 0.1, -0.05))
+    x = np.array((1.0, np.nan, 0.0, 0.0))
+    assert not kernels.clip_step(x, S, rate, u0, k, -400.0, 500.0)[1]
+    assert K == len(du)
+
+
+def test_exact_objective_is_the_weighted_sum_of_squares():
+    rng = np.random.default_rng(2)
+    for _ in range(50):
+        u0, du, b1, tau_d = rng.normal(size=6), rng.normal(size=6), rng.normal(size=3), rng.normal(size=3)
+        Q, R_abs, R_rel = rng.uniform(0, 3, 3), rng.uniform(0, 1, 6), rng.uniform(0, 1, 6)
+        err, u = b1 - tau_d, u0 + du
+        want = err @ (Q * err) + (R_abs * u) @ u + (R_rel * du) @ du
+        _close(kernels.exact_objective(u0, b1, tau_d, du, True, Q, R_abs, R_rel), want)
+        _close(kernels.exact_objective(u0, b1, tau_d, du, False, Q, R_abs, R_rel), err @ (Q * err) + (R_abs * u0) @ u0)

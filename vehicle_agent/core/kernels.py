@@ -1,0 +1,363 @@
+"""Compiled per-tick arithmetic of the allocation (numba, pure, no I/O).
+
+The allocation's work per tick is many small computations on arrays of a few entries: a
+vessel's rows against its neighbours, the QP's objective in scaled units, the boxes. Written
+with numpy, each is a chain of calls that each cost a microsecond whatever the size; written
+as loops and compiled, the same arithmetic takes a fraction of that. The readable form stays
+where it was (braking.py, allocation.py); tests/test_kernels.py checks every kernel against
+it. The kernels evaluate the same formulas but sum in their own order, so they agree with the
+numpy forms to rounding (about 1e-15 relative), not to the bit; docs/results.md "A compiled
+per-tick core" says what that does to a run's outcome.
+
+Compiled functions are cached on disk beside this file (numba's ``cache=True``): the first
+process on a machine compiles them (a few seconds), every later one loads them. Setting
+``NUMBA_DISABLE_JIT=1`` runs them as plain Python, for a debugger.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+_MIN_SEPARATION_M = 1e-9  # as braking.py: below this the direction of a pair is taken as north
+
+
+@njit(cache=True)
+def braking_rows(
+    own_n,
+    own_e,
+    vx,
+    vy,
+    free,
+    gain,
+    peers,
+    share,
+    ages,
+    has_ages,
+    accel_bound,
+    env,
+    d_min,
+    gamma,
+    evasion_rate,
+):
+    """The rows a vessel with braking rows puts in its QP for each neighbour (braking.py).
+
+    ``peers`` (n, 4) north, east, v_north, v_east; ``share`` (n,): a neighbour with share >= 1
+    gets the evasion row (evasion_constraint_rows), the others the braking row with that share
+    (braking_constraint_rows). ``ages`` (n,) is read when ``has_ages``. ``env`` is
+    :func:`envelope_constants`. The own acceleration is ``free + gain @ du``.
+
+    Returns h, h_dot_free, lower, distance (n,), coefficients (n, K) and the acceleration
+    coefficients k (n, 2), as BarrierRows holds them.
+    """
+    a_b, T0, decay, a_r, load, eps, linear0, at_rest0, a_e, pursuit, c_ev = (
+        env[0],
+        env[1],
+        env[2],
+        env[3],
+        env[4],
+        env[5],
+        env[6],
+        env[7],
+        env[8],
+        env[9],
+        env[10],
+    )
+    coast = T0 - decay
+    n = peers.shape[0]
+    K = gain.shape[1]
+    h = np.empty(n)
+    h_dot_free = np.empty(n)
+    lower = np.empty(n)
+    distance = np.empty(n)
+    coefficients = np.empty((n, K))
+    k = np.empty((n, 2))
+    # the own envelope (no extra reaction) and its gains
+    s0 = math.hypot(vx, vy)
+    s0_eps = math.hypot(s0, eps)
+    kappa0 = T0 / 2 + s0 / (4 * a_b)
+    radius0 = s0_eps * linear0 + s0 * s0 / (4 * a_b) + at_rest0
+    cn, ce = own_n + vx * kappa0, own_e + vy * kappa0
+    along_scale = 4 * a_b * max(s0, _MIN_SEPARATION_M)
+    rg = linear0 / s0_eps + 1 / (2 * a_b)
+    rgx, rgy = rg * vx, rg * vy
+    for i in range(n):
+        pn, pe, vn, ve = peers[i, 0], peers[i, 1], peers[i, 2], peers[i, 3]
+        extra = max(ages[i], 0.0) if has_ages else 0.0
+        distance[i] = math.hypot(own_n - pn, own_e - pe)
+        if share[i] >= 1.0:
+            # evasion row: get away along the line of sight (braking.evasion_constraint_rows)
+            px, py = own_n - pn, own_e - pe
+            qx, qy = vx - vn, vy - ve
+            d = math.hypot(px, py)
+            d_safe = max(d, _MIN_SEPARATION_M)
+            if d < _MIN_SEPARATION_M:
+                nx, ny = 1.0, 0.0
+            else:
+                nx, ny = px / d_safe, py / d_safe
+            d_dot = nx * qx + ny * qy
+            tangential = (qx * qx + qy * qy - d_dot * d_dot) / d_safe
+            closing = d_dot < 0.0
+            X = d - d_min - a_r * T0 * T0 / 2 + (T0 * d_dot if closing else 0.0)
+            root = math.sqrt(max(2 * a_e * X + c_ev * c_ev, 1e-6 * c_ev * c_ev))
+            hi = root - c_ev + d_dot - a_r * T0
+            rho = a_e / root
+            kap = 1.0 + (rho * T0 if closing else 0.0)
+            motion = rho * d_dot + kap * tangential
+            reserve = (load + pursuit) * kap
+            if has_ages and accel_bound > 0:
+                # barrier.staleness_margin with this row's sensitivities
+                tau = extra
+                half_sq = 0.5 * tau * tau
+                hi -= rho * (accel_bound * (half_sq + (kap / rho) * (tau + half_sq * math.hypot(qx, qy) / d_safe)))
+            kx, ky = kap * nx, kap * ny
+            own_free = kx * free[0] + ky * free[1]
+            h[i] = hi
+            lower[i] = -evasion_rate * hi - motion - own_free + reserve
+            h_dot_free[i] = motion + own_free
+        else:
+            # braking row: keep the two envelopes apart (braking.braking_constraint_rows)
+            s = math.hypot(vn, ve)
+            s_eps = math.hypot(s, eps)
+            if has_ages:
+                T = T0 + extra
+                dv = a_r * (decay + extra) + load * coast
+                lin = T / 2 + dv / a_b
+                dec = decay + extra
+                at_rest = a_r * dec * dec / 2 + a_r * dec * coast + load * coast * coast / 2 + dv * dv / (2 * a_b)
+                pn, pe = pn - vn * extra, pe - ve * extra  # back to where the peer was when it said so
+            else:
+                T, lin, at_rest = T0, linear0, at_rest0
+            kappa = T / 2 + s / (4 * a_b)
+            dn = cn - (pn + vn * kappa)
+            de = ce - (pe + ve * kappa)
+            r = s_eps * lin + s * s / (4 * a_b) + at_rest
+            gap = math.hypot(dn, de)
+            hi = gap - radius0 - r - d_min
+            if gap < _MIN_SEPARATION_M:
+                ex, ey = 1.0, 0.0
+            else:
+                ex, ey = dn / gap, de / gap
+            own_motion = ex * vx + ey * vy
+            along = own_motion / along_scale
+            kx = kappa0 * ex + along * vx - rgx
+            ky = kappa0 * ey + along * vy - rgy
+            reserve = load * math.hypot(kx, ky)
+            own_free = kx * free[0] + ky * free[1]
+            h[i] = hi
+            lower[i] = share[i] * (-gamma * hi) - own_motion - own_free + reserve
+            h_dot_free[i] = own_motion + own_free
+        k[i, 0], k[i, 1] = kx, ky
+        for j in range(K):
+            coefficients[i, j] = kx * gain[0, j] + ky * gain[1, j]
+    return h, h_dot_free, lower, distance, coefficients, k
+
+
+def envelope_constants(env) -> np.ndarray:
+    """A BrakingEnvelope's numbers as :func:`braking_rows` reads them."""
+    from .braking import evasion_smoothing_m_s
+
+    linear0, at_rest0 = env.current_spreads
+    return np.array(
+        (
+            env.decel_m_s2,
+            env.reaction_s,
+            env.decay_s,
+            env.reaction_accel_m_s2,
+            env.load_accel_m_s2,
+            env.speed_smoothing_m_s,
+            linear0,
+            at_rest0,
+            env.evasion_m_s2,
+            env.pursuit_accel_m_s2,
+            evasion_smoothing_m_s(env),
+        )
+    )
+
+
+@njit(cache=True)
+def linearise(B, b_lin, tau_d, u0, Q, R, R_abs, curvature_floor, scale, coefficients, row_lower, priority):
+    """The QP's objective and rows in scaled units (Allocator._linearise, _variable_scale,
+    _normalised): with b(u0 + du) = b_lin + B du and du = S x,
+
+        H = B' Q B + diag(R),  g = B' Q (b_lin - tau_d) + R_abs u0,  S_i = 1 / sqrt(2 c max(H_ii, floor_i))
+        P = 2 c S H S,  q = 2 c S g;  row j: (coefficients_j S) / |.| * priority_j, bound / |.| * priority_j
+
+    ``priority`` (n,) (all 1: none). Returns S, P (K, K), q, |q|, |P|_F^2, cx (n, K), lower (n,),
+    norms (n,).
+    """
+    K = B.shape[1]
+    n = coefficients.shape[0]
+    H = np.empty((K, K))
+    err0, err1, err2 = b_lin[0] - tau_d[0], b_lin[1] - tau_d[1], b_lin[2] - tau_d[2]
+    g = np.empty(K)
+    for i in range(K):
+        qb0, qb1, qb2 = Q[0] * B[0, i], Q[1] * B[1, i], Q[2] * B[2, i]
+        for j in range(i, K):
+            v = qb0 * B[0, j] + qb1 * B[1, j] + qb2 * B[2, j]
+            H[i, j] = v
+            H[j, i] = v
+        H[i, i] += R[i]
+        g[i] = qb0 * err0 + qb1 * err1 + qb2 * err2 + R_abs[i] * u0[i]
+    S = np.empty(K)
+    for i in range(K):
+        S[i] = 1.0 / math.sqrt(2.0 * scale * max(H[i, i], curvature_floor[i]))
+    P = np.empty((K, K))
+    q = np.empty(K)
+    two_c = 2.0 * scale
+    q_square = P_square = 0.0
+    for i in range(K):
+        for j in range(K):
+            v = two_c * (S[i] * H[i, j] * S[j])
+            P[i, j] = v
+            P_square += v * v
+        q[i] = two_c * S[i] * g[i]
+        q_square += q[i] * q[i]
+    cx = np.empty((n, K))
+    lower = np.empty(n)
+    norms = np.empty(n)
+    for r in range(n):
+        total = 0.0
+        for j in range(K):
+            v = coefficients[r, j] * S[j]
+            cx[r, j] = v
+            total += v * v
+        norm = math.sqrt(total)
+        if norm <= 1e-12:
+            norm = 1.0
+        norm = norm / priority[r]
+        for j in range(K):
+            cx[r, j] /= norm
+        lower[r] = row_lower[r] / norm
+        norms[r] = norm
+    return S, P, q, math.sqrt(q_square), P_square, cx, lower, norms
+
+
+@njit(cache=True)
+def boxes(S, f0, rate, k, f_min, f_max, cx, q_norm, P_square, slack_floor, slack_margin):
+    """The boxes (22c), (22d) in scaled units, each row's least value over them, and the slack's
+    weight (Allocator._boxes): low, high (K,), worst (n,), weight."""
+    K = S.shape[0]
+    low = np.empty(K)
+    high = np.empty(K)
+    reach = 0.0
+    for i in range(K):
+        if i < k:
+            lo = max(-rate[i], f_min - f0[i]) / S[i]
+            hi = min(rate[i], f_max - f0[i]) / S[i]
+        else:
+            lo = -rate[i] / S[i]
+            hi = rate[i] / S[i]
+        low[i], high[i] = lo, hi
+        m = max(-lo, hi)
+        reach += m * m
+    n = cx.shape[0]
+    worst = np.empty(n)
+    for r in range(n):
+        total = 0.0
+        for j in range(K):
+            total += min(cx[r, j] * low[j], cx[r, j] * high[j])
+        worst[r] = total
+    bound = q_norm + math.sqrt(P_square * reach)
+    return low, high, worst, max(slack_floor, slack_margin * bound)
+
+
+@njit(cache=True)
+def deadlock_terms(accel, range_m, d_min, clearance_d_min, yield_accel, own_n, own_e, c, s, peers, to_goal):
+    """deadlock.deadlock_terms once it is enabled, for course (cos, sin) = (c, s): the bias (2,),
+    its weight, the unit vectors to the neighbours ahead within range (m, 2) and the push (2,)
+    away from those within ``clearance_d_min`` d_min (0: no clearance)."""
+    n = peers.shape[0]
+    bias = np.zeros(2)
+    push = np.zeros(2)
+    d = np.empty(n)
+    near = np.zeros(n, dtype=np.bool_)
+    closest = math.inf
+    count = 0
+    for i in range(n):
+        x, y = peers[i, 0] - own_n, peers[i, 1] - own_e
+        d[i] = math.hypot(x, y)
+        if d[i] < range_m and x * c + y * s > 0.0:
+            near[i] = True
+            closest = min(closest, d[i])
+            if d[i] > 0:
+                count += 1
+    if closest == math.inf:  # none within range and ahead of the beam
+        return bias, 0.0, np.zeros((0, 2)), push
+    span = max(range_m - d_min, 1e-9)
+    fade = min(1.0, to_goal / d_min)
+    weight = min(1.0, (range_m - closest) / span) * fade
+    bias[0], bias[1] = weight * accel * -s, weight * accel * c
+    directions = np.empty((count, 2))
+    m = 0
+    for i in range(n):
+        if near[i] and d[i] > 0:
+            directions[m, 0] = (peers[i, 0] - own_n) / d[i]
+            directions[m, 1] = (peers[i, 1] - own_e) / d[i]
+            if clearance_d_min > 0.0:
+                clearance, scale = clearance_d_min * d_min, (clearance_d_min - 1) * d_min
+                close = min(max((clearance - d[i]) / scale, 0.0), 1.0)
+                # backing away; and the bias's component towards this one taken out, in proportion
+                toward = directions[m, 0] * bias[0] + directions[m, 1] * bias[1]
+                back = 2.0 * yield_accel * fade * close + close * max(toward, 0.0)
+                push[0] -= back * directions[m, 0]
+                push[1] -= back * directions[m, 1]
+            m += 1
+    return bias, weight, directions, push
+
+
+@njit(cache=True)
+def own_acceleration(yaw, u, v, r, M_inv, b0, hydro, B0):
+    """barrier.own_acceleration: p_ddot = free + gain @ du with RM = R2(yaw) M^-1[:2],
+    free = RM (b0 - hydro) + R2 [-r v, r u], gain = RM B0. Returns free (2,), gain (2, K), RM (2, 3)."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    RM = np.empty((2, 3))
+    for j in range(3):
+        RM[0, j] = c * M_inv[0, j] - s * M_inv[1, j]
+        RM[1, j] = s * M_inv[0, j] + c * M_inv[1, j]
+    free = np.empty(2)
+    K = B0.shape[1]
+    gain = np.empty((2, K))
+    for i in range(2):
+        total = 0.0
+        for j in range(3):
+            total += RM[i, j] * (b0[j] - hydro[j])
+        free[i] = total
+        for col in range(K):
+            gain[i, col] = RM[i, 0] * B0[0, col] + RM[i, 1] * B0[1, col] + RM[i, 2] * B0[2, col]
+    free[0] += -c * r * v - s * r * u
+    free[1] += -s * r * v + c * r * u
+    return free, gain, RM
+
+
+@njit(cache=True)
+def clip_step(x, S, rate, u0, k, f_min, f_max):
+    """du = S x within the rate limits, then the thrusts (the first k inputs) within their limits
+    (Allocator._solve_linearised). Returns du and whether every entry of x was finite."""
+    K = S.shape[0]
+    du = np.empty(K)
+    for i in range(K):
+        if not math.isfinite(x[i]):
+            return du, False
+        ui = u0[i]
+        w = ui + min(max(S[i] * x[i], -rate[i]), rate[i])
+        du[i] = (min(max(w, f_min), f_max) if i < k else w) - ui
+    return du, True
+
+
+@njit(cache=True)
+def exact_objective(u0, b1, tau_d, du, with_du, Q, R_abs, R_rel):
+    """(22a) or (24a) with the exact force b1 = b(u0 + du) (Allocator._exact_objective); without
+    ``with_du`` the value of holding u0 (du ignored, no rate term)."""
+    value = 0.0
+    for i in range(3):
+        e = b1[i] - tau_d[i]
+        value += e * (Q[i] * e)
+    for i in range(u0.shape[0]):
+        ui = u0[i] + du[i] if with_du else u0[i]
+        value += R_abs[i] * ui * ui
+        if with_du:
+            value += R_rel[i] * du[i] * du[i]
+    return value
