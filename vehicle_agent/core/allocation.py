@@ -655,29 +655,34 @@ class Allocator:
         """One QP of :meth:`_linearise`'s problem in the boxes of :meth:`_boxes` (of ``rate``)
         with the rows' bounds raised by ``shift``: (status_val, iterations, seconds, du), du
         clipped to the boxes; None if OSQP gave no finite iterate."""
-        K, k = self._K, self._k
         lim = self.model.limits
-        binding = _EMPTY_INT
+        binding, raised = _EMPTY_INT, _EMPTY
         if lin.cx is not None:
-            lower = lin.lower + shift / lin.norms
-            binding = (boxes.worst < lower).nonzero()[0]
-        nb = len(binding)
-        ws = self._workspace(_capacity(nb))
-        ws.Px[:-1] = lin.P_upper
-        ws.q[:K] = lin.q
-        ws.q[K] = boxes.slack_weight
-        ws.l[:K] = boxes.low
-        ws.u[:K] = boxes.high
-        if nb:
-            ws.coefficients[:nb] = lin.cx[binding]
-            ws.lower[:nb] = lower[binding]
-        ws.coefficients[nb:] = 0.0
-        ws.lower[nb:] = -self._inf
+            raised, binding = kernels.binding_rows(boxes.worst, lin.lower, shift, lin.norms)
+        ws = self._workspace(_capacity(len(binding)))
+        cx = self._no_rows if lin.cx is None else lin.cx
+        kernels.fill_workspace(
+            ws.Px,
+            ws.q,
+            ws.l,
+            ws.u,
+            ws.coefficients,
+            ws.lower,
+            lin.P_upper,
+            lin.q,
+            boxes.slack_weight,
+            boxes.low,
+            boxes.high,
+            cx,
+            raised,
+            binding,
+            self._inf,
+        )
 
         status_val, iterations, solver_time, sol = ws.solve()
         if sol is None:
             return None
-        du, finite = kernels.clip_step(sol, lin.S, rate, u0, k, lim.f_min_n, lim.f_max_n)
+        du, finite = kernels.clip_step(sol, lin.S, rate, u0, self._k, lim.f_min_n, lim.f_max_n)
         if not finite:
             return None
         return status_val, int(iterations), float(solver_time), du

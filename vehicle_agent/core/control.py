@@ -44,6 +44,11 @@ import numpy as np
 
 from vessel_models.model import VesselModel, hydrodynamic_force, wrap_angle
 
+from . import kernels
+
+_NO_DIRECTIONS = np.zeros((0, 2))  # no direction the PID's demand is held back along
+_NO_BIAS = np.zeros(3)
+
 
 @dataclass(frozen=True)
 class PidParams:
@@ -78,8 +83,9 @@ class PidGains:
     integral_max: np.ndarray  # bound on |z| from integral_limit
 
     def __post_init__(self) -> None:
-        # the gains as Python floats for the per-tick PID (control.nonlinear_pid)
-        object.__setattr__(self, "_lists", (self.K_d.tolist(), self.K_p.tolist(), self.K_i.tolist()))
+        # the gains as the compiled PID reads them (kernels.pid_force), the bounds as floats (integral_step)
+        arrays = tuple(np.ascontiguousarray(g, dtype=float) for g in (self.K_d, self.K_p, self.K_i))
+        object.__setattr__(self, "_arrays", arrays)
         object.__setattr__(self, "_bounds", tuple(float(v) for v in np.asarray(self.integral_max)))
 
 
@@ -189,32 +195,25 @@ def nonlinear_pid(
     unit NED vectors), the PID's own horizontal acceleration demand (before the bias is added)
     is scaled down until its component along each of them is at most ``accel_limit_m_s2``.
     """
-    yaw = float(eta[2])
-    c, s = math.cos(yaw), math.sin(yaw)
-    u, v, r = float(nu[0]), float(nu[1]), float(nu[2])
-    eta_dot = (c * u - s * v, s * u + c * v, r)
-    e = _error3(eta, eta_d)
-    Kd, Kp, Ki = gains._lists
-    a = [
-        dd - kd * (ed - edd) - kp * ei - ki * z
-        for dd, kd, ed, edd, kp, ei, ki, z in zip(
-            eta_d_ddot.tolist(), Kd, eta_dot, eta_d_dot.tolist(), Kp, e, Ki, integral.tolist(), strict=True
-        )
-    ]
-    if limit_along is not None and len(limit_along):
-        toward = float(np.max(np.asarray(limit_along) @ np.array(a[:2])))
-        if toward > accel_limit_m_s2:
-            scale = accel_limit_m_s2 / toward
-            a[0] *= scale
-            a[1] *= scale
-    if accel_bias_ned is not None:
-        bias = accel_bias_ned.tolist() if isinstance(accel_bias_ned, np.ndarray) else accel_bias_ned
-        a = [ai + bi for ai, bi in zip(a, bias, strict=True)]
-    # nu_dot_cmd = R^T a - S(r) nu, with S(r) nu = [-r v, r u, 0]
-    nu_dot = np.array([c * a[0] + s * a[1] + r * v, -s * a[0] + c * a[1] - r * u, a[2]])
     if hydro is None:
-        hydro = np.array(hydrodynamic_force(model, u, v, r))
-    return model.M @ nu_dot + hydro
+        hydro = hydrodynamic_force(model, float(nu[0]), float(nu[1]), float(nu[2]))
+    along = _NO_DIRECTIONS if limit_along is None or not len(limit_along) else np.asarray(limit_along, dtype=float)
+    return kernels.pid_force(
+        np.asarray(eta, dtype=float),
+        np.asarray(nu, dtype=float),
+        np.asarray(eta_d, dtype=float),
+        np.asarray(eta_d_dot, dtype=float),
+        np.asarray(eta_d_ddot, dtype=float),
+        np.asarray(integral, dtype=float),
+        gains._arrays[0],
+        gains._arrays[1],
+        gains._arrays[2],
+        _NO_BIAS if accel_bias_ned is None else np.asarray(accel_bias_ned, dtype=float),
+        float(accel_limit_m_s2),
+        along,
+        model.M,
+        np.asarray(hydro, dtype=float),
+    )
 
 
 def integral_step(gains: PidGains, integral: np.ndarray, error: np.ndarray, period_s: float) -> np.ndarray:

@@ -361,3 +361,82 @@ def exact_objective(u0, b1, tau_d, du, with_du, Q, R_abs, R_rel):
         if with_du:
             value += R_rel[i] * du[i] * du[i]
     return value
+
+
+@njit(cache=True)
+def binding_rows(worst, lower, shift, norms):
+    """The rows' bounds raised by ``shift`` (in the units before normalising) and the indices of
+    the rows that can bind: those whose least value over the box (``worst``) is below the bound."""
+    n = lower.shape[0]
+    raised = np.empty(n)
+    count = 0
+    for i in range(n):
+        raised[i] = lower[i] + shift[i] / norms[i]
+        if worst[i] < raised[i]:
+            count += 1
+    binding = np.empty(count, dtype=np.intp)
+    m = 0
+    for i in range(n):
+        if worst[i] < raised[i]:
+            binding[m] = i
+            m += 1
+    return raised, binding
+
+
+@njit(cache=True)
+def fill_workspace(
+    Px, q, lower_bound, upper_bound, coefficients, row_lower, P_upper, q_x, weight, low, high, cx, raised, binding, inf
+):
+    """Write one QP into a workspace's arrays in place (Allocator._solve_linearised): P's upper
+    triangle, the cost and the slack's weight, the boxes, and the binding rows (the workspace's
+    other rows get zero coefficients and no lower bound)."""
+    K = q_x.shape[0]
+    for i in range(P_upper.shape[0]):
+        Px[i] = P_upper[i]
+    for i in range(K):
+        q[i] = q_x[i]
+        lower_bound[i] = low[i]
+        upper_bound[i] = high[i]
+    q[K] = weight
+    nb = binding.shape[0]
+    for r in range(coefficients.shape[0]):
+        if r < nb:
+            for j in range(K):
+                coefficients[r, j] = cx[binding[r], j]
+            row_lower[r] = raised[binding[r]]
+        else:
+            for j in range(K):
+                coefficients[r, j] = 0.0
+            row_lower[r] = -inf
+
+
+@njit(cache=True)
+def pid_force(eta, nu, eta_d, eta_d_dot, eta_d_ddot, integral, Kd, Kp, Ki, bias, limit, along, M, hydro):
+    """control.nonlinear_pid: the NED acceleration demand a = eta_d_ddot - Kd (eta_dot -
+    eta_d_dot) - Kp e - Ki z (yaw error wrapped), its horizontal part scaled down until its
+    component along each row of ``along`` is at most ``limit``, plus ``bias``; then
+    tau = M (R^T a - S(r) nu) + hydro."""
+    yaw = eta[2]
+    c, s = math.cos(yaw), math.sin(yaw)
+    u, v, r = nu[0], nu[1], nu[2]
+    eta_dot = (c * u - s * v, s * u + c * v, r)
+    a = np.empty(3)
+    for i in range(3):
+        e = eta[i] - eta_d[i]
+        if i == 2:
+            e = (e + math.pi) % (2.0 * math.pi) - math.pi
+        a[i] = eta_d_ddot[i] - Kd[i] * (eta_dot[i] - eta_d_dot[i]) - Kp[i] * e - Ki[i] * integral[i]
+    toward = -math.inf
+    for j in range(along.shape[0]):
+        toward = max(toward, along[j, 0] * a[0] + along[j, 1] * a[1])
+    if toward > limit:
+        scale = limit / toward
+        a[0] *= scale
+        a[1] *= scale
+    for i in range(3):
+        a[i] += bias[i]
+    nu_dot = (c * a[0] + s * a[1] + r * v, -s * a[0] + c * a[1] - r * u, a[2])
+    tau = np.empty(3)
+    for i in range(3):
+        tau[i] = M[i, 0] * nu_dot[0] + M[i, 1] * nu_dot[1] + M[i, 2] * nu_dot[2] + hydro[i]
+    return tau
