@@ -208,18 +208,18 @@ def thrust_map_and_jacobian(model: VesselModel, u: np.ndarray) -> tuple[np.ndarr
 
     b(u) = sum_i f_i [cos a_i, sin a_i, Lx_i sin a_i - Ly_i cos a_i]. The force columns of B
     are those unit directions, so b = B[:, :k] f; both share one evaluation of the
-    trigonometry (this is the allocation hot path, compiled: _thrust_kernel).
+    trigonometry (this is the allocation hot path, compiled: thrust_kernel).
     """
-    return _thrust_kernel(np.asarray(u, dtype=float), model.thruster_x, model.thruster_y, True)
+    return thrust_kernel(np.asarray(u, dtype=float), model.thruster_x, model.thruster_y, True)
 
 
 def thrust_map(model: VesselModel, u: np.ndarray) -> np.ndarray:
     """b(u) of eq. (26), without the Jacobian's azimuth columns."""
-    return _thrust_kernel(np.asarray(u, dtype=float), model.thruster_x, model.thruster_y, False)[0]
+    return thrust_kernel(np.asarray(u, dtype=float), model.thruster_x, model.thruster_y, False)[0]
 
 
 @njit(cache=True)
-def _thrust_kernel(u, lx, ly, jacobian):
+def thrust_kernel(u, lx, ly, jacobian):
     """b(u) and B(u) (only its force columns unless ``jacobian``): thruster i's unit direction
     [cos a_i, sin a_i, Lx_i sin a_i - Ly_i cos a_i] is B's column i, f_i times its derivative
     in a_i column k + i, and b sums f_i times the directions in thruster order (both maps alike)."""

@@ -65,7 +65,6 @@ hold u0. The returned command never contains NaN.
 from __future__ import annotations
 
 import enum
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -340,26 +339,18 @@ class Allocator:
         u0 = np.asarray(u0, dtype=float)
         x_arr = np.asarray(x, dtype=float)
         tau_d = np.asarray(tau_d, dtype=float)
-        flat_peers = peers.ravel()
-        total = float(u0 @ u0 + tau_d @ tau_d + x_arr @ x_arr + flat_peers @ flat_peers)
-        if len(disks):
-            total += float(disks.ravel() @ disks.ravel())
-        # a sum of squares is finite exactly when every entry is (NaN and inf propagate;
-        # entries beyond 1e150 overflow and are rejected too, which no physical input reaches)
-        if not math.isfinite(total):
+        lim = model.limits
+        finite, u0, b0, B0, own_vel = kernels.prepare(
+            u0, tau_d, x_arr, peers, disks, model.thruster_x, model.thruster_y, lim.f_min_n, lim.f_max_n
+        )
+        if not finite:
+            # a non-finite input (NaN and inf, and entries beyond 1e150, which no physical input reaches)
             hold = np.where(np.isfinite(u0), u0, 0.0)
             return _held(hold, AllocationStatus.INVALID_INPUT, n)
         self._max_neighbours = max(self._max_neighbours, n_peers)
-        lim = model.limits
-        f0 = np.minimum(np.maximum(u0[:k], lim.f_min_n), lim.f_max_n)
-        u0 = np.concatenate((f0, u0[k:]))
-        b0, B0 = thrust_map_and_jacobian(model, u0)
+        f0 = u0[:k]
         s = self.settings
-        own_vel = _EMPTY
-        if n:
-            yaw, uu, vv = float(x_arr[2]), float(x_arr[3]), float(x_arr[4])
-            cy, sy = math.cos(yaw), math.sin(yaw)
-            own_vel = np.array((cy * uu - sy * vv, sy * uu + cy * vv))
+        yaw, uu, vv = float(x_arr[2]), float(x_arr[3]), float(x_arr[4])
 
         # braking rows: the neighbours that do not brake for anyone (uncontrolled)
         alone_peers = np.ones(n_peers, dtype=bool) if share is None else np.asarray(share) >= 1.0
@@ -555,19 +546,15 @@ class Allocator:
             else:
                 # judge the command actually returned (clipped), not the solver's slack variable
                 residual = cx @ (du / S) - lower
-            shortfall = np.maximum(-residual, 0.0)
-            active = residual <= s.active_tolerance
-            slack = shortfall * norms
             h = rows.h
         else:
-            slack, active, h = _EMPTY, _EMPTY_BOOL, _EMPTY
-        u = u0 + du
-        u[k:] = (u[k:] + np.pi) % (2.0 * np.pi) - np.pi
+            residual, norms, h = _EMPTY, _EMPTY, _EMPTY
+        u, active, slack, worst = kernels.finish(u0, du, k, residual, norms, s.active_tolerance)
         if status_val != 1:
             # max_iter, time limit or reduced accuracy: ADMM's iterate is used as it stands;
             # its primal residual is normally far smaller than its dual one (see docs/allocation.md)
             status = AllocationStatus.INACCURATE
-        elif n and max(shortfall.tolist()) > s.relaxed_tolerance:
+        elif worst > s.relaxed_tolerance:
             status = AllocationStatus.RELAXED
         else:
             status = AllocationStatus.SOLVED

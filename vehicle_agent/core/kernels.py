@@ -21,6 +21,8 @@ import math
 import numpy as np
 from numba import njit
 
+from vessel_models.model import thrust_kernel
+
 _MIN_SEPARATION_M = 1e-9  # as braking.py: below this the direction of a pair is taken as north
 
 
@@ -440,3 +442,55 @@ def pid_force(eta, nu, eta_d, eta_d_dot, eta_d_ddot, integral, Kd, Kp, Ki, bias,
     for i in range(3):
         tau[i] = M[i, 0] * nu_dot[0] + M[i, 1] * nu_dot[1] + M[i, 2] * nu_dot[2] + hydro[i]
     return tau
+
+
+@njit(cache=True)
+def prepare(u0, tau_d, x, peers, disks, lx, ly, f_min, f_max):
+    """What every allocation starts from (Allocator.solve): whether every input is finite (a sum
+    of squares is finite exactly when every entry is, below 1e150), the previous input with its
+    thrusts clamped to their limits, b and B there (vessel_models.model.thrust_map_and_jacobian)
+    and the own NED velocity. A non-finite input returns the previous input as given."""
+    total = 0.0
+    for i in range(u0.shape[0]):
+        total += u0[i] * u0[i]
+    for i in range(tau_d.shape[0]):
+        total += tau_d[i] * tau_d[i]
+    for i in range(x.shape[0]):
+        total += x[i] * x[i]
+    for i in range(peers.shape[0]):
+        for j in range(peers.shape[1]):
+            total += peers[i, j] * peers[i, j]
+    for i in range(disks.shape[0]):
+        for j in range(disks.shape[1]):
+            total += disks[i, j] * disks[i, j]
+    K, k = u0.shape[0], lx.shape[0]
+    if not math.isfinite(total):
+        return False, u0, np.zeros(3), np.zeros((3, K)), np.zeros(2)
+    u = u0.copy()
+    for i in range(k):
+        u[i] = min(max(u0[i], f_min), f_max)
+    b, B = thrust_kernel(u, lx, ly, True)
+    c, s = math.cos(x[2]), math.sin(x[2])
+    vel = np.array((c * x[3] - s * x[4], s * x[3] + c * x[4]))
+    return True, u, b, B, vel
+
+
+@njit(cache=True)
+def finish(u0, du, k, residual, norms, active_tolerance):
+    """The command and what the rows say of it (Allocator.solve): u = u0 + du with the azimuths
+    (inputs k..) wrapped to [-pi, pi); for each row, from its residual in normalised units,
+    whether it holds with equality (within ``active_tolerance``) and its shortfall in m/s.
+    Returns u, active, slack and the largest normalised shortfall (0 without rows)."""
+    u = u0 + du
+    for i in range(k, u.shape[0]):
+        u[i] = (u[i] + math.pi) % (2.0 * math.pi) - math.pi
+    n = residual.shape[0]
+    active = np.empty(n, dtype=np.bool_)
+    slack = np.empty(n)
+    worst = 0.0
+    for i in range(n):
+        shortfall = max(-residual[i], 0.0)
+        worst = max(worst, shortfall)
+        active[i] = residual[i] <= active_tolerance
+        slack[i] = shortfall * norms[i]
+    return u, active, slack, worst
