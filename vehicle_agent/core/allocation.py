@@ -78,7 +78,6 @@ from .barrier import BarrierParams, BarrierRows, OwnAcceleration, barrier_constr
 from .braking import EVASION_RATE_PER_S, BrakingEnvelope, backup_command, obstacle_constraint_rows
 
 _EMPTY = np.zeros(0)
-_EMPTY_BOOL = np.zeros(0, dtype=bool)
 _NO_DISKS = np.zeros((0, 3))
 _EMPTY_INT = np.zeros(0, dtype=np.intp)
 
