@@ -152,9 +152,11 @@ def test_thrust_map_jacobian_and_own_acceleration_are_the_matrix_forms(vessel):
         f, a = u[:k], u[k:]
         c, s = np.cos(a), np.sin(a)
         columns = np.vstack((c, s, lx * s - ly * c))
-        b, B = thrust_map_and_jacobian(model, u)
+        b, B = kernels.thrust(u, lx, ly, True)
         _close(b, columns @ f, "b")
-        _close(thrust_map(model, u), columns @ f, "thrust_map")
+        _close(b, thrust_map(model, u), "thrust_map")
+        _close(B, thrust_map_and_jacobian(model, u)[1], "thrust_map_and_jacobian")
+        _close(kernels.thrust(u, lx, ly, False)[0], b, "b without the Jacobian")
         _close(B[:, :k], columns, "force columns")
         _close(B[:, k:], np.vstack((-f * s, f * c, f * (lx * c + ly * s))), "azimuth columns")
         x = np.concatenate((rng.normal(size=2) * 50.0, rng.uniform(-4.0, 4.0, 1), rng.normal(size=3) * 0.5))

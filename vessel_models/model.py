@@ -21,7 +21,6 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit
 
 
 @dataclass(frozen=True)
@@ -208,34 +207,36 @@ def thrust_map_and_jacobian(model: VesselModel, u: np.ndarray) -> tuple[np.ndarr
 
     b(u) = sum_i f_i [cos a_i, sin a_i, Lx_i sin a_i - Ly_i cos a_i]. The force columns of B
     are those unit directions, so b = B[:, :k] f; both share one evaluation of the
-    trigonometry (this is the allocation hot path, compiled: thrust_kernel).
+    trigonometry (this is the allocation hot path).
     """
-    return thrust_kernel(np.asarray(u, dtype=float), model.thruster_x, model.thruster_y, True)
+    k = model.n_thrusters
+    f = u[:k]
+    B, c, s = _force_columns(model, u)
+    lx, ly = model.thruster_x, model.thruster_y
+    B[0, k:] = -f * s
+    B[1, k:] = f * c
+    B[2, k:] = f * (lx * c + ly * s)
+    return B[:, :k] @ f, B
+
+
+def _force_columns(model: VesselModel, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """B of (3, 2k) with its force columns set (the azimuth columns left unset), and cos, sin of
+    the azimuths. Both maps take b = B[:, :k] @ f from this one layout: a matrix product's
+    rounding depends on its operand's memory layout, and b must be the same to the bit."""
+    k = model.n_thrusters
+    a = u[k:]
+    c, s = np.cos(a), np.sin(a)
+    B = np.empty((3, 2 * k))
+    B[0, :k] = c
+    B[1, :k] = s
+    B[2, :k] = model.thruster_x * s - model.thruster_y * c
+    return B, c, s
 
 
 def thrust_map(model: VesselModel, u: np.ndarray) -> np.ndarray:
     """b(u) of eq. (26), without the Jacobian's azimuth columns."""
-    return thrust_kernel(np.asarray(u, dtype=float), model.thruster_x, model.thruster_y, False)[0]
-
-
-@njit(cache=True)
-def thrust_kernel(u, lx, ly, jacobian):
-    """b(u) and B(u) (only its force columns unless ``jacobian``): thruster i's unit direction
-    [cos a_i, sin a_i, Lx_i sin a_i - Ly_i cos a_i] is B's column i, f_i times its derivative
-    in a_i column k + i, and b sums f_i times the directions in thruster order (both maps alike)."""
-    k = lx.shape[0]
-    B = np.zeros((3, 2 * k))
-    b = np.zeros(3)
-    for i in range(k):
-        f, c, s = u[i], math.cos(u[k + i]), math.sin(u[k + i])
-        moment = lx[i] * s - ly[i] * c
-        B[0, i], B[1, i], B[2, i] = c, s, moment
-        b[0] += f * c
-        b[1] += f * s
-        b[2] += f * moment
-        if jacobian:
-            B[0, k + i], B[1, k + i], B[2, k + i] = -f * s, f * c, f * (lx[i] * c + ly[i] * s)
-    return b, B
+    k = model.n_thrusters
+    return _force_columns(model, u)[0][:, :k] @ u[:k]
 
 
 def thrust_jacobian(model: VesselModel, u: np.ndarray) -> np.ndarray:

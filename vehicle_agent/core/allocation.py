@@ -71,7 +71,7 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from vessel_models.model import VesselModel, hydrodynamic_force, thrust_map, thrust_map_and_jacobian
+from vessel_models.model import VesselModel, hydrodynamic_force, thrust_map_and_jacobian
 
 from . import kernels
 from .barrier import BarrierParams, BarrierRows, OwnAcceleration, barrier_constraint_rows
@@ -286,6 +286,10 @@ class Allocator:
         """The most neighbours seen or configured."""
         return self._max_neighbours
 
+    def _thrust(self, u: np.ndarray) -> np.ndarray:
+        """b(u), compiled (kernels.thrust)."""
+        return kernels.thrust(u, self.model.thruster_x, self.model.thruster_y, False)[0]
+
     def _envelope_constants(self, braking: BrakingEnvelope) -> np.ndarray:
         if braking is not self._envelope:
             self._envelope, self._envelope_array = braking, kernels.envelope_constants(braking)
@@ -441,7 +445,7 @@ class Allocator:
                 solver_time += tm
                 if not exact:
                     break
-                b1 = thrust_map(model, u0 + du)
+                b1 = self._thrust(u0 + du)
                 residual = exact_residual(b1)
                 if min(residual.tolist()) >= 0.0:
                     break
@@ -485,7 +489,7 @@ class Allocator:
             misses = misses and not evasion_missed
             hold = self._exact_objective(u0, b0, tau_d)
             if b1 is None:
-                b1 = thrust_map(model, u0 + du)
+                b1 = self._thrust(u0 + du)
             taken = self._exact_objective(u0, b1, tau_d, du)
             rate = self._rate
             shrink = taken > hold and not misses
@@ -505,7 +509,7 @@ class Allocator:
                 smaller = corrected(rate)
                 if smaller is None:
                     break
-                b_small = smaller[3] if smaller[3] is not None else thrust_map(model, u0 + smaller[1])
+                b_small = smaller[3] if smaller[3] is not None else self._thrust(u0 + smaller[1])
                 objective = self._exact_objective(u0, b_small, tau_d, smaller[1])
                 meets = smaller[2] is None or float(smaller[2].min()) >= 0.0
                 if not meets and residual is not None and float(residual.min()) < 0.0:
@@ -527,7 +531,7 @@ class Allocator:
                     # which ranks the evasion rows first, may (getting away at full evasion
                     # along the missed rows, ignoring the braking rows, drove vessels into others)
                     backup = backup_command(model, braking, x_arr, u0) - u0
-                    backup_residual = exact_residual(thrust_map(model, u0 + backup)) / norms
+                    backup_residual = exact_residual(self._thrust(u0 + backup)) / norms
                     if float(backup_residual.min()) >= -s.relaxed_tolerance:
                         du, residual = backup, backup_residual
                     else:

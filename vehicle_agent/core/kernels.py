@@ -21,9 +21,28 @@ import math
 import numpy as np
 from numba import njit
 
-from vessel_models.model import thrust_kernel
-
 _MIN_SEPARATION_M = 1e-9  # as braking.py: below this the direction of a pair is taken as north
+
+
+@njit(cache=True)
+def thrust(u, lx, ly, jacobian):
+    """b(u) of eq. (26) and B(u) = db/du of eq. (6) (vessel_models.model.thrust_map_and_jacobian;
+    only B's force columns unless ``jacobian``): thruster i's unit direction
+    [cos a_i, sin a_i, Lx_i sin a_i - Ly_i cos a_i] is B's column i, f_i times its derivative
+    in a_i column k + i, and b sums f_i times the directions in thruster order (both maps alike)."""
+    k = lx.shape[0]
+    B = np.zeros((3, 2 * k))
+    b = np.zeros(3)
+    for i in range(k):
+        f, c, s = u[i], math.cos(u[k + i]), math.sin(u[k + i])
+        moment = lx[i] * s - ly[i] * c
+        B[0, i], B[1, i], B[2, i] = c, s, moment
+        b[0] += f * c
+        b[1] += f * s
+        b[2] += f * moment
+        if jacobian:
+            B[0, k + i], B[1, k + i], B[2, k + i] = -f * s, f * c, f * (lx[i] * c + ly[i] * s)
+    return b, B
 
 
 @njit(cache=True)
@@ -469,7 +488,7 @@ def prepare(u0, tau_d, x, peers, disks, lx, ly, f_min, f_max):
     u = u0.copy()
     for i in range(k):
         u[i] = min(max(u0[i], f_min), f_max)
-    b, B = thrust_kernel(u, lx, ly, True)
+    b, B = thrust(u, lx, ly, True)
     c, s = math.cos(x[2]), math.sin(x[2])
     vel = np.array((c * x[3] - s * x[4], s * x[3] + c * x[4]))
     return True, u, b, B, vel
