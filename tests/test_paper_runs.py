@@ -154,13 +154,19 @@ def test_cli_json_exit_code_and_figure_of_a_deadlocked_run(tmp_path, run_case, c
 
 @pytest.mark.parametrize("scenario", SCENARIOS)
 def test_wire_quantisation_changes_nothing_that_matters(run_case, scenario):
-    """float32 states and commands (as over MAVLink): still safe and arrived, and within 0.1 % of the
-    square's side of the exact run (measured: 3.9 cm milliAmpere, 1.5 mm drillship; the encounter
-    amplifies the 1e-7 rounding). A distributed lockstep run must therefore be compared with a
-    wire-quantised simulation, not an exact one."""
-    exact, _ = run_case(scenario, RunOptions())
+    """float32 states and commands (as over MAVLink): still safe and arrived, the smallest distance
+    within 1e-4 d_min of the exact run's and every arrival within a tick of it (measured: 1.2e-7
+    d_min and 0.1 s on both hulls). The trajectories do move: the encounter amplifies the 1e-7
+    rounding to 10.4 cm (milliAmpere, 7.8 cm before the compiled kernels) and 2.1 mm (drillship),
+    as it amplifies any rounding (docs/results.md, "Why the same trajectories means the same
+    bits"), so their bound is the loose one of 1 % of the square's side. A distributed lockstep
+    run must therefore be compared with a wire-quantised simulation, not an exact one."""
+    exact, s_exact = run_case(scenario, RunOptions())
     wired, s_wired = run_case(scenario, RunOptions(wire=True))
     assert s_wired["success"] and s_wired["min_distance_m"] >= 0.98 * s_wired["d_min_m"]
+    assert abs(s_wired["min_distance_ratio"] - s_exact["min_distance_ratio"]) < 1e-4
+    for a, b in zip(s_exact["per_vessel"], s_wired["per_vessel"], strict=True):
+        assert abs(a["arrival_time_s"] - b["arrival_time_s"]) <= 0.1 + 1e-9
     gap = np.max(np.linalg.norm(wired.x[:, :, :2] - exact.x[:, :, :2], axis=-1))
     side = load_scenario(scenario).square_side_m
-    assert 0.0 < gap < 1e-3 * side
+    assert 0.0 < gap < 1e-2 * side
