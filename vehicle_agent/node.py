@@ -125,6 +125,7 @@ class AgentNode:
         controller_cfg = replace(cfg.controller_config(), age_cap_s=peer_timeout_s)
         self.model = controller_cfg.model
         self.controller = VesselController(controller_cfg, cfg.goal_eta(), max_neighbours=len(cfg.peers))
+        self.controller.warm_up()  # before the fleet starts, not in its first tick
         self.period = cfg.control_period_s
         self.steps = round(cfg.duration_s / self.period) if cfg.duration_s > 0 else None
         self.peers = PeerTable(

@@ -158,6 +158,22 @@ class VesselController:
         cfg = self.config
         return braking_envelope(cfg.model, cfg.control_period_s, cfg.load_reserve_fraction)
 
+    def warm_up(self) -> None:
+        """Load the compiled kernels (kernels.py) now rather than in the first tick that counts.
+
+        The first call of each kernel in a process loads it from numba's cache: some tenths of
+        a second in all, which a realtime agent cannot spend in its first control period. This
+        steps a twin of this controller (its own QP workspaces: this one's state is untouched)
+        against a neighbour that avoids the same way and one that does not, with and without
+        ages, and throws it away."""
+        twin = VesselController(self.config, self.goal, max_neighbours=2)
+        x = np.array((0.0, 0.0, 0.0, 0.5, 0.0, 0.0))
+        peers = np.array(((20.0, 5.0, -0.5, 0.0), (-10.0, 15.0, 0.0, -0.5)))
+        cooperative = np.array((True, False))
+        state = twin.initial_state(x)
+        twin.step(state, x, peers, cooperative)
+        twin.step(state, x, peers, cooperative, ages=np.array((0.1, 0.2)))
+
     def initial_state(self, x0: np.ndarray, u0: np.ndarray | None = None) -> ControllerState:
         x0 = np.asarray(x0, dtype=float)
         k = self.config.model.n_thrusters
