@@ -193,3 +193,37 @@ def test_exact_objective_is_the_weighted_sum_of_squares():
         want = err @ (Q * err) + (R_abs * u) @ u + (R_rel * du) @ du
         _close(kernels.exact_objective(u0, b1, tau_d, du, True, Q, R_abs, R_rel), want)
         _close(kernels.exact_objective(u0, b1, tau_d, du, False, Q, R_abs, R_rel), err @ (Q * err) + (R_abs * u0) @ u0)
+
+
+def test_warming_up_the_kernels_changes_nothing_a_controller_decides():
+    """VesselController.warm_up steps a twin: the controller's own QP workspaces (their warm
+    duals) and state are untouched, so twenty ticks with and without it are the same bits."""
+    from plant.hull import Hull
+    from vehicle_agent.core.controller import ControllerConfig, VesselController
+
+    spec = load_vessel("milliampere")
+    cfg = ControllerConfig(
+        model=spec.model,
+        pid=spec.pid,
+        weights=spec.weights,
+        barrier=spec.barrier,
+        algorithm="modified",
+        control_period_s=0.1,
+        barrier_rows="braking",
+    )
+    peers = np.array(((40.0, 4.0, -1.0, 0.0), (20.0, -30.0, 0.0, 1.0)))
+    runs = []
+    for warm in (False, True):
+        ctl = VesselController(cfg, np.array((200.0, 0.0, 0.0)), max_neighbours=2)
+        if warm:
+            ctl.warm_up()
+        x0 = np.array((0.0, 0.0, 0.0, 1.0, 0.0, 0.0))
+        hull, state, commands = Hull(spec.model, x0, 0.1, 0.05), ctl.initial_state(x0), []
+        for _ in range(20):
+            state, out = ctl.step(state, np.array(hull.x), peers, np.array((True, False)))
+            commands.append(out.u)
+            hull.apply(out.u)
+            hull.advance()
+        runs.append(np.array(commands))
+    assert np.array_equal(runs[0], runs[1])
+    assert np.abs(runs[0]).max() > 0.0
