@@ -1,13 +1,14 @@
-"""Compiled per-tick arithmetic of the allocation (numba, pure, no I/O).
+"""Compiled per-tick arithmetic of the controller and its allocation (numba, pure, no I/O).
 
-The allocation's work per tick is many small computations on arrays of a few entries: a
-vessel's rows against its neighbours, the QP's objective in scaled units, the boxes. Written
+A vessel's tick is many small computations on arrays of a few entries: its rows against its
+neighbours, the QP's objective in scaled units, the boxes, the thrust map, the PID. Written
 with numpy, each is a chain of calls that each cost a microsecond whatever the size; written
-as loops and compiled, the same arithmetic takes a fraction of that. The readable form stays
-where it was (braking.py, allocation.py); tests/test_kernels.py checks every kernel against
-it. The kernels evaluate the same formulas but sum in their own order, so they agree with the
-numpy forms to rounding (about 1e-15 relative), not to the bit; docs/results.md "A compiled
-per-tick core" says what that does to a run's outcome.
+as loops and compiled, the same arithmetic takes a fraction of that (docs/design.md, "Why the
+tick's arithmetic is compiled"). Each kernel has a readable reference that the tests hold it
+to: braking.py's row functions, and numpy forms in tests/test_kernels.py and
+tests/test_row_loops.py. The kernels evaluate the same formulas but sum in their own order, so
+they agree with the references to rounding (1e-12 relative in the tests), not to the bit;
+docs/results.md "A compiled per-tick core" says what that does to a run's outcome.
 
 Compiled functions are cached on disk beside this file (numba's ``cache=True``): the first
 process on a machine compiles them (a few seconds), every later one loads them. Setting
@@ -205,6 +206,14 @@ def linearise(B, b_lin, tau_d, u0, Q, R, R_abs, curvature_floor, scale, coeffici
 
         H = B' Q B + diag(R),  g = B' Q (b_lin - tau_d) + R_abs u0,  S_i = 1 / sqrt(2 c max(H_ii, floor_i))
         P = 2 c S H S,  q = 2 c S g;  row j: (coefficients_j S) / |.| * priority_j, bound / |.| * priority_j
+
+    S is the Jacobi scaling of H, recomputed every tick: an azimuth's curvature f_i^2 |.|_Q +
+    r_rel swings by orders of magnitude with its thrust, and a fixed scale leaves ADMM crawling
+    along the flat or stiff azimuth directions; the floor keeps the basic problem (r_rel = 0)
+    finite at f = 0. Each row is scaled to unit length, or to length P for a row of ``priority``
+    P, so that the one shared slack relaxes it P times less (``norms`` is divided by P, so a
+    shortfall in these units stays residual / norms). A row with no authority (length below
+    1e-12) keeps its bound unscaled.
 
     ``priority`` (n,) (all 1: none). Returns S, P (K, K), q, |q|, |P|_F^2, cx (n, K), lower (n,),
     norms (n,).
