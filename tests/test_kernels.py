@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from vehicle_agent.core import kernels
-from vehicle_agent.core.barrier import BarrierParams, OwnAcceleration
+from vehicle_agent.core.barrier import BarrierParams, OwnAcceleration, barrier_constraint_rows
 from vehicle_agent.core.braking import (
     EVASION_RATE_PER_S,
     BrakingEnvelope,
@@ -83,6 +83,50 @@ def test_braking_and_evasion_rows_in_one_pass_are_the_readable_rows(n):
             a, b = getattr(evasion, field), getattr(braking, field)
             want = np.where(alone if a.ndim == 1 else alone[:, None], a, b)
             _close(value, want, field)
+
+
+@pytest.mark.parametrize("n", [1, 3, 8])
+def test_paper_rows_are_the_readable_rows(n):
+    """(The allocation asks for rows only when there are neighbours.) A peer on top of the own
+    vessel divides the range's curvature term by d_safe = 1e-9 m: there the two forms agree to
+    the rounding of |p_dot|^2 - d_dot^2 times 1e9, and h_dot and the bound are held to 1e-6."""
+    rng = np.random.default_rng(40 + n)
+    fields = ("h", "h_dot_free", "lower", "distance_m", "coefficients", "accel_coefficients")
+    for _ in range(300):
+        own_pos = rng.normal(size=2) * 40.0
+        own_vel = rng.normal(size=2) * rng.choice([0.0, 0.05, 1.5])
+        peers = np.column_stack((own_pos + rng.normal(size=(n, 2)) * 40.0, rng.normal(size=(n, 2))))
+        if n and rng.random() < 0.2:
+            peers[0, :2] = own_pos  # on top of the own vessel: along the relative velocity, or north
+            if rng.random() < 0.5:
+                peers[0, 2:] = own_vel
+        K = int(rng.choice([4, 12]))
+        accel = OwnAcceleration(free=rng.normal(size=2) * 0.05, gain=rng.normal(size=(2, K)) * 1e-3)
+        share = None if rng.random() < 0.5 else np.where(rng.random(n) < 0.5, 1.0, 0.5)
+        ages = None if rng.random() < 0.5 else rng.uniform(-0.05, 2.0, size=n)
+        bound = float(rng.choice([0.0, 0.05]))
+        got = kernels.paper_rows(
+            *own_pos,
+            *own_vel,
+            accel.free,
+            accel.gain,
+            peers,
+            np.zeros(0) if share is None else share,
+            share is not None,
+            np.zeros(0) if ages is None else ages,
+            ages is not None,
+            bound,
+            PARAMS.d_min_m,
+            PARAMS.k_v_s,
+            PARAMS.gamma_per_s,
+        )
+        want = barrier_constraint_rows(PARAMS, own_pos, own_vel, accel, peers, share, ages, bound)
+        degenerate = float(np.hypot(*(own_pos - peers[0, :2]))) < 1e-9
+        for value, field in zip(got, fields, strict=True):
+            if degenerate and field in ("h_dot_free", "lower"):
+                assert np.allclose(value, getattr(want, field), rtol=0.0, atol=1e-6), field
+            else:
+                _close(value, getattr(want, field), field)
 
 
 def _linearise_reference(B, b_lin, tau_d, u0, Q, R, R_abs, floor, c, coefficients, lower, priority):

@@ -74,7 +74,7 @@ import scipy.sparse as sp
 from vessel_models.model import VesselModel, hydrodynamic_force, thrust_map_and_jacobian
 
 from . import kernels
-from .barrier import BarrierParams, BarrierRows, OwnAcceleration, barrier_constraint_rows
+from .barrier import BarrierParams, BarrierRows, OwnAcceleration
 from .braking import EVASION_RATE_PER_S, BrakingEnvelope, backup_command, obstacle_constraint_rows
 
 _EMPTY = np.zeros(0)
@@ -362,7 +362,25 @@ class Allocator:
 
         def rows_at(accel):
             if braking is None:
-                return barrier_constraint_rows(barrier, x_arr[:2], own_vel, accel, peers, share, ages, accel_bound_m_s2)
+                # eq. (22b), the paper's rows or their shares (barrier.barrier_constraint_rows), compiled
+                h, h_dot_free, lower, distance, coefficients, k_acc = kernels.paper_rows(
+                    float(x_arr[0]),
+                    float(x_arr[1]),
+                    float(own_vel[0]),
+                    float(own_vel[1]),
+                    accel.free,
+                    accel.gain,
+                    peers,
+                    _EMPTY if share is None else np.asarray(share, dtype=float),
+                    share is not None,
+                    _EMPTY if ages is None else np.asarray(ages, dtype=float),
+                    ages is not None,
+                    float(accel_bound_m_s2),
+                    barrier.d_min_m,
+                    barrier.k_v_s,
+                    barrier.gamma_per_s,
+                )
+                return BarrierRows(h, h_dot_free, coefficients, lower, distance, k_acc)
             # the braking row of every peer, the evasion row of one that does not brake for anyone
             # (braking.braking_constraint_rows, braking.evasion_constraint_rows), in one compiled pass
             h, h_dot_free, lower, distance, coefficients, k_acc = kernels.braking_rows(

@@ -47,6 +47,57 @@ def thrust(u, lx, ly, jacobian):
 
 
 @njit(cache=True)
+def paper_rows(
+    own_n, own_e, vx, vy, free, gain, peers, share, has_share, ages, has_ages, accel_bound, d_min, k_v, gamma
+):
+    """The rows of eq. (22b) for every peer (barrier.barrier_constraint_rows): h = d - d_min +
+    k_v d_dot (d_min widened by the staleness margin for ``ages`` when ``has_ages`` and
+    ``accel_bound`` > 0), h_dot = d_dot + k_v (tangential + n . (own acceleration)), and the
+    bound -gamma h - h_dot_free, or with ``share`` share (-gamma h - motion) - own_free.
+
+    Returns h, h_dot_free, lower, distance (n,), coefficients (n, K) and k_v n (n, 2)."""
+    n = peers.shape[0]
+    K = gain.shape[1]
+    h = np.empty(n)
+    h_dot_free = np.empty(n)
+    lower = np.empty(n)
+    distance = np.empty(n)
+    coefficients = np.empty((n, K))
+    k = np.empty((n, 2))
+    for i in range(n):
+        px, py = own_n - peers[i, 0], own_e - peers[i, 1]
+        qx, qy = vx - peers[i, 2], vy - peers[i, 3]
+        d = math.hypot(px, py)
+        d_safe = max(d, _MIN_SEPARATION_M)
+        if d < _MIN_SEPARATION_M:  # on top of each other: along the relative velocity, or north
+            speed = math.hypot(qx, qy)
+            nx, ny = (qx / speed, qy / speed) if speed > 0 else (1.0, 0.0)
+        else:
+            nx, ny = px / d_safe, py / d_safe
+        d_dot = nx * qx + ny * qy
+        tangential = (qx * qx + qy * qy - d_dot * d_dot) / d_safe
+        floor = d_min
+        if has_ages and accel_bound > 0:
+            tau = max(ages[i], 0.0)
+            half_sq = 0.5 * tau * tau
+            floor = d_min + accel_bound * (half_sq + k_v * (tau + half_sq * math.hypot(qx, qy) / d_safe))
+        hi = d - floor + k_v * d_dot
+        motion = d_dot + k_v * tangential
+        own_free = k_v * (nx * free[0] + ny * free[1])
+        h[i] = hi
+        h_dot_free[i] = motion + own_free
+        if has_share:
+            lower[i] = share[i] * (-gamma * hi - motion) - own_free
+        else:
+            lower[i] = -gamma * hi - (motion + own_free)
+        distance[i] = d
+        k[i, 0], k[i, 1] = k_v * nx, k_v * ny
+        for j in range(K):
+            coefficients[i, j] = k_v * (nx * gain[0, j] + ny * gain[1, j])
+    return h, h_dot_free, lower, distance, coefficients, k
+
+
+@njit(cache=True)
 def braking_rows(
     own_n,
     own_e,
