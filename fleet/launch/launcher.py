@@ -244,6 +244,28 @@ class Fleet:
                 child.proc.wait()
 
 
+def _warm_kernels(run: ResolvedRun) -> None:
+    """Load the controllers' compiled kernels once here, before any agent starts. On a machine's
+    first run this compiles them (about 12 s) and fills numba's cache, which every agent then
+    loads from in 0.4 s; without it, four agents compiling at once on two cores took twice as
+    long, and nothing said why the start was slow."""
+    from fleet.scenario import goal_pose
+    from vehicle_agent.core.controller import VesselController
+
+    entry = next((e for e in run.scenario.vessels if e.controlled), None)
+    if entry is None:
+        return
+    start = time.monotonic()
+    VesselController(run.controller_config(entry.id), goal_pose(entry), max_neighbours=2).warm_up()
+    took = time.monotonic() - start
+    if took > 2.0:
+        print(
+            f"fleet up: compiled the controllers' kernels in {took:.0f} s (once per machine: numba caches them)",
+            file=sys.stderr,
+            flush=True,
+        )
+
+
 def run_fleet(
     scenario: Scenario,
     options: RunOptions,
@@ -291,6 +313,7 @@ def run_fleet(
     def on_signal(signum, frame):
         stopping[0] = True
 
+    _warm_kernels(run)
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM, signal.SIGINT)}
     try:
         with Fleet() as procs:  # every child is stopped on every way out of this block
