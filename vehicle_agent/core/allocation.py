@@ -361,19 +361,18 @@ class Allocator:
         alone = alone_peers if not len(disks) else np.concatenate((alone_peers, np.zeros(len(disks), dtype=bool)))
 
         def rows_at(accel):
+            own = (float(x_arr[0]), float(x_arr[1]), float(own_vel[0]), float(own_vel[1]))
+            age_arr = _EMPTY if ages is None else np.asarray(ages, dtype=float)
             if braking is None:
                 # eq. (22b), the paper's rows or their shares (barrier.barrier_constraint_rows), compiled
                 h, h_dot_free, lower, distance, coefficients, k_acc = kernels.paper_rows(
-                    float(x_arr[0]),
-                    float(x_arr[1]),
-                    float(own_vel[0]),
-                    float(own_vel[1]),
+                    *own,
                     accel.free,
                     accel.gain,
                     peers,
                     _EMPTY if share is None else np.asarray(share, dtype=float),
                     share is not None,
-                    _EMPTY if ages is None else np.asarray(ages, dtype=float),
+                    age_arr,
                     ages is not None,
                     float(accel_bound_m_s2),
                     barrier.d_min_m,
@@ -384,15 +383,12 @@ class Allocator:
             # the braking row of every peer, the evasion row of one that does not brake for anyone
             # (braking.braking_constraint_rows, braking.evasion_constraint_rows), in one compiled pass
             h, h_dot_free, lower, distance, coefficients, k_acc = kernels.braking_rows(
-                float(x_arr[0]),
-                float(x_arr[1]),
-                float(own_vel[0]),
-                float(own_vel[1]),
+                *own,
                 accel.free,
                 accel.gain,
                 peers,
                 np.ones(n_peers) if share is None else np.asarray(share, dtype=float),
-                _EMPTY if ages is None else np.asarray(ages, dtype=float),
+                age_arr,
                 ages is not None,
                 float(accel_bound_m_s2),
                 self._envelope_constants(braking),

@@ -47,6 +47,14 @@ def thrust(u, lx, ly, jacobian):
 
 
 @njit(cache=True)
+def _staleness_margin(accel_bound, k_v, tau, rel_speed, d_safe):
+    """barrier.staleness_margin of one row: how far h may be off for information ``tau`` old (>= 0),
+    with the row's sensitivity ``k_v`` to the range rate."""
+    half_sq = 0.5 * tau * tau
+    return accel_bound * (half_sq + k_v * (tau + half_sq * rel_speed / d_safe))
+
+
+@njit(cache=True)
 def paper_rows(
     own_n, own_e, vx, vy, free, gain, peers, share, has_share, ages, has_ages, accel_bound, d_min, k_v, gamma
 ):
@@ -78,9 +86,7 @@ def paper_rows(
         tangential = (qx * qx + qy * qy - d_dot * d_dot) / d_safe
         floor = d_min
         if has_ages and accel_bound > 0:
-            tau = max(ages[i], 0.0)
-            half_sq = 0.5 * tau * tau
-            floor = d_min + accel_bound * (half_sq + k_v * (tau + half_sq * math.hypot(qx, qy) / d_safe))
+            floor = d_min + _staleness_margin(accel_bound, k_v, max(ages[i], 0.0), math.hypot(qx, qy), d_safe)
         hi = d - floor + k_v * d_dot
         motion = d_dot + k_v * tangential
         own_free = k_v * (nx * free[0] + ny * free[1])
@@ -182,9 +188,7 @@ def braking_rows(
             reserve = (load + pursuit) * kap
             if has_ages and accel_bound > 0:
                 # barrier.staleness_margin with this row's sensitivities
-                tau = extra
-                half_sq = 0.5 * tau * tau
-                hi -= rho * (accel_bound * (half_sq + (kap / rho) * (tau + half_sq * math.hypot(qx, qy) / d_safe)))
+                hi -= rho * _staleness_margin(accel_bound, kap / rho, extra, math.hypot(qx, qy), d_safe)
             kx, ky = kap * nx, kap * ny
             own_free = kx * free[0] + ky * free[1]
             h[i] = hi
