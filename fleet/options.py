@@ -42,6 +42,8 @@ class RunOptions:
     barrier_rows: RowVariant | None = None  # None: the scenario's
     impairment: ImpairmentConfig | None = None  # None: the scenario's
     delay_aware: bool | None = None  # None: the scenario's
+    # end the run early once nothing left can change its judgement (fleet.sim.simulator.Settling)
+    until_settled: bool = False
 
 
 @dataclass(frozen=True, eq=False)
@@ -58,6 +60,7 @@ class ResolvedRun:
     impairment: ImpairmentConfig
     cbf: bool
     wire: bool
+    until_settled: bool = False
     avoiding: dict[int, bool] = field(default_factory=dict)  # id: runs the barrier (controlled, CBF on)
 
     @property
@@ -134,5 +137,6 @@ def resolve(scenario: Scenario, options: RunOptions | None = None) -> ResolvedRu
         impairment=scenario.impairment if options.impairment is None else options.impairment,
         cbf=options.cbf,
         wire=options.wire,
+        until_settled=options.until_settled,
         avoiding={v.id: options.cbf and v.controlled for v in scenario.vessels},
     )

@@ -94,6 +94,13 @@ def register(sub) -> None:
         "(fleet/results/escape.py) and are listed as unavoidable only when no escape existed",
     )
     ev.add_argument("--no-library", action="store_true", help="random encounters only")
+    ev.add_argument(
+        "--full-length",
+        action="store_true",
+        help="run every scenario for its whole duration; by default a run ends once it has settled: every "
+        "vessel at rest within the arrival tolerance of its goal for the steady-state window, no fault to come, "
+        "and no pair able to come closer than it already has (docs/outputs.md, simulated_s)",
+    )
     ev.add_argument("--deadlock-resolution", default="on,off", help="comma list of on/off (default on,off)")
     _engine_options(ev)
     ev.add_argument("--out", type=Path, default=Path("runs/evaluate"), help="output directory (default runs/evaluate)")
@@ -244,6 +251,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
         loads=floats(args.load, "--load", 0.0, 0.9),
         uncontrolled=args.uncontrolled,
         library=not args.no_library,
+        full_length=args.full_length,
         jobs=_engine(args),
         log=lambda line: print(line, file=sys.stderr, flush=True),
     )

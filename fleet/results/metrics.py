@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from fleet.sim import STATUS_BY_CODE, STATUS_CODES, SimResult
+from fleet.sim.pairs import pairwise_barrier, pairwise_distances
 from vehicle_agent.core.allocation import AllocationStatus
 from vehicle_agent.core.barrier import RowVariant
 from vehicle_agent.core.braking import braking_envelope, braking_values
@@ -37,27 +38,6 @@ class Deadlock:
     vessels: tuple[int, ...]
     since_s: float | None
     reason: str
-
-
-def pairwise_distances(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(T, P) distances for the P = N(N-1)/2 pairs i < j, and the (P, 2) index pairs."""
-    N = x.shape[1]
-    iu = np.triu_indices(N, 1)
-    p = x[:, :, :2]
-    d = np.linalg.norm(p[:, iu[0]] - p[:, iu[1]], axis=-1)
-    return d, np.column_stack(iu)
-
-
-def pairwise_barrier(x: np.ndarray, d_min_m: float, k_v_s: float) -> np.ndarray:
-    """(T, P) h of eq. (14) for every pair, from positions and velocities."""
-    N = x.shape[1]
-    iu = np.triu_indices(N, 1)
-    p = x[:, iu[0], :2] - x[:, iu[1], :2]
-    vel = ned_velocity(x)
-    v = vel[:, iu[0]] - vel[:, iu[1]]
-    d = np.linalg.norm(p, axis=-1)
-    d_dot = np.einsum("tpi,tpi->tp", p, v) / np.maximum(d, 1e-9)
-    return d - d_min_m + k_v_s * d_dot
 
 
 def min_distance_series(result: SimResult) -> np.ndarray:
@@ -277,6 +257,8 @@ def summarize(result: SimResult) -> dict[str, Any]:
         "min_barrier_value": float(h.min()) if h.size else None,
         "max_final_position_error_m": float(final_err[controlled].max()) if controlled.any() else 0.0,
         "duration_s": sc.duration_s,
+        "simulated_s": float(result.t[-1]),
+        "settled_at_s": result.settled_at_s,
         "utilization_percent": {"max": float(util.max()), "min": float(util.min()), "mean": float(util.mean())},
         "qp_status_counts": counts,
         "cbf_active_fraction": float(active_any.mean()) if active_any.size else 0.0,

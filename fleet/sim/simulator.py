@@ -28,6 +28,7 @@ with no control, until the fault ends.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields
 
@@ -45,6 +46,7 @@ from bridge.mavlink_profile import (
 from bridge.vessel_state import VesselState
 from fleet.options import RunOptions, resolve
 from fleet.scenario import Scenario, goal_pose, start_state
+from fleet.sim.pairs import pairwise_barrier, pairwise_distances
 from plant.hull import CommandHold, Hull
 from vehicle_agent.core.allocation import Algorithm, AllocationStatus
 from vehicle_agent.core.barrier import RowVariant
@@ -88,6 +90,7 @@ class SimResult:
     holding: np.ndarray | None = None  # (T, N) bool: holding for a lost peer (vehicle_agent/core/silence.py)
     impairment: ImpairmentConfig = field(default_factory=ImpairmentConfig)
     link_counters: dict | None = None  # impaired runs: each link's ChannelCounters, by link name
+    settled_at_s: float | None = None  # the run ended here, before its duration (RunOptions.until_settled)
 
     @property
     def d_min_m(self) -> float:
@@ -130,9 +133,62 @@ class Series:
             holding=np.zeros((T, N), dtype=bool),
         )
 
-    def arrays(self) -> dict[str, np.ndarray]:
-        """The arrays by name, as SimResult takes them."""
-        return {f.name: getattr(self, f.name) for f in fields(self)}
+    def arrays(self, T: int | None = None) -> dict[str, np.ndarray]:
+        """The arrays by name, as SimResult takes them (the first ``T`` instants of each)."""
+        return {f.name: getattr(self, f.name)[:T] for f in fields(self)}
+
+
+class Settling:
+    """Whether a run can end at t_k, before its duration, without changing how it is judged
+    (``RunOptions.until_settled``; ``fleet evaluate`` asks for it).
+
+    A run has settled when
+      * every vessel, controlled or not, has been within the arrival tolerance of its goal and
+        below the rest speed for the whole of the last ``steady_state_window_s`` (so the
+        thruster utilisation, measured over that window, is taken on settled samples, as at
+        the end of a full run);
+      * no fault is active or still to come;
+      * the goals are far enough apart that nothing the run is judged by can change while every
+        vessel keeps inside its tolerance circle below the rest speed: with g the smallest
+        distance between two goals less two tolerances, g >= d_min (no new time below d_min),
+        g >= the smallest distance so far, and g - d_min - 2 k_v v_rest >= the smallest h of
+        eq. (14) so far.
+    What the rest of the run would have held is station keeping: its QP ticks, solver times and
+    link counters are left out, and a pair whose closest approach is at its goals may end a few
+    millimetres apart from where a full run would put it. ``summarize`` says when a run settled
+    (``settled_at_s``).
+    """
+
+    def __init__(self, scenario: Scenario, goals: np.ndarray, d_min_m: float, k_v_s: float) -> None:
+        ev = scenario.evaluation
+        self.tol, self.rest = ev.arrival_tolerance_m, ev.rest_speed_m_s
+        self.need = max(1, round(ev.steady_state_window_s / scenario.control_period_s))
+        ends = [scenario.duration_s if f.to_s is None else f.to_s for f in scenario.faults]
+        self.not_before = max(ends, default=0.0)
+        self.goals = goals[:, :2]
+        self.d_min, self.k_v = d_min_m, k_v_s
+        i, j = np.triu_indices(len(goals), 1)
+        gap = np.hypot(*(self.goals[i] - self.goals[j]).T) - 2.0 * self.tol
+        self.goal_gap = float(gap.min()) if gap.size else math.inf
+        self.count = 0
+        self.possible = self.goal_gap >= d_min_m
+
+    def settled(self, t: float, X: np.ndarray, history: np.ndarray) -> bool:
+        """``X`` (N, 6) the states at t; ``history`` (k + 1, N, 6) every state up to and with t."""
+        if not self.possible:
+            return False
+        home = np.hypot(*(X[:, :2] - self.goals).T) <= self.tol
+        still = np.hypot(X[:, 3], X[:, 4]) < self.rest
+        self.count = self.count + 1 if bool(np.all(home & still)) else 0
+        if self.count < self.need or t < self.not_before:
+            return False
+        h = pairwise_barrier(history, self.d_min, self.k_v)
+        closest = float(pairwise_distances(history)[0].min()) if h.size else math.inf
+        # the smallest values so far only fall and the goals stay put: once short, never settled
+        self.possible = self.goal_gap >= closest and (
+            self.goal_gap - self.d_min - 2.0 * self.k_v * self.rest >= float(h.min(initial=math.inf))
+        )
+        return self.possible
 
 
 def simulate(
@@ -173,10 +229,14 @@ def simulate(
         carry = [c.config.silence.after_s if c.config.silence_active else None for c in controllers]
         links = _Links(scenario, run.impairment, run.delay_aware, carry)
     coasting: dict[int, np.ndarray] = {}  # vessel index: the NED velocity a constant_velocity fault holds
+    settling = Settling(scenario, run.goals(), run.barrier.d_min_m, run.barrier.k_v_s) if run.until_settled else None
+    settled_at = None
     for k in range(steps + 1):
         X = np.array([h.x for h in hulls])
         out.x[k] = X
-        if k == steps:
+        if settling is not None and k < steps and settling.settled(k * period, X, out.x[: k + 1]):
+            settled_at, T = k * period, k + 1
+        if k == steps or settled_at is not None:
             out.u[k] = out.u[k - 1] if k else 0.0
             break
         # what each agent sees of its own hull (ODOMETRY) and publishes (position, NED velocity)
@@ -250,11 +310,12 @@ def simulate(
         controlled=np.array([e.controlled for e in scenario.vessels]),
         goals=np.array([goal_pose(e) for e in scenario.vessels]),
         t=np.arange(T) * period,
-        **out.arrays(),
+        **out.arrays(T),
         barrier_rows=run.barrier_rows,
         delay_aware=run.delay_aware,
         impairment=run.impairment,
         link_counters=None if links is None else links.counters(),
+        settled_at_s=settled_at,
     )
 
 

@@ -48,6 +48,7 @@ class Case:
     deadlock_resolution: bool
     load: float = 0.0  # steady external force, fraction of one thruster's f_max
     uncontrolled: bool = False  # vessel UNCONTROLLED_ID avoids nobody
+    full_length: bool = False  # False: the run ends once settled (fleet.sim.simulator.Settling)
 
 
 def load_direction_rad(scenario: str, load: float) -> float:
@@ -66,6 +67,7 @@ def cases(
     loads=(0.0,),
     uncontrolled: bool = False,
     library: bool = True,
+    full_length: bool = False,
 ) -> list[Case]:
     scenario_dir.mkdir(parents=True, exist_ok=True)
     out = []
@@ -85,7 +87,8 @@ def cases(
             for dl in deadlock:
                 for load in loads:
                     out += [
-                        Case(vessel, kind, str(path), name, r, dl, load, uncontrolled) for kind, name, path in files
+                        Case(vessel, kind, str(path), name, r, dl, load, uncontrolled, full_length)
+                        for kind, name, path in files
                     ]
     return out
 
@@ -102,6 +105,7 @@ def run_case(case: Case) -> dict:
         deadlock_resolution=case.deadlock_resolution,
         external_force_ned_n=force,
         uncontrolled=(UNCONTROLLED_ID,) if case.uncontrolled else (),
+        until_settled=not case.full_length,
     )
     result = simulate(scenario, options)
     s = summarize(result)
@@ -135,6 +139,7 @@ def run_case(case: Case) -> dict:
         "relaxed_ticks": s["relaxed"]["ticks"],
         "relaxed_max_angle_deg": s["relaxed"]["max_angle_deg"],
         "started_inside_safe_set": s["started_inside_safe_set"],
+        "simulated_s": s["simulated_s"],
         "avoidable_violations": len(avoidable),
         "unavoidable_pairs": len(unavoidable),
         "unavoidable_detail": ";".join(
@@ -258,11 +263,14 @@ def evaluate(
     loads=(0.0,),
     uncontrolled: bool = False,
     library: bool = True,
+    full_length: bool = False,
     jobs: Engine | int | None = None,
     log=print,
 ) -> list[dict]:
     out_dir.mkdir(parents=True, exist_ok=True)
-    todo = cases(vessels, random_k, seed, out_dir / "scenarios", rows, deadlock, loads, uncontrolled, library)
+    todo = cases(
+        vessels, random_k, seed, out_dir / "scenarios", rows, deadlock, loads, uncontrolled, library, full_length
+    )
     log(f"fleet evaluate: scenario files in {out_dir / 'scenarios'}")
 
     def describe(r: dict) -> str:
