@@ -233,7 +233,7 @@ def run_logged(
     what: str,
     store_dir: Path | None = None,
 ) -> list:
-    """Every run on the engine with a progress line as each finishes (``[n/N] elapsed  describe``);
+    """Every run on the engine with a progress line as each finishes (``[n/N] elapsed  time-left  describe``);
     a run that raised gets its item and traceback in the log and is left out of the results;
     ``store_dir`` keeps finished runs for ``--resume``. Returns the results of the runs that
     finished (this time or stored); a RuntimeError if there are none."""
@@ -250,7 +250,9 @@ def run_logged(
             continue
         stored += was_stored
         results.append(result)
-        log(f"[{n:3d}/{len(items)}] {time.monotonic() - start:6.0f} s  {describe(result)}" + (" (stored)" * was_stored))
+        elapsed = time.monotonic() - start
+        left = _time_left(elapsed, n - stored, len(items) - n)
+        log(f"[{n:3d}/{len(items)}] {elapsed:6.0f} s {left:>9s}  {describe(result)}" + (" (stored)" * was_stored))
     if stored:
         log(f"{what}: {stored} of {len(items)} runs taken from {store_dir} (--resume)")
     if failures:
@@ -258,6 +260,14 @@ def run_logged(
     if not results:
         raise RuntimeError(f"{what}: every one of the {len(items)} runs raised (above)")
     return results
+
+
+def _time_left(elapsed_s: float, ran: int, remaining: int) -> str:
+    """The study's time left at the pace of the runs run so far ('' before the first one)."""
+    if ran <= 0 or remaining <= 0:
+        return ""
+    left = elapsed_s / ran * remaining
+    return f"~{left / 60:.0f} min" if left >= 90 else f"~{left:.0f} s"
 
 
 def write_csv(path: Path, rows: list[dict]) -> None:
