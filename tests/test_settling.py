@@ -3,6 +3,7 @@ fleet evaluate judges is the same as at full length."""
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
 
 import numpy as np
@@ -94,7 +95,7 @@ def test_never_when_the_barrier_value_so_far_is_above_what_rest_allows():
 
 
 @pytest.mark.slow
-def test_a_settled_run_is_shorter_and_judged_the_same(tmp_path):
+def test_a_settled_run_is_shorter_and_judged_the_same(tmp_path, capsys):
     # a five-vessel random encounter, both ways: every column of fleet evaluate's row is equal
     name, text = encounters.random_encounter("milliampere", 5, 1001)
     path = tmp_path / f"{name}.toml"
@@ -107,6 +108,13 @@ def test_a_settled_run_is_shorter_and_judged_the_same(tmp_path):
     assert {k: v for k, v in settled.items() if k != "simulated_s"} == {
         k: v for k, v in full.items() if k != "simulated_s"
     }
+    # fleet sim --until-settled repeats the study's run: the same end, the same smallest distance
+    from fleet import cli
+
+    assert cli.main(["sim", str(path), "--until-settled", "--json", "--quiet"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["simulated_s"] == settled["simulated_s"] == summary["settled_at_s"]
+    assert summary["min_distance_ratio"] == settled["min_distance_ratio"]
 
 
 def test_a_run_that_never_arrives_runs_to_its_end():

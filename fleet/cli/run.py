@@ -30,6 +30,12 @@ def register(sub) -> None:
         action="store_true",
         help="round states and commands as the MAVLink link does (float32), as a distributed run sees them",
     )
+    sim.add_argument(
+        "--until-settled",
+        action="store_true",
+        help="end the run once it has settled, as fleet evaluate does: every vessel at rest at its goal for the "
+        "steady-state window, no fault to come, no pair able to come closer (summary: simulated_s, settled_at_s)",
+    )
     sim.add_argument("--out", type=Path, help="directory for summary.json, timeseries.csv, utilization.csv, run.png")
     sim.add_argument("--json", action="store_true", help="print the summary as one JSON object on stdout")
     sim.add_argument("--quiet", action="store_true", help="no progress output")
@@ -46,7 +52,9 @@ def run_sim(args: argparse.Namespace) -> int:
 
     scenario = scenario_from(args)
     options = options_from(args, scenario)
-    options = replace(options, external_force_ned_n=args.external_force, wire=args.wire_quantisation)
+    options = replace(
+        options, external_force_ned_n=args.external_force, wire=args.wire_quantisation, until_settled=args.until_settled
+    )
     if options.uncontrolled:
         scenario.with_uncontrolled(options.uncontrolled)  # unknown ids fail here, before running
     if kills := [f for f in scenario.faults if f.kind == "kill"]:
