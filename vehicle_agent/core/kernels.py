@@ -55,6 +55,13 @@ def _staleness_margin(accel_bound, k_v, tau, rel_speed, d_safe):
 
 
 @njit(cache=True)
+def _row_arrays(n, K):
+    """The outputs of a row kernel for n rows over K inputs: h, h_dot_free, lower, distance (n,),
+    coefficients (n, K) and k_v n (n, 2)."""
+    return np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty((n, K)), np.empty((n, 2))
+
+
+@njit(cache=True)
 def paper_rows(
     own_n, own_e, vx, vy, free, gain, peers, share, has_share, ages, has_ages, accel_bound, d_min, k_v, gamma
 ):
@@ -64,14 +71,8 @@ def paper_rows(
     bound -gamma h - h_dot_free, or with ``share`` share (-gamma h - motion) - own_free.
 
     Returns h, h_dot_free, lower, distance (n,), coefficients (n, K) and k_v n (n, 2)."""
-    n = peers.shape[0]
-    K = gain.shape[1]
-    h = np.empty(n)
-    h_dot_free = np.empty(n)
-    lower = np.empty(n)
-    distance = np.empty(n)
-    coefficients = np.empty((n, K))
-    k = np.empty((n, 2))
+    n, K = peers.shape[0], gain.shape[1]
+    h, h_dot_free, lower, distance, coefficients, k = _row_arrays(n, K)
     for i in range(n):
         px, py = own_n - peers[i, 0], own_e - peers[i, 1]
         qx, qy = vx - peers[i, 2], vy - peers[i, 3]
@@ -145,14 +146,8 @@ def braking_rows(
         env[10],
     )
     coast = T0 - decay
-    n = peers.shape[0]
-    K = gain.shape[1]
-    h = np.empty(n)
-    h_dot_free = np.empty(n)
-    lower = np.empty(n)
-    distance = np.empty(n)
-    coefficients = np.empty((n, K))
-    k = np.empty((n, 2))
+    n, K = peers.shape[0], gain.shape[1]
+    h, h_dot_free, lower, distance, coefficients, k = _row_arrays(n, K)
     # the own envelope (no extra reaction) and its gains
     s0 = math.hypot(vx, vy)
     s0_eps = math.hypot(s0, eps)
