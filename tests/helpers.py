@@ -1,4 +1,4 @@
-"""What the process tests share: finding leftover processes, short scenarios, reading tlogs."""
+"""What the tests share: finding leftover processes, short scenarios, reading tlogs, a controller's configuration."""
 
 from __future__ import annotations
 
@@ -90,3 +90,20 @@ def as_the_wire_carries(result):
 
     steps = zip(result.t, result.x, strict=True)
     return np.array([[quantise_state(HullState(t, *row)).as_array() for row in frame] for t, frame in steps])
+
+
+def braking_config(spec, **extra):
+    """The controller configuration of vessel ``spec`` (vehicle_agent.vessel_spec) with the
+    modified algorithm at 10 Hz and braking rows; ``extra`` sets any other field."""
+    from vehicle_agent.core.controller import ControllerConfig
+
+    return ControllerConfig(
+        model=spec.model,
+        pid=spec.pid,
+        weights=spec.weights,
+        barrier=spec.barrier,
+        algorithm="modified",
+        control_period_s=0.1,
+        barrier_rows="braking",
+        **extra,
+    )

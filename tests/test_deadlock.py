@@ -7,7 +7,7 @@ import tomllib
 
 import numpy as np
 import pytest
-from helpers import SHIPPED
+from helpers import SHIPPED, braking_config
 
 from bridge.config import ConfigError
 from fleet.scenario import scenario_from_mapping
@@ -74,7 +74,7 @@ def test_a_neighbour_to_port_keeps_the_whole_bias():
 def test_goal_frame_measures_ahead_from_the_goal_not_the_bow():
     """A DP vessel heading east whose goal is north, a vessel on the way: the controller passes the
     bearing to the goal in the goal frame, so the bias is across the way (east), never backwards."""
-    from vehicle_agent.core.controller import ControllerConfig, VesselController
+    from vehicle_agent.core.controller import VesselController
 
     spec = load_vessel("csad")
     goal = np.array([10.0, 0.0, math.pi / 2])
@@ -82,9 +82,7 @@ def test_goal_frame_measures_ahead_from_the_goal_not_the_bow():
     biases = {}
     for frame in BiasFrame:
         deadlock = DeadlockResolution(True, 0.02, 20.0, 0.01, frame)
-        cfg = ControllerConfig(
-            spec.model, spec.pid, spec.weights, spec.barrier, "modified", 0.1, deadlock=deadlock, barrier_rows="braking"
-        )
+        cfg = braking_config(spec, deadlock=deadlock)
         controller = VesselController(cfg, goal, 1)
         x = np.array([0.0, 0.0, math.pi / 2, 0.0, 0.0, 0.0])
         _, out = controller.step(controller.initial_state(x), x, peer)

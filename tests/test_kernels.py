@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 import pytest
+from helpers import braking_config
 
 from vehicle_agent.core import kernels
 from vehicle_agent.core.barrier import BarrierParams, OwnAcceleration, barrier_constraint_rows
@@ -243,18 +244,10 @@ def test_warming_up_the_kernels_changes_nothing_a_controller_decides():
     """VesselController.warm_up steps a twin: the controller's own QP workspaces (their warm
     duals) and state are untouched, so twenty ticks with and without it are the same bits."""
     from plant.hull import Hull
-    from vehicle_agent.core.controller import ControllerConfig, VesselController
+    from vehicle_agent.core.controller import VesselController
 
     spec = load_vessel("milliampere")
-    cfg = ControllerConfig(
-        model=spec.model,
-        pid=spec.pid,
-        weights=spec.weights,
-        barrier=spec.barrier,
-        algorithm="modified",
-        control_period_s=0.1,
-        barrier_rows="braking",
-    )
+    cfg = braking_config(spec)
     peers = np.array(((40.0, 4.0, -1.0, 0.0), (20.0, -30.0, 0.0, 1.0)))
     runs = []
     for warm in (False, True):

@@ -13,6 +13,7 @@ import math
 
 import numpy as np
 import pytest
+from helpers import braking_config
 
 from bridge.config import ConfigError
 from bridge.vessel_state import VesselState
@@ -20,7 +21,7 @@ from fleet.scenario import Fault, load_scenario, scenario_from_mapping
 from plant.hull import Hull
 from vehicle_agent.core.barrier import BarrierParams, OwnAcceleration
 from vehicle_agent.core.braking import braking_envelope, envelopes, obstacle_constraint_rows
-from vehicle_agent.core.controller import ControllerConfig, VesselController
+from vehicle_agent.core.controller import VesselController
 from vehicle_agent.core.silence import NOT_HOLDING, HoldState, SilencePolicy, lost_peers, near_lost, next_hold
 from vehicle_agent.peers import PeerTable
 from vehicle_agent.vessel_spec import load_vessel
@@ -75,16 +76,7 @@ def test_hold_transitions():
 
 def _controller(policy=None):
     spec = load_vessel("milliampere")
-    cfg = ControllerConfig(
-        model=spec.model,
-        pid=spec.pid,
-        weights=spec.weights,
-        barrier=spec.barrier,
-        algorithm="modified",
-        control_period_s=0.1,
-        barrier_rows="braking",
-        silence=policy or SilencePolicy(),
-    )
+    cfg = braking_config(spec, silence=policy or SilencePolicy())
     return spec, VesselController(cfg, np.array([500.0, 0.0, 0.0]), max_neighbours=1)
 
 
