@@ -9,6 +9,7 @@ newest command is older than the command timeout) is :class:`CommandHold`, share
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,6 +17,8 @@ import numpy as np
 from vessel_models.model import VesselModel, thrust_map
 
 from .dynamics import State, integrate
+
+Integrator = Callable[[VesselModel, State, tuple[float, float, float], float, float, tuple[float, float]], State]
 
 
 def plant_step(
@@ -25,10 +28,14 @@ def plant_step(
     period_s: float,
     physics_step_s: float,
     external_ned_n: tuple[float, float],
+    integrator: Integrator = integrate,
 ) -> State:
-    """x(t_k+1) from x(t_k) with the thruster input ``u`` (already clamped) held over the period."""
+    """x(t_k+1) from x(t_k) with the thruster input ``u`` (already clamped) held over the period.
+
+    ``integrator``: :func:`plant.dynamics.integrate`, or its compiled twin (plant.compiled,
+    the same bits) that the in-process simulator passes."""
     tau = tuple(thrust_map(model, u).tolist())
-    return integrate(model, x, tau, period_s, physics_step_s, external_ned_n)
+    return integrator(model, x, tau, period_s, physics_step_s, external_ned_n)
 
 
 class Hull:
@@ -42,8 +49,10 @@ class Hull:
         physics_step_s: float,
         external_ned_n: tuple[float, float] = (0.0, 0.0),
         phase_s: float = 0.0,
+        integrator: Integrator = integrate,
     ) -> None:
         self.model = model
+        self.integrator = integrator
         self.x: State = tuple(float(v) for v in x0)
         self.period_s = period_s
         self.physics_step_s = physics_step_s
@@ -84,7 +93,9 @@ class Hull:
 
     def advance(self) -> None:
         """Integrate one control period with the applied input."""
-        self.x = plant_step(self.model, self.x, self.applied, self.period_s, self.physics_step_s, self.external)
+        self.x = plant_step(
+            self.model, self.x, self.applied, self.period_s, self.physics_step_s, self.external, self.integrator
+        )
         self.step += 1
 
 

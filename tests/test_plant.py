@@ -191,3 +191,21 @@ def test_a_hull_far_behind_the_clock_restarts_it_rather_than_block(caplog):
     with caplog.at_level("WARNING", logger="plant.sitl"):
         assert server.tick_due(late) and hull.step == 1 and server.counters.late_periods == 0
     assert "not caught up" in caplog.text and server.next_tick == pytest.approx(late + 0.01)
+
+
+def test_the_compiled_plant_step_is_the_python_one_to_the_bit():
+    """plant.compiled.integrate (the simulator's) against plant.dynamics.integrate (the SITL's):
+    random states, forces and external loads on both hulls, compared with ==."""
+    from plant import compiled, dynamics
+
+    rng = np.random.default_rng(7)
+    for name in ("milliampere", "csad"):
+        model = load_model(name).model
+        for i in range(2000):
+            x = tuple(float(v) for v in rng.normal(size=6) * (100.0, 100.0, 3.0, 2.0, 1.0, 0.3))
+            tau = tuple(float(v) for v in rng.normal(size=3) * (500.0, 300.0, 800.0))
+            ext = tuple(float(v) for v in rng.normal(size=2) * 50.0) if i % 2 else (0.0, 0.0)
+            expected = dynamics.integrate(model, x, tau, 0.1, 0.05, ext)
+            assert compiled.integrate(model, x, tau, 0.1, 0.05, ext) == expected
+    with pytest.raises(ValueError, match="does not divide"):
+        compiled.integrate(model, (0.0,) * 6, (0.0, 0.0, 0.0), 0.1, 0.03)

@@ -47,6 +47,7 @@ from bridge.vessel_state import VesselState
 from fleet.options import RunOptions, resolve
 from fleet.scenario import Scenario, goal_pose, start_state
 from fleet.sim.pairs import pairwise_barrier, pairwise_distances
+from plant import compiled as compiled_plant
 from plant.hull import CommandHold, Hull
 from vehicle_agent.core.allocation import Algorithm, AllocationStatus
 from vehicle_agent.core.barrier import RowVariant
@@ -207,7 +208,11 @@ def simulate(
     ]
     external = (scenario.environment.force_north_n, scenario.environment.force_east_n)
     plant_model = scenario.plant_model()
-    hulls = [Hull(plant_model, start_state(e), period, scenario.physics_step_s, external) for e in scenario.vessels]
+    rk4 = compiled_plant.integrate  # the SITL's plant step, compiled: the same bits (plant/compiled.py)
+    hulls = [
+        Hull(plant_model, start_state(e), period, scenario.physics_step_s, external, integrator=rk4)
+        for e in scenario.vessels
+    ]
     # an agent starts its controller from the first state it receives; with the wire, quantised
     first_seen = [quantise_state(HullState(0.0, *h.x)).as_array() if wire else np.array(h.x) for h in hulls]
     states = [c.initial_state(x0) for c, x0 in zip(controllers, first_seen, strict=True)]
