@@ -76,9 +76,10 @@ class Hull:
             self.applied = np.concatenate([np.zeros(k), self.applied[k:]])
             self.armed = False
         else:
-            lim = self.model.limits
-            u = np.asarray(u, dtype=float)
-            self.applied = np.concatenate([np.minimum(np.maximum(u[:k], lim.f_min_n), lim.f_max_n), u[k:]])
+            lo, hi = self.model.limits.f_min_n, self.model.limits.f_max_n
+            values = np.asarray(u, dtype=float).tolist()
+            # as floats: a few entries cost more as numpy calls than their clamps (NaN passes either way)
+            self.applied = np.array([min(max(f, lo), hi) for f in values[:k]] + values[k:])
             self.armed = True
 
     def coast(self, velocity_ned: np.ndarray) -> None:

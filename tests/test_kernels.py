@@ -264,3 +264,48 @@ def test_warming_up_the_kernels_changes_nothing_a_controller_decides():
         runs.append(np.array(commands))
     assert np.array_equal(runs[0], runs[1])
     assert np.abs(runs[0]).max() > 0.0
+
+
+@pytest.mark.parametrize("vessel", VESSEL_NAMES)
+def test_control_terms_are_the_python_controller_functions_to_the_bit(vessel):
+    """kernels.control_terms against control.py's reference_acceleration, nonlinear_pid,
+    reference_step and integral_step and the model's hydrodynamic_force, compared with ==:
+    random poses, setpoints (yaw errors across the wrap), integrals at their bounds, biases and
+    acceleration limits with and without directions."""
+    from vehicle_agent.core.control import (
+        PidParams,
+        ReferenceState,
+        integral_step,
+        make_reference_filter,
+        nonlinear_pid,
+        pid_gains,
+        pose_error,
+        reference_acceleration,
+        reference_step,
+    )
+
+    model = load_vessel(vessel).model
+    params = PidParams(omega_bw=(0.3, 0.3, 0.4), zeta=(1.0, 1.0, 1.0), integral_factor=0.1)
+    gains = pid_gains(params)
+    filt = make_reference_filter(gains, params, 0.1)
+    dof, bounds = np.array(filt._dof), np.array(gains._bounds)
+    rows, hyd = np.array(gains._arrays), kernels.hydro_constants(model)
+    rng = np.random.default_rng(11)
+    for i in range(500):
+        eta = rng.normal(size=3) * (50.0, 50.0, 3.0)
+        nu = rng.normal(size=3) * (1.5, 0.5, 0.2)
+        ref = ReferenceState(eta_d=rng.normal(size=3) * (50.0, 50.0, 3.0), eta_d_dot=rng.normal(size=3) * 0.5)
+        goal = rng.normal(size=3) * (80.0, 80.0, 3.0)
+        integral = rng.normal(size=3) * gains.integral_max * (10.0 if i % 3 == 0 else 0.5)
+        bias = np.r_[rng.normal(size=2) * 0.05, 0.0]
+        limit, along = (0.02, rng.normal(size=(2, 2))) if i % 2 else (math.inf, np.zeros((0, 2)))
+        got = kernels.control_terms(
+            eta, nu, ref.eta_d, ref.eta_d_dot, goal, integral, dof, bounds, 0.1, rows, bias, limit, along, model.M, hyd
+        )
+        hydro = np.array(hydrodynamic_force(model, *nu.tolist()))
+        ddot = reference_acceleration(filt, ref, goal)
+        tau = nonlinear_pid(model, gains, eta, nu, ref.eta_d, ref.eta_d_dot, ddot, integral, bias, hydro, limit, along)
+        nxt = reference_step(filt, ref, goal)
+        z = integral_step(gains, integral, pose_error(eta, ref.eta_d), 0.1)
+        want = np.concatenate((tau, hydro, nxt.eta_d, nxt.eta_d_dot, z))
+        assert np.array_equal(got, want), (i, np.abs(got - want).max())

@@ -73,13 +73,16 @@ import scipy.sparse as sp
 
 from vessel_models.model import VesselModel, hydrodynamic_force, thrust_map_and_jacobian
 
-from . import kernels
+from . import kernels, osqp_direct
 from .barrier import BarrierParams, BarrierRows, OwnAcceleration
 from .braking import EVASION_RATE_PER_S, BrakingEnvelope, backup_command, obstacle_constraint_rows
 
 _EMPTY = np.zeros(0)
 _NO_DISKS = np.zeros((0, 3))
 _EMPTY_INT = np.zeros(0, dtype=np.intp)
+_OSQP_INFTY = float(osqp.OSQP().constant("OSQP_INFTY"))
+# call OSQP's C API directly where this build allows it (osqp_direct.AVAILABLE); False: the binding
+DIRECT_OSQP = True
 
 
 class Algorithm(enum.StrEnum):
@@ -151,10 +154,12 @@ class _Workspace:
     row_j . x + sigma >= lower_j. The sparsity pattern is fixed at setup; every tick
     overwrites the values in place.
 
-    The per-tick path goes straight to the compiled extension: ``osqp.OSQP.update`` and
+    The per-tick path skips the ``osqp`` package's Python layer: ``osqp.OSQP.update`` and
     ``.solve`` (1.1.3) cost about 4x the solve itself for a QP this small (``solve`` calls
     ``warnings.warn`` and copies every info field into a new namespace on each call,
-    ``update`` keeps a scipy-matrix cache for derivatives we never take).
+    ``update`` keeps a scipy-matrix cache for derivatives we never take). Where the build
+    allows it, it skips the binding too and calls OSQP's C functions (osqp_direct.py, the same
+    bits); otherwise it calls the binding's compiled methods.
     """
 
     def __init__(self, K: int, rows: int, settings: SolverSettings) -> None:
@@ -177,26 +182,25 @@ class _Workspace:
         self.Ax = np.ones(len(indices))
         A = sp.csc_matrix((self.Ax.copy(), np.array(indices), np.array(indptr)), shape=(nv + rows, nv))
         self.coefficients = self.Ax[: K * (rows + 1)].reshape(K, rows + 1)[:, 1:].T  # (rows, K) view
-        self.public = osqp.OSQP()
-        inf = float(self.public.constant("OSQP_INFTY"))  # OSQP's stand-in for infinity
+        inf = _OSQP_INFTY  # OSQP's stand-in for infinity
         self.l = np.full(nv + rows, -inf)
         self.u = np.full(nv + rows, inf)
         self.l[K] = 0.0
         self.lower = self.l[nv:]  # view: the rows' lower bounds
         self.q = np.zeros(nv)
-        self.public.setup(
-            P,
-            self.q,
-            A,
-            self.l,
-            self.u,
-            verbose=False,
-            eps_abs=settings.eps_abs,
-            eps_rel=settings.eps_rel,
-            max_iter=settings.max_iter,
-            polishing=settings.polishing,
-            warm_starting=True,
+        options = dict(
+            eps_abs=settings.eps_abs, eps_rel=settings.eps_rel, max_iter=settings.max_iter, polishing=settings.polishing
         )
+        self.direct = None
+        if osqp_direct.AVAILABLE and DIRECT_OSQP:
+            # OSQP's C functions straight from the extension: the binding's results, without its
+            # per-call marshalling (osqp_direct.py)
+            self.direct = osqp_direct.DirectSolver(
+                P, self.q, A, self.l, self.u, self.Px, self.Ax, verbose=0, warm_starting=1, **options
+            )
+            return
+        self.public = osqp.OSQP()
+        self.public.setup(P, self.q, A, self.l, self.u, verbose=False, warm_starting=True, **options)
         self.ext = self.public._solver
         self._zero = np.zeros(nv)
 
@@ -209,6 +213,8 @@ class _Workspace:
         that increment's null-space part, and milliAmpere's two thrusters climbed to 500 N
         each against one another (98 % steady-state utilisation, docs/allocation.md).
         """
+        if self.direct is not None:
+            return self.direct.solve()
         ext = self.ext
         ext.update_data_vec(q=self.q, l=self.l, u=self.u)
         ext.update_data_mat(P_x=self.Px, P_i=None, A_x=self.Ax, A_i=None)
@@ -272,8 +278,9 @@ class Allocator:
         self._R_rel = self._R - self._R_abs
         cols, rows_idx = np.tril_indices(K)
         self._p_flat = rows_idx * K + cols  # H's upper triangle in CSC order, as flat indices
-        self._inf = float(osqp.OSQP().constant("OSQP_INFTY"))
+        self._inf = _OSQP_INFTY
         self._workspaces: dict[int, _Workspace] = {}
+        self._front_buffers: dict[int, _FrontBuffers] = {}  # by row count (kernels.braking_front)
         self._envelope: BrakingEnvelope | None = None  # the last braking constants, as kernels read them
         self._envelope_array = _EMPTY
         self._no_rows = np.zeros((0, K))  # the coefficients of a tick without rows
@@ -343,22 +350,40 @@ class Allocator:
         x_arr = np.asarray(x, dtype=float)
         tau_d = np.asarray(tau_d, dtype=float)
         lim = model.limits
-        finite, u0, b0, B0, own_vel = kernels.prepare(
-            u0, tau_d, x_arr, peers, disks, model.thruster_x, model.thruster_y, lim.f_min_n, lim.f_max_n
-        )
-        if not finite:
-            # a non-finite input (NaN and inf, and entries beyond 1e150, which no physical input reaches)
-            hold = np.where(np.isfinite(u0), u0, 0.0)
-            return _held(hold, AllocationStatus.INVALID_INPUT, n)
-        self._max_neighbours = max(self._max_neighbours, n_peers)
-        f0 = u0[:k]
         s = self.settings
-        yaw, uu, vv = float(x_arr[2]), float(x_arr[3]), float(x_arr[4])
+        exact = braking is not None and n > 0
 
         # braking rows: the neighbours that do not brake for anyone (uncontrolled)
         alone_peers = np.ones(n_peers, dtype=bool) if share is None else np.asarray(share) >= 1.0
         any_alone = True in alone_peers.tolist()
         alone = alone_peers if not len(disks) else np.concatenate((alone_peers, np.zeros(len(disks), dtype=bool)))
+        # with braking rows, an evasion row (a neighbour that avoids nobody) outranks the braking
+        # rows when no command meets them all: a controlled peer brakes for its half, that one does not
+        priority = None
+        if exact and any_alone:
+            priority = np.where(alone, EVASION_PRIORITY, 1.0)
+
+        # braking rows without fixed disks, the common case: the whole start of the tick (below,
+        # from prepare to the full rate's boxes) in one compiled call, the same numbers
+        front = None
+        if exact and not len(disks):
+            front = self._braking_front(
+                u0, tau_d, x_arr, peers, hydro, share, ages, accel_bound_m_s2, braking, barrier, priority
+            )
+            finite = front is not None
+        else:
+            finite, u0, b0, B0, own_vel = kernels.prepare(
+                u0, tau_d, x_arr, peers, disks, model.thruster_x, model.thruster_y, lim.f_min_n, lim.f_max_n
+            )
+        if not finite:
+            # a non-finite input (NaN and inf, and entries beyond 1e150, which no physical input reaches)
+            hold = np.where(np.isfinite(u0), u0, 0.0)
+            return _held(hold, AllocationStatus.INVALID_INPUT, n)
+        if front is not None:
+            u0, b0, B0, R_M, rows, lin, first_boxes = front
+        self._max_neighbours = max(self._max_neighbours, n_peers)
+        f0 = u0[:k]
+        yaw, uu, vv = float(x_arr[2]), float(x_arr[3]), float(x_arr[4])
 
         def rows_at(accel):
             own = (float(x_arr[0]), float(x_arr[1]), float(own_vel[0]), float(own_vel[1]))
@@ -405,7 +430,7 @@ class Allocator:
             return rows
 
         accel0 = None
-        if n:
+        if n and front is None:
             if hydro is None:
                 hydro = hydrodynamic_force(model, float(x_arr[3]), float(x_arr[4]), float(x_arr[5]))
             free, gain, R_M = kernels.own_acceleration(
@@ -417,9 +442,9 @@ class Allocator:
         # rows the returned command is checked against the exact thrust map; while it misses a
         # row, the QP is solved again with that row's bound raised by the miss (same model, same
         # boxes; SolverSettings.corrections). The paper's variants take the first solution.
-        exact = braking is not None and n > 0
         passes = 1 + (s.corrections if exact else 0)
-        rows = rows_at(accel0) if n else None
+        if front is None:
+            rows = rows_at(accel0) if n else None
         iterations, solver_time = 0, 0.0
         if exact:
             # both row variants are affine in the own acceleration, k . p_ddot >= bound, and
@@ -430,12 +455,8 @@ class Allocator:
             def exact_residual(b1: np.ndarray) -> np.ndarray:
                 return thrust_gain @ (b1 - b0) - rows.lower
 
-        # with braking rows, an evasion row (a neighbour that avoids nobody) outranks the braking
-        # rows when no command meets them all: a controlled peer brakes for its half, that one does not
-        priority = None
-        if exact and any_alone:
-            priority = np.where(alone, EVASION_PRIORITY, 1.0)
-        lin = self._linearise(u0, b0, B0, tau_d, rows, priority)
+        if front is None:
+            lin, first_boxes = self._linearise(u0, b0, B0, tau_d, rows, priority), None
         S = lin.S
 
         carry: dict = {}  # where the corrections of the first, full-rate call stopped
@@ -449,7 +470,7 @@ class Allocator:
             residual = None
             last_miss = 0.0 if resume is None else resume["last_miss"]
             more = True  # whether raising the bounds further could still help
-            boxes = self._boxes(lin, f0, rate)
+            boxes = first_boxes if rate is self._rate and first_boxes is not None else self._boxes(lin, f0, rate)
             for _ in range(passes if resume is None else s.corrections):
                 step = self._solve_linearised(lin, boxes, u0, shift, rate)
                 if step is None:
@@ -586,6 +607,59 @@ class Allocator:
             solver_time_s=float(solver_time),
         )
 
+    def _braking_front(self, u0, tau_d, x_arr, peers, hydro, share, ages, accel_bound, braking, barrier, priority):
+        """kernels.braking_front for this tick, into this row count's buffers: (u0 clamped, b0, B0,
+        R M^-1, the rows, the linearised QP, the full rate's boxes), or None for a non-finite input."""
+        model, n, k = self.model, peers.shape[0], self._k
+        buffers = self._front_buffers.get(n)
+        if buffers is None:
+            buffers = self._front_buffers[n] = _FrontBuffers(n, self._K)
+        if hydro is None:
+            hydro = hydrodynamic_force(model, float(x_arr[3]), float(x_arr[4]), float(x_arr[5]))
+        lim, s = model.limits, self.settings
+        finite, h, q_norm, P_square, weight = kernels.braking_front(
+            u0,
+            tau_d,
+            x_arr,
+            peers,
+            model.thruster_x,
+            model.thruster_y,
+            lim.f_min_n,
+            lim.f_max_n,
+            model.M_inv,
+            np.asarray(hydro, dtype=float),
+            buffers.ones if share is None else np.asarray(share, dtype=float),
+            _EMPTY if ages is None else np.asarray(ages, dtype=float),
+            ages is not None,
+            float(accel_bound),
+            self._envelope_constants(braking),
+            barrier.d_min_m,
+            barrier.gamma_per_s,
+            EVASION_RATE_PER_S,
+            self._Q,
+            self._R,
+            self._R_abs,
+            self._curvature_floor,
+            self._objective_scale,
+            buffers.ones if priority is None else priority,
+            self._p_flat,
+            self._rate,
+            k,
+            s.slack_linear_weight,
+            s.slack_weight_margin,
+            buffers.tick,
+            buffers.rows,
+        )
+        if not finite:
+            return None
+        b = buffers
+        rows = BarrierRows(h, b.h_dot_free, b.coefficients, b.lower, b.distance, b.accel_coefficients)
+        lin = _Linearised(
+            S=b.S, P_upper=b.P_upper, q=b.q, q_norm=q_norm, P_square=P_square, cx=b.cx, lower=b.cx_lower, norms=b.norms
+        )
+        boxes = _Boxes(low=b.low, high=b.high, worst=b.worst, slack_weight=weight)
+        return b.u0, b.b0, b.B0, b.RM, rows, lin, boxes
+
     def _exact_objective(
         self, u0: np.ndarray, b1: np.ndarray, tau_d: np.ndarray, du: np.ndarray | None = None
     ) -> float:
@@ -690,6 +764,29 @@ class Allocator:
         if not finite:
             return None
         return status_val, int(iterations), float(solver_time), du
+
+
+class _FrontBuffers:
+    """What kernels.braking_front writes for a tick of n rows over K inputs (overwritten every
+    tick; nothing here outlives the tick: the rows' h, which the result keeps, is returned new)."""
+
+    def __init__(self, n: int, K: int) -> None:
+        self.ones = np.ones(n)
+        self.u0, self.b0, self.B0, self.vel = np.empty(K), np.empty(3), np.empty((3, K)), np.empty(2)
+        self.free, self.gain, self.RM = np.empty(2), np.empty((2, K)), np.empty((2, 3))
+        self.S, self.P_upper, self.q = np.empty(K), np.empty(K * (K + 1) // 2), np.empty(K)
+        self.low, self.high = np.empty(K), np.empty(K)
+        self.h_dot_free, self.lower, self.distance = np.empty(n), np.empty(n), np.empty(n)
+        self.coefficients, self.accel_coefficients = np.empty((n, K)), np.empty((n, 2))
+        self.cx, self.cx_lower, self.norms, self.worst = np.empty((n, K)), np.empty(n), np.empty(n), np.empty(n)
+        self.tick = (
+            self.u0, self.b0, self.B0, self.vel, self.free, self.gain, self.RM, self.S, self.P_upper, self.q,
+            self.low, self.high,
+        )  # fmt: skip
+        self.rows = (
+            self.h_dot_free, self.lower, self.distance, self.coefficients, self.accel_coefficients, self.cx,
+            self.cx_lower, self.norms, self.worst,
+        )  # fmt: skip
 
 
 @dataclass(frozen=True, eq=False)

@@ -20,25 +20,17 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from vessel_models.model import VesselModel, hydrodynamic_force, ned_velocity
+from vessel_models.model import VesselModel, ned_velocity
 
+from . import kernels
 from .allocation import Algorithm, AllocationResult, AllocationWeights, Allocator, SolverSettings
 from .barrier import BarrierParams, RowVariant
 from .braking import backup_force, braking_envelope, envelopes, evading_peers
-from .control import (
-    PidParams,
-    ReferenceState,
-    integral_step,
-    make_reference_filter,
-    nonlinear_pid,
-    pid_gains,
-    pose_error,
-    reference_acceleration,
-    reference_start,
-    reference_step,
-)
+from .control import PidParams, ReferenceState, make_reference_filter, pid_gains, reference_start
 from .deadlock import BiasFrame, DeadlockResolution, deadlock_terms
 from .silence import NOT_HOLDING, HoldState, SilencePolicy, last_heard, lost_peers, near_lost, next_hold
+
+_NO_DIRECTIONS = np.zeros((0, 2))
 
 
 @dataclass(frozen=True)
@@ -148,6 +140,11 @@ class VesselController:
         self._accel_bound = config.accel_bound_m_s2
         self._hold_range_m = config.silence.range_m(config.barrier.d_min_m)
         self._goal_list = self.goal.tolist()
+        # the constants kernels.control_terms reads
+        self._filter_dof = np.array(self.reference_filter._dof, dtype=float)
+        self._integral_bounds = np.array(self.gains._bounds, dtype=float)
+        self._gain_rows = np.array(self.gains._arrays, dtype=float)
+        self._hydro_constants = kernels.hydro_constants(config.model)
 
     @functools.cached_property
     def _backup(self):
@@ -236,7 +233,6 @@ class VesselController:
             gap = np.maximum(np.hypot(away[:, 0], away[:, 1]), 1e-9)
             edge = disks.centre + away * (np.minimum(disks.radius, gap) / gap)[:, None]
             dl_peers = np.vstack((peers, np.column_stack((edge, np.zeros((len(edge), 2))))))
-        eta_d_ddot = reference_acceleration(self.reference_filter, ref, goal)
         bias = np.zeros(3)
         limit = math.inf
         along = None
@@ -255,24 +251,30 @@ class VesselController:
                 limit = cfg.deadlock.yield_accel_m_s2 / weight
                 along = ahead
             bias[:2] += push
-        hydro = np.array(hydrodynamic_force(cfg.model, float(nu[0]), float(nu[1]), float(nu[2])))
+        # the hydrodynamic force, the PID's tau_d, the reference's and the integral's next values:
+        # control.py's functions, compiled into one call (kernels.control_terms, the same bits)
+        terms = kernels.control_terms(
+            eta,
+            nu,
+            ref.eta_d,
+            ref.eta_d_dot,
+            goal,
+            integral,
+            self._filter_dof,
+            self._integral_bounds,
+            cfg.control_period_s,
+            self._gain_rows,
+            bias,
+            limit,
+            _NO_DIRECTIONS if along is None or not len(along) else along,
+            cfg.model.M,
+            self._hydro_constants,
+        )
+        hydro = terms[3:6]
         if hold.holding and hold.pose is None:
             tau_d = backup_force(cfg.model, self._backup, x)  # braking to rest (braking.py)
         else:
-            tau_d = nonlinear_pid(
-                cfg.model,
-                self.gains,
-                eta,
-                nu,
-                ref.eta_d,
-                ref.eta_d_dot,
-                eta_d_ddot,
-                integral,
-                bias,
-                hydro,
-                limit,
-                along,
-            )
+            tau_d = terms[:3]
         share = None
         if cfg.barrier_rows is not RowVariant.PAPER and cooperative is not None:
             cooperative = np.asarray(cooperative, dtype=bool)
@@ -303,8 +305,8 @@ class VesselController:
         if lost_idx is not None and result.h.size > len(peers):
             result = _per_peer(result, len(peers), lost_idx)
         new_state = ControllerState(
-            reference=reference_step(self.reference_filter, ref, goal),
-            integral=integral_step(self.gains, integral, pose_error(eta, ref.eta_d), cfg.control_period_s),
+            reference=ReferenceState(eta_d=terms[6:9], eta_d_dot=terms[9:12]),
+            integral=terms[12:],
             u=result.u,
             hold=hold,
         )

@@ -249,6 +249,13 @@ def envelope_constants(env) -> np.ndarray:
     )
 
 
+def hydro_constants(model) -> np.ndarray:
+    """A VesselModel's m11, m22, m23 and damping coefficients as :func:`control_terms` reads them."""
+    m, d = model.mass, model.damping
+    surge_sway = (m.m11, m.m22, m.m23, d.X_u, d.X_uu, d.X_uuu, d.Y_v, d.Y_vv, d.Y_rv, d.Y_vvv, d.Y_r, d.Y_vr, d.Y_rr)
+    return np.array((*surge_sway, d.N_v, d.N_vv, d.N_rv, d.N_r, d.N_vr, d.N_rr, d.N_rrr), dtype=float)
+
+
 @njit(cache=True)
 def linearise(B, b_lin, tau_d, u0, Q, R, R_abs, curvature_floor, scale, coefficients, row_lower, priority):
     """The QP's objective and rows in scaled units (Allocator._linearise, _variable_scale,
@@ -523,6 +530,62 @@ def pid_force(eta, nu, eta_d, eta_d_dot, eta_d_ddot, integral, Kd, Kp, Ki, bias,
 
 
 @njit(cache=True)
+def _wrap(angle):
+    """vessel_models.model.wrap_angle: to [-pi, pi)."""
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@njit(cache=True)
+def control_terms(eta, nu, eta_d, eta_d_dot, goal, integral, dof, bounds, period, gains, bias, limit, along, M, hyd):
+    """The controller's arithmetic of one tick around the allocation, in one call
+    (VesselController.step): the hydrodynamic force at nu (vessel_models.model.hydrodynamic_force),
+    the PID's tau_d (control.reference_acceleration, then pid_force), the reference filter's next
+    state (control.reference_step) and the next integral (control.integral_step). Each is the
+    float arithmetic of its Python form in the same order, so the results are the same to the bit.
+
+    ``dof`` (3, 6): per DOF w^2, 2w, Phi00, Phi01, Phi10, Phi11 (ReferenceFilter._dof); ``bounds``
+    (3,) the integral's; ``gains`` (3, 3) rows K_d, K_p, K_i; ``hyd`` (20,) the model's m11, m22,
+    m23 and damping coefficients (hydro_constants). Returns one (15,) array: tau_d, hydro, the
+    next eta_d and eta_d_dot, the next integral."""
+    out = np.empty(15)
+    u, v, r = nu[0], nu[1], nu[2]
+    # (C(nu) + D(nu)) nu
+    m11, m22, m23 = hyd[0], hyd[1], hyd[2]
+    au, av, ar = abs(u), abs(v), abs(r)
+    d11 = -hyd[3] - hyd[4] * au - hyd[5] * u * u
+    d22 = -hyd[6] - hyd[7] * av - hyd[8] * ar - hyd[9] * v * v
+    d23 = -hyd[10] - hyd[11] * av - hyd[12] * ar
+    d32 = -hyd[13] - hyd[14] * av - hyd[15] * ar
+    d33 = -hyd[16] - hyd[17] * av - hyd[18] * ar - hyd[19] * r * r
+    c13 = -m22 * v - m23 * r
+    c23 = m11 * u
+    out[3] = c13 * r + d11 * u
+    out[4] = c23 * r + d22 * v + d23 * r
+    out[5] = -c13 * u - c23 * v + d32 * v + d33 * r
+    # the reference's acceleration, its next state, and the next integral
+    ddot = np.empty(3)
+    for i in range(3):
+        err = goal[i] - eta_d[i]
+        if i == 2:
+            err = _wrap(err)
+        x, v0 = eta_d[i], eta_d_dot[i]
+        ddot[i] = dof[i, 0] * err - dof[i, 1] * v0
+        x0 = -err
+        out[6 + i] = dof[i, 2] * x0 + dof[i, 3] * v0 + x + err
+        out[9 + i] = dof[i, 4] * x0 + dof[i, 5] * v0
+        e = eta[i] - eta_d[i]
+        if i == 2:
+            e = _wrap(e)
+        out[12 + i] = min(max(integral[i] + period * e, -bounds[i]), bounds[i])
+    out[8] = _wrap(out[8])
+    hydro = out[3:6]
+    Kd, Kp, Ki = gains[0], gains[1], gains[2]
+    tau = pid_force(eta, nu, eta_d, eta_d_dot, ddot, integral, Kd, Kp, Ki, bias, limit, along, M, hydro)
+    out[0], out[1], out[2] = tau[0], tau[1], tau[2]
+    return out
+
+
+@njit(cache=True)
 def prepare(u0, tau_d, x, peers, disks, lx, ly, f_min, f_max):
     """What every allocation starts from (Allocator.solve): whether every input is finite (a sum
     of squares is finite exactly when every entry is, below 1e150), the previous input with its
@@ -551,6 +614,105 @@ def prepare(u0, tau_d, x, peers, disks, lx, ly, f_min, f_max):
     c, s = math.cos(x[2]), math.sin(x[2])
     vel = np.array((c * x[3] - s * x[4], s * x[3] + c * x[4]))
     return True, u, b, B, vel
+
+
+@njit(cache=True)
+def braking_front(
+    u0,
+    tau_d,
+    x,
+    peers,
+    lx,
+    ly,
+    f_min,
+    f_max,
+    M_inv,
+    hydro,
+    share,
+    ages,
+    has_ages,
+    accel_bound,
+    env,
+    d_min,
+    gamma,
+    evasion_rate,
+    Q,
+    R,
+    R_abs,
+    curvature_floor,
+    scale,
+    priority,
+    p_flat,
+    rate,
+    k,
+    slack_floor,
+    slack_margin,
+    buf,
+    rows_buf,
+):
+    """The start of an allocation with braking rows and no fixed disks, in one call: prepare, the
+    own acceleration, the braking and evasion rows, the QP's data in scaled units and the boxes of
+    the full rate (Allocator.solve, in that order, each by the kernel of the same name, so the
+    numbers are theirs to the bit). What the rest of the tick reads is written into buffers
+    instead of returned: a returned array costs about a microsecond to hand back to Python.
+
+    ``buf``: u0 clamped (K), b0 (3), B0 (3, K), vel (2), free (2), gain (2, K), RM (2, 3), S (K),
+    P's upper triangle (K (K + 1) / 2), q (K), low (K), high (K), as a tuple of arrays;
+    ``rows_buf``: h_dot_free, lower, distance (n), coefficients (n, K), k_v n (n, 2), cx (n, K),
+    normalised lower (n), norms (n), worst (n). Returns whether every input was finite, h (n,),
+    |q|, |P|_F^2 and the slack's weight. With a non-finite input nothing is written."""
+    finite, u, b, B, vel = prepare(u0, tau_d, x, peers, np.zeros((0, 3)), lx, ly, f_min, f_max)
+    if not finite:
+        return False, np.zeros(0), 0.0, 0.0, 0.0
+    u_o, b_o, B_o, vel_o, free_o, gain_o, RM_o, S_o, P_o, q_o, low_o, high_o = buf
+    free, gain, RM = own_acceleration(x[2], x[3], x[4], x[5], M_inv, b, hydro, B)
+    h, h_dot_free, lower, distance, coefficients, k_acc = braking_rows(
+        x[0],
+        x[1],
+        vel[0],
+        vel[1],
+        free,
+        gain,
+        peers,
+        share,
+        ages,
+        has_ages,
+        accel_bound,
+        env,
+        d_min,
+        gamma,
+        evasion_rate,
+    )
+    S, P, q, q_norm, P_square, cx, cx_lower, norms = linearise(
+        B, b, tau_d, u, Q, R, R_abs, curvature_floor, scale, coefficients, lower, priority
+    )
+    f0 = u[:k]
+    low, high, worst, weight = boxes(S, f0, rate, k, f_min, f_max, cx, q_norm, P_square, slack_floor, slack_margin)
+    u_o[:] = u
+    b_o[:] = b
+    B_o[:, :] = B
+    vel_o[:] = vel
+    free_o[:] = free
+    gain_o[:, :] = gain
+    RM_o[:, :] = RM
+    S_o[:] = S
+    P_flat = P.ravel()
+    for i in range(p_flat.shape[0]):
+        P_o[i] = P_flat[p_flat[i]]
+    q_o[:] = q
+    low_o[:] = low
+    high_o[:] = high
+    hdf_o, lower_o, dist_o, coef_o, kacc_o, cx_o, cxl_o, norms_o, worst_o = rows_buf
+    hdf_o[:] = h_dot_free
+    lower_o[:] = lower
+    dist_o[:] = distance
+    coef_o[:, :] = coefficients
+    kacc_o[:, :] = k_acc
+    cx_o[:, :] = cx
+    cxl_o[:] = cx_lower
+    norms_o[:] = norms
+    worst_o[:] = worst
+    return True, h, q_norm, P_square, weight
 
 
 @njit(cache=True)
