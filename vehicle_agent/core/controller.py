@@ -200,7 +200,7 @@ class VesselController:
         peers = np.asarray(peers, dtype=float).reshape(-1, 4)
         eta, nu = x[:3], x[3:]
         ref, integral, goal = state.reference, state.integral, self.goal
-        lost, hold, peer_ages = None, NOT_HOLDING, ages
+        lost, hold, peer_ages, any_lost = None, NOT_HOLDING, ages, False
         if self._silence_active and not stop and ages is None and state.hold is NOT_HOLDING:
             # every peer current and no hold to leave: what the branch below gives, without its work
             lost = np.zeros(len(peers), bool)
@@ -218,10 +218,11 @@ class VesselController:
                     hold = HoldState(ticks=hold.ticks, pose=eta.copy())
             if hold.holding:
                 goal = eta if hold.pose is None else hold.pose
-            if cooperative is not None and lost.any():  # a lost peer is taken whole, as one that avoids nobody
+            any_lost = True in lost.tolist()
+            if cooperative is not None and any_lost:  # a lost peer is taken whole, as one that avoids nobody
                 cooperative = np.asarray(cooperative, dtype=bool) & ~lost
         obstacles, lost_idx, dl_peers = None, None, peers
-        if lost is not None and lost.any() and self.braking is not None:
+        if any_lost and self.braking is not None:
             # where a lost peer that brakes ends up: its envelope from its last known state, with
             # the rule's own delay as extra reaction (silence.py), kept clear as a fixed disk
             lost_idx = np.flatnonzero(lost)
@@ -279,7 +280,7 @@ class VesselController:
         if cfg.barrier_rows is not RowVariant.PAPER and cooperative is not None:
             cooperative = np.asarray(cooperative, dtype=bool)
             share = np.where(cooperative, 0.5, 1.0)
-            if self.braking is not None and cfg.use_barrier and not cooperative.all():
+            if self.braking is not None and cfg.use_barrier and False in cooperative.tolist():
                 # a cooperative peer busy getting out of an uncontrolled one's way is taken
                 # whole, with an evasion row (braking.evading_peers)
                 handed = evading_peers(cfg.barrier, self.braking, eta[:2], ned_velocity(x), peers, cooperative)
