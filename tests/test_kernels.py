@@ -309,3 +309,96 @@ def test_control_terms_are_the_python_controller_functions_to_the_bit(vessel):
         z = integral_step(gains, integral, pose_error(eta, ref.eta_d), 0.1)
         want = np.concatenate((tau, hydro, nxt.eta_d, nxt.eta_d_dot, z))
         assert np.array_equal(got, want), (i, np.abs(got - want).max())
+
+
+@pytest.mark.parametrize("vessel", VESSEL_NAMES)
+def test_the_fused_start_of_a_braking_tick_gives_the_kernels_own_results(vessel, monkeypatch):
+    """allocation.FUSED_FRONT: two allocators, one starting each tick with kernels.braking_front
+    (which writes into buffers it reuses), one with the kernels one by one, given the same 150
+    ticks (neighbours near and far, some that avoid nobody, ages or none, a non-finite input):
+    every output the same to the bit, tick after tick."""
+    from vehicle_agent.core import allocation
+    from vehicle_agent.core.allocation import Allocator
+
+    spec = load_vessel(vessel)
+    cfg = braking_config(spec)
+    model = spec.model
+    from vehicle_agent.core.braking import braking_envelope
+
+    env = braking_envelope(model, cfg.control_period_s, cfg.load_reserve_fraction)
+    monkeypatch.setattr(allocation, "FUSED_FRONT", True)
+    fused = Allocator(model, cfg.algorithm, cfg.weights, 3)
+    monkeypatch.setattr(allocation, "FUSED_FRONT", False)
+    plain = Allocator(model, cfg.algorithm, cfg.weights, 3)
+    k = model.n_thrusters
+    rng = np.random.default_rng(5)
+    u = {id(fused): np.zeros(2 * k), id(plain): np.zeros(2 * k)}
+    for tick in range(150):
+        n = int(rng.integers(1, 4))
+        x = np.r_[rng.normal(size=2) * 5.0, rng.uniform(-3, 3), rng.normal(size=3) * (0.8, 0.2, 0.05)]
+        peers = np.column_stack((x[:2] + rng.normal(size=(n, 2)) * 25.0, rng.normal(size=(n, 2))))
+        tau_d = rng.normal(size=3) * model.limits.f_max_n * 0.5
+        share = np.where(rng.random(n) < 0.3, 1.0, 0.5)
+        ages = rng.uniform(0.0, 1.0, size=n) if tick % 3 == 0 else None
+        if tick == 77:
+            tau_d[1] = np.nan  # an invalid input holds the command on both paths
+        results = []
+        for allocator in (fused, plain):
+            monkeypatch.setattr(allocation, "FUSED_FRONT", allocator is fused)
+            r = allocator.solve(
+                u[id(allocator)], tau_d, x, peers, cfg.barrier, share=share, ages=ages, accel_bound_m_s2=0.05,
+                braking=env,
+            )  # fmt: skip
+            u[id(allocator)] = r.u
+            results.append(r)
+        a, b = results
+        assert a.status == b.status and a.iterations == b.iterations, tick
+        for field in ("u", "delta_u", "h", "active", "slack"):
+            assert np.array_equal(getattr(a, field), getattr(b, field), equal_nan=True), (tick, field)
+
+
+_UNWARMED_PROBE = """
+import sys
+from dataclasses import replace
+from fleet.options import RunOptions, resolve
+from fleet.scenario import goal_pose, load_scenario
+from fleet.sim import simulate
+from vehicle_agent.core import kernels
+from vehicle_agent.core.controller import VesselController
+
+rows, uncontrolled = sys.argv[1], sys.argv[2] == "1"
+scenario = load_scenario("crossing-milliampere")
+options = RunOptions(barrier_rows=rows, uncontrolled=(scenario.ids[3],) if uncontrolled else ())
+run = resolve(scenario, options)
+for vessel in run.scenario.vessels:  # each agent warms its own controller
+    VesselController(run.controller_config(vessel.id), goal_pose(vessel), max_neighbours=3).warm_up()
+kernel_names = [n for n in dir(kernels) if hasattr(getattr(kernels, n), "signatures")]
+warmed = {n: set(getattr(kernels, n).signatures) for n in kernel_names}
+simulate(replace(scenario, duration_s=60.0), options)
+for n in kernel_names:
+    for signature in set(getattr(kernels, n).signatures) - warmed[n]:
+        print(n, signature)
+"""
+
+
+@pytest.mark.process
+@pytest.mark.parametrize("uncontrolled", [False, True])
+@pytest.mark.parametrize("rows", ["paper", "shared", "braking"])
+def test_warm_up_loads_every_kernel_signature_a_run_uses(rows, uncontrolled):
+    """In a fresh interpreter, the four vessels' VesselController.warm_up (what each agent runs
+    before the fleet starts) load every kernel signature a 60 s crossing then calls, with every
+    vessel controlled and with one uncontrolled: none is compiled mid-run. An
+    unwarmed signature (the workspace without rows, before warm_up stepped a twin against
+    far-away neighbours) was compiled in the first tick that needed it, by every agent of a
+    fleet's first run on a fresh cache at once."""
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-c", _UNWARMED_PROBE, rows, "1" if uncontrolled else "0"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=True,
+    )
+    assert out.stdout.strip() == "", f"compiled during the run, not by warm_up:\n{out.stdout}"

@@ -83,6 +83,9 @@ _EMPTY_INT = np.zeros(0, dtype=np.intp)
 _OSQP_INFTY = float(osqp.OSQP().constant("OSQP_INFTY"))
 # call OSQP's C API directly where this build allows it (osqp_direct.AVAILABLE); False: the binding
 DIRECT_OSQP = True
+# braking rows without fixed disks: start the tick with kernels.braking_front; False: the
+# kernels one by one, as with disks (the same numbers; tests compare the two)
+FUSED_FRONT = True
 
 
 class Algorithm(enum.StrEnum):
@@ -366,7 +369,7 @@ class Allocator:
         # braking rows without fixed disks, the common case: the whole start of the tick (below,
         # from prepare to the full rate's boxes) in one compiled call, the same numbers
         front = None
-        if exact and not len(disks):
+        if exact and not len(disks) and FUSED_FRONT:
             front = self._braking_front(
                 u0, tau_d, x_arr, peers, hydro, share, ages, accel_bound_m_s2, braking, barrier, priority
             )
