@@ -366,8 +366,13 @@ from fleet.sim import simulate
 from vehicle_agent.core import kernels
 from vehicle_agent.core.controller import VesselController
 
-rows, uncontrolled = sys.argv[1], sys.argv[2] == "1"
-scenario = load_scenario("crossing-milliampere")
+rows, uncontrolled, silent = sys.argv[1], sys.argv[2] == "1", sys.argv[3]
+if silent:  # the silence study's case: vessel 2 silent from 20 s to 50 s, braking or following
+    from fleet.studies import silence
+
+    scenario = silence.scenario_for(silence.Case("milliampere", silent, 20.0, 30.0))
+else:
+    scenario = load_scenario("crossing-milliampere")
 options = RunOptions(barrier_rows=rows, uncontrolled=(scenario.ids[3],) if uncontrolled else ())
 run = resolve(scenario, options)
 for vessel in run.scenario.vessels:  # each agent warms its own controller
@@ -382,12 +387,17 @@ for n in kernel_names:
 
 
 @pytest.mark.process
-@pytest.mark.parametrize("uncontrolled", [False, True])
-@pytest.mark.parametrize("rows", ["paper", "shared", "braking"])
-def test_warm_up_loads_every_kernel_signature_a_run_uses(rows, uncontrolled):
-    """In a fresh interpreter, the four vessels' VesselController.warm_up (what each agent runs
-    before the fleet starts) load every kernel signature a 60 s crossing then calls, with every
-    vessel controlled and with one uncontrolled: none is compiled mid-run. An
+@pytest.mark.parametrize(
+    ("rows", "uncontrolled", "silent"),
+    [(rows, unc, "") for rows in ("paper", "shared", "braking") for unc in (False, True)]
+    + [("braking", False, "brake"), ("braking", False, "follow")],
+)
+def test_warm_up_loads_every_kernel_signature_a_run_uses(rows, uncontrolled, silent):
+    """In a fresh interpreter, the vessels' VesselController.warm_up (what each agent runs
+    before the fleet starts) load every kernel signature a 60 s crossing then calls: every row
+    variant, with every vessel controlled and with one uncontrolled, and the silence study's
+    vessel falling silent (its neighbours keep clear of disks; braking, it stops). None may be
+    compiled mid-run. An
     unwarmed signature (the workspace without rows, before warm_up stepped a twin against
     far-away neighbours) was compiled in the first tick that needed it, by every agent of a
     fleet's first run on a fresh cache at once."""
@@ -395,7 +405,7 @@ def test_warm_up_loads_every_kernel_signature_a_run_uses(rows, uncontrolled):
     import sys
 
     out = subprocess.run(
-        [sys.executable, "-c", _UNWARMED_PROBE, rows, "1" if uncontrolled else "0"],
+        [sys.executable, "-c", _UNWARMED_PROBE, rows, "1" if uncontrolled else "0", silent],
         capture_output=True,
         text=True,
         timeout=300,

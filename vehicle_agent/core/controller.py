@@ -162,10 +162,11 @@ class VesselController:
         a second in all, which a realtime agent cannot spend in its first control period. This
         steps a twin of this controller (its own QP workspaces: this one's state is untouched)
         against a neighbour that avoids the same way and one that does not, with and without
-        ages, and once with both so far away that no row is left for OSQP (the workspace without
+        ages, once with both so far away that no row is left for OSQP (the workspace without
         rows is a kernel signature of its own: unwarmed, the first agent to need it compiled it in
         a realtime tick, and a fleet's first run on a fresh cache had p99 latencies of seconds),
-        and throws it away."""
+        once with one of them silent for a minute (the silent-peer disks) and once stopped, and
+        throws it away."""
         twin = VesselController(self.config, self.goal, max_neighbours=2)
         x = np.array((0.0, 0.0, 0.0, 0.5, 0.0, 0.0))
         peers = np.array(((20.0, 5.0, -0.5, 0.0), (-10.0, 15.0, 0.0, -0.5)))
@@ -174,6 +175,9 @@ class VesselController:
         twin.step(state, x, peers, cooperative)
         twin.step(state, x, peers, cooperative, ages=np.array((0.1, 0.2)))
         twin.step(state, x, peers + np.array((5000.0, 5000.0, 0.0, 0.0)), cooperative)
+        # a peer silent for a minute (its fixed disk: the allocation's other start) and a stop
+        twin.step(state, x, peers, cooperative, ages=np.array((0.1, 60.0)))
+        twin.step(state, x, peers, cooperative, stop=True)
 
     def initial_state(self, x0: np.ndarray, u0: np.ndarray | None = None) -> ControllerState:
         x0 = np.asarray(x0, dtype=float)
