@@ -19,19 +19,16 @@ import math
 import numpy as np
 from numba import njit
 
-from vessel_models.model import VesselModel
+from vessel_models.model import VesselModel, hydrodynamic_coefficients
 
-from .dynamics import State
+from .dynamics import State, whole_steps
 
 
 @functools.lru_cache(maxsize=64)
 def coefficients_of(model: VesselModel) -> np.ndarray:
-    """The model's coefficients in the order :func:`_derivative` reads them (one array per model)."""
-    mass, d = model.mass, model.damping
-    values = [mass.m11, mass.m22, mass.m23, d.X_u, d.X_uu, d.X_uuu]
-    values += [d.Y_v, d.Y_vv, d.Y_rv, d.Y_vvv, d.Y_r, d.Y_vr, d.Y_rr]
-    values += [d.N_v, d.N_vv, d.N_rv, d.N_r, d.N_vr, d.N_rr, d.N_rrr]
-    values += [float(v) for v in model.M_inv.ravel()]
+    """The model's coefficients in the order :func:`_derivative` reads them (one array per model):
+    vessel_models.model.hydrodynamic_coefficients, then M^-1 row by row."""
+    values = (*hydrodynamic_coefficients(model), *(float(v) for v in model.M_inv.ravel()))
     out = np.array(values, dtype=np.float64)
     out.setflags(write=False)
     return out
@@ -93,9 +90,7 @@ def integrate(
     external_ned_n: tuple[float, float] = (0.0, 0.0),
 ) -> State:
     """:func:`plant.dynamics.integrate`, compiled: the same arguments, the same result to the bit."""
-    n = round(duration_s / step_s)
-    if n < 1 or abs(n * step_s - duration_s) > 1e-9 * max(1.0, duration_s):
-        raise ValueError(f"physics step {step_s} s does not divide {duration_s} s")
+    n = whole_steps(duration_s, step_s)
     x0, x1, x2, x3, x4, x5 = (float(v) for v in x)
     return _rk4(
         coefficients_of(model),

@@ -101,7 +101,13 @@ def integrate(
     ``external_ned_n`` is a steady force (north, east) in newtons on the hull, fixed in NED
     (a current or wind load); it is not part of the paper's model and is zero by default.
     """
+    n = whole_steps(duration_s, step_s)
+    return _rk4(derivative_of(model), tuple(x), tau[0], tau[1], tau[2], step_s, n, external_ned_n[0], external_ned_n[1])
+
+
+def whole_steps(duration_s: float, step_s: float) -> int:
+    """How many RK4 steps of ``step_s`` make ``duration_s``; ValueError unless whole."""
     n = round(duration_s / step_s)
     if n < 1 or abs(n * step_s - duration_s) > 1e-9 * max(1.0, duration_s):
         raise ValueError(f"physics step {step_s} s does not divide {duration_s} s")
-    return _rk4(derivative_of(model), tuple(x), tau[0], tau[1], tau[2], step_s, n, external_ned_n[0], external_ned_n[1])
+    return n

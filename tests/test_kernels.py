@@ -319,12 +319,11 @@ def test_the_fused_start_of_a_braking_tick_gives_the_kernels_own_results(vessel,
     every output the same to the bit, tick after tick."""
     from vehicle_agent.core import allocation
     from vehicle_agent.core.allocation import Allocator
+    from vehicle_agent.core.braking import braking_envelope
 
     spec = load_vessel(vessel)
     cfg = braking_config(spec)
     model = spec.model
-    from vehicle_agent.core.braking import braking_envelope
-
     env = braking_envelope(model, cfg.control_period_s, cfg.load_reserve_fraction)
     monkeypatch.setattr(allocation, "FUSED_FRONT", True)
     fused = Allocator(model, cfg.algorithm, cfg.weights, 3)

@@ -180,6 +180,18 @@ def coriolis_matrix(model: VesselModel, nu: np.ndarray) -> np.ndarray:
     return np.array([[0.0, 0.0, c13], [0.0, 0.0, c23], [-c13, -c23, 0.0]])
 
 
+def hydrodynamic_coefficients(model: VesselModel) -> tuple[float, ...]:
+    """m11, m22, m23 and the damping coefficients in the order the compiled forms of
+    :func:`hydrodynamic_force` read them (the plant's RK4, the controller's terms): X_u, X_uu,
+    X_uuu, Y_v, Y_vv, Y_rv, Y_vvv, Y_r, Y_vr, Y_rr, N_v, N_vv, N_rv, N_r, N_vr, N_rr, N_rrr."""
+    m, d = model.mass, model.damping
+    return (
+        *(m.m11, m.m22, m.m23, d.X_u, d.X_uu, d.X_uuu),
+        *(d.Y_v, d.Y_vv, d.Y_rv, d.Y_vvv, d.Y_r, d.Y_vr, d.Y_rr),
+        *(d.N_v, d.N_vv, d.N_rv, d.N_r, d.N_vr, d.N_rr, d.N_rrr),
+    )
+
+
 def hydrodynamic_force(model: VesselModel, u: float, v: float, r: float):
     """(C(nu) + D(nu)) nu as three floats: the force the hull must overcome at nu."""
     d11, d22, d23, d32, d33 = _damping_entries(model.damping, u, v, r)

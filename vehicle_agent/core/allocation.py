@@ -775,16 +775,14 @@ class _FrontBuffers:
 
     def __init__(self, n: int, K: int) -> None:
         self.ones = np.ones(n)
-        self.u0, self.b0, self.B0, self.vel = np.empty(K), np.empty(3), np.empty((3, K)), np.empty(2)
-        self.free, self.gain, self.RM = np.empty(2), np.empty((2, K)), np.empty((2, 3))
+        self.u0, self.b0, self.B0, self.RM = np.empty(K), np.empty(3), np.empty((3, K)), np.empty((2, 3))
         self.S, self.P_upper, self.q = np.empty(K), np.empty(K * (K + 1) // 2), np.empty(K)
         self.low, self.high = np.empty(K), np.empty(K)
         self.h_dot_free, self.lower, self.distance = np.empty(n), np.empty(n), np.empty(n)
         self.coefficients, self.accel_coefficients = np.empty((n, K)), np.empty((n, 2))
         self.cx, self.cx_lower, self.norms, self.worst = np.empty((n, K)), np.empty(n), np.empty(n), np.empty(n)
         self.tick = (
-            self.u0, self.b0, self.B0, self.vel, self.free, self.gain, self.RM, self.S, self.P_upper, self.q,
-            self.low, self.high,
+            self.u0, self.b0, self.B0, self.RM, self.S, self.P_upper, self.q, self.low, self.high,
         )  # fmt: skip
         self.rows = (
             self.h_dot_free, self.lower, self.distance, self.coefficients, self.accel_coefficients, self.cx,

@@ -29,6 +29,11 @@ constant of about 35 s here). Without it the step to the far corner of the squar
 for several times the available thrust at t = 0 and the PID winds up. The filter is
 discretised exactly (zero-order hold on the setpoint).
 
+The per-tick functions here (reference_acceleration, reference_step, nonlinear_pid,
+integral_step) are the readable forms: the controller runs them as one compiled call,
+``kernels.control_terms``, which tests/test_kernels.py holds to them bit for bit. A change
+here must be made there too.
+
 Anti-windup: the integral state is clamped so that |K_i z| stays below
 ``integral_limit`` (m/s^2 for north/east, rad/s^2 for yaw). A vessel held back by a
 barrier accumulates error for a long time; unclamped, the integral would make it lunge

@@ -22,6 +22,8 @@ import math
 import numpy as np
 from numba import njit
 
+from vessel_models.model import hydrodynamic_coefficients
+
 _MIN_SEPARATION_M = 1e-9  # as braking.py: below this the direction of a pair is taken as north
 
 
@@ -251,9 +253,7 @@ def envelope_constants(env) -> np.ndarray:
 
 def hydro_constants(model) -> np.ndarray:
     """A VesselModel's m11, m22, m23 and damping coefficients as :func:`control_terms` reads them."""
-    m, d = model.mass, model.damping
-    surge_sway = (m.m11, m.m22, m.m23, d.X_u, d.X_uu, d.X_uuu, d.Y_v, d.Y_vv, d.Y_rv, d.Y_vvv, d.Y_r, d.Y_vr, d.Y_rr)
-    return np.array((*surge_sway, d.N_v, d.N_vv, d.N_rv, d.N_r, d.N_vr, d.N_rr, d.N_rrr), dtype=float)
+    return np.array(hydrodynamic_coefficients(model), dtype=float)
 
 
 @njit(cache=True)
@@ -656,7 +656,7 @@ def braking_front(
     numbers are theirs to the bit). What the rest of the tick reads is written into buffers
     instead of returned: a returned array costs about a microsecond to hand back to Python.
 
-    ``buf``: u0 clamped (K), b0 (3), B0 (3, K), vel (2), free (2), gain (2, K), RM (2, 3), S (K),
+    ``buf``: u0 clamped (K), b0 (3), B0 (3, K), RM (2, 3), S (K),
     P's upper triangle (K (K + 1) / 2), q (K), low (K), high (K), as a tuple of arrays;
     ``rows_buf``: h_dot_free, lower, distance (n), coefficients (n, K), k_v n (n, 2), cx (n, K),
     normalised lower (n), norms (n), worst (n). Returns whether every input was finite, h (n,),
@@ -664,7 +664,7 @@ def braking_front(
     finite, u, b, B, vel = prepare(u0, tau_d, x, peers, np.zeros((0, 3)), lx, ly, f_min, f_max)
     if not finite:
         return False, np.zeros(0), 0.0, 0.0, 0.0
-    u_o, b_o, B_o, vel_o, free_o, gain_o, RM_o, S_o, P_o, q_o, low_o, high_o = buf
+    u_o, b_o, B_o, RM_o, S_o, P_o, q_o, low_o, high_o = buf
     free, gain, RM = own_acceleration(x[2], x[3], x[4], x[5], M_inv, b, hydro, B)
     h, h_dot_free, lower, distance, coefficients, k_acc = braking_rows(
         x[0],
@@ -691,9 +691,6 @@ def braking_front(
     u_o[:] = u
     b_o[:] = b
     B_o[:, :] = B
-    vel_o[:] = vel
-    free_o[:] = free
-    gain_o[:, :] = gain
     RM_o[:, :] = RM
     S_o[:] = S
     P_flat = P.ravel()
