@@ -45,15 +45,16 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 
-# The default suite in two passes: the tests that start no process on both cores (simulations
-# and unit tests; each worker keeps its own cache of full runs), then the process tests one at a
-# time, because the realtime fleets among them measure deadlines and latencies that another
-# test's load would change. The opt-in lanes stay out of both, as pyproject.toml's addopts has it.
+# The default suite in two passes: first everything but the serial tests on both cores (unit
+# tests, simulations, lockstep fleets: each worker keeps its own cache of full runs, and a lockstep
+# fleet computes the same bits at any load), then the serial tests one at a time, because the
+# realtime fleets among them measure deadlines and latencies that another test's load would change
+# (tests/conftest.py). The opt-in lanes stay out of both, as pyproject.toml's addopts has it.
 OPT_IN := browser or netns or fuzz or restarts or cluster or long
 
 test: lint
-	$(BIN)/python -m pytest -m 'not process and not ($(OPT_IN))' -n 2 --dist worksteal
-	$(BIN)/python -m pytest -m 'process and not ($(OPT_IN))'
+	$(BIN)/python -m pytest -m 'not serial and not ($(OPT_IN))' -n 2 --dist worksteal
+	$(BIN)/python -m pytest -m 'serial and not ($(OPT_IN))'
 
 check: lint
 	$(BIN)/python -m pytest -m 'not slow and not process'

@@ -27,6 +27,15 @@ def run_case():
 # ``process``: the test starts a process (a fleet, a hull, a router, a worker pool, a python -c);
 # ``slow``: it runs a full-length scenario. ``make check`` runs neither. A test that starts a
 # process without saying so fails here, so the fast lane cannot drift into spawning.
+# ``serial``: a process test that make test runs alone, after the others (which run on both
+# cores): a realtime fleet's deadlines and latencies, a wall-clock bound, datagrams the kernel may
+# drop under load. A lockstep fleet computes the same bits at any load, so it is not serial.
+
+
+def pytest_collection_modifyitems(config, items):
+    stray = [i.nodeid for i in items if i.get_closest_marker("serial") and not i.get_closest_marker("process")]
+    if stray:
+        raise pytest.UsageError("marked serial but not process (serial is a kind of process test): " + ", ".join(stray))
 
 
 def _refuse_to_spawn(*args, **kwargs):

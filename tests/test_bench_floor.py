@@ -11,6 +11,7 @@ from fleet.studies.bench import bench_floor, bench_put
 pytestmark = pytest.mark.process
 
 
+@pytest.mark.serial
 def test_the_floor_exchanges_states_and_measures_them(tmp_path):
     floor = bench_floor(3, 3.0, 500, [60, 70], tmp_path)
     # every process heard the other two within the tick, at loopback latency
@@ -19,6 +20,7 @@ def test_the_floor_exchanges_states_and_measures_them(tmp_path):
     assert sorted(p.name for p in tmp_path.glob("floor-3-*.json")) == [f"floor-3-{i}.json" for i in (1, 2, 3)]
 
 
+@pytest.mark.serial
 def test_the_put_benchmark_prices_both_publishers_and_everything_arrives():
     lines = []
     assert bench_put(lines.append, puts=60, rounds=1)
@@ -27,25 +29,18 @@ def test_the_put_benchmark_prices_both_publishers_and_everything_arrives():
     assert lines[-1] == "received 120 of 120"
 
 
-def test_the_simulator_benchmark_runs_a_baseline_worktree_and_compares_trajectories():
+def test_the_simulator_benchmark_runs_a_baseline_worktree_and_judges_trajectories_and_outcomes():
+    """One call for both of the benchmark's verdicts: each needs a worktree whose kernels compile
+    from an empty cache (about 25 s), so the trajectory table and the outcome runs share one."""
     from fleet.studies.simbench import REPO, bench_sim_against
 
     lines = []
     # HEAD as the baseline: a worktree is made and removed, both trees run the same encounters
-    bench_sim_against("HEAD", repeats=1, out=lines.append, duration_s=2.0)
+    bench_sim_against("HEAD", repeats=1, out=lines.append, duration_s=2.0, outcomes=1, outcome_duration_s=2.0)
     text = "\n".join(lines)
     assert "baseline HEAD" in text and "faster than baseline HEAD" in text
     # the work tree may differ from HEAD, but not in what two simulated seconds of these runs reach
     assert "the same results" in text, text
-    assert not any("cbf-bench-sim-" in line for line in _worktrees(REPO))
-
-
-def test_the_simulator_benchmark_judges_outcomes_in_both_trees():
-    from fleet.studies.simbench import REPO, bench_sim_against
-
-    lines = []
-    bench_sim_against("HEAD", repeats=1, out=lines.append, duration_s=1.0, outcomes=1, outcome_duration_s=2.0)
-    text = "\n".join(lines)
     for tree in ("current", "baseline HEAD"):  # one run per hull in each tree, each reported as it finishes
         assert sum(line.startswith(f"  {tree} ") for line in lines) == 2, text
     assert "milliampere: 1 runs, arrived 0/0 (baseline/current), 0 flipped" in text, text

@@ -186,6 +186,7 @@ def test_rogue_stamps_garbage_and_a_silent_peer_change_nothing_but_the_counters(
     assert leftovers(str(tmp_path)) == []
 
 
+@pytest.mark.serial
 def test_realtime_delay_is_wall_time_and_a_restarted_agent_is_heard_again(tmp_path):
     """Realtime at 4x with 0.25 s (wall) on every peer link: the age of the peer states the agents
     use is about 0.25 s x 4 = 1 s of simulation time. Agent 2 is killed mid-run and started again

@@ -148,6 +148,7 @@ def _drive_solo(tmp_path: Path, hull_extra: tuple[str, ...] = ()) -> list[dict]:
     return records
 
 
+@pytest.mark.serial
 def test_agent_drives_a_separately_started_hull(tmp_path):
     """As a user would: a hull on a chosen UDP port, an agent pointed at it, Zenoh peer-to-peer on
     a chosen loopback port. The agent brings the hull to its goal."""
@@ -158,6 +159,7 @@ def test_agent_drives_a_separately_started_hull(tmp_path):
     assert _leftovers(str(tmp_path)) == []
 
 
+@pytest.mark.serial
 def test_a_ground_station_nobody_here_wrote_sees_the_boat(tmp_path):
     """MAVProxy on the hull's second endpoint while the agent drives it; its telemetry log, read by
     pymavlink's mavlogdump.py, shows a surface boat whose positions match the hull's own state."""
@@ -228,6 +230,7 @@ def test_a_ground_station_nobody_here_wrote_sees_the_boat(tmp_path):
     assert _leftovers(str(tmp_path)) == []
 
 
+@pytest.mark.serial
 def test_realtime_fleet_is_safe_and_reports_deadline_misses(tmp_path):
     """realtime:5 (nobody waits for anybody): safe, and the misses are counted, not hidden."""
     sc = load_scenario(_short(tmp_path, "crossing-drillship", 60.0))
@@ -255,6 +258,7 @@ def test_realtime_fleet_is_safe_and_reports_deadline_misses(tmp_path):
     assert _leftovers(str(tmp_path)) == []
 
 
+@pytest.mark.serial
 def test_killing_an_agent_mid_run(tmp_path):
     """SIGKILL to one agent: its hull goes to zero thrust within its timeout, the others go on and
     keep their distance, and the death is reported. The distance counts where the dead vessel's
@@ -333,6 +337,7 @@ def _fleet_up_running(tmp_path: Path, prefix: str) -> tuple[subprocess.Popen, Pa
     return proc, err
 
 
+@pytest.mark.serial
 @pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"])
 def test_fleet_up_stops_every_child_within_5_s(tmp_path, sig):
     import signal
@@ -354,6 +359,7 @@ def test_fleet_up_stops_every_child_within_5_s(tmp_path, sig):
     assert gone - sent < 5.0
 
 
+@pytest.mark.serial
 def test_a_launcher_killed_outright_leaves_nothing_behind(tmp_path):
     """SIGKILL gives fleet up no chance to clean up: its children notice they were orphaned and go."""
     import signal
@@ -368,6 +374,7 @@ def test_a_launcher_killed_outright_leaves_nothing_behind(tmp_path):
     assert _leftovers(str(tmp_path), wait_s=10.0) == []
 
 
+@pytest.mark.serial
 def test_an_agent_that_exits_without_its_final_record_does_not_keep_fleet_up_waiting(tmp_path):
     """In realtime a final record can be lost (publishers drop when congested) or refused; fleet up
     then counts the agent as died after a grace period instead of waiting for ever."""

@@ -61,6 +61,7 @@ def _refused(summary: dict) -> int:
         pytest.param(10_000, 2_000, 400.0, id="full", marks=pytest.mark.fuzz),
     ],
 )
+@pytest.mark.serial
 def test_malformed_input_at_every_entry_point_moves_nothing_and_is_counted(tmp_path, n, n_random, duration_s):
     sc_path = short_scenario(tmp_path, "crossing-milliampere", duration_s)
     sc = load_scenario(sc_path)

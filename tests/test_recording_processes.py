@@ -63,6 +63,7 @@ def recorded(tmp_path_factory):
     return out, summary
 
 
+@pytest.mark.serial
 def test_recording_holds_exactly_what_the_run_sent(recorded):
     out, _summary = recorded
     path = out / "run.mcap"
@@ -101,6 +102,7 @@ def test_recording_holds_exactly_what_the_run_sent(recorded):
     assert check.returncode == 0, check.stdout + check.stderr
 
 
+@pytest.mark.serial
 def test_foxglove_channels_put_every_vessel_on_the_map_at_every_tick(recorded):
     """Foxglove's channels beside ours, read back with the mcap reader and protobuf: well-known
     schemas by name, one LocationFix per vessel per state that converts back to the state's NED
@@ -157,6 +159,7 @@ def test_foxglove_channels_put_every_vessel_on_the_map_at_every_tick(recorded):
     assert len(separation) == STEPS + 1 and min(separation) == pytest.approx(summary["min_distance_m"], abs=1e-4)
 
 
+@pytest.mark.serial
 def test_replay_verifies_and_reads_back_as_dataframes(recorded, tmp_path):
     import rerun as rr
 
@@ -199,6 +202,7 @@ def test_replay_verifies_and_reads_back_as_dataframes(recorded, tmp_path):
     assert series.min() == pytest.approx(summary["min_distance_m"], rel=1e-12, abs=1e-9)
 
 
+@pytest.mark.serial
 def test_export_tlog_is_read_by_mavlogdump(recorded, tmp_path):
     out, _summary = recorded
     tlog = tmp_path / "v2.tlog"
@@ -219,6 +223,7 @@ def test_export_tlog_is_read_by_mavlogdump(recorded, tmp_path):
     assert types["HIL_ACTUATOR_CONTROLS"] == STEPS + 1 and types["ODOMETRY"] >= STEPS + 1
 
 
+@pytest.mark.serial
 def test_a_recorder_killed_outright_loses_at_most_the_last_second(tmp_path):
     """SIGKILL the run's recorder half-way; a second recorder on the same router is the witness.
     Every message the witness logged more than 1 s before the kill is in the killed file
@@ -300,7 +305,7 @@ def _live_frame(saved: Path):
 
 
 @pytest.mark.filterwarnings("ignore:RRD file has no footer")  # a streamed .rrd has none; reading it whole is fine
-@pytest.mark.parametrize("clock", ["lockstep", "realtime:4"])
+@pytest.mark.parametrize("clock", ["lockstep", pytest.param("realtime:4", marks=pytest.mark.serial)])
 def test_live_view_streams_to_a_rerun_server(tmp_path, clock):
     """fleet up --rerun-url: a headless Rerun server that saves what it receives gets the same
     entities the replay makes, every step of the distance series included (in realtime, whose
@@ -352,6 +357,7 @@ def test_live_view_streams_to_a_rerun_server(tmp_path, clock):
     assert leftovers(str(tmp_path)) == []
 
 
+@pytest.mark.serial
 def test_fleet_up_serves_the_run_live_to_a_foxglove_client(tmp_path):
     """fleet up --foxglove: a client subscribed to vessel 2's LocationFix gets every tick from its
     subscription to the end of the run, in order, the same bytes the recording holds. The server

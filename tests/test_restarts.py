@@ -154,6 +154,7 @@ def test_a_recorder_and_then_the_router_killed_and_started_again_lose_nothing_on
     assert run.result.holding.any(axis=0).all()
 
 
+@pytest.mark.serial
 def test_a_process_stuck_where_no_signal_handler_runs_still_exits_when_told(tmp_path):
     """The exit watchdog (bridge.process): a main thread that never returns to the interpreter
     (here a lock nobody releases; in the wild a Zenoh session that never finished closing)

@@ -200,6 +200,7 @@ def _attack(tmp_path: Path, signed: bool) -> tuple[int, int, str]:
     return hijacked, sent, line
 
 
+@pytest.mark.serial
 @pytest.mark.process
 def test_a_rogue_sender_commands_an_unsigned_hull(tmp_path):
     hijacked, sent, line = _attack(tmp_path, signed=False)
@@ -208,6 +209,7 @@ def test_a_rogue_sender_commands_an_unsigned_hull(tmp_path):
     assert leftovers(str(tmp_path)) == []
 
 
+@pytest.mark.serial
 @pytest.mark.process
 def test_a_rogue_sender_changes_nothing_on_a_signed_hull(tmp_path):
     hijacked, sent, line = _attack(tmp_path, signed=True)
