@@ -7,6 +7,7 @@ every row at once, and the rows' predicted dh/dt is the true one.
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -304,3 +305,47 @@ def test_a_tick_whose_backup_is_out_of_reach_keeps_correcting_instead_of_relaxin
     c, s = math.cos(x[2]), math.sin(x[2])
     gain = rows.accel_coefficients @ (np.array(((c, -s), (s, c))) @ model.M_inv[:2])
     assert (gain @ (thrust_map(model, result.u) - b0) - rows.lower).min() >= -1e-6
+
+
+@pytest.mark.parametrize("vessel", ["milliampere", "csad"])
+def test_the_thrust_lps_are_solved_once_per_machine_and_read_back_to_the_bit(tmp_path, monkeypatch, vessel):
+    """vehicle_agent.thrust_cache: the first process solves the LPs and writes the value; the next
+    reads it instead of solving, to the last bit; a torn or foreign file is solved again."""
+    import functools
+
+    from vehicle_agent import thrust_cache
+    from vehicle_agent.core import braking
+
+    model = load_vessel(vessel).model
+    original = braking._worst_direction_thrust
+    original.cache_clear()
+    reference = original(*braking.worst_direction_thrust_key(model))
+    calls = []
+
+    @functools.wraps(original)  # the digest reads the LP function's source through __wrapped__
+    def counting(*key):
+        calls.append(key)
+        return original.__wrapped__(*key)
+
+    monkeypatch.setattr(braking, "_worst_direction_thrust", counting)
+    monkeypatch.setattr(braking, "_KNOWN_THRUST", {})
+    monkeypatch.setenv(thrust_cache.ENV_DIR, str(tmp_path))
+
+    assert thrust_cache.recall_worst_direction_thrust(model) == reference and len(calls) == 1  # solved, written
+    (stored,) = tmp_path.glob("worst-direction-thrust-*.json")
+    monkeypatch.setattr(braking, "_KNOWN_THRUST", {})  # a new process: nothing in memory
+    value = thrust_cache.recall_worst_direction_thrust(model)
+    assert value == reference and value.hex() == reference.hex() and len(calls) == 1  # read, not solved
+    assert braking.worst_direction_thrust(model) == reference and len(calls) == 1  # the core takes it
+
+    for damage in ("{not json", '{"digest": "0", "key": "()", "value": "0x1p+0"}'):
+        stored.write_text(damage)
+        monkeypatch.setattr(braking, "_KNOWN_THRUST", {})
+        assert thrust_cache.recall_worst_direction_thrust(model) == reference  # solved again
+        assert json.loads(stored.read_text())["value"] == reference.hex()  # and written again
+    assert len(calls) == 3
+
+    # a place nobody may write to: solved every time, and no error
+    monkeypatch.setenv(thrust_cache.ENV_DIR, "/proc/no-such-place")
+    monkeypatch.setattr(braking, "_KNOWN_THRUST", {})
+    assert thrust_cache.recall_worst_direction_thrust(model) == reference and len(calls) == 4

@@ -9,6 +9,7 @@ from bridge.clock import parse_clock
 from bridge.impairment import ImpairmentConfig, parse_spec
 from fleet.cli import parser as fleet_parser
 from fleet.launch import argv
+from fleet.launch.router import parser as router_parser
 from plant.sitl import parser as hull_parser
 from vehicle_agent.agent import parser as agent_parser
 
@@ -51,8 +52,11 @@ def test_agent_argv():
 
 
 def test_router_and_recorder_argv():
-    router = fleet_parser().parse_args(argv.router_argv(PY, "tcp/127.0.0.1:7447", Path("/r/pid"), Path("/a"))[3:])
-    assert router.command == "router" and router.listen == ["tcp/127.0.0.1:7447"] and router.exit_with_parent
+    cmd = argv.router_argv(PY, "tcp/127.0.0.1:7447", Path("/r/pid"), Path("/a"))
+    assert cmd[:3] == [PY, "-m", "fleet.launch.router"]  # fleet router's own entry point, without the fleet command
+    for router in (router_parser().parse_args(cmd[3:]), fleet_parser().parse_args(["router", *cmd[3:]])):
+        assert router.listen == ["tcp/127.0.0.1:7447"] and router.exit_with_parent and router.auth_file == "/a"
+        assert router.pid_file == "/r/pid"
     cmd = argv.recorder_argv(
         PY,
         fleet="up",

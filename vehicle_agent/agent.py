@@ -60,6 +60,7 @@ from bridge.zenoh_bus import (
 from .agent_config import AgentConfig, load_agent_config
 from .node import LOGGER, AgentCounters, AgentNode
 from .peers import PEER_TIMEOUT_S
+from .thrust_cache import recall_worst_direction_thrust
 
 log = logging.getLogger(LOGGER)
 
@@ -101,6 +102,7 @@ def run_agent(
         signing.warn_unsigned(f"vehicle-agent {cfg.id}", mavlink_endpoint)
     mav = conn.mav
     prof = TickProfile(f"agent-{cfg.id}")  # CPU per part of the loop, with CBF_FLEET_TICK_PROFILE set
+    recall_worst_direction_thrust(cfg.controller_config().model)  # the braking LPs, from the machine's cache
     with zenoh.open(zenoh_config) as session:
         # lockstep: nothing may be lost (every observer can count on every message), so a full
         # queue waits instead of dropping; realtime keeps Zenoh's default of dropping

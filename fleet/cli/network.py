@@ -8,26 +8,15 @@ from pathlib import Path
 from bridge import options
 from bridge.config import ConfigError
 from fleet.cli.common import EXIT_OK
+from fleet.launch.router import DEFAULT_LISTEN
+from fleet.launch.router import add_arguments as add_router_arguments
 
 
 def register(sub) -> None:
     router = sub.add_parser(
         "router", help="run a Zenoh router (for agents on several hosts)", parents=[options.lifetime_options()]
     )
-    router.add_argument(
-        "--listen",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="e.g. tcp/0.0.0.0:7447 (repeatable; default tcp/0.0.0.0:7447)",
-    )
-    router.add_argument("--pid-file", help="write the router's process id to this file once it listens")
-    router.add_argument(
-        "--auth-file",
-        metavar="PATH",
-        help="users and access control (router-auth.json from 'fleet credentials' or fleet up); without it, "
-        "anyone may join",
-    )
+    add_router_arguments(router)
 
     creds = sub.add_parser(
         "credentials",
@@ -48,7 +37,7 @@ def register(sub) -> None:
 def run_router(args: argparse.Namespace) -> int:
     from fleet.launch.router import serve_router
 
-    return serve_router(args.listen or ["tcp/0.0.0.0:7447"], args.pid_file, args.exit_with_parent, args.auth_file)
+    return serve_router(args.listen or [DEFAULT_LISTEN], args.pid_file, args.exit_with_parent, args.auth_file)
 
 
 def run_credentials(args: argparse.Namespace) -> int:

@@ -26,8 +26,7 @@ def router_argv(python: str, listen: str, pid_file: Path, auth_file: Path) -> li
     return [
         python,
         "-m",
-        "fleet.cli",
-        "router",
+        "fleet.launch.router",  # fleet router, without the fleet command's imports (router.main)
         "--listen",
         listen,
         "--pid-file",

@@ -44,7 +44,10 @@ from vehicle_agent.agent_config import agent_config_toml
 from vehicle_agent.core.allocation import AllocationStatus
 
 GRACE_S = 3.0
-START_LEAD_S = 0.5  # how far ahead of the grant the fleet-wide start instant lies
+START_LEAD_S = 0.5  # how far ahead of the grant the fleet-wide start instant lies (realtime)
+# lockstep: no clock to agree on (every step waits for its messages), so the fleet starts at the
+# grant; an agent that hears it late starts at once, as with a lead it missed
+LOCKSTEP_LEAD_S = 0.0
 # a realtime run kept up with its clock: at most this fraction of late ticks, and the peers' states
 # at most this many control periods old on arrival (the median); FleetRun.timing
 KEPT_UP_LATE_FRACTION = 0.01
@@ -248,15 +251,19 @@ def _warm_kernels(run: ResolvedRun) -> None:
     """Load the controllers' compiled kernels once here, before any agent starts. On a machine's
     first run this compiles them (about 12 s) and fills numba's cache, which every agent then
     loads from in 0.4 s; without it, four agents compiling at once on two cores took twice as
-    long, and nothing said why the start was slow."""
+    long, and nothing said why the start was slow. The braking envelope's thrust LPs are solved here
+    too, once per machine (vehicle_agent.thrust_cache), and read back by every agent."""
     from fleet.scenario import goal_pose
     from vehicle_agent.core.controller import VesselController
+    from vehicle_agent.thrust_cache import recall_worst_direction_thrust
 
     entry = next((e for e in run.scenario.vessels if e.controlled), None)
     if entry is None:
         return
     start = time.monotonic()
-    VesselController(run.controller_config(entry.id), goal_pose(entry), max_neighbours=2).warm_up()
+    config = run.controller_config(entry.id)
+    recall_worst_direction_thrust(config.model)  # solved here once per machine, then read by every agent
+    VesselController(config, goal_pose(entry), max_neighbours=2).warm_up()
     took = time.monotonic() - start
     if took > 2.0:
         print(
@@ -313,7 +320,6 @@ def run_fleet(
     def on_signal(signum, frame):
         stopping[0] = True
 
-    _warm_kernels(run)
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM, signal.SIGINT)}
     try:
         with Fleet() as procs:  # every child is stopped on every way out of this block
@@ -324,24 +330,19 @@ def run_fleet(
             if scenario.faults:  # the scenario's and --faults' together: what this run carried out
                 (out_dir / "faults.toml").write_text(faults_toml(scenario.faults))
             procs.spawn("router", argv.router_argv(py, router, out_dir / "router.pid", credentials.router), logs)
-            wait_for_tcp(router_port, time.monotonic() + 15.0)
-            recording = out_dir / "run.mcap" if record else None
-            recorder_args = (py, scenario, options, clock, fleet, router, out_dir, logs, recorder)
             keys = out_dir / "keys"  # one MAVLink signing key per vessel, for this run only
             if keys.exists():
                 shutil.rmtree(keys)
             keys.mkdir(mode=0o700)
-            if recording is not None:
-                _spawn_recorder(procs, *recorder_args, credentials, recording)
-                recordings.append(recording)
+            # the hulls first, while the router and then the recorder start: a hull speaks MAVLink
+            # to its agent only, so it can import and bind its port on the idle core in the second
+            # the launcher waits for those two (it waits for its agent's first frame, as ever)
+            ports, key_files = {}, {}
             for entry in scenario.vessels:
-                port = free_port(socket.SOCK_DGRAM)
-                cfg = run.agent_config(entry.id, fleet)
-                cfg_path = out_dir / f"agent-{entry.id}.toml"
-                cfg_path.write_text(agent_config_toml(cfg))
+                port = ports[entry.id] = free_port(socket.SOCK_DGRAM)
                 hull_path = out_dir / f"hull-{entry.id}.toml"
                 hull_path.write_text(plant_config_toml(_plant_config(run, entry.id, phases)))
-                key_file = write_key_file(keys / f"vessel-{entry.id}.key")
+                key_file = key_files[entry.id] = write_key_file(keys / f"vessel-{entry.id}.key")
                 procs.spawn(
                     f"hull-{entry.id}",
                     argv.hull_argv(
@@ -355,6 +356,19 @@ def run_fleet(
                     ),
                     logs,
                 )
+            wait_for_tcp(router_port, time.monotonic() + 15.0)
+            recording = out_dir / "run.mcap" if record else None
+            recorder_args = (py, scenario, options, clock, fleet, router, out_dir, logs, recorder)
+            if recording is not None:  # the kernels warm here while the recorder starts
+                _spawn_recorder(procs, *recorder_args, credentials, recording, before_ready=lambda: _warm_kernels(run))
+                recordings.append(recording)
+            else:
+                _warm_kernels(run)
+            for entry in scenario.vessels:  # the agents once the recorder listens: it misses nothing they send
+                port, key_file = ports[entry.id], key_files[entry.id]
+                cfg = run.agent_config(entry.id, fleet)
+                cfg_path = out_dir / f"agent-{entry.id}.toml"
+                cfg_path.write_text(agent_config_toml(cfg))
                 agent = argv.agent_argv(
                     py,
                     config=cfg_path,
@@ -396,6 +410,7 @@ def run_fleet(
                 records,
                 shared,
                 schedule,
+                lead_s=LOCKSTEP_LEAD_S if clock.lockstep else START_LEAD_S,
             )
     finally:
         for sig, handler in previous.items():
@@ -490,9 +505,11 @@ def _spawn_recorder(
     credentials,
     path: Path,
     respawn: bool = False,
+    before_ready=None,
 ) -> None:
     """The recorder subscribes before any vessel exists, so it sees every message of the run
-    (``wait``: until it says it is ready); a recorder started again writes ``path`` anew."""
+    (this waits until it says it is ready, after calling ``before_ready``); a recorder started
+    again writes ``path`` anew."""
     from fleet.launch.recording import recording_metadata, write_metadata_file
 
     meta_path = out_dir / "recording-metadata.json"
@@ -514,6 +531,8 @@ def _spawn_recorder(
         procs.respawn("recorder", command)
         return
     child = procs.spawn("recorder", command, logs)
+    if before_ready is not None:
+        before_ready()  # the launcher's own start-up work, while the recorder imports and subscribes
     deadline = time.monotonic() + 30.0
     while not ready.exists():
         if child.proc.poll() is not None or time.monotonic() > deadline:
@@ -564,6 +583,7 @@ def _observe(
     records: dict[int, dict[int, dict]],
     shared: dict,
     schedule: FaultSchedule,
+    lead_s: float = START_LEAD_S,
 ):
     """Collect every agent's diagnostics into ``records`` until all are done (or something goes
     wrong), carrying out the fault schedule on the way; ``rejected[0]`` counts samples that were
@@ -628,7 +648,7 @@ def _observe(
                 if ready >= set(records) and not any(records.values()):
                     # every vessel has published t_0: all start at one instant shortly ahead (system
                     # time, shared across hosts by NTP), so the hulls' clocks agree to about a millisecond
-                    start_at = start_at or time.time() + START_LEAD_S
+                    start_at = start_at or time.time() + lead_s
                     shared["start_at"] = start_at
                     clock_pub.put(f"start {start_at!r}".encode())
                 # what is queued, up to a batch, before the checks above come round again: one

@@ -10,11 +10,49 @@ valid credentials join, and each may publish and subscribe only as its role allo
 
 from __future__ import annotations
 
+import argparse
 import signal
 import sys
 import threading
 
 WATCHDOG_GRACE_S = 5.0  # a router closes in well under a second; fleet up waits 3 s before SIGKILL
+DEFAULT_LISTEN = "tcp/0.0.0.0:7447"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The router's switches, for ``fleet router`` and for :func:`main` alike."""
+    parser.add_argument(
+        "--listen",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help=f"e.g. {DEFAULT_LISTEN} (repeatable; default {DEFAULT_LISTEN})",
+    )
+    parser.add_argument("--pid-file", help="write the router's process id to this file once it listens")
+    parser.add_argument(
+        "--auth-file",
+        metavar="PATH",
+        help="users and access control (router-auth.json from 'fleet credentials' or fleet up); without it, "
+        "anyone may join",
+    )
+
+
+def parser() -> argparse.ArgumentParser:
+    from bridge import options
+
+    top = argparse.ArgumentParser(
+        prog="fleet router", description="A Zenoh router.", parents=[options.lifetime_options()]
+    )
+    add_arguments(top)
+    return top
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m fleet.launch.router``: ``fleet router`` without the rest of the ``fleet`` command,
+    whose parser imports the whole control stack (half a second before the router can listen;
+    fleet up starts its router this way, the rest of the fleet waits for it)."""
+    args = parser().parse_args(argv)
+    return serve_router(args.listen or [DEFAULT_LISTEN], args.pid_file, args.exit_with_parent, args.auth_file)
 
 
 def serve_router(
@@ -63,3 +101,7 @@ def serve_router(
         while not stopped.wait(0.5) and not orphaned():
             pass
     return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

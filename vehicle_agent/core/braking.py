@@ -139,11 +139,32 @@ def worst_direction_thrust(model: VesselModel, directions: int = 72, sides: int 
     moment, N: an LP per direction (every 2.5 degrees), each thruster's force vector in a regular
     polygon inscribed in its thrust disk (azimuths turn freely, so that disk is what one
     thruster can give; the polygon keeps every LP solution reachable). Cached on the thrust
-    set itself: every vessel of a fleet loads its own model object, the LPs take 0.1-0.4 s."""
+    set itself: every vessel of a fleet loads its own model object, the LPs take 0.1-0.4 s
+    (and importing scipy.optimize for them another 0.4 s). A value an edge already holds for
+    these inputs (:func:`remember_worst_direction_thrust`) is taken instead of solving."""
+    key = worst_direction_thrust_key(model, directions, sides)
+    known = _KNOWN_THRUST.get(key)
+    return known if known is not None else _worst_direction_thrust(*key)
+
+
+def worst_direction_thrust_key(model: VesselModel, directions: int = 72, sides: int = 16) -> tuple:
+    """What :func:`worst_direction_thrust` depends on: the name, the thrust limit, the thruster
+    positions, and the LPs' resolution."""
     f = max(model.limits.f_max_n, -model.limits.f_min_n)
     lx = tuple(float(v) for v in model.thruster_x)
     ly = tuple(float(v) for v in model.thruster_y)
-    return _worst_direction_thrust(model.name, f, lx, ly, directions, sides)
+    return (model.name, float(f), lx, ly, int(directions), int(sides))
+
+
+# values computed elsewhere for a key of worst_direction_thrust_key (vehicle_agent.thrust_cache keeps
+# them on disk, so that an agent's start does not solve 72 LPs the launcher solved a second ago)
+_KNOWN_THRUST: dict[tuple, float] = {}
+
+
+def remember_worst_direction_thrust(key: tuple, value: float) -> None:
+    """Take ``value`` as worst_direction_thrust's result for ``key`` from now on (no check: the
+    caller vouches that it came from this module's LPs for the same inputs)."""
+    _KNOWN_THRUST[key] = float(value)
 
 
 @functools.lru_cache(maxsize=32)
