@@ -1,4 +1,5 @@
-"""The RK4 step of :mod:`plant.dynamics`, compiled (numba): the in-process simulator's plant.
+"""The RK4 step of :mod:`plant.dynamics` and the thrust map b(u), compiled (numba): the
+in-process simulator's plant.
 
 ``fleet sim`` integrates every vessel every control period; in plain Python the eight
 derivative evaluations of a period cost about 30 us, a tenth of a vessel's tick. This is the
@@ -6,6 +7,8 @@ same arithmetic in the same order on the same IEEE doubles (numba does not fuse 
 and an add unless asked to, and ``math.cos``/``math.sin`` are the C library's in both), so
 it gives :func:`plant.dynamics.integrate`'s result to the bit: ``tests/test_plant.py``
 replays a simulated run through the plain-Python hull and compares every state with ``==``.
+
+b(u) (:func:`thrust_map`) calls numpy's own BLAS routine for its product, as numpy does (below).
 
 The hull process (``hull-sitl``) keeps the plain-Python step and does not load numba; only
 the simulator imports this module (docs/design.md, "Why the tick's arithmetic is compiled").
@@ -108,3 +111,86 @@ def integrate(
         float(external_ned_n[0]),
         float(external_ned_n[1]),
     )
+
+
+# --- b(u), compiled: numpy's product through numpy's own BLAS ------------------------------------
+# vessel_models.model.thrust_map is b = B[:, :k] @ f, which numpy computes with its bundled
+# OpenBLAS (dgemv, row-major, lda = 2k): a plain loop rounds differently in a fifth to half of
+# random cases. So the compiled map calls that same routine of that same library, and is only
+# used if a check at import time finds it equal to numpy's map on random inputs (AVAILABLE).
+
+
+def _numpy_dgemv_address() -> int | None:
+    """The address of numpy's bundled cblas_dgemv (ILP64, as numpy 2 ships it), or None."""
+    import ctypes
+    import glob
+    import os
+
+    libs = os.path.join(os.path.dirname(os.path.dirname(np.__file__)), "numpy.libs")
+    for path in sorted(glob.glob(os.path.join(libs, "libscipy_openblas64_*.so"))):
+        try:
+            return ctypes.cast(ctypes.CDLL(path).scipy_cblas_dgemv64_, ctypes.c_void_p).value
+        except (OSError, AttributeError):
+            continue
+    return None
+
+
+_SYMBOL = "scipy_cblas_dgemv64_"
+_ADDRESS = _numpy_dgemv_address()
+_ROW_MAJOR, _NO_TRANS = 101, 111  # CBLAS enums
+
+if _ADDRESS is not None:
+    import llvmlite.binding as _llvm
+    from numba import types as _types
+
+    # called by name, resolved to numpy's copy when the code is loaded: unlike a ctypes pointer
+    # baked into the code, this keeps the function in numba's disk cache
+    _llvm.add_symbol(_SYMBOL, _ADDRESS)
+    _i32, _i64, _f64, _ptr = _types.int32, _types.int64, _types.float64, _types.intp  # pointers as integers
+    _dgemv = _types.ExternalFunction(
+        _SYMBOL, _types.void(_i32, _i32, _i64, _i64, _f64, _ptr, _i64, _ptr, _i64, _f64, _ptr, _i64)
+    )
+
+    @njit(cache=True)
+    def _thrust(u, lx, ly):
+        k = lx.shape[0]
+        B = np.empty((3, 2 * k))
+        for i in range(k):
+            c, s = math.cos(u[k + i]), math.sin(u[k + i])
+            B[0, i], B[1, i], B[2, i] = c, s, lx[i] * s - ly[i] * c
+        f = np.ascontiguousarray(u[:k])
+        b = np.empty(3)
+        _dgemv(_ROW_MAJOR, _NO_TRANS, 3, k, 1.0, B.ctypes.data, 2 * k, f.ctypes.data, 1, 0.0, b.ctypes.data, 1)
+        return b
+
+
+def _agrees() -> bool:
+    """The compiled map against numpy's on random inputs of both hulls' sizes, to the bit."""
+    from vessel_models.model import thrust_map as numpy_thrust_map
+
+    class _Model:  # what thrust_map reads of a model
+        def __init__(self, k: int, rng) -> None:
+            self.n_thrusters = k
+            self.thruster_x, self.thruster_y = rng.uniform(-20, 20, k), rng.uniform(-5, 5, k)
+
+    rng = np.random.default_rng(20261218)
+    for k in (2, 6):
+        model = _Model(k, rng)
+        for _ in range(200):
+            u = np.concatenate((rng.uniform(-1e3, 1e3, k) * 10.0 ** rng.uniform(-3, 1, k), rng.uniform(-7, 7, k)))
+            if not np.array_equal(_thrust(u, model.thruster_x, model.thruster_y), numpy_thrust_map(model, u)):
+                return False
+    return True
+
+
+AVAILABLE = _ADDRESS is not None and _agrees()
+
+
+def thrust_map(model: VesselModel, u: np.ndarray) -> np.ndarray:
+    """:func:`vessel_models.model.thrust_map`, compiled where the check above passed (the same bits);
+    numpy's own map otherwise."""
+    if AVAILABLE:
+        return _thrust(np.asarray(u, dtype=np.float64), model.thruster_x, model.thruster_y)
+    from vessel_models.model import thrust_map as numpy_thrust_map
+
+    return numpy_thrust_map(model, u)

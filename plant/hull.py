@@ -19,6 +19,7 @@ from vessel_models.model import VesselModel, thrust_map
 from .dynamics import State, integrate
 
 Integrator = Callable[[VesselModel, State, tuple[float, float, float], float, float, tuple[float, float]], State]
+ThrustMap = Callable[[VesselModel, np.ndarray], np.ndarray]
 
 
 def plant_step(
@@ -29,12 +30,14 @@ def plant_step(
     physics_step_s: float,
     external_ned_n: tuple[float, float],
     integrator: Integrator = integrate,
+    thrust: ThrustMap = thrust_map,
 ) -> State:
     """x(t_k+1) from x(t_k) with the thruster input ``u`` (already clamped) held over the period.
 
-    ``integrator``: :func:`plant.dynamics.integrate`, or its compiled twin (plant.compiled,
-    the same bits) that the in-process simulator passes."""
-    tau = tuple(thrust_map(model, u).tolist())
+    ``integrator``, ``thrust``: :func:`plant.dynamics.integrate` and
+    :func:`vessel_models.model.thrust_map`, or their compiled twins (plant.compiled, the same
+    bits) that the in-process simulator passes."""
+    tau = tuple(thrust(model, u).tolist())
     return integrator(model, x, tau, period_s, physics_step_s, external_ned_n)
 
 
@@ -50,9 +53,11 @@ class Hull:
         external_ned_n: tuple[float, float] = (0.0, 0.0),
         phase_s: float = 0.0,
         integrator: Integrator = integrate,
+        thrust: ThrustMap = thrust_map,
     ) -> None:
         self.model = model
         self.integrator = integrator
+        self.thrust = thrust
         self.x: State = tuple(float(v) for v in x0)
         self.period_s = period_s
         self.physics_step_s = physics_step_s
@@ -95,7 +100,14 @@ class Hull:
     def advance(self) -> None:
         """Integrate one control period with the applied input."""
         self.x = plant_step(
-            self.model, self.x, self.applied, self.period_s, self.physics_step_s, self.external, self.integrator
+            self.model,
+            self.x,
+            self.applied,
+            self.period_s,
+            self.physics_step_s,
+            self.external,
+            self.integrator,
+            self.thrust,
         )
         self.step += 1
 

@@ -209,3 +209,21 @@ def test_the_compiled_plant_step_is_the_python_one_to_the_bit():
             assert compiled.integrate(model, x, tau, 0.1, 0.05, ext) == expected
     with pytest.raises(ValueError, match="does not divide"):
         compiled.integrate(model, (0.0,) * 6, (0.0, 0.0, 0.0), 0.1, 0.03)
+
+
+@pytest.mark.parametrize("vessel", ["milliampere", "csad"])
+def test_the_compiled_thrust_map_is_numpys_to_the_bit(vessel):
+    """plant.compiled.thrust_map calls the BLAS routine numpy's own product uses, so fleet sim's b(u)
+    is the hull SITL's (vessel_models.model.thrust_map) bit for bit, not merely close."""
+    from plant import compiled
+    from vehicle_agent.vessel_spec import load_vessel
+    from vessel_models.model import thrust_map
+
+    assert compiled.AVAILABLE, "numpy's bundled BLAS was not found: fleet sim falls back to numpy's b(u)"
+    model = load_vessel(vessel).model
+    k, lim = model.n_thrusters, model.limits
+    rng = np.random.default_rng(7)
+    for _ in range(2000):
+        f = rng.uniform(lim.f_min_n, lim.f_max_n, k) * 10.0 ** rng.uniform(-4, 0, k)
+        u = np.concatenate((f, rng.uniform(-4 * np.pi, 4 * np.pi, k)))
+        assert np.array_equal(compiled.thrust_map(model, u), thrust_map(model, u)), u

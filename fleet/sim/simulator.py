@@ -208,9 +208,10 @@ def simulate(
     ]
     external = (scenario.environment.force_north_n, scenario.environment.force_east_n)
     plant_model = scenario.plant_model()
-    rk4 = compiled_plant.integrate  # the SITL's plant step, compiled: the same bits (plant/compiled.py)
+    # the SITL's plant step and thrust map, compiled: the same bits (plant/compiled.py)
+    rk4, b_of_u = compiled_plant.integrate, compiled_plant.thrust_map
     hulls = [
-        Hull(plant_model, start_state(e), period, scenario.physics_step_s, external, integrator=rk4)
+        Hull(plant_model, start_state(e), period, scenario.physics_step_s, external, integrator=rk4, thrust=b_of_u)
         for e in scenario.vessels
     ]
     # an agent starts its controller from the first state it receives; with the wire, quantised
