@@ -23,6 +23,7 @@ import numpy as np
 from numba import njit
 
 from vessel_models.model import VesselModel, hydrodynamic_coefficients
+from vessel_models.model import thrust_map as numpy_thrust_map
 
 from .dynamics import State, whole_steps
 
@@ -166,7 +167,6 @@ if _ADDRESS is not None:
 
 def _agrees() -> bool:
     """The compiled map against numpy's on random inputs of both hulls' sizes, to the bit."""
-    from vessel_models.model import thrust_map as numpy_thrust_map
 
     class _Model:  # what thrust_map reads of a model
         def __init__(self, k: int, rng) -> None:
@@ -191,6 +191,4 @@ def thrust_map(model: VesselModel, u: np.ndarray) -> np.ndarray:
     numpy's own map otherwise."""
     if AVAILABLE:
         return _thrust(np.asarray(u, dtype=np.float64), model.thruster_x, model.thruster_y)
-    from vessel_models.model import thrust_map as numpy_thrust_map
-
     return numpy_thrust_map(model, u)

@@ -8,8 +8,8 @@ from pathlib import Path
 from bridge import options
 from bridge.config import ConfigError
 from fleet.cli.common import EXIT_OK
-from fleet.launch.router import DEFAULT_LISTEN
 from fleet.launch.router import add_arguments as add_router_arguments
+from fleet.launch.router import serve as serve_router_from
 
 
 def register(sub) -> None:
@@ -30,14 +30,8 @@ def register(sub) -> None:
     creds.add_argument("--fleet", required=True)
     creds.add_argument("--vessels", required=True, help="comma list of vessel ids, e.g. 1,2,3,4")
     creds.add_argument("--out", type=Path, required=True)
-    router.set_defaults(run=run_router)
+    router.set_defaults(run=serve_router_from)  # fleet.launch.router, which python -m runs too
     creds.set_defaults(run=run_credentials)
-
-
-def run_router(args: argparse.Namespace) -> int:
-    from fleet.launch.router import serve_router
-
-    return serve_router(args.listen or [DEFAULT_LISTEN], args.pid_file, args.exit_with_parent, args.auth_file)
 
 
 def run_credentials(args: argparse.Namespace) -> int:

@@ -335,8 +335,8 @@ def run_fleet(
                 shutil.rmtree(keys)
             keys.mkdir(mode=0o700)
             # the hulls first, while the router and then the recorder start: a hull speaks MAVLink
-            # to its agent only, so it can import and bind its port on the idle core in the second
-            # the launcher waits for those two (it waits for its agent's first frame, as ever)
+            # to its agent only, so it imports and binds its port on the core the launcher leaves
+            # idle while it waits for those two (and then waits for its agent's first frame, as ever)
             ports, key_files = {}, {}
             for entry in scenario.vessels:
                 port = ports[entry.id] = free_port(socket.SOCK_DGRAM)

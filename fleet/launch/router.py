@@ -51,7 +51,11 @@ def main(argv: list[str] | None = None) -> int:
     """``python -m fleet.launch.router``: ``fleet router`` without the rest of the ``fleet`` command,
     whose parser imports the whole control stack (half a second before the router can listen;
     fleet up starts its router this way, the rest of the fleet waits for it)."""
-    args = parser().parse_args(argv)
+    return serve(parser().parse_args(argv))
+
+
+def serve(args: argparse.Namespace) -> int:
+    """:func:`serve_router` with the switches of :func:`add_arguments` (and ``--exit-with-parent``)."""
     return serve_router(args.listen or [DEFAULT_LISTEN], args.pid_file, args.exit_with_parent, args.auth_file)
 
 
