@@ -73,3 +73,16 @@ def test_router_and_recorder_argv():
     assert rec.zenoh_connect == ["tcp/127.0.0.1:7447"] and rec.zenoh_credentials_file == Path("/c")
     assert rec.rerun_url.startswith("rerun+http") and not rec.rerun and rec.quiet
     assert rec.foxglove == "127.0.0.1:8765" and not rec.no_foxglove_channels
+
+
+def test_free_port_never_gives_out_a_port_twice_before_its_child_can_bind_it():
+    """fleet up picks every hull's UDP port before the hulls have bound theirs; a port that looks
+    free because its hull is still importing must not be picked again (two hulls on one port, one
+    agent's commands at the other's hull). 500 picks from the 12 000 ports below the ephemeral
+    range would repeat one almost surely if the picks did not remember."""
+    import socket
+
+    from fleet.launch.launcher import free_port
+
+    ports = [free_port(socket.SOCK_DGRAM) for _ in range(500)]
+    assert len(set(ports)) == len(ports)

@@ -23,6 +23,7 @@ import statistics
 import subprocess
 import sys
 import time
+from collections import deque
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -58,19 +59,29 @@ class ChildDied(RuntimeError):
     pass
 
 
+# the ports free_port gave out lately: a child started on one may not have bound it yet, and the
+# next call's test bind would find it free (it happened: two hulls of one fleet on one UDP port,
+# both bound with SO_REUSEADDR, and one agent's commands reached the other's hull)
+_HANDED_OUT: deque[int] = deque(maxlen=4096)
+
+
 def free_port(kind: int = socket.SOCK_STREAM) -> int:
-    """A port nobody holds now. A port the kernel hands out itself (port 0) can be handed out again
-    to any process's unbound socket before our child binds it (it happened: an agent's MAVLink
-    socket took a hull's port), so pick from below the ephemeral range where the kernel never does."""
+    """A port nobody holds now, and not one this process gave out lately. A port the kernel hands
+    out itself (port 0) can be handed out again to any process's unbound socket before our child
+    binds it (it happened: an agent's MAVLink socket took a hull's port), so pick from below the
+    ephemeral range where the kernel never does."""
     low = _ephemeral_low()
     rng = random.SystemRandom()
     for _ in range(200):
         port = rng.randrange(max(1024, low - 12000), low)
+        if port in _HANDED_OUT:
+            continue
         with socket.socket(socket.AF_INET, kind) as s:
             try:
                 s.bind(("127.0.0.1", port))
             except OSError:
                 continue
+            _HANDED_OUT.append(port)
             return port
     with socket.socket(socket.AF_INET, kind) as s:  # a crowded machine: let the kernel choose
         s.bind(("127.0.0.1", 0))
