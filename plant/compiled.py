@@ -22,6 +22,7 @@ import math
 import numpy as np
 from numba import njit
 
+from vessel_models import blas as _blas
 from vessel_models.model import VesselModel, hydrodynamic_coefficients
 from vessel_models.model import thrust_map as numpy_thrust_map
 
@@ -117,40 +118,12 @@ def integrate(
 # --- b(u), compiled: numpy's product through numpy's own BLAS ------------------------------------
 # vessel_models.model.thrust_map is b = B[:, :k] @ f, which numpy computes with its bundled
 # OpenBLAS (dgemv, row-major, lda = 2k): a plain loop rounds differently in a fifth to half of
-# random cases. So the compiled map calls that same routine of that same library, and is only
-# used if a check at import time finds it equal to numpy's map on random inputs (AVAILABLE).
+# random cases. So the compiled map calls that same routine of that same library
+# (vessel_models.blas), and is only used if a check at import time finds it equal to numpy's
+# map on random inputs (AVAILABLE).
 
 
-def _numpy_dgemv_address() -> int | None:
-    """The address of numpy's bundled cblas_dgemv (ILP64, as numpy 2 ships it), or None."""
-    import ctypes
-    import glob
-    import os
-
-    libs = os.path.join(os.path.dirname(os.path.dirname(np.__file__)), "numpy.libs")
-    for path in sorted(glob.glob(os.path.join(libs, "libscipy_openblas64_*.so"))):
-        try:
-            return ctypes.cast(ctypes.CDLL(path).scipy_cblas_dgemv64_, ctypes.c_void_p).value
-        except (OSError, AttributeError):
-            continue
-    return None
-
-
-_SYMBOL = "scipy_cblas_dgemv64_"
-_ADDRESS = _numpy_dgemv_address()
-_ROW_MAJOR, _NO_TRANS = 101, 111  # CBLAS enums
-
-if _ADDRESS is not None:
-    import llvmlite.binding as _llvm
-    from numba import types as _types
-
-    # called by name, resolved to numpy's copy when the code is loaded: unlike a ctypes pointer
-    # baked into the code, this keeps the function in numba's disk cache
-    _llvm.add_symbol(_SYMBOL, _ADDRESS)
-    _i32, _i64, _f64, _ptr = _types.int32, _types.int64, _types.float64, _types.intp  # pointers as integers
-    _dgemv = _types.ExternalFunction(
-        _SYMBOL, _types.void(_i32, _i32, _i64, _i64, _f64, _ptr, _i64, _ptr, _i64, _f64, _ptr, _i64)
-    )
+if _blas.AVAILABLE:
 
     @njit(cache=True)
     def _thrust(u, lx, ly):
@@ -161,7 +134,9 @@ if _ADDRESS is not None:
             B[0, i], B[1, i], B[2, i] = c, s, lx[i] * s - ly[i] * c
         f = np.ascontiguousarray(u[:k])
         b = np.empty(3)
-        _dgemv(_ROW_MAJOR, _NO_TRANS, 3, k, 1.0, B.ctypes.data, 2 * k, f.ctypes.data, 1, 0.0, b.ctypes.data, 1)
+        _blas.dgemv(
+            _blas.ROW_MAJOR, _blas.NO_TRANS, 3, k, 1.0, B.ctypes.data, 2 * k, f.ctypes.data, 1, 0.0, b.ctypes.data, 1
+        )
         return b
 
 
@@ -183,7 +158,7 @@ def _agrees() -> bool:
     return True
 
 
-AVAILABLE = _ADDRESS is not None and _agrees()
+AVAILABLE = _blas.AVAILABLE and _agrees()
 
 
 def thrust_map(model: VesselModel, u: np.ndarray) -> np.ndarray:

@@ -73,7 +73,7 @@ import scipy.sparse as sp
 
 from vessel_models.model import VesselModel, hydrodynamic_force, thrust_map_and_jacobian
 
-from . import kernels, osqp_direct
+from . import corrections, kernels, osqp_direct
 from .barrier import BarrierParams, BarrierRows, OwnAcceleration
 from .braking import EVASION_RATE_PER_S, BrakingEnvelope, backup_command, obstacle_constraint_rows
 
@@ -86,6 +86,10 @@ DIRECT_OSQP = True
 # braking rows without fixed disks: start the tick with kernels.braking_front; False: the
 # kernels one by one, as with disks (the same numbers; tests compare the two)
 FUSED_FRONT = True
+# braking rows: the first solve, its corrections and the trust region in one compiled call
+# (corrections.py) where OSQP and numpy's BLAS can be called from it; False: the Python loop
+# (the same bits; tests compare the two)
+COMPILED_TAIL = True
 
 
 class Algorithm(enum.StrEnum):
@@ -290,6 +294,8 @@ class Allocator:
         self._max_neighbours = max(0, int(max_neighbours))
         for rows in sorted({_capacity(r) for r in range(self._max_neighbours + 1)}):
             self._workspace(rows)
+        self._table = np.zeros((corrections.WORKSPACES, corrections.COLUMNS), dtype=np.int64)
+        self._table_top = -1  # the highest row of _table filled in
 
     @property
     def max_neighbours(self) -> int:
@@ -310,6 +316,23 @@ class Allocator:
         if ws is None:
             ws = self._workspaces[rows] = _Workspace(self._K, rows, self.settings)
         return ws
+
+    def _compiled_table(self, rows: int) -> np.ndarray:
+        """The workspaces corrections.tail may pick for a tick of ``rows`` rows, one row each
+        (corrections.SOLVER ... ROWS); every capacity up to that of ``rows`` is set up first, so
+        that the compiled call never needs one that does not exist (a workspace set up early
+        solves nothing until it is picked: the results do not change)."""
+        top = corrections.capacity_index(rows)
+        if top > self._table_top:
+            for index in range(top + 1):
+                ws = self._workspace(0 if index == 0 else 1 << (index - 1))
+                d = ws.direct
+                self._table[index, : corrections.X] = d.pointers
+                self._table[index, corrections.X] = d.x.ctypes.data
+                self._table[index, corrections.INFO] = d.info_bytes.ctypes.data
+                self._table[index, corrections.ROWS] = ws.rows
+            self._table_top = top
+        return self._table
 
     # -- the per-tick call ---------------------------------------------------------------
 
@@ -506,56 +529,45 @@ class Allocator:
                 carry.update(shift=shift, last_miss=last_miss, more=more)
             return status_val, du, residual, b1 if exact else None
 
-        outcome = corrected(self._rate)
-        if outcome is None:
-            return _held(u0, AllocationStatus.FAILED, n, rows.h if n else None, iterations, solver_time)
-        status_val, du, residual, b1 = outcome
-        if braking is not None:
-            # A trust region on the azimuths (braking rows only; the paper's variants take the
-            # first solution). The linearisation ignores the cross term df da: at low thrust the
-            # QP can flip a thrust's sign and turn its azimuth by the full rate in one step, and
-            # from there predict that going back is better, a 2-cycle in which the force never
-            # follows tau_d (a milliAmpere drifted 90 m off its goal that way). When the step
-            # makes the exact objective worse than holding u0, the azimuth rate is halved, twice
-            # at most; the smaller step is taken if it is better and meets every row. Not when
-            # the full step misses a braking row: a smaller box only shrinks what the rows can
-            # reach, and the backup's command is taken anyway.
-            # (an evasion row's miss keeps it: its least violation is the command taken, and
-            # the 2-cycle was seen there, random-milliampere-n4-s1045 with an uncontrolled vessel)
-            misses = residual is not None and min(residual.tolist()) < 0.0
-            evasion_missed = misses and True in (alone & (residual < 0.0)).tolist()
-            misses = misses and not evasion_missed
-            hold = self._exact_objective(u0, b0, tau_d)
-            if b1 is None:
-                b1 = self._thrust(u0 + du)
-            taken = self._exact_objective(u0, b1, tau_d, du)
-            rate = self._rate
-            shrink = taken > hold and not misses
-            if shrink and not evasion_missed:
-                # only when the linearisation, not the rows, made the step worse than holding: when
-                # its own prediction is as bad, the rows asked for the loss and a smaller box
-                # cannot win it back (on the benchmark 79 of 500 drillship ticks re-solved twice
-                # for a gain below 1 %). Not when an evasion row is missed: the 2-cycle of
-                # random-milliampere-n4-s1045 came back there (0.931 d_min against 1.35)
-                predicted = self._exact_objective(u0, b0 + B0 @ du, tau_d, du)
-                shrink = taken - predicted > 0.5 * (taken - hold)
-            for _ in range(2 if shrink else 0):
-                if taken <= hold:
-                    break
-                rate = rate.copy()
-                rate[k:] *= 0.5
-                smaller = corrected(rate)
-                if smaller is None:
-                    break
-                b_small = smaller[3] if smaller[3] is not None else self._thrust(u0 + smaller[1])
-                objective = self._exact_objective(u0, b_small, tau_d, smaller[1])
-                meets = smaller[2] is None or float(smaller[2].min()) >= 0.0
-                if not meets and residual is not None and float(residual.min()) < 0.0:
-                    # the full step misses an evasion row too: no worse a miss is good enough
-                    meets = float((-smaller[2] / lin.norms).max()) <= float((-residual / lin.norms).max())
-                if meets and objective < taken:
-                    status_val, du, residual, b1 = smaller
-                    taken = objective
+        if (
+            exact
+            and COMPILED_TAIL
+            and corrections.AVAILABLE
+            and self._workspace(0).direct is not None
+            and n <= corrections.MAX_ROWS
+        ):
+            # the same solves and checks as corrected() and the trust region below, compiled
+            boxes = first_boxes if first_boxes is not None else self._boxes(lin, f0, self._rate)
+            finite, status_val, du, residual, iterations, solver_time, shift, last_miss, more = corrections.tail(
+                (S, lin.P_upper, lin.q, lin.cx, lin.lower, lin.norms),
+                (boxes.low, boxes.high, boxes.worst, boxes.slack_weight),
+                (lin.q_norm, lin.P_square),
+                u0,
+                b0,
+                B0,
+                tau_d,
+                self._rate,
+                (k, lim.f_min_n, lim.f_max_n),
+                (thrust_gain, b0, rows.lower, model.thruster_x, model.thruster_y),
+                alone,
+                (self._Q, self._R_abs, self._R_rel),
+                (passes, s.relaxed_tolerance, FIRST_MISS_RATIO, s.slack_linear_weight, s.slack_weight_margin),
+                self._compiled_table(n),
+                corrections.INFO_AT,
+                self._inf,
+            )
+            if not finite:
+                return _held(u0, AllocationStatus.FAILED, n, rows.h, iterations, solver_time)
+            carry.update(shift=shift, last_miss=last_miss, more=more)
+        else:
+            outcome = corrected(self._rate)
+            if outcome is None:
+                return _held(u0, AllocationStatus.FAILED, n, rows.h if n else None, iterations, solver_time)
+            status_val, du, residual, b1 = outcome
+            if braking is not None:
+                status_val, du, residual = self._trust_region(
+                    corrected, status_val, du, residual, b1, u0, b0, B0, tau_d, alone, lin
+                )
         if n:
             cx, lower, norms = lin.cx, lin.lower, lin.norms
             if exact:
@@ -609,6 +621,57 @@ class Allocator:
             iterations=int(iterations),
             solver_time_s=float(solver_time),
         )
+
+    def _trust_region(self, corrected, status_val, du, residual, b1, u0, b0, B0, tau_d, alone, lin):
+        """The azimuth trust region of a tick with braking rows (Allocator.solve, the Python path;
+        corrections.tail is the same compiled): (status_val, du, residual) of the step taken."""
+        k = self._k
+        # A trust region on the azimuths (braking rows only; the paper's variants take the
+        # first solution). The linearisation ignores the cross term df da: at low thrust the
+        # QP can flip a thrust's sign and turn its azimuth by the full rate in one step, and
+        # from there predict that going back is better, a 2-cycle in which the force never
+        # follows tau_d (a milliAmpere drifted 90 m off its goal that way). When the step
+        # makes the exact objective worse than holding u0, the azimuth rate is halved, twice
+        # at most; the smaller step is taken if it is better and meets every row. Not when
+        # the full step misses a braking row: a smaller box only shrinks what the rows can
+        # reach, and the backup's command is taken anyway.
+        # (an evasion row's miss keeps it: its least violation is the command taken, and
+        # the 2-cycle was seen there, random-milliampere-n4-s1045 with an uncontrolled vessel)
+        misses = residual is not None and min(residual.tolist()) < 0.0
+        evasion_missed = misses and True in (alone & (residual < 0.0)).tolist()
+        misses = misses and not evasion_missed
+        hold = self._exact_objective(u0, b0, tau_d)
+        if b1 is None:
+            b1 = self._thrust(u0 + du)
+        taken = self._exact_objective(u0, b1, tau_d, du)
+        rate = self._rate
+        shrink = taken > hold and not misses
+        if shrink and not evasion_missed:
+            # only when the linearisation, not the rows, made the step worse than holding: when
+            # its own prediction is as bad, the rows asked for the loss and a smaller box
+            # cannot win it back (on the benchmark 79 of 500 drillship ticks re-solved twice
+            # for a gain below 1 %). Not when an evasion row is missed: the 2-cycle of
+            # random-milliampere-n4-s1045 came back there (0.931 d_min against 1.35)
+            predicted = self._exact_objective(u0, b0 + B0 @ du, tau_d, du)
+            shrink = taken - predicted > 0.5 * (taken - hold)
+        for _ in range(2 if shrink else 0):
+            if taken <= hold:
+                break
+            rate = rate.copy()
+            rate[k:] *= 0.5
+            smaller = corrected(rate)
+            if smaller is None:
+                break
+            b_small = smaller[3] if smaller[3] is not None else self._thrust(u0 + smaller[1])
+            objective = self._exact_objective(u0, b_small, tau_d, smaller[1])
+            meets = smaller[2] is None or float(smaller[2].min()) >= 0.0
+            if not meets and residual is not None and float(residual.min()) < 0.0:
+                # the full step misses an evasion row too: no worse a miss is good enough
+                meets = float((-smaller[2] / lin.norms).max()) <= float((-residual / lin.norms).max())
+            if meets and objective < taken:
+                status_val, du, residual, b1 = smaller
+                taken = objective
+        return status_val, du, residual
 
     def _braking_front(self, u0, tau_d, x_arr, peers, hydro, share, ages, accel_bound, braking, barrier, priority):
         """kernels.braking_front for this tick, into this row count's buffers: (u0 clamped, b0, B0,

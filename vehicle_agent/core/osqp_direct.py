@@ -169,6 +169,19 @@ def _load():
 
 _LIB, WHY_NOT = _load()
 AVAILABLE = _LIB is not None
+# the per-tick functions' addresses, for compiled callers (vehicle_agent/core/corrections.py)
+ADDRESSES = (
+    {}
+    if _LIB is None
+    else {
+        name: ctypes.cast(getattr(_LIB, name), ctypes.c_void_p).value
+        for name in ("osqp_update_data_vec", "osqp_update_data_mat", "osqp_warm_start", "osqp_solve")
+    }
+)
+# where OSQPInfo keeps what a solve reports, in bytes from its start
+INFO_OFFSETS = {name: getattr(_Info, name).offset for name in ("status_val", "iter", "solve_time", "update_time")}
+INFO_OFFSETS["polish_time"] = _Info.polish_time.offset
+INFO_SIZE = ctypes.sizeof(_Info)
 
 
 class _CscData:
@@ -248,6 +261,13 @@ class DirectSolver:
         self.x = np.ctypeslib.as_array(solver.contents.solution.contents.x, shape=(n,))
         self._update_vec, self._update_mat = _LIB.osqp_update_data_vec, _LIB.osqp_update_data_mat
         self._warm_start, self._solve = _LIB.osqp_warm_start, _LIB.osqp_solve
+        # the same five calls made from compiled code: the addresses and counts they take, in order
+        # (solver, q, l, u, Px, Ax, len Px, len Ax, the zero start), and OSQPInfo's bytes
+        address = ctypes.cast(solver, ctypes.c_void_p).value
+        self.pointers = np.array(
+            (address, self._q, self._l, self._u, self._Px, self._Ax, self._nP, self._nA, self._zero_p), dtype=np.int64
+        )
+        self.info_bytes = np.ctypeslib.as_array((ctypes.c_uint8 * INFO_SIZE).from_address(ctypes.addressof(self._info)))
 
     def solve(self) -> tuple[int, int, float, np.ndarray]:
         """Push q, l, u and the matrices' values, start the primal at zero, solve:
