@@ -15,6 +15,16 @@ from fleet.studies import encounters
 from vehicle_agent.core import allocation, corrections, kernels
 from vessel_models import blas
 
+class _Counted:
+    """A module, with some of its functions replaced."""
+
+    def __init__(self, module, **replaced) -> None:
+        self._module, self._replaced = module, replaced
+
+    def __getattr__(self, name):
+        return self._replaced.get(name) or getattr(self._module, name)
+
+
 FIELDS = ("x", "u", "tau_d", "status", "iterations", "min_row_h", "row_slack", "row_active")
 
 
@@ -37,34 +47,49 @@ def test_the_workspace_index_is_the_allocators_capacity():
 
 
 @pytest.mark.parametrize(
-    ("vessel", "n", "seed", "uncontrolled"),
-    [("milliampere", 6, 1002, False), ("drillship", 6, 1002, False), ("milliampere", 5, 1003, True)],
+    ("vessel", "n", "seed", "uncontrolled", "duration_s"),
+    [
+        ("milliampere", 6, 1002, False, 40.0),
+        ("drillship", 6, 1002, False, 40.0),
+        ("milliampere", 5, 1003, True, 40.0),
+        ("drillship", 7, 1003, True, 90.0),  # six ticks that head for the backup manoeuvre
+    ],
 )
-def test_a_random_encounter_runs_the_same_bits_both_ways(tmp_path, monkeypatch, vessel, n, seed, uncontrolled):
-    """A random encounter for 40 s with the Python loop and with the compiled tail: every state,
-    command, status, row and iteration count the same. The counts say both paths ran, and that
-    the trust region re-solved with half the azimuth rate (its only call of kernels.boxes with
-    rows, made inside the tail when it is compiled)."""
+def test_a_random_encounter_runs_the_same_bits_both_ways(
+    tmp_path, monkeypatch, vessel, n, seed, uncontrolled, duration_s
+):
+    """A random encounter with the Python loop and with the compiled tick: every state, command,
+    status, row and iteration count the same. The counts say both paths ran, that the trust
+    region re-solved with half the azimuth rate (its only call of kernels.boxes with rows, made
+    inside the tick when it is compiled), and, in the last case, that ticks went on in Python to
+    the backup manoeuvre after the compiled part."""
     name, text = encounters.random_encounter(vessel, n, seed)
     path = tmp_path / f"{name}.toml"
     path.write_text(text)
-    scenario = replace(load_scenario(str(path)), duration_s=40.0)
+    scenario = replace(load_scenario(str(path)), duration_s=duration_s)
     options = RunOptions(
         barrier_rows="braking", deadlock_resolution=True, uncontrolled=(scenario.ids[0],) if uncontrolled else ()
     )
-    calls = {"tail": 0, "boxes": 0}
-    tail, boxes = corrections.tail, kernels.boxes
+    calls = {"tail": 0, "boxes": 0, "backup": 0}
 
     def counted_tail(*args):
         calls["tail"] += 1
-        return tail(*args)
+        return corrections.tail(*args)
+
+    def counted_tick(*args):
+        calls["tail"] += 1
+        out = corrections.braking_tick(*args)
+        calls["backup"] += out[0] == corrections.BACKUP
+        return out
 
     def counted_boxes(*args):
         calls["boxes"] += args[6].shape[0] > 0  # with rows: a vessel that avoids someone
-        return boxes(*args)
+        return kernels.boxes(*args)
 
-    monkeypatch.setattr(corrections, "tail", counted_tail)
-    monkeypatch.setattr(kernels, "boxes", counted_boxes)
+    # counted where the allocation calls them, not in their modules: compiled callers of these
+    # functions would otherwise see the wrappers
+    monkeypatch.setattr(allocation, "corrections", _Counted(corrections, tail=counted_tail, braking_tick=counted_tick))
+    monkeypatch.setattr(allocation, "kernels", _Counted(kernels, boxes=counted_boxes))
     runs = {}
     for compiled in (False, True):
         monkeypatch.setattr(allocation, "COMPILED_TAIL", compiled)
@@ -77,3 +102,4 @@ def test_a_random_encounter_runs_the_same_bits_both_ways(tmp_path, monkeypatch, 
         a, b = np.asarray(getattr(runs[False], field)), np.asarray(getattr(runs[True], field))
         assert np.array_equal(a, b, equal_nan=True), field
     assert int(runs[True].barrier_active.sum()) > 0  # the rows were in play
+    assert (runs[True, "calls"]["backup"] > 0) == (duration_s > 40.0)

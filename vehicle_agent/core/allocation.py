@@ -392,7 +392,36 @@ class Allocator:
         # braking rows without fixed disks, the common case: the whole start of the tick (below,
         # from prepare to the full rate's boxes) in one compiled call, the same numbers
         front = None
-        if exact and not len(disks) and FUSED_FRONT:
+        stopped = None  # where the compiled tick stopped short of a result (corrections.braking_tick)
+        compiled = self._compiled(exact, n)
+        if exact and not len(disks) and FUSED_FRONT and compiled:
+            # the whole tick in one compiled call, but for the backup manoeuvre (corrections.py)
+            buffers, arguments = self._front_arguments(
+                u0, tau_d, x_arr, peers, hydro, share, ages, accel_bound_m_s2, braking, barrier, priority
+            )
+            stopped = corrections.braking_tick(
+                arguments,
+                alone,
+                (self._Q, self._R_abs, self._R_rel),
+                (
+                    1 + s.corrections,
+                    s.relaxed_tolerance,
+                    FIRST_MISS_RATIO,
+                    s.slack_linear_weight,
+                    s.slack_weight_margin,
+                ),
+                self._compiled_table(n),
+                corrections.INFO_AT,
+                self._inf,
+                s.active_tolerance,
+            )
+            finite = stopped[0] != corrections.INVALID_INPUT
+            if stopped[0] == corrections.DONE:
+                self._max_neighbours = max(self._max_neighbours, n_peers)
+                return _compiled_result(stopped, s.relaxed_tolerance)
+            if finite:
+                front = self._front_objects(buffers, *stopped[13:17])
+        elif exact and not len(disks) and FUSED_FRONT:
             front = self._braking_front(
                 u0, tau_d, x_arr, peers, hydro, share, ages, accel_bound_m_s2, braking, barrier, priority
             )
@@ -529,13 +558,14 @@ class Allocator:
                 carry.update(shift=shift, last_miss=last_miss, more=more)
             return status_val, du, residual, b1 if exact else None
 
-        if (
-            exact
-            and COMPILED_TAIL
-            and corrections.AVAILABLE
-            and self._workspace(0).direct is not None
-            and n <= corrections.MAX_ROWS
-        ):
+        if stopped is not None:
+            # failed, or on to the backup manoeuvre (below): the compiled tick's step and corrections
+            finite = stopped[0] != corrections.FAILED
+            status_val, du, residual, iterations, solver_time, shift, last_miss, more = stopped[1:9]
+            if not finite:
+                return _held(u0, AllocationStatus.FAILED, n, rows.h, iterations, solver_time)
+            carry.update(shift=shift, last_miss=last_miss, more=more)
+        elif compiled:
             # the same solves and checks as corrected() and the trust region below, compiled
             boxes = first_boxes if first_boxes is not None else self._boxes(lin, f0, self._rate)
             finite, status_val, du, residual, iterations, solver_time, shift, last_miss, more = corrections.tail(
@@ -673,9 +703,19 @@ class Allocator:
                 taken = objective
         return status_val, du, residual
 
-    def _braking_front(self, u0, tau_d, x_arr, peers, hydro, share, ages, accel_bound, braking, barrier, priority):
-        """kernels.braking_front for this tick, into this row count's buffers: (u0 clamped, b0, B0,
-        R M^-1, the rows, the linearised QP, the full rate's boxes), or None for a non-finite input."""
+    def _compiled(self, exact: bool, rows: int) -> bool:
+        """Whether this tick's corrections run compiled (corrections.py)."""
+        return (
+            exact
+            and COMPILED_TAIL
+            and corrections.AVAILABLE
+            and rows <= corrections.MAX_ROWS
+            and self._workspace(0).direct is not None
+        )
+
+    def _front_arguments(self, u0, tau_d, x_arr, peers, hydro, share, ages, accel_bound, braking, barrier, priority):
+        """kernels.braking_front's arguments for this tick, with this row count's buffers:
+        (the buffers, the arguments)."""
         model, n, k = self.model, peers.shape[0], self._k
         buffers = self._front_buffers.get(n)
         if buffers is None:
@@ -683,7 +723,7 @@ class Allocator:
         if hydro is None:
             hydro = hydrodynamic_force(model, float(x_arr[3]), float(x_arr[4]), float(x_arr[5]))
         lim, s = model.limits, self.settings
-        finite, h, q_norm, P_square, weight = kernels.braking_front(
+        arguments = (
             u0,
             tau_d,
             x_arr,
@@ -716,15 +756,28 @@ class Allocator:
             buffers.tick,
             buffers.rows,
         )
-        if not finite:
-            return None
-        b = buffers
+        return buffers, arguments
+
+    def _front_objects(self, b: _FrontBuffers, h, q_norm, P_square, weight):
+        """What kernels.braking_front wrote into ``b``, as the rest of the tick reads it: (u0 clamped,
+        b0, B0, R M^-1, the rows, the linearised QP, the full rate's boxes)."""
         rows = BarrierRows(h, b.h_dot_free, b.coefficients, b.lower, b.distance, b.accel_coefficients)
         lin = _Linearised(
             S=b.S, P_upper=b.P_upper, q=b.q, q_norm=q_norm, P_square=P_square, cx=b.cx, lower=b.cx_lower, norms=b.norms
         )
         boxes = _Boxes(low=b.low, high=b.high, worst=b.worst, slack_weight=weight)
         return b.u0, b.b0, b.B0, b.RM, rows, lin, boxes
+
+    def _braking_front(self, u0, tau_d, x_arr, peers, hydro, share, ages, accel_bound, braking, barrier, priority):
+        """kernels.braking_front for this tick, into this row count's buffers: (u0 clamped, b0, B0,
+        R M^-1, the rows, the linearised QP, the full rate's boxes), or None for a non-finite input."""
+        buffers, arguments = self._front_arguments(
+            u0, tau_d, x_arr, peers, hydro, share, ages, accel_bound, braking, barrier, priority
+        )
+        finite, h, q_norm, P_square, weight = kernels.braking_front(*arguments)
+        if not finite:
+            return None
+        return self._front_objects(buffers, h, q_norm, P_square, weight)
 
     def _exact_objective(
         self, u0: np.ndarray, b1: np.ndarray, tau_d: np.ndarray, du: np.ndarray | None = None
@@ -894,6 +947,28 @@ def _held(
         slack=np.zeros(n),
         iterations=iterations,
         solver_time_s=solver_time_s,
+    )
+
+
+def _compiled_result(done: tuple, relaxed_tolerance: float) -> AllocationResult:
+    """The result of a tick that corrections.braking_tick finished (the end of Allocator.solve)."""
+    status_val, du, iterations, solver_time = done[1], done[2], done[4], done[5]
+    u, active, slack, worst, h = done[9], done[10], done[11], done[12], done[13]
+    if status_val != 1:
+        status = AllocationStatus.INACCURATE
+    elif worst > relaxed_tolerance:
+        status = AllocationStatus.RELAXED
+    else:
+        status = AllocationStatus.SOLVED
+    return AllocationResult(
+        u=u,
+        delta_u=du,
+        status=status,
+        h=h,
+        active=active,
+        slack=slack,
+        iterations=int(iterations),
+        solver_time_s=float(solver_time),
     )
 
 

@@ -309,11 +309,114 @@ def tail(
     return True, status_val, du, residual, iterations, seconds, shift, last_miss, more
 
 
+# what braking_tick says of a tick
+INVALID_INPUT, FAILED, BACKUP, DONE = 0, 1, 2, 3
+
+
+@njit(cache=True)
+def braking_tick(front, alone, objective, settings, table, info_at, inf, active_tolerance):
+    """A whole allocation with braking rows and no fixed disks (Allocator.solve), but for the
+    backup manoeuvre: kernels.braking_front with ``front`` (its arguments, in order; it fills
+    their buffers), the rows' thrust gain, :func:`tail`, the check of the rows the step misses,
+    and kernels.finish.
+
+    Returns (what, status_val, du, residual, iterations, seconds, shift, last_miss, more, u,
+    active, slack, worst, h, q_norm, P_square, weight). ``what``: INVALID_INPUT (a non-finite
+    input; nothing else is set), FAILED (no finite iterate: h, iterations and seconds are set),
+    BACKUP (no command meets every braking row: the caller takes it from the step, whose residual
+    is here before normalising, and where the corrections stopped), DONE (u, active, slack and
+    worst are kernels.finish's)."""
+    tau_d, lx, ly, f_min, f_max, rate, k = front[1], front[4], front[5], front[6], front[7], front[25], front[26]
+    Q, R_abs, R_rel = objective
+    relaxed_tolerance = settings[1]
+    finite, h, q_norm, P_square, weight = kernels.braking_front(*front)
+    empty = np.zeros(0)
+    flags = np.zeros(0, dtype=np.bool_)
+    if not finite:
+        return INVALID_INPUT, 0, empty, empty, 0, 0.0, empty, 0.0, False, empty, flags, empty, 0.0, h, 0.0, 0.0, 0.0
+    u0, b0, B0, RM, S, P_upper, q, low, high = front[29]
+    _, row_lower, _, _, k_acc, cx, cx_lower, norms, worst = front[30]
+    thrust_gain = np.empty((k_acc.shape[0], 3))
+    blas.matmul(k_acc, RM, thrust_gain)
+    finite, status_val, du, residual, iterations, seconds, shift, last_miss, more = tail(
+        (S, P_upper, q, cx, cx_lower, norms), (low, high, worst, weight), (q_norm, P_square), u0, b0, B0, tau_d,
+        rate, (k, f_min, f_max), (thrust_gain, b0, row_lower, lx, ly), alone, (Q, R_abs, R_rel), settings, table,
+        info_at, inf,
+    )  # fmt: skip
+    if not finite:
+        return (
+            FAILED,
+            status_val,
+            du,
+            residual,
+            iterations,
+            seconds,
+            shift,
+            last_miss,
+            more,
+            empty,
+            flags,
+            empty,
+            0.0,
+            h,
+            q_norm,
+            P_square,
+            weight,
+        )
+    n = residual.shape[0]
+    normalised = residual / norms
+    missed, missed_alone = False, False
+    for i in range(n):
+        if -normalised[i] > relaxed_tolerance:
+            missed = True
+            missed_alone = missed_alone or alone[i]
+    if missed and not missed_alone:
+        return (
+            BACKUP,
+            status_val,
+            du,
+            residual,
+            iterations,
+            seconds,
+            shift,
+            last_miss,
+            more,
+            empty,
+            flags,
+            empty,
+            0.0,
+            h,
+            q_norm,
+            P_square,
+            weight,
+        )
+    u, active, slack, worst_shortfall = kernels.finish(u0, du, k, normalised, norms, active_tolerance)
+    return (
+        DONE,
+        status_val,
+        du,
+        normalised,
+        iterations,
+        seconds,
+        shift,
+        last_miss,
+        more,
+        u,
+        active,
+        slack,
+        worst_shortfall,
+        h,
+        q_norm,
+        P_square,
+        weight,
+    )
+
+
 def _products_agree() -> bool:
     """numpy's products as the compiled tail computes them, on both hulls' shapes, to the bit."""
     shapes = [(m, 3) for m in range(1, 10)] + [(m, K) for K in (4, 12) for m in (1, 2, 3, 5, 8)]
     shapes += [(3, 4), (3, 12)]
-    return blas.agrees_with_numpy(shapes, trials=50)
+    return blas.agrees_with_numpy(shapes, trials=50, matrices=[(m, 2, 3) for m in range(1, 10)])
 
 
 AVAILABLE = _LINKED and _products_agree()
