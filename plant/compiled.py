@@ -161,6 +161,44 @@ def _agrees() -> bool:
 AVAILABLE = _blas.AVAILABLE and _agrees()
 
 
+if _blas.AVAILABLE:
+
+    @njit(cache=True)
+    def _period(p, n, e, psi, u, v, r, command, lx, ly, dt, steps, Fn, Fe):
+        b = _thrust(command, lx, ly)
+        return _rk4(p, n, e, psi, u, v, r, b[0], b[1], b[2], dt, steps, Fn, Fe)
+
+
+def period_step(
+    model: VesselModel,
+    x: State,
+    u: np.ndarray,
+    period_s: float,
+    physics_step_s: float,
+    external_ned_n: tuple[float, float] = (0.0, 0.0),
+) -> State:
+    """:func:`plant.hull.plant_step` with this module's b(u) and RK4, in one compiled call: the same
+    bits. Only where :data:`AVAILABLE` is True (the simulator's hulls use it then)."""
+    steps = whole_steps(period_s, physics_step_s)
+    x0, x1, x2, x3, x4, x5 = x
+    return _period(
+        coefficients_of(model),
+        x0,
+        x1,
+        x2,
+        x3,
+        x4,
+        x5,
+        np.asarray(u, dtype=np.float64),
+        model.thruster_x,
+        model.thruster_y,
+        float(physics_step_s),
+        steps,
+        float(external_ned_n[0]),
+        float(external_ned_n[1]),
+    )
+
+
 def thrust_map(model: VesselModel, u: np.ndarray) -> np.ndarray:
     """:func:`vessel_models.model.thrust_map`, compiled where the check above passed (the same bits);
     numpy's own map otherwise."""

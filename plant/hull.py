@@ -20,6 +20,7 @@ from .dynamics import State, integrate
 
 Integrator = Callable[[VesselModel, State, tuple[float, float, float], float, float, tuple[float, float]], State]
 ThrustMap = Callable[[VesselModel, np.ndarray], np.ndarray]
+PeriodStep = Callable[[VesselModel, State, np.ndarray, float, float, tuple[float, float]], State]
 
 
 def plant_step(
@@ -54,10 +55,14 @@ class Hull:
         phase_s: float = 0.0,
         integrator: Integrator = integrate,
         thrust: ThrustMap = thrust_map,
+        period_step: PeriodStep | None = None,
     ) -> None:
+        """``integrator``, ``thrust``: as :func:`plant_step`'s; ``period_step``: all of
+        :func:`plant_step` in one (plant.compiled.period_step, the same bits), used instead."""
         self.model = model
         self.integrator = integrator
         self.thrust = thrust
+        self.period_step = period_step
         self.x: State = tuple(float(v) for v in x0)
         self.period_s = period_s
         self.physics_step_s = physics_step_s
@@ -99,6 +104,12 @@ class Hull:
 
     def advance(self) -> None:
         """Integrate one control period with the applied input."""
+        if self.period_step is not None:
+            self.x = self.period_step(
+                self.model, self.x, self.applied, self.period_s, self.physics_step_s, self.external
+            )
+            self.step += 1
+            return
         self.x = plant_step(
             self.model,
             self.x,

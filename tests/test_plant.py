@@ -18,20 +18,23 @@ from vessel_models.loader import load_model
 
 
 def test_fleet_sim_steps_its_vessels_through_the_plant_hull(tmp_path, monkeypatch):
-    """Replaying the simulator's commands through fresh Hull objects gives its trajectories bit for bit,
-    and every vessel-period of the run went through plant.hull.plant_step (the SITL's step)."""
+    """Replaying the simulator's commands through fresh Hull objects with the SITL's own step
+    (plant.hull.plant_step, plain Python) gives its trajectories bit for bit, and every
+    vessel-period of the run went through plant.hull.Hull (with its compiled step)."""
     calls = []
-    real_step = plant_hull.plant_step
+    real_advance = plant_hull.Hull.advance
 
-    def counting_step(*args):
-        calls.append(1)
-        return real_step(*args)
+    def counting_advance(self):
+        calls.append(self.period_step)
+        return real_advance(self)
 
-    monkeypatch.setattr(plant_hull, "plant_step", counting_step)
+    monkeypatch.setattr(plant_hull.Hull, "advance", counting_advance)
     scenario = load_scenario(short_scenario(tmp_path, "crossing-milliampere", 20.0))
     result = simulate(scenario)
     steps, n = result.x.shape[0] - 1, len(scenario.vessels)
     assert len(calls) == steps * n  # 200 periods x 4 vessels
+    assert all(step is not None for step in calls)  # the compiled period step
+    monkeypatch.setattr(plant_hull.Hull, "advance", real_advance)
     for i, vid in enumerate(scenario.ids):
         cfg = scenario.plant_config(vid)
         hull = Hull(cfg.model(), cfg.start_state(), cfg.control_period_s, cfg.physics_step_s)
@@ -209,6 +212,25 @@ def test_the_compiled_plant_step_is_the_python_one_to_the_bit():
             assert compiled.integrate(model, x, tau, 0.1, 0.05, ext) == expected
     with pytest.raises(ValueError, match="does not divide"):
         compiled.integrate(model, (0.0,) * 6, (0.0, 0.0, 0.0), 0.1, 0.03)
+
+
+@pytest.mark.parametrize("vessel", ["milliampere", "csad"])
+def test_the_compiled_period_step_is_the_python_one_to_the_bit(vessel):
+    """plant.compiled.period_step (b(u) and RK4 in one call, the simulator's hulls) against
+    plant.hull.plant_step with numpy's b(u) and the plain-Python RK4 (the hull SITL's)."""
+    from plant import compiled
+    from plant.hull import plant_step
+
+    assert compiled.AVAILABLE
+    model = load_model(vessel).model
+    k, lim = model.n_thrusters, model.limits
+    rng = np.random.default_rng(11)
+    for i in range(1000):
+        x = tuple(float(v) for v in rng.normal(size=6) * (100.0, 100.0, 3.0, 2.0, 1.0, 0.3))
+        f = rng.uniform(lim.f_min_n, lim.f_max_n, k) * 10.0 ** rng.uniform(-4, 0, k)
+        u = np.concatenate((f, rng.uniform(-4 * np.pi, 4 * np.pi, k)))
+        ext = tuple(float(v) for v in rng.normal(size=2) * 50.0) if i % 2 else (0.0, 0.0)
+        assert compiled.period_step(model, x, u, 0.1, 0.05, ext) == plant_step(model, x, u, 0.1, 0.05, ext)
 
 
 @pytest.mark.parametrize("vessel", ["milliampere", "csad"])

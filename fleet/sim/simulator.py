@@ -210,8 +210,18 @@ def simulate(
     plant_model = scenario.plant_model()
     # the SITL's plant step and thrust map, compiled: the same bits (plant/compiled.py)
     rk4, b_of_u = compiled_plant.integrate, compiled_plant.thrust_map
+    whole = compiled_plant.period_step if compiled_plant.AVAILABLE else None  # both in one call
     hulls = [
-        Hull(plant_model, start_state(e), period, scenario.physics_step_s, external, integrator=rk4, thrust=b_of_u)
+        Hull(
+            plant_model,
+            start_state(e),
+            period,
+            scenario.physics_step_s,
+            external,
+            integrator=rk4,
+            thrust=b_of_u,
+            period_step=whole,
+        )
         for e in scenario.vessels
     ]
     # an agent starts its controller from the first state it receives; with the wire, quantised
