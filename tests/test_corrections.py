@@ -15,6 +15,7 @@ from fleet.studies import encounters
 from vehicle_agent.core import allocation, corrections, kernels
 from vessel_models import blas
 
+
 class _Counted:
     """A module, with some of its functions replaced."""
 

@@ -362,7 +362,8 @@ from dataclasses import replace
 from fleet.options import RunOptions, resolve
 from fleet.scenario import goal_pose, load_scenario
 from fleet.sim import simulate
-from vehicle_agent.core import kernels
+from vehicle_agent.core import corrections, kernels
+from vessel_models import blas
 from vehicle_agent.core.controller import VesselController
 
 rows, uncontrolled, silent = sys.argv[1], sys.argv[2] == "1", sys.argv[3]
@@ -376,12 +377,12 @@ options = RunOptions(barrier_rows=rows, uncontrolled=(scenario.ids[3],) if uncon
 run = resolve(scenario, options)
 for vessel in run.scenario.vessels:  # each agent warms its own controller
     VesselController(run.controller_config(vessel.id), goal_pose(vessel), max_neighbours=3).warm_up()
-kernel_names = [n for n in dir(kernels) if hasattr(getattr(kernels, n), "signatures")]
-warmed = {n: set(getattr(kernels, n).signatures) for n in kernel_names}
+compiled = [(m, n) for m in (kernels, corrections, blas) for n in dir(m) if hasattr(getattr(m, n), "signatures")]
+warmed = {(m, n): set(getattr(m, n).signatures) for m, n in compiled}
 simulate(replace(scenario, duration_s=60.0), options)
-for n in kernel_names:
-    for signature in set(getattr(kernels, n).signatures) - warmed[n]:
-        print(n, signature)
+for m, n in compiled:
+    for signature in set(getattr(m, n).signatures) - warmed[m, n]:
+        print(m.__name__, n, signature)
 """
 
 

@@ -296,6 +296,8 @@ class Allocator:
             self._workspace(rows)
         self._table = np.zeros((corrections.WORKSPACES, corrections.COLUMNS), dtype=np.int64)
         self._table_top = -1  # the highest row of _table filled in
+        # False: this allocator keeps to the Python loop (a warm-up loads that path's kernels too)
+        self.compiled_tail = True
 
     @property
     def max_neighbours(self) -> int:
@@ -708,6 +710,7 @@ class Allocator:
         return (
             exact
             and COMPILED_TAIL
+            and self.compiled_tail
             and corrections.AVAILABLE
             and rows <= corrections.MAX_ROWS
             and self._workspace(0).direct is not None

@@ -166,18 +166,24 @@ class VesselController:
         rows is a kernel signature of its own: unwarmed, the first agent to need it compiled it in
         a realtime tick, and a fleet's first run on a fresh cache had p99 latencies of seconds),
         once with one of them silent for a minute (the silent-peer disks) and once stopped, and
-        throws it away."""
-        twin = VesselController(self.config, self.goal, max_neighbours=2)
-        x = np.array((0.0, 0.0, 0.0, 0.5, 0.0, 0.0))
-        peers = np.array(((20.0, 5.0, -0.5, 0.0), (-10.0, 15.0, 0.0, -0.5)))
-        cooperative = np.array((True, False))
-        state = twin.initial_state(x)
-        twin.step(state, x, peers, cooperative)
-        twin.step(state, x, peers, cooperative, ages=np.array((0.1, 0.2)))
-        twin.step(state, x, peers + np.array((5000.0, 5000.0, 0.0, 0.0)), cooperative)
-        # a peer silent for a minute (its fixed disk: the allocation's other start) and a stop
-        twin.step(state, x, peers, cooperative, ages=np.array((0.1, 60.0)))
-        twin.step(state, x, peers, cooperative, stop=True)
+        throws it away. With braking rows it does all that twice: with the compiled tick
+        (corrections.py) and with the Python loop, whose kernels a tick that heads for the backup
+        manoeuvre calls (rarely, and then in the middle of an encounter)."""
+        for compiled in (True, False):
+            twin = VesselController(self.config, self.goal, max_neighbours=2)
+            twin.allocator.compiled_tail = compiled
+            x = np.array((0.0, 0.0, 0.0, 0.5, 0.0, 0.0))
+            peers = np.array(((20.0, 5.0, -0.5, 0.0), (-10.0, 15.0, 0.0, -0.5)))
+            cooperative = np.array((True, False))
+            state = twin.initial_state(x)
+            twin.step(state, x, peers, cooperative)
+            twin.step(state, x, peers, cooperative, ages=np.array((0.1, 0.2)))
+            twin.step(state, x, peers + np.array((5000.0, 5000.0, 0.0, 0.0)), cooperative)
+            # a peer silent for a minute (its fixed disk: the allocation's other start) and a stop
+            twin.step(state, x, peers, cooperative, ages=np.array((0.1, 60.0)))
+            twin.step(state, x, peers, cooperative, stop=True)
+            if self.braking is None:
+                break
 
     def initial_state(self, x0: np.ndarray, u0: np.ndarray | None = None) -> ControllerState:
         x0 = np.asarray(x0, dtype=float)
