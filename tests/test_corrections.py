@@ -104,3 +104,27 @@ def test_a_random_encounter_runs_the_same_bits_both_ways(
         assert np.array_equal(a, b, equal_nan=True), field
     assert int(runs[True].barrier_active.sum()) > 0  # the rows were in play
     assert (runs[True, "calls"]["backup"] > 0) == (duration_s > 40.0)
+
+
+@pytest.mark.parametrize(("crossing", "rows"), [("crossing-milliampere", "paper"), ("crossing-drillship", "shared")])
+def test_the_papers_rows_run_the_same_bits_both_ways(monkeypatch, crossing, rows):
+    """The four-vessel crossing for 60 s with the paper's rows and with their shares, the Python
+    path against corrections.paper_tick: every state, command, status, row and iteration count
+    the same, and the compiled tick ran for every vessel-tick with rows."""
+    calls = {"paper": 0}
+
+    def counted_paper(*args):
+        calls["paper"] += 1
+        return corrections.paper_tick(*args)
+
+    monkeypatch.setattr(allocation, "corrections", _Counted(corrections, paper_tick=counted_paper))
+    scenario = replace(load_scenario(crossing), duration_s=60.0)
+    runs = {}
+    for compiled in (False, True):
+        monkeypatch.setattr(allocation, "COMPILED_TAIL", compiled)
+        runs[compiled] = simulate(scenario, RunOptions(barrier_rows=rows))
+    assert calls["paper"] == 600 * 4
+    for field in FIELDS:
+        a, b = np.asarray(getattr(runs[False], field)), np.asarray(getattr(runs[True], field))
+        assert np.array_equal(a, b, equal_nan=True), field
+    assert int(runs[True].barrier_active.sum()) > 0

@@ -396,6 +396,32 @@ class Allocator:
         front = None
         stopped = None  # where the compiled tick stopped short of a result (corrections.braking_tick)
         compiled = self._compiled(exact, n)
+        if braking is None and n and self._compiled(True, n):
+            # the paper's rows or their shares: the whole tick in one compiled call (corrections.py)
+            if hydro is None:
+                hydro = hydrodynamic_force(model, float(x_arr[3]), float(x_arr[4]), float(x_arr[5]))
+            done = corrections.paper_tick(
+                (u0, tau_d, x_arr, peers, model.thruster_x, model.thruster_y, lim.f_min_n, lim.f_max_n, model.M_inv,
+                 np.asarray(hydro, dtype=float)),
+                (_EMPTY if share is None else np.asarray(share, dtype=float), share is not None,
+                 _EMPTY if ages is None else np.asarray(ages, dtype=float), ages is not None,
+                 float(accel_bound_m_s2), barrier.d_min_m, barrier.k_v_s, barrier.gamma_per_s),
+                (self._Q, self._R, self._R_abs, self._curvature_floor, self._objective_scale, self._p_flat,
+                 self._rate, k, s.slack_linear_weight, s.slack_weight_margin),
+                self._compiled_table(n),
+                corrections.INFO_AT,
+                self._inf,
+                s.active_tolerance,
+            )  # fmt: skip
+            if done[0] == corrections.INVALID_INPUT:
+                return _held(np.where(np.isfinite(u0), u0, 0.0), AllocationStatus.INVALID_INPUT, n)
+            self._max_neighbours = max(self._max_neighbours, n_peers)
+            if done[0] == corrections.FAILED:
+                return _held(done[5], AllocationStatus.FAILED, n, done[10])
+            _, status_val, du, iterations, solver_time, _, u, active, slack, worst, h = done
+            return _compiled_result(
+                status_val, du, iterations, solver_time, u, active, slack, worst, h, s.relaxed_tolerance
+            )
         if exact and not len(disks) and FUSED_FRONT and compiled:
             # the whole tick in one compiled call, but for the backup manoeuvre (corrections.py)
             buffers, arguments = self._front_arguments(
@@ -420,7 +446,11 @@ class Allocator:
             finite = stopped[0] != corrections.INVALID_INPUT
             if stopped[0] == corrections.DONE:
                 self._max_neighbours = max(self._max_neighbours, n_peers)
-                return _compiled_result(stopped, s.relaxed_tolerance)
+                status_val, du, iterations, solver_time = stopped[1], stopped[2], stopped[4], stopped[5]
+                u, active, slack, worst, h = stopped[9:14]
+                return _compiled_result(
+                    status_val, du, iterations, solver_time, u, active, slack, worst, h, s.relaxed_tolerance
+                )
             if finite:
                 front = self._front_objects(buffers, *stopped[13:17])
         elif exact and not len(disks) and FUSED_FRONT:
@@ -953,10 +983,20 @@ def _held(
     )
 
 
-def _compiled_result(done: tuple, relaxed_tolerance: float) -> AllocationResult:
-    """The result of a tick that corrections.braking_tick finished (the end of Allocator.solve)."""
-    status_val, du, iterations, solver_time = done[1], done[2], done[4], done[5]
-    u, active, slack, worst, h = done[9], done[10], done[11], done[12], done[13]
+def _compiled_result(
+    status_val: int,
+    du,
+    iterations: int,
+    solver_time: float,
+    u,
+    active,
+    slack,
+    worst: float,
+    h,
+    relaxed_tolerance: float,
+) -> AllocationResult:
+    """The result of a tick that corrections.braking_tick or paper_tick finished (the end of
+    Allocator.solve)."""
     if status_val != 1:
         status = AllocationStatus.INACCURATE
     elif worst > relaxed_tolerance:

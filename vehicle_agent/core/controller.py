@@ -166,9 +166,9 @@ class VesselController:
         rows is a kernel signature of its own: unwarmed, the first agent to need it compiled it in
         a realtime tick, and a fleet's first run on a fresh cache had p99 latencies of seconds),
         once with one of them silent for a minute (the silent-peer disks) and once stopped, and
-        throws it away. With braking rows it does all that twice: with the compiled tick
-        (corrections.py) and with the Python loop, whose kernels a tick that heads for the backup
-        manoeuvre calls (rarely, and then in the middle of an encounter)."""
+        throws it away. It does all that twice: with the compiled tick (corrections.py) and with
+        the allocator's Python loop, whose kernels a braking tick that heads for the backup
+        manoeuvre still calls (rarely, and then in the middle of an encounter)."""
         for compiled in (True, False):
             twin = VesselController(self.config, self.goal, max_neighbours=2)
             twin.allocator.compiled_tail = compiled
@@ -182,8 +182,6 @@ class VesselController:
             # a peer silent for a minute (its fixed disk: the allocation's other start) and a stop
             twin.step(state, x, peers, cooperative, ages=np.array((0.1, 60.0)))
             twin.step(state, x, peers, cooperative, stop=True)
-            if self.braking is None:
-                break
 
     def initial_state(self, x0: np.ndarray, u0: np.ndarray | None = None) -> ControllerState:
         x0 = np.asarray(x0, dtype=float)

@@ -412,6 +412,61 @@ def braking_tick(front, alone, objective, settings, table, info_at, inf, active_
     )
 
 
+@njit(cache=True)
+def paper_tick(front, rows, constants, table, info_at, inf, active_tolerance):
+    """A whole allocation with the paper's rows or their shares (Allocator.solve without braking
+    rows, with at least one row): kernels.prepare, own_acceleration, paper_rows, linearise and
+    boxes, the one QP, the rows at the clipped step, and kernels.finish.
+
+    ``front``: (u0, tau_d, x, peers, lx, ly, f_min, f_max, M_inv, hydro); ``rows``: (share,
+    has_share, ages, has_ages, accel_bound, d_min, k_v, gamma); ``constants``: (Q, R, R_abs,
+    curvature_floor, scale, p_flat, rate, k, slack_floor, slack_margin).
+    Returns (what, status_val, du, iterations, seconds, u0 clamped, u, active, slack, worst, h):
+    ``what`` INVALID_INPUT (a non-finite input; nothing else is set), FAILED (no finite iterate:
+    u0 and h are set) or DONE."""
+    u_in, tau_d, x, peers, lx, ly, f_min, f_max, M_inv, hydro = front
+    share, has_share, ages, has_ages, accel_bound, d_min, k_v, gamma = rows
+    Q, R, R_abs, curvature_floor, scale, p_flat, rate, k, slack_floor, slack_margin = constants
+    empty = np.zeros(0)
+    flags = np.zeros(0, dtype=np.bool_)
+    finite, u0, b0, B0, own_vel = kernels.prepare(u_in, tau_d, x, peers, np.zeros((0, 3)), lx, ly, f_min, f_max)
+    if not finite:
+        return INVALID_INPUT, 0, empty, 0, 0.0, u0, empty, flags, empty, 0.0, empty
+    free, gain, _ = kernels.own_acceleration(x[2], x[3], x[4], x[5], M_inv, b0, hydro, B0)
+    h, _, row_lower, _, coefficients, _ = kernels.paper_rows(
+        x[0], x[1], own_vel[0], own_vel[1], free, gain, peers, share, has_share, ages, has_ages, accel_bound,
+        d_min, k_v, gamma,
+    )  # fmt: skip
+    n = row_lower.shape[0]
+    S, P, q, q_norm, P_square, cx, cx_lower, norms = kernels.linearise(
+        B0, b0, tau_d, u0, Q, R, R_abs, curvature_floor, scale, coefficients, row_lower, np.ones(n)
+    )
+    P_flat = P.ravel()
+    P_upper = np.empty(p_flat.shape[0])
+    for i in range(p_flat.shape[0]):  # P.take(p_flat)
+        P_upper[i] = P_flat[p_flat[i]]
+    low, high, worst, weight = kernels.boxes(
+        S, u0[:k], rate, k, f_min, f_max, cx, q_norm, P_square, slack_floor, slack_margin
+    )
+    finite, status_val, iterations, seconds, du = _solve_once(
+        (S, P_upper, q, cx, cx_lower, norms), (low, high, worst, weight), u0, np.zeros(n), rate, (k, f_min, f_max),
+        table, info_at, inf,
+    )  # fmt: skip
+    if not finite:
+        return FAILED, status_val, du, 0, 0.0, u0, empty, flags, empty, 0.0, h
+    # judge the command actually returned (clipped), not the solver's slack variable
+    K = S.shape[0]
+    scaled = np.empty(K)
+    for i in range(K):
+        scaled[i] = du[i] / S[i]
+    residual = np.empty(n)
+    blas.matvec(cx, scaled, residual)
+    for i in range(n):
+        residual[i] = residual[i] - cx_lower[i]
+    u, active, slack, worst_shortfall = kernels.finish(u0, du, k, residual, norms, active_tolerance)
+    return DONE, status_val, du, iterations, seconds, u0, u, active, slack, worst_shortfall, h
+
+
 def _products_agree() -> bool:
     """numpy's products as the compiled tail computes them, on both hulls' shapes, to the bit."""
     shapes = [(m, 3) for m in range(1, 10)] + [(m, K) for K in (4, 12) for m in (1, 2, 3, 5, 8)]
