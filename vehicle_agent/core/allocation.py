@@ -419,9 +419,7 @@ class Allocator:
             if done[0] == corrections.FAILED:
                 return _held(done[5], AllocationStatus.FAILED, n, done[10])
             _, status_val, du, iterations, solver_time, _, u, active, slack, worst, h = done
-            return _compiled_result(
-                status_val, du, iterations, solver_time, u, active, slack, worst, h, s.relaxed_tolerance
-            )
+            return _result(status_val, du, iterations, solver_time, u, active, slack, worst, h, s.relaxed_tolerance)
         if exact and not len(disks) and FUSED_FRONT and compiled:
             # the whole tick in one compiled call, but for the backup manoeuvre (corrections.py)
             buffers, arguments = self._front_arguments(
@@ -448,9 +446,7 @@ class Allocator:
                 self._max_neighbours = max(self._max_neighbours, n_peers)
                 status_val, du, iterations, solver_time = stopped[1], stopped[2], stopped[4], stopped[5]
                 u, active, slack, worst, h = stopped[9:14]
-                return _compiled_result(
-                    status_val, du, iterations, solver_time, u, active, slack, worst, h, s.relaxed_tolerance
-                )
+                return _result(status_val, du, iterations, solver_time, u, active, slack, worst, h, s.relaxed_tolerance)
             if finite:
                 front = self._front_objects(buffers, *stopped[13:17])
         elif exact and not len(disks) and FUSED_FRONT:
@@ -665,24 +661,7 @@ class Allocator:
         else:
             residual, norms, h = _EMPTY, _EMPTY, _EMPTY
         u, active, slack, worst = kernels.finish(u0, du, k, residual, norms, s.active_tolerance)
-        if status_val != 1:
-            # max_iter, time limit or reduced accuracy: ADMM's iterate is used as it stands;
-            # its primal residual is normally far smaller than its dual one (see docs/allocation.md)
-            status = AllocationStatus.INACCURATE
-        elif worst > s.relaxed_tolerance:
-            status = AllocationStatus.RELAXED
-        else:
-            status = AllocationStatus.SOLVED
-        return AllocationResult(
-            u=u,
-            delta_u=du,
-            status=status,
-            h=h,
-            active=active,
-            slack=slack,
-            iterations=int(iterations),
-            solver_time_s=float(solver_time),
-        )
+        return _result(status_val, du, iterations, solver_time, u, active, slack, worst, h, s.relaxed_tolerance)
 
     def _trust_region(self, corrected, status_val, du, residual, b1, u0, b0, B0, tau_d, alone, lin):
         """The azimuth trust region of a tick with braking rows (Allocator.solve, the Python path;
@@ -983,7 +962,7 @@ def _held(
     )
 
 
-def _compiled_result(
+def _result(
     status_val: int,
     du,
     iterations: int,
@@ -995,9 +974,10 @@ def _compiled_result(
     h,
     relaxed_tolerance: float,
 ) -> AllocationResult:
-    """The result of a tick that corrections.braking_tick or paper_tick finished (the end of
-    Allocator.solve)."""
+    """The end of Allocator.solve, on its own path or corrections.braking_tick's or paper_tick's."""
     if status_val != 1:
+        # max_iter, time limit or reduced accuracy: ADMM's iterate is used as it stands;
+        # its primal residual is normally far smaller than its dual one (see docs/allocation.md)
         status = AllocationStatus.INACCURATE
     elif worst > relaxed_tolerance:
         status = AllocationStatus.RELAXED

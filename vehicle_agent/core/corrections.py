@@ -343,53 +343,19 @@ def braking_tick(front, alone, objective, settings, table, info_at, inf, active_
         rate, (k, f_min, f_max), (thrust_gain, b0, row_lower, lx, ly), alone, (Q, R_abs, R_rel), settings, table,
         info_at, inf,
     )  # fmt: skip
-    if not finite:
-        return (
-            FAILED,
-            status_val,
-            du,
-            residual,
-            iterations,
-            seconds,
-            shift,
-            last_miss,
-            more,
-            empty,
-            flags,
-            empty,
-            0.0,
-            h,
-            q_norm,
-            P_square,
-            weight,
-        )
-    n = residual.shape[0]
     normalised = residual / norms
-    missed, missed_alone = False, False
-    for i in range(n):
-        if -normalised[i] > relaxed_tolerance:
-            missed = True
-            missed_alone = missed_alone or alone[i]
-    if missed and not missed_alone:
-        return (
-            BACKUP,
-            status_val,
-            du,
-            residual,
-            iterations,
-            seconds,
-            shift,
-            last_miss,
-            more,
-            empty,
-            flags,
-            empty,
-            0.0,
-            h,
-            q_norm,
-            P_square,
-            weight,
-        )
+    what = DONE if finite else FAILED
+    if finite:
+        missed, missed_alone = False, False
+        for i in range(residual.shape[0]):
+            if -normalised[i] > relaxed_tolerance:
+                missed = True
+                missed_alone = missed_alone or alone[i]
+        if missed and not missed_alone:
+            what = BACKUP
+    if what != DONE:
+        stopped = (what, status_val, du, residual, iterations, seconds, shift, last_miss, more)
+        return (*stopped, empty, flags, empty, 0.0, h, q_norm, P_square, weight)
     u, active, slack, worst_shortfall = kernels.finish(u0, du, k, normalised, norms, active_tolerance)
     return (
         DONE,
