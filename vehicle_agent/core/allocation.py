@@ -60,6 +60,11 @@ hard cases here are degenerate (two neighbours giving nearly parallel rows while
 azimuths have almost no authority at low thrust). Only a non-finite iterate holds the
 previous command u0 (status ``failed``); non-finite inputs give ``invalid_input`` and also
 hold u0. The returned command never contains NaN.
+
+Where it can, a tick runs as one compiled call (corrections.py: the same steps, the same bits);
+the Python below is then the path of a braking tick's backup manoeuvre, of more than
+``corrections.MAX_ROWS`` rows, and of a build where OSQP or numpy's BLAS cannot be called from
+compiled code (``COMPILED_TAIL`` False runs it always, for tests).
 """
 
 from __future__ import annotations

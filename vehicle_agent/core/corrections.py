@@ -1,8 +1,13 @@
-"""The middle of an allocation with braking rows, compiled: the QP, its corrections against the
-exact thrust map and the azimuth trust region (``Allocator.solve``), in one call per tick.
+"""An allocation's tick after its inputs, compiled, OSQP's calls included (``Allocator.solve``).
+
+:func:`braking_tick` runs a tick with braking rows from its start to its result: the compiled
+front, the QP, its corrections against the exact thrust map, the azimuth trust region, the check
+of the rows the step misses and the finish. :func:`paper_tick` does the same for the paper's
+rows and their shares, which take the first solution. :func:`tail` is the middle part alone, for
+a braking tick that starts with fixed disks.
 
 In Python this part of a tick is a loop of small steps: pick the rows that can bind, fill a
-workspace, make OSQP's five C calls, clip the step, evaluate b(u), compare the rows, raise their
+workspace, make OSQP's four C calls, clip the step, evaluate b(u), compare the rows, raise their
 bounds, and again with half the azimuth rate when the step made things worse. Each step is
 cheap; the calls between them cost some 70 us of a vessel's 280 us tick in ``fleet sim``.
 Here the same steps run compiled, in the same order, on the same arrays:
@@ -10,14 +15,16 @@ Here the same steps run compiled, in the same order, on the same arrays:
 - OSQP's C functions are called by name (``osqp_direct`` gives their addresses, llvmlite binds
   them when the code loads), with the workspaces' own arrays, so each solver's state (the
   warm duals) is the one the Python path would leave;
-- the products that numpy computes with its BLAS (the exact rows' residual, the rows at the
-  step, the linearised force) call numpy's own BLAS routines (``vessel_models.blas``);
+- the products that numpy computes with its BLAS (the thrust gain, the exact rows' residual,
+  the rows at the step, the linearised force) call numpy's own BLAS routines
+  (``vessel_models.blas``);
 - ``min``, ``max`` and ``np.maximum`` keep Python's and numpy's behaviour on ties and NaN.
 
 So a tick gives the Python path's result to the bit; ``tests/test_corrections.py`` runs both
-side by side on both hulls. :data:`AVAILABLE` is False where OSQP's C API or numpy's BLAS cannot
-be called this way, or where numpy's products do not read back; the Python path runs then.
-The rare rest of a tick (the backup manoeuvre, its further corrections) stays in Python.
+side by side on both hulls and all three row variants. :data:`AVAILABLE` is False where OSQP's
+C API or numpy's BLAS cannot be called this way, or where numpy's products do not read back; the
+Python path runs then. The rare rest of a braking tick (the backup manoeuvre and its further
+corrections) stays in Python, from the buffers the compiled call filled.
 """
 
 from __future__ import annotations
