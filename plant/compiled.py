@@ -180,23 +180,9 @@ def period_step(
     """:func:`plant.hull.plant_step` with this module's b(u) and RK4, in one compiled call: the same
     bits. Only where :data:`AVAILABLE` is True (the simulator's hulls use it then)."""
     steps = whole_steps(period_s, physics_step_s)
-    x0, x1, x2, x3, x4, x5 = x
-    return _period(
-        coefficients_of(model),
-        x0,
-        x1,
-        x2,
-        x3,
-        x4,
-        x5,
-        np.asarray(u, dtype=np.float64),
-        model.thruster_x,
-        model.thruster_y,
-        float(physics_step_s),
-        steps,
-        float(external_ned_n[0]),
-        float(external_ned_n[1]),
-    )
+    lx, ly, command = model.thruster_x, model.thruster_y, np.asarray(u, dtype=np.float64)
+    Fn, Fe = float(external_ned_n[0]), float(external_ned_n[1])
+    return _period(coefficients_of(model), *x, command, lx, ly, float(physics_step_s), steps, Fn, Fe)
 
 
 def thrust_map(model: VesselModel, u: np.ndarray) -> np.ndarray:

@@ -91,9 +91,9 @@ DIRECT_OSQP = True
 # braking rows without fixed disks: start the tick with kernels.braking_front; False: the
 # kernels one by one, as with disks (the same numbers; tests compare the two)
 FUSED_FRONT = True
-# braking rows: the first solve, its corrections and the trust region in one compiled call
-# (corrections.py) where OSQP and numpy's BLAS can be called from it; False: the Python loop
-# (the same bits; tests compare the two)
+# a tick with rows, from its inputs (or, with fixed disks, from its first solve) to its result,
+# in one compiled call (corrections.py) where OSQP and numpy's BLAS can be called from it;
+# False: the Python loop (the same bits; tests compare the two)
 COMPILED_TAIL = True
 
 
@@ -386,22 +386,8 @@ class Allocator:
         s = self.settings
         exact = braking is not None and n > 0
 
-        # braking rows: the neighbours that do not brake for anyone (uncontrolled)
-        alone_peers = np.ones(n_peers, dtype=bool) if share is None else np.asarray(share) >= 1.0
-        any_alone = True in alone_peers.tolist()
-        alone = alone_peers if not len(disks) else np.concatenate((alone_peers, np.zeros(len(disks), dtype=bool)))
-        # with braking rows, an evasion row (a neighbour that avoids nobody) outranks the braking
-        # rows when no command meets them all: a controlled peer brakes for its half, that one does not
-        priority = None
-        if exact and any_alone:
-            priority = np.where(alone, EVASION_PRIORITY, 1.0)
-
-        # braking rows without fixed disks, the common case: the whole start of the tick (below,
-        # from prepare to the full rate's boxes) in one compiled call, the same numbers
-        front = None
-        stopped = None  # where the compiled tick stopped short of a result (corrections.braking_tick)
-        compiled = self._compiled(exact, n)
-        if braking is None and n and self._compiled(True, n):
+        compiled = self._compiled(n)
+        if braking is None and n and compiled:
             # the paper's rows or their shares: the whole tick in one compiled call (corrections.py)
             if hydro is None:
                 hydro = hydrodynamic_force(model, float(x_arr[3]), float(x_arr[4]), float(x_arr[5]))
@@ -425,6 +411,21 @@ class Allocator:
                 return _held(done[5], AllocationStatus.FAILED, n, done[10])
             _, status_val, du, iterations, solver_time, _, u, active, slack, worst, h = done
             return _result(status_val, du, iterations, solver_time, u, active, slack, worst, h, s.relaxed_tolerance)
+
+        # braking rows: the neighbours that do not brake for anyone (uncontrolled)
+        alone_peers = np.ones(n_peers, dtype=bool) if share is None else np.asarray(share) >= 1.0
+        any_alone = True in alone_peers.tolist()
+        alone = alone_peers if not len(disks) else np.concatenate((alone_peers, np.zeros(len(disks), dtype=bool)))
+        # with braking rows, an evasion row (a neighbour that avoids nobody) outranks the braking
+        # rows when no command meets them all: a controlled peer brakes for its half, that one does not
+        priority = None
+        if exact and any_alone:
+            priority = np.where(alone, EVASION_PRIORITY, 1.0)
+
+        # braking rows without fixed disks, the common case: the whole start of the tick (below,
+        # from prepare to the full rate's boxes) in one compiled call, the same numbers
+        front = None
+        stopped = None  # where the compiled tick stopped short of a result (corrections.braking_tick)
         if exact and not len(disks) and FUSED_FRONT and compiled:
             # the whole tick in one compiled call, but for the backup manoeuvre (corrections.py)
             buffers, arguments = self._front_arguments(
@@ -433,14 +434,7 @@ class Allocator:
             stopped = corrections.braking_tick(
                 arguments,
                 alone,
-                (self._Q, self._R_abs, self._R_rel),
-                (
-                    1 + s.corrections,
-                    s.relaxed_tolerance,
-                    FIRST_MISS_RATIO,
-                    s.slack_linear_weight,
-                    s.slack_weight_margin,
-                ),
+                *self._tail_constants(),
                 self._compiled_table(n),
                 corrections.INFO_AT,
                 self._inf,
@@ -598,7 +592,7 @@ class Allocator:
             if not finite:
                 return _held(u0, AllocationStatus.FAILED, n, rows.h, iterations, solver_time)
             carry.update(shift=shift, last_miss=last_miss, more=more)
-        elif compiled:
+        elif exact and compiled:
             # the same solves and checks as corrected() and the trust region below, compiled
             boxes = first_boxes if first_boxes is not None else self._boxes(lin, f0, self._rate)
             finite, status_val, du, residual, iterations, solver_time, shift, last_miss, more = corrections.tail(
@@ -613,8 +607,7 @@ class Allocator:
                 (k, lim.f_min_n, lim.f_max_n),
                 (thrust_gain, b0, rows.lower, model.thruster_x, model.thruster_y),
                 alone,
-                (self._Q, self._R_abs, self._R_rel),
-                (passes, s.relaxed_tolerance, FIRST_MISS_RATIO, s.slack_linear_weight, s.slack_weight_margin),
+                *self._tail_constants(),
                 self._compiled_table(n),
                 corrections.INFO_AT,
                 self._inf,
@@ -719,16 +712,28 @@ class Allocator:
                 taken = objective
         return status_val, du, residual
 
-    def _compiled(self, exact: bool, rows: int) -> bool:
-        """Whether this tick's corrections run compiled (corrections.py)."""
+    def _compiled(self, rows: int) -> bool:
+        """Whether a tick of ``rows`` rows can run compiled (corrections.py)."""
         return (
-            exact
-            and COMPILED_TAIL
+            COMPILED_TAIL
             and self.compiled_tail
             and corrections.AVAILABLE
             and rows <= corrections.MAX_ROWS
             and self._workspace(0).direct is not None
         )
+
+    def _tail_constants(self) -> tuple[tuple, tuple]:
+        """corrections.tail's ``objective`` and ``settings``: (Q, R_abs, R_rel) and (passes, the
+        relaxed tolerance, the first miss ratio, the slack's weight floor and margin)."""
+        s = self.settings
+        settings = (
+            1 + s.corrections,
+            s.relaxed_tolerance,
+            FIRST_MISS_RATIO,
+            s.slack_linear_weight,
+            s.slack_weight_margin,
+        )
+        return (self._Q, self._R_abs, self._R_rel), settings
 
     def _front_arguments(self, u0, tau_d, x_arr, peers, hydro, share, ages, accel_bound, braking, barrier, priority):
         """kernels.braking_front's arguments for this tick, with this row count's buffers:
