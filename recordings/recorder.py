@@ -51,6 +51,11 @@ from bridge.zenoh_bus import connected_to_router, fetch_caches, recovering_subsc
 from .mcap_file import RecordingWriter, Schema
 
 QUEUE_LIMIT = 1 << 16  # samples Zenoh holds for the writer; when full, Zenoh applies back-pressure upstream
+# How long the loop sleeps when Zenoh's queue is empty. Each wake-up costs CPU whether or not a
+# sample came; at 2 ms, 500 wake-ups a second, a 16-vessel recording took 0.139-0.141 cores, at
+# 20 ms 0.120-0.133 (docs/results.md). Zenoh's queue holds the samples meanwhile (16 vessels send
+# about 800 a second, QUEUE_LIMIT is 65 536); a live view sees them up to 20 ms later.
+IDLE_SLEEP_S = 0.02
 
 STATE_SCHEMA = Schema.json("cbf_fleet.VesselState", vessel_state.JSON_SCHEMA)
 DIAG_SCHEMA = Schema.json("cbf_fleet.AgentDiagnostics", diagnostics.JSON_SCHEMA)
@@ -453,7 +458,7 @@ def record(
                             break
                         time.sleep(0.005)
                     else:
-                        time.sleep(0.002)
+                        time.sleep(IDLE_SLEEP_S)
                     if writer.maybe_flush():
                         stats.flushes += 1
                     now = time.monotonic()
