@@ -71,6 +71,7 @@ class HullServer:
         impairment = impairment or ImpairmentConfig()
         spec = impairment.link("to_hull", None, vessel_id)
         self.link = ImpairedChannel(spec, impairment.seed, link_name("to_hull", None, vessel_id), hull.period_s)
+        self._link_null = spec.is_null
         self.hold = CommandHold(command_timeout_s)
         self.next_tick = wall_now + clock.period_wall(hull.period_s)
         self.log = logging.getLogger(LOGGER)
@@ -88,6 +89,15 @@ class HullServer:
         if (pending := self.link.next_due()) is not None:
             timeout = max(0.0, min(timeout, pending - now))
         return timeout
+
+    def reads_at_ticks(self) -> bool:
+        """Realtime, running, with no impairment on the command link: a command takes effect only at
+        the next tick, and when it came between ticks makes no difference, so the loop can sleep
+        until the tick and read what came meanwhile, instead of waking for each datagram.
+
+        Before the start it must not: the first armed command starts the clock when it arrives.
+        With an impaired link it must not either: the link delays each command from its arrival."""
+        return not self.clock.lockstep and self.started and self._link_null
 
     def on_command(self, cmd: mp.ThrusterCommand, now: float) -> bool:
         """A decoded, checked command; True: report the state now (lockstep steps on it)."""

@@ -141,6 +141,9 @@ def serve(
                 wait = server.poll_timeout(time.monotonic())
                 if heard:  # the heartbeat is due too
                     wait = min(wait, max(0.0, next_beat - time.monotonic()))
+                if server.reads_at_ticks():  # one wake-up a period, not two (docs/design.md)
+                    time.sleep(wait)
+                    wait = 0.0
                 frames = link_in.poll(wait)
                 now = time.monotonic()
                 commands(frames)

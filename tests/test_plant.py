@@ -171,6 +171,54 @@ def test_a_realtime_hull_waiting_for_its_start_waits_in_the_poll_instead_of_spin
     assert server.poll_timeout(5.004) == pytest.approx(0.006)  # started: the next period is due at 5.01
 
 
+def test_a_running_realtime_hull_on_a_plain_link_may_read_its_commands_at_its_ticks():
+    from bridge.impairment import ImpairmentConfig, parse_spec
+
+    assert not _server("lockstep")[1].reads_at_ticks()
+    _hull, server = _server("realtime:10")
+    assert not server.reads_at_ticks()  # the first armed command starts the clock when it arrives
+    server.on_command(_command(0.0, 100.0, False), now=1.0)
+    server.deliver(1.0)
+    assert server.reads_at_ticks()
+    delayed = ImpairmentConfig(seed=0, rules=(parse_spec("to_hull:delay_s=0.02"),))
+    _hull, server = _server("realtime:10", impairment=delayed)
+    server.on_command(_command(0.0, 100.0, False), now=1.0)
+    server.deliver(1.03)
+    assert server.started and not server.reads_at_ticks()  # each command is delayed from its arrival
+
+
+def test_commands_read_at_the_tick_step_the_hull_as_commands_read_when_they_came():
+    """What reads_at_ticks allows: the loop that sleeps to the tick and then reads what came
+    applies the same commands as the loop that woke for each one (realtime:10, 0.01 s periods)."""
+    arrivals = [(1.0, 0.0, 100.0), (1.003, 0.0, 120.0), (1.012, 0.1, 150.0), (1.025, 0.2, -80.0), (1.027, 0.2, 60.0)]
+    ticks = [1.010, 1.020, 1.030, 1.040]
+    eager_hull, eager = _server("realtime:10")
+    lazy_hull, lazy = _server("realtime:10")
+    eager.on_command(_command(0.0, 100.0, False), now=1.0)  # both started by the same first command
+    eager.deliver(1.0)
+    lazy.on_command(_command(0.0, 100.0, False), now=1.0)
+    lazy.deliver(1.0)
+    eager_applied, lazy_applied = [], []
+    pending = list(arrivals[1:])
+    for tick in ticks:
+        came = [a for a in pending if a[0] <= tick]
+        pending = [a for a in pending if a[0] > tick]
+        for arrived, t, thrust in came:  # the eager loop: woken by each datagram
+            eager.on_command(_command(t, thrust, False), now=arrived)
+            eager.deliver(arrived)
+        assert eager.tick_due(tick)
+        eager_applied.append(eager_hull.applied.copy())
+        assert lazy.reads_at_ticks()
+        for _arrived, t, thrust in came:  # the lazy loop: everything that came, read at the tick
+            lazy.on_command(_command(t, thrust, False), now=tick)
+        lazy.deliver(tick)
+        assert lazy.tick_due(tick)
+        lazy_applied.append(lazy_hull.applied.copy())
+    assert [a[0] for a in eager_applied] == [120.0, 150.0, 60.0, 60.0]
+    np.testing.assert_array_equal(np.array(eager_applied), np.array(lazy_applied))
+    np.testing.assert_array_equal(eager_hull.x, lazy_hull.x)
+
+
 def test_a_realtime_hull_that_woke_late_steps_the_periods_it_missed_and_keeps_the_clock():
     """A process stopped for 0.5 wall s (SIGSTOP, a loaded machine) at realtime:10: the water
     did not wait. It steps the 50 periods at once, the last command for the 1 s command
