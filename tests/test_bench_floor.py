@@ -21,6 +21,45 @@ def test_the_floor_exchanges_states_and_measures_them(tmp_path):
 
 
 @pytest.mark.serial
+def test_the_skeleton_runs_the_fleets_processes_on_the_bytes_a_fleet_recorded(tmp_path):
+    import json
+
+    from bridge.clock import parse_clock
+    from fleet.launch.launcher import run_fleet
+    from fleet.options import RunOptions
+    from fleet.scenario import load_scenario
+    from fleet.studies.bench import _recorded_payloads, bench_skeleton, circle_scenario_toml
+    from recordings.mcap_file import iter_messages
+
+    scenario = tmp_path / "circle.toml"
+    scenario.write_text(circle_scenario_toml(2, 3.0))
+    run_fleet(load_scenario(scenario), RunOptions(), parse_clock("realtime"), tmp_path / "up", fleet="bones")
+    payloads = _recorded_payloads(tmp_path / "up" / "run.mcap", "bones")
+    report = bytes.fromhex(payloads["report"])
+    odometry, status = (bytes.fromhex(h) for d, h in payloads["taps"] if d == "from_hull")
+    assert report == odometry + status and {"t", "x", "u"} <= set(json.loads(bytes.fromhex(payloads["diag"])))
+    assert [int.from_bytes(f[7:10], "little") for f in (bytes.fromhex(payloads["command"]), odometry, status)] == [
+        93,
+        331,
+        375,
+    ]
+
+    bones = bench_skeleton(2, 3.0, tmp_path / "up", "bones", tmp_path / "up")
+    assert {k for k in bones if k.startswith("cpu_")} == {"cpu_agent", "cpu_hull", "cpu_recorder", "cpu_router"}
+    assert bones["cpu"] > 0.0 and bones["late"] < 5.0 and 0.0 < bones["p50"] < 50.0
+    for vid in (1, 2):  # each stand-in agent woke on its hull's datagrams and each hull heard the answers
+        agent = json.loads((tmp_path / "up" / f"skeleton2-agent-{vid}.json").read_text())
+        hull = json.loads((tmp_path / "up" / f"skeleton2-hull-{vid}.json").read_text())
+        assert agent["ticks"] >= 20 and hull["ticks"] >= agent["ticks"] and hull["commands"] >= agent["ticks"] - 1
+    # the recorder did its real work on them: the diagnostics as recorded, the frames decoded
+    topics: dict[str, list[bytes]] = {}
+    for channel, _schema, message in iter_messages(tmp_path / "up" / "skeleton2.mcap"):
+        topics.setdefault(channel.topic, []).append(bytes(message.data))
+    assert set(topics["fleet/skeleton2/vessel/2/diag"]) == {bytes.fromhex(payloads["diag"])}
+    assert len(topics["fleet/skeleton2/vessel/1/mavlink/from_hull/ODOMETRY"]) >= 20
+
+
+@pytest.mark.serial
 def test_the_put_benchmark_prices_both_publishers_and_everything_arrives():
     lines = []
     assert bench_put(lines.append, puts=60, rounds=1)

@@ -197,6 +197,13 @@ def register(sub) -> None:
         "(default: spread over the first half of the period, as fleet up does)",
     )
     bench.add_argument(
+        "--skeleton",
+        action="store_true",
+        help="scale: after each floor, the fleet's processes with no work in them (a stand-in agent and hull per "
+        "vessel exchanging recorded datagrams, the recorder on recorded payloads): what the architecture costs "
+        "before control, physics and MAVLink coding, beside the floor and the fleet",
+    )
+    bench.add_argument(
         "--repeats",
         type=arguments.count,
         default=None,
@@ -367,6 +374,7 @@ def run_bench(args: argparse.Namespace) -> int:
         repeats=args.repeats,
         tick_profile=args.tick_profile,
         aligned=args.aligned_ticks,
+        skeleton=args.skeleton,
         outcomes=args.outcomes,
         jobs=args.jobs,
     )

@@ -350,6 +350,18 @@ class _ProcSampler:
         used = sum(b[p][0] - a[p][0] for p in b if p in a)
         return used / (tb - ta)
 
+    def cpu_cores_by(self, t0: float, t1: float, roles: dict[int, str]) -> dict[str, float]:
+        """:meth:`cpu_cores_between`, summed by the role of each pid."""
+        inside = [(t, s) for t, s in self.samples if t0 <= t <= t1]
+        if len(inside) < 2:
+            return {}
+        (ta, a), (tb, b) = inside[0], inside[-1]
+        out: dict[str, float] = {}
+        for pid in b:
+            if pid in a:
+                out[roles[pid]] = out.get(roles[pid], 0.0) + (b[pid][0] - a[pid][0]) / (tb - ta)
+        return out
+
     def rss_mb(self) -> list[float]:
         peak: dict[int, float] = {}
         for _, sample in self.samples:
@@ -433,6 +445,119 @@ def bench_floor(
     }
 
 
+def _recorded_payloads(mcap: Path, fleet: str, vid: int = 1) -> dict[str, object]:
+    """One tick's bytes of vessel ``vid`` in a recording, as hex for the skeleton (fleet.studies.floor):
+    its newest diagnostics record, its newest command frame (HIL_ACTUATOR_CONTROLS) and report frames
+    (ODOMETRY, ACTUATOR_OUTPUT_STATUS) as the taps carried them, and those as the two datagrams."""
+    from recordings.mcap_file import iter_messages
+
+    base = f"fleet/{fleet}/vessel/{vid}/"
+    newest: dict[str, bytes] = {}
+    for channel, _schema, message in iter_messages(mcap):
+        kind = channel.topic[len(base) :] if channel.topic.startswith(base) else None
+        data = bytes(message.data)
+        if kind == "diag":
+            newest["diag"] = data
+        elif kind in ("mavlink/to_hull", "mavlink/from_hull") and len(data) > 10 and data[0] == 0xFD:
+            msg_id = int.from_bytes(data[7:10], "little")  # MAVLink 2: the id after the header's six bytes
+            if msg_id in (93, 331, 375):  # HIL_ACTUATOR_CONTROLS, ODOMETRY, ACTUATOR_OUTPUT_STATUS
+                newest[str(msg_id)] = data
+    missing = [k for k in ("diag", "93", "331", "375") if k not in newest]
+    if missing:
+        raise ValueError(f"{mcap}: no {', '.join(missing)} of vessel {vid} to build the skeleton's payloads from")
+    report = newest["331"] + newest["375"]
+    return {
+        "diag": newest["diag"].hex(),
+        "taps": [
+            ["to_hull", newest["93"].hex()],
+            ["from_hull", newest["331"].hex()],
+            ["from_hull", newest["375"].hex()],
+        ],
+        "command": newest["93"].hex(),
+        "report": report.hex(),
+    }
+
+
+def bench_skeleton(n: int, seconds: float, recording_dir: Path, fleet: str, tmp: Path, spread_phases: bool = True):
+    """The fleet's processes with nothing in them (fleet.studies.floor's skeleton): per vessel a
+    stand-in agent and hull exchanging the recorded datagrams, and the fleet's recorder writing the
+    recorded payloads they publish, through a router of their own. CPU of each kind of process."""
+    import os
+    import socket
+    import subprocess
+
+    from fleet.launch.launcher import free_port, tick_phases, wait_for_tcp
+    from fleet.studies.floor import PERIOD_S as FLOOR_PERIOD_S
+
+    payload_file = tmp / f"skeleton-{n}-payloads.json"
+    payload_file.write_text(json.dumps(_recorded_payloads(recording_dir / "run.mcap", fleet)))
+    port = free_port()
+    router = f"tcp/127.0.0.1:{port}"
+    name = f"skeleton{n}"
+    roles: dict[int, str] = {}
+    procs: list = []
+
+    def spawn(role: str, command: list[str]) -> subprocess.Popen:
+        proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        procs.append(proc)
+        roles[proc.pid] = role
+        return proc
+
+    py = sys.executable
+    results = []
+    try:
+        spawn("router", [py, "-m", "fleet.cli", "router", "--listen", router, "--exit-with-parent"])
+        wait_for_tcp(port, time.monotonic() + 30)
+        ready = tmp / f"{name}.ready"
+        recorder = spawn("recorder", [py, "-m", "fleet.cli", "record", "--fleet", name, "--zenoh-connect", router,
+                                      "--out", str(tmp / f"{name}.mcap"),
+                                      "--metadata-file", str(recording_dir / "recording-metadata.json"),
+                                      "--attach", str(recording_dir / "scenario.toml"), "--ready-file", str(ready),
+                                      "--exit-with-parent", str(os.getpid()), "--quiet"])  # fmt: skip
+        deadline = time.monotonic() + 60
+        while not ready.exists():
+            if recorder.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError("the skeleton's recorder did not start")
+            time.sleep(0.05)
+        t0 = time.time() + 3.0 + 0.2 * n  # every process up and subscribed before the first tick
+        mono0 = time.monotonic() + (t0 - time.time())
+        phases = tick_phases(tuple(range(1, n + 1)), FLOOR_PERIOD_S, spread_phases)
+        common = ["--t0", repr(t0), "--seconds", repr(seconds), "--payloads", str(payload_file)]
+        vessels = []
+        for vid in range(1, n + 1):
+            agent_port, hull_port = free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_DGRAM)
+            phase = ["--phase", repr(phases[vid])]
+            floor = [py, "-m", "fleet.studies.floor", *phase, *common]
+            vessels.append(spawn("agent", [*floor, "--router", router, "--fleet", name, "--id", str(vid),
+                                           "--port", str(agent_port), "--hull-port", str(hull_port),
+                                           "--out", str(tmp / f"{name}-agent-{vid}.json")]))  # fmt: skip
+            vessels.append(spawn("hull", [*floor, "--bare-hull", "--port", str(hull_port),
+                                          "--agent-port", str(agent_port),
+                                          "--out", str(tmp / f"{name}-hull-{vid}.json")]))  # fmt: skip
+        sampler = _ProcSampler(every_s=min(2.0, seconds / 8))
+        sampler.start([p.pid for p in procs])
+        for proc in vessels:
+            proc.wait(timeout=seconds + 60 + 0.2 * n)
+        sampler.stop()
+        for vid in range(1, n + 1):
+            results.append(json.loads((tmp / f"{name}-agent-{vid}.json").read_text()))
+    finally:
+        for proc in procs:
+            if proc.poll() is None:
+                proc.terminate()
+                proc.wait(timeout=30)
+    t0, t1 = mono0 + min(2.0, seconds / 4), mono0 + seconds - min(1.0, seconds / 4)
+    by_role = sampler.cpu_cores_by(t0, t1, roles)
+    lat = [r for r in results if r["p50_ms"] is not None]
+    return {
+        "cpu": sum(by_role.values()),
+        **{f"cpu_{role}": cpu for role, cpu in by_role.items()},
+        "late": 100.0 * sum(r["late"] for r in results) / max(1, sum(r["ticks"] for r in results)),
+        "p50": statistics.median(r["p50_ms"] for r in lat) if lat else float("nan"),
+        "p99": max(r["p99_ms"] for r in lat) if lat else float("nan"),
+    }
+
+
 def bench_scale(
     sizes: tuple[int, ...],
     seconds: float,
@@ -440,9 +565,11 @@ def bench_scale(
     tick_profile: bool = False,
     aligned: bool = False,
     repeats: int = 1,
+    skeleton: bool = False,
 ) -> bool:
     """N vessels as processes at 1x, their floor, then lockstep; ``repeats`` runs of each, the
-    targets judged on the medians (the host's noise moves one run's latency 3x, docs/results.md)."""
+    targets judged on the medians (the host's noise moves one run's latency 3x, docs/results.md).
+    ``skeleton``: after each floor, the fleet's processes with no work in them (bench_skeleton)."""
     import os
     import tempfile
 
@@ -462,6 +589,7 @@ def bench_scale(
     _table_header(out, header)
     measured: dict[int, dict[str, float]] = {}
     floors = []
+    skeletons = []
     profiles: dict[int, list[dict]] = {}
     with tempfile.TemporaryDirectory(prefix="fleet-bench-") as tmp:
 
@@ -469,7 +597,10 @@ def bench_scale(
             sampler = _ProcSampler()
             marks: dict[str, float] = {}
 
+            children = []
+
             def on_start(procs):
+                children.extend(procs.children)
                 sampler.start([c.proc.pid for c in procs.children])
 
             def status(records):
@@ -513,6 +644,13 @@ def bench_scale(
             diag_bytes, tap_bytes = _payload_sizes(Path(tmp) / f"up-{n}-{rep}" / "run.mcap", f"bench{n}r{rep}")
             floor = bench_floor(n, seconds, diag_bytes, tap_bytes, Path(tmp), spread_phases=not aligned)
             floors.append((n, cpu, p50, floor, diag_bytes))
+            if skeleton:
+                bones = bench_skeleton(n, seconds, Path(tmp) / f"up-{n}-{rep}", f"bench{n}r{rep}", Path(tmp),
+                                       spread_phases=not aligned)  # fmt: skip
+                roles = {c.proc.pid: c.name.split("-")[0] for c in children}
+                by_role = sampler.cpu_cores_by(marks.get("first", 0.0), marks.get("last", 0.0), roles)
+                skeletons.append((n, cpu, floor["cpu"], bones, by_role, {"late": timing["late_tick_percent"],
+                                                                         "p50": p50, "p99": p99}))  # fmt: skip
             row["floor_ratio"] = cpu / floor["cpu"] if floor["cpu"] > 0 else float("nan")
             return row
 
@@ -550,6 +688,8 @@ def bench_scale(
                 f"{n:7d} {floor['cpu']:9.2f} {ratio:11.2f} {floor['late']:9.2f}% {floor['p50']:7.1f}ms "
                 f"{floor['p99']:7.1f}ms {p50 / floor['p50']:9.1f} {diag_bytes:6d}"
             )
+        if skeletons:
+            _skeleton_table(skeletons, out)
         for n, reports in profiles.items():
             _tick_tables(n, reports, out)
         sc = load_scenario("crossing-milliampere")
@@ -587,6 +727,32 @@ def bench_scale(
     for target, value, met in verdicts:
         out(f"{target:<44} {value:>10} {'met' if met else 'MISSED':>6}")
     return all(met for _, _, met in verdicts)
+
+
+def _skeleton_table(skeletons, out) -> None:
+    out("")
+    out(
+        "the skeleton: the fleet's processes with no work in them, through a router of their own: per vessel a "
+        "stand-in agent (the floor's process, woken by its hull's datagram) and a stand-in hull exchanging the "
+        "recorded datagrams, the recorder writing the recorded payloads (fleet.studies.floor); CPU in cores, "
+        "/floor and fleet/it: CPU ratios"
+    )
+    kinds = ("agent", "hull", "recorder", "router")
+    _table_header(
+        out,
+        f"{'vessels':>7} {'':>8} "
+        + " ".join(f"{k:>8}" for k in kinds)
+        + f" {'all':>6} {'/floor':>6} {'fleet/it':>8} {'late':>6} {'p50':>7} {'p99':>8}",
+    )
+    for n, fleet_cpu, floor_cpu, bones, fleet_roles, fleet_row in skeletons:
+        for label, roles, row in (("fleet", fleet_roles, fleet_row), ("skeleton", bones, bones)):
+            cpu = fleet_cpu if label == "fleet" else bones["cpu"]
+            parts = " ".join(f"{roles.get(k, roles.get(f'cpu_{k}', math.nan)):8.3f}" for k in kinds)
+            ratio = f"{fleet_cpu / bones['cpu']:8.2f}" if label == "skeleton" else f"{'':>8}"
+            out(
+                f"{n:7d} {label:>8} {parts} {cpu:6.2f} {cpu / floor_cpu:6.2f} {ratio} {row['late']:5.2f}% "
+                f"{row['p50']:5.1f}ms {row['p99']:6.1f}ms"
+            )
 
 
 def _median(values: list[float]) -> float:
@@ -894,12 +1060,15 @@ def main(
     aligned: bool = False,
     outcomes: int | None = None,  # sensitivity and sim: whole runs per hull, judged on their outcomes
     jobs: int | None = None,
+    skeleton: bool = False,
 ) -> int:
     out = lambda line: print(line, flush=True)  # noqa: E731
     if what == "allocation":
         met = bench_allocation(samples, out)
     elif what == "scale":
-        met = bench_scale(sizes, seconds, out, tick_profile=tick_profile, aligned=aligned, repeats=repeats or 1)
+        met = bench_scale(
+            sizes, seconds, out, tick_profile=tick_profile, aligned=aligned, repeats=repeats or 1, skeleton=skeleton
+        )
     elif what == "recording":
         met = bench_recording(out, seconds=seconds, replay_seconds=replay_seconds)
     elif what == "put":
