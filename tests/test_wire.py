@@ -281,3 +281,112 @@ def test_json_of_a_frame_is_the_general_clean_up_of_its_fields():
         assert mp.message_to_json_bytes(frame) == want, frame.get_type()
         assert b"NaN" not in want and b"Infinity" not in want
     assert b"null" in mp.message_to_json_bytes(_round_trip(messages[0]))
+
+
+def _numpy_command_controls(thrust_n, azimuth_rad, limits):
+    """command_controls as it was written with numpy: the reference its plain-float form must equal."""
+    k = len(thrust_n)
+    f = np.asarray(thrust_n, dtype=float)
+    a = (np.asarray(azimuth_rad, dtype=float) + math.pi) % (2.0 * math.pi) - math.pi
+    if not (np.all(np.isfinite(f)) and np.all(np.isfinite(a))):
+        raise mp.WireError("thrust and azimuth must be finite")
+    scaled_f = np.where(f >= 0.0, f / limits.f_max_n, f / -limits.f_min_n)
+    controls = [0.0] * 16
+    controls[:k] = [float(v) for v in np.clip(scaled_f, -1.0, 1.0)]
+    controls[k : 2 * k] = [float(v) for v in a / math.pi]
+    return controls
+
+
+def _numpy_controls_to_command(controls, k, limits):
+    c = np.asarray(controls[: 2 * k], dtype=float)
+    if not np.all(np.isfinite(c)):
+        raise mp.WireError("non-finite control value", "non_finite")
+    clipped = bool(np.any(np.abs(c) > 1.0))
+    c = np.clip(c, -1.0, 1.0)
+    f = np.where(c[:k] >= 0.0, c[:k] * limits.f_max_n, c[:k] * -limits.f_min_n)
+    a = c[k:] * math.pi
+    return f, np.where(a >= math.pi, -math.pi, a), clipped
+
+
+def _bits(values) -> list[int]:
+    return [int(v) for v in np.asarray(values, dtype=float).view(np.int64)]
+
+
+def test_the_controls_in_plain_floats_are_numpys_to_the_bit():
+    rng = np.random.default_rng(11)
+    edges = [0.0, -0.0, 1.0, -1.0, math.pi, -math.pi, 2 * math.pi, 3 * math.pi, 1e-300, 500.0, -350.0, 1e6]
+    for vessel, limits in LIMITS.items():
+        for trial in range(600):
+            k = int(rng.integers(1, mp.MAX_THRUSTERS + 1))
+            scale = [1.0, 400.0, 1e4][trial % 3]
+            f = rng.normal(0.0, scale, k)
+            a = rng.normal(0.0, [1.0, 10.0, 1e3][trial % 3], k)
+            f[rng.random(k) < 0.2] = rng.choice(edges)
+            a[rng.random(k) < 0.2] = rng.choice(edges)
+            mine, ref = mp.command_controls(f, a, limits), _numpy_command_controls(f, a, limits)
+            assert _bits(mine) == _bits(ref), (vessel, f, a)
+            wire = [float(np.float32(v)) for v in mine]  # and back, as a hull decodes them
+            wire[int(rng.integers(0, 2 * k))] *= [1.0, 1.5, -2.0][trial % 3]  # some beyond +-1
+            got, want = mp._controls_to_command(wire, k, limits), _numpy_controls_to_command(wire, k, limits)
+            assert _bits(got[0]) == _bits(want[0]) and _bits(got[1]) == _bits(want[1]) and got[2] == want[2]
+        for bad in (math.nan, math.inf, -math.inf):
+            with pytest.raises(mp.WireError, match="finite"):
+                mp.command_controls(np.array([1.0, bad]), np.zeros(2), limits)
+            with pytest.raises(mp.WireError, match="finite"):
+                mp.command_controls(np.zeros(2), np.array([bad, 0.0]), limits)
+            with pytest.raises(mp.WireError, match="non-finite"):
+                mp._controls_to_command([0.0, bad, 0.0, 0.0], 2, limits)
+
+
+class _Written:
+    def __init__(self) -> None:
+        self.writes: list[bytes] = []
+
+    def write(self, buf) -> None:
+        self.writes.append(bytes(buf))
+
+
+def _twin_links(signed: bool):
+    """Two MAVLink objects in the same state, each writing to a list and tapping what it sends."""
+    pair = []
+    system = int(RNG.integers(1, 255))
+    for _ in range(2):
+        mav = mp.mavlink.MAVLink(_Written(), srcSystem=system, srcComponent=1)
+        if signed:
+            mav.signing.secret_key, mav.signing.sign_outgoing = b"k" * 32, True
+            mav.signing.link_id, mav.signing.timestamp = 5, 1 << 40
+        tapped: list[bytes] = []
+        mav.set_send_callback(lambda msg, tapped=tapped: tapped.append(bytes(msg.get_msgbuf())))
+        pair.append((mav, tapped))
+    return pair
+
+
+def _link_state(mav) -> tuple:
+    return mav.seq, mav.signing.timestamp, mav.total_packets_sent, mav.total_bytes_sent
+
+
+@pytest.mark.parametrize("signed", [False, True], ids=["unsigned", "signed"])
+def test_packed_frames_are_pymavlinks_byte_for_byte(signed):
+    from bridge import mavlink_pack
+
+    (ours, our_taps), (theirs, their_taps) = _twin_links(signed)
+    for vessel, limits in LIMITS.items():
+        k = 2 if vessel == "milliampere" else 6
+        for i in range(300):  # 300 sends each: the sequence number wraps
+            cmd = mp.ThrusterCommand(i * 0.1, RNG.normal(0, 300, k), RNG.normal(0, 3, k), bool(i % 2), bool(i % 3 == 0))
+            state = mp.HullState(i * 0.1, *RNG.normal(0, 100, 3), *RNG.normal(0, 1, 3))
+            mavlink_pack.write(ours, mavlink_pack.command_frame(ours, cmd, limits))
+            theirs.send(mp.encode_command(theirs, cmd, limits))
+            mavlink_pack.write(ours, *mavlink_pack.report_frames(ours, state, cmd.thrust_n, cmd.azimuth_rad, limits))
+            mp.send_together(theirs, (mp.encode_odometry(theirs, state),
+                                      mp.encode_actuator_status(theirs, state.sim_time_s, cmd.thrust_n,
+                                                                cmd.azimuth_rad, limits)))  # fmt: skip
+            assert ours.file.writes[-2:] == theirs.file.writes[-2:] and _link_state(ours) == _link_state(theirs)
+    assert our_taps == their_taps and len(our_taps) == 2 * 3 * 300
+    # and a reader with the key takes them as it takes pymavlink's
+    reader = mp.mavlink.MAVLink(None)
+    if signed:
+        reader.signing.secret_key = b"k" * 32
+    frames = mp.parse_frames(b"".join(ours.file.writes[-2:]), reader)
+    assert [m.get_type() for m in frames] == ["HIL_ACTUATOR_CONTROLS", "ODOMETRY", "ACTUATOR_OUTPUT_STATUS"]
+    assert all(getattr(m, "_signed", False) == signed for m in frames)
