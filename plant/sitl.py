@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bridge import arguments, options, signing
+from bridge import arguments, mavlink_pack, options, signing
 from bridge import impairment as impairment_cli
 from bridge import mavlink_profile as mp
 from bridge.clock import Clock, parse_clock
@@ -112,9 +112,8 @@ def serve(
 
     def report() -> None:
         with prof.part("MAVLink out"):  # both frames in one datagram: the agent wakes once for them
-            odometry = mp.encode_odometry(mav, hull_state(hull))
-            status = mp.encode_actuator_status(mav, hull.time_s, hull.applied[:k], hull.applied[k:], limits)
-            mp.send_together(mav, (odometry, status))
+            frames = mavlink_pack.report_frames(mav, hull_state(hull), hull.applied[:k], hull.applied[k:], limits)
+            mavlink_pack.write(mav, *frames)
 
     def commands(frames) -> None:
         nonlocal heard

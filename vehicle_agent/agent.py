@@ -31,7 +31,7 @@ import threading
 import time
 from collections import deque
 
-from bridge import arguments, options, signing
+from bridge import arguments, mavlink_pack, options, signing
 from bridge import impairment as impairment_cli
 from bridge import mavlink_profile as mp
 from bridge.clock import Clock, parse_clock
@@ -213,8 +213,8 @@ def run_agent(
             return max(0.0, wait)
 
         def send(command: mp.ThrusterCommand) -> None:
-            with prof.part("MAVLink out"):
-                mav.send(mp.encode_command(mav, command, limits))
+            with prof.part("MAVLink out"):  # the frame mav.send(mp.encode_command(...)) would write
+                mavlink_pack.write(mav, mavlink_pack.command_frame(mav, command, limits))
 
         try:
             while not stop.is_set() and not orphaned():
