@@ -32,6 +32,14 @@ def run_case():
 # drop under load. A lockstep fleet computes the same bits at any load, so it is not serial.
 
 
+def pytest_configure(config):
+    # The first import of matplotlib on a machine lists its fonts by running fc-list. On a fresh
+    # machine, whichever test imported it first did that, and one that may not start processes
+    # failed (it happened: the paper-run tests, from a new home directory). Every worker makes
+    # the list here, before any test, and reads the cached one from then on.
+    import matplotlib.font_manager  # noqa: F401
+
+
 def pytest_collection_modifyitems(config, items):
     stray = [i.nodeid for i in items if i.get_closest_marker("serial") and not i.get_closest_marker("process")]
     if stray:
