@@ -424,21 +424,44 @@ def bench_floor(
                        "--diag-bytes", str(diag_bytes), "--tap-bytes", taps,
                        "--out", str(tmp / f"floor-{n}-{vid}.json")]  # fmt: skip
             procs.append(subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-        sampler = _ProcSampler(every_s=min(2.0, seconds / 8))
-        sampler.start([p.pid for p in procs])
-        for proc in procs[1:]:
-            proc.wait(timeout=seconds + 60 + 0.1 * n)
-        sampler.stop()
+        sampler = _watch(procs, procs[1:], seconds, seconds + 60 + 0.1 * n)
         for vid in range(1, n + 1):
             results.append(json.loads((tmp / f"floor-{n}-{vid}.json").read_text()))
     finally:
-        for proc in procs:
-            if proc.poll() is None:
-                proc.terminate()
-                proc.wait(timeout=10)
+        _end(procs, grace_s=10)
+    return {"cpu": sampler.cpu_cores_between(*_steady(mono0, seconds)), **_bare_timing(results)}
+
+
+def _watch(sampled, awaited, seconds: float, timeout_s: float) -> _ProcSampler:
+    """CPU of the ``sampled`` processes, sampled often enough for a run of ``seconds``, until every
+    ``awaited`` one has ended (each within ``timeout_s``)."""
+    sampler = _ProcSampler(every_s=min(2.0, seconds / 8))
+    sampler.start([p.pid for p in sampled])
+    try:
+        for proc in awaited:
+            proc.wait(timeout=timeout_s)
+    finally:
+        sampler.stop()
+    return sampler
+
+
+def _end(procs, grace_s: float) -> None:
+    for proc in procs:
+        if proc.poll() is None:
+            proc.terminate()
+            proc.wait(timeout=grace_s)
+
+
+def _steady(start: float, seconds: float) -> tuple[float, float]:
+    """The part of a run of ``seconds`` from ``start`` (monotonic) whose CPU is quoted: not its first
+    and last moments."""
+    return start + min(2.0, seconds / 4), start + seconds - min(1.0, seconds / 4)
+
+
+def _bare_timing(results: list[dict]) -> dict[str, float]:
+    """Late ticks (percent), median p50 and worst p99 of the bare processes' own reports (fleet.studies.floor)."""
     lat = [r for r in results if r["p50_ms"] is not None]
     return {
-        "cpu": sampler.cpu_cores_between(mono0 + min(2.0, seconds / 4), mono0 + seconds - min(1.0, seconds / 4)),
         "late": 100.0 * sum(r["late"] for r in results) / max(1, sum(r["ticks"] for r in results)),
         "p50": statistics.median(r["p50_ms"] for r in lat) if lat else float("nan"),
         "p99": max(r["p99_ms"] for r in lat) if lat else float("nan"),
@@ -534,28 +557,14 @@ def bench_skeleton(n: int, seconds: float, recording_dir: Path, fleet: str, tmp:
             vessels.append(spawn("hull", [*floor, "--bare-hull", "--port", str(hull_port),
                                           "--agent-port", str(agent_port),
                                           "--out", str(tmp / f"{name}-hull-{vid}.json")]))  # fmt: skip
-        sampler = _ProcSampler(every_s=min(2.0, seconds / 8))
-        sampler.start([p.pid for p in procs])
-        for proc in vessels:
-            proc.wait(timeout=seconds + 60 + 0.2 * n)
-        sampler.stop()
+        sampler = _watch(procs, vessels, seconds, seconds + 60 + 0.2 * n)
         for vid in range(1, n + 1):
             results.append(json.loads((tmp / f"{name}-agent-{vid}.json").read_text()))
     finally:
-        for proc in procs:
-            if proc.poll() is None:
-                proc.terminate()
-                proc.wait(timeout=30)
-    t0, t1 = mono0 + min(2.0, seconds / 4), mono0 + seconds - min(1.0, seconds / 4)
-    by_role = sampler.cpu_cores_by(t0, t1, roles)
-    lat = [r for r in results if r["p50_ms"] is not None]
-    return {
-        "cpu": sum(by_role.values()),
-        **{f"cpu_{role}": cpu for role, cpu in by_role.items()},
-        "late": 100.0 * sum(r["late"] for r in results) / max(1, sum(r["ticks"] for r in results)),
-        "p50": statistics.median(r["p50_ms"] for r in lat) if lat else float("nan"),
-        "p99": max(r["p99_ms"] for r in lat) if lat else float("nan"),
-    }
+        _end(procs, grace_s=30)  # the recorder finishes its file
+    by_role = sampler.cpu_cores_by(*_steady(mono0, seconds), roles)
+    cpu = {"cpu": sum(by_role.values()), **{f"cpu_{role}": cpu for role, cpu in by_role.items()}}
+    return {**cpu, **_bare_timing(results)}
 
 
 def bench_scale(
