@@ -35,6 +35,7 @@ from . import mavlink_profile as mp
 from .process import RateLimitedLog
 
 MAX_DATAGRAM_BYTES = 2048
+BURST = 256  # datagrams one poll reads at most, so that the caller gets its turn
 REJECTIONS = (
     "oversized",
     "garbage",
@@ -58,6 +59,7 @@ class MavlinkInput:
         self.log = log
         self.counts: Counter[str] = Counter()
         self.invalid: Counter[str] = Counter()  # accepted frames whose content the caller refused
+        self.burst = 0  # datagrams the last poll of a UDP endpoint read: BURST means more may be waiting
         self._udp = isinstance(conn, mavutil.mavudp)
         self._server = self._udp and conn.udp_server
         if self._server:  # pymavlink answers every address in clients: only those we accepted a frame from
@@ -80,15 +82,17 @@ class MavlinkInput:
         if not self._udp:
             return self._poll_stream(timeout)
         sock = self.conn.port
+        self.burst = 0
         ready, _, _ = select.select([sock], [], [], max(0.0, timeout))
         if not ready:
             return []
         out = []
-        for _ in range(256):  # a burst, bounded so the caller gets its turn
+        for _ in range(BURST):
             try:
                 data, addr = sock.recvfrom(65535)
             except OSError:  # nothing more (EAGAIN), or ECONNREFUSED from an earlier send to a closed port
                 break
+            self.burst += 1
             frames = self._datagram(data)
             if frames and self._server and addr not in self.conn.clients:
                 self.conn.clients.add(addr)

@@ -33,7 +33,7 @@ from bridge import impairment as impairment_cli
 from bridge import mavlink_profile as mp
 from bridge.clock import Clock, parse_clock
 from bridge.impairment import ImpairmentConfig
-from bridge.mavlink_input import MavlinkInput
+from bridge.mavlink_input import BURST, MavlinkInput
 from bridge.process import RateLimitedLog, StopFlag, orphan_check, profiled, setup_logging, stop_flag
 from bridge.tick_profile import TickProfile
 
@@ -140,7 +140,9 @@ def serve(
                 wait = server.poll_timeout(time.monotonic())
                 if heard:  # the heartbeat is due too
                     wait = min(wait, max(0.0, next_beat - time.monotonic()))
-                if server.reads_at_ticks():  # one wake-up a period, not two (docs/design.md)
+                # one wake-up a period, not two (docs/design.md); not while datagrams flood in
+                # faster than a poll reads them, which the socket's buffer would drop uncounted
+                if server.reads_at_ticks() and link_in.burst < BURST:
                     time.sleep(wait)
                     wait = 0.0
                 frames = link_in.poll(wait)

@@ -290,3 +290,25 @@ def test_every_datagram_gets_exactly_one_verdict():
         for conn in (rx, genuine):
             conn.close()
         tx.close()
+
+
+def test_a_poll_reads_a_bounded_burst_and_says_when_more_may_wait():
+    """What lets a hull that reads at its ticks notice a flood and wake for each datagram again."""
+    from bridge.mavlink_input import BURST
+
+    rx, port = _udp_pair(bytes(range(32)))
+    reader = MavlinkInput(rx, {"HIL_ACTUATOR_CONTROLS"}, RateLimitedLog(lambda line: None, "test"))
+    rx.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)  # room for all of them at once
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        for _ in range(BURST + 40):  # on loopback each is in the receiver's buffer when sendto returns
+            tx.sendto(b"not a frame", ("127.0.0.1", port))
+        reader.poll(1.0)
+        assert reader.burst == BURST and reader.counts["garbage"] == BURST
+        reader.poll(1.0)
+        assert reader.burst == 40 and reader.counts["garbage"] == BURST + 40
+        reader.poll(0.0)
+        assert reader.burst == 0  # nothing waiting
+    finally:
+        tx.close()
+        rx.close()
