@@ -642,6 +642,8 @@ def bench_scale(
             p50 = timing["peer_latency_p50_ms"] if timing["peer_latency_p50_ms"] is not None else float("nan")
             p99 = timing["peer_latency_p99_ms"] if timing["peer_latency_p99_ms"] is not None else float("nan")
             rss = statistics.median(sampler.rss_mb()) if sampler.samples else float("nan")
+            roles = {c.proc.pid: c.name.split("-")[0] for c in children}
+            by_role = sampler.cpu_cores_by(marks.get("first", 0.0), marks.get("last", 0.0), roles)
             row = {
                 "late": timing["late_tick_percent"],
                 "p50": p50,
@@ -649,6 +651,7 @@ def bench_scale(
                 "min_ratio": s["min_distance_ratio"],
                 "cpu": cpu,
                 "rss": rss,
+                **{f"cpu_{kind}": by_role.get(kind, math.nan) for kind in PROCESS_KINDS},
             }
             diag_bytes, tap_bytes = _payload_sizes(Path(tmp) / f"up-{n}-{rep}" / "run.mcap", f"bench{n}r{rep}")
             floor = bench_floor(n, seconds, diag_bytes, tap_bytes, Path(tmp), spread_phases=not aligned)
@@ -656,8 +659,6 @@ def bench_scale(
             if skeleton:
                 bones = bench_skeleton(n, seconds, Path(tmp) / f"up-{n}-{rep}", f"bench{n}r{rep}", Path(tmp),
                                        spread_phases=not aligned)  # fmt: skip
-                roles = {c.proc.pid: c.name.split("-")[0] for c in children}
-                by_role = sampler.cpu_cores_by(marks.get("first", 0.0), marks.get("last", 0.0), roles)
                 skeletons.append((n, cpu, floor["cpu"], bones, by_role, {"late": timing["late_tick_percent"],
                                                                          "p50": p50, "p99": p99}))  # fmt: skip
             row["floor_ratio"] = cpu / floor["cpu"] if floor["cpu"] > 0 else float("nan")
@@ -677,6 +678,7 @@ def bench_scale(
             for rep in range(repeats):  # the fleet and its floor run by turns, not all fleets first
                 rows.append(fleet_run(n, rep, sc))
                 out(line(str(n), n, rows[-1]))
+                out(f"{'':>13} CPU by kind: " + ", ".join(f"{k}s {rows[-1][f'cpu_{k}']:.3f}" for k in PROCESS_KINDS))
             measured[n] = {key: _median([r[key] for r in rows]) for key in rows[0]}
             if repeats > 1:
                 out(line("median", n, measured[n]))
@@ -738,6 +740,9 @@ def bench_scale(
     return all(met for _, _, met in verdicts)
 
 
+PROCESS_KINDS = ("agent", "hull", "recorder", "router")  # a fleet's children by name (agent-3, hull-3, ...)
+
+
 def _skeleton_table(skeletons, out) -> None:
     out("")
     out(
@@ -746,7 +751,7 @@ def _skeleton_table(skeletons, out) -> None:
         "recorded datagrams, the recorder writing the recorded payloads (fleet.studies.floor); CPU in cores, "
         "/floor and fleet/it: CPU ratios"
     )
-    kinds = ("agent", "hull", "recorder", "router")
+    kinds = PROCESS_KINDS
     _table_header(
         out,
         f"{'vessels':>7} {'':>8} "
