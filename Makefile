@@ -1,6 +1,6 @@
 # make demo  - the milliAmpere crossing as a fleet of processes, recorded and replayed into Rerun
 #              (runs/up/), then every case of the paper with Table I and Figs. 2-4 (runs/paper/)
-# make test  - lint (ruff) and the whole default test suite (what CI runs, 9 to 13 minutes on 2 cores)
+# make test  - lint (ruff) and the whole default test suite (what CI runs, 8 to 13 minutes on 2 cores)
 # make test-restarts - an agent, then a hull, killed and started again under fleet up, both hulls, a hull frozen, a recorder and then the router killed (6 minutes)
 # make test-long     - the full 400 s versions of the lockstep reproductions that make test ends after the arrivals (3 minutes)
 # make test-cluster  - fleet evaluate on a Dask scheduler and two workers started as processes, a worker killed, --resume (3 minutes)
