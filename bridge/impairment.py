@@ -366,6 +366,11 @@ class ImpairedChannel:
         self._chain_step: int | None = None
         self._null = self.spec.is_null  # once, not per message: the unimpaired path stays cheap
 
+    @property
+    def is_null(self) -> bool:
+        """The link passes every message on at once, in order (its spec is the null one)."""
+        return self._null
+
     def offer(self, stamp_s: float, now: float, item: Any) -> bool:
         """Hand a message to the link; False if it was lost. Receivers drop repeats before this."""
         step = round(stamp_s / self.period_s)

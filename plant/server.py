@@ -71,7 +71,6 @@ class HullServer:
         impairment = impairment or ImpairmentConfig()
         spec = impairment.link("to_hull", None, vessel_id)
         self.link = ImpairedChannel(spec, impairment.seed, link_name("to_hull", None, vessel_id), hull.period_s)
-        self._link_null = spec.is_null
         self.hold = CommandHold(command_timeout_s)
         self.next_tick = wall_now + clock.period_wall(hull.period_s)
         self.log = logging.getLogger(LOGGER)
@@ -97,7 +96,7 @@ class HullServer:
 
         Before the start it must not: the first armed command starts the clock when it arrives.
         With an impaired link it must not either: the link delays each command from its arrival."""
-        return not self.clock.lockstep and self.started and self._link_null
+        return not self.clock.lockstep and self.started and self.link.is_null
 
     def on_command(self, cmd: mp.ThrusterCommand, now: float) -> bool:
         """A decoded, checked command; True: report the state now (lockstep steps on it)."""
