@@ -79,13 +79,15 @@ def pack(mav: mavlink.MAVLink, cls, values) -> bytes:
 
 
 def write(mav: mavlink.MAVLink, *frames: bytes) -> None:
-    """Frames from :func:`pack` in one write: over UDP, one datagram (as mavlink_profile.send_together)."""
+    """Frames from :func:`pack` in one write: over UDP, one datagram holding every frame.
+
+    MAVLink over UDP allows several frames in a datagram, and every reader here takes them
+    (bridge.mavlink_input). One datagram instead of two is one wake-up fewer for the reader,
+    which on a virtual machine costs more CPU than the frames' parsing."""
     mav.file.write(frames[0] if len(frames) == 1 else b"".join(frames))
 
 
 # --- the profile's frames (bridge.mavlink_profile has the scaling and the encoders' pymavlink twins)
-
-_UNKNOWN_COVARIANCE = (float("nan"),) + (0.0,) * 20  # as mavlink_profile.encode_odometry: "unknown"
 
 
 def command_frame(mav: mavlink.MAVLink, cmd: mp.ThrusterCommand, limits: mp.ThrustLimits) -> bytes:
@@ -108,10 +110,10 @@ def report_frames(
     odometry = pack(
         mav,
         mavlink.MAVLink_odometry_message,
-        (t_us, f["x"], f["y"], 0.0, *f["q"], f["vx"], f["vy"], 0.0, 0.0, 0.0, f["yawspeed"],
-         *_UNKNOWN_COVARIANCE, *_UNKNOWN_COVARIANCE, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD, 0, 0, 0),
+        (t_us, f["x"], f["y"], 0.0, *f["q"], f["vx"], f["vy"], 0.0, 0.0, 0.0, f["yawspeed"], *mp.UNKNOWN_COVARIANCE,
+         *mp.UNKNOWN_COVARIANCE, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD, 0, 0, 0),
     )  # fmt: skip
     controls = mp.command_controls(thrust_n, azimuth_rad, limits)
-    active = (1 << (2 * len(thrust_n))) - 1
+    active = mp.active_outputs(len(thrust_n))
     status = pack(mav, mavlink.MAVLink_actuator_output_status_message, (t_us, active, *controls, *(0.0,) * 16))
     return odometry, status

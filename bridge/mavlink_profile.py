@@ -176,9 +176,11 @@ def _odometry_fields(state: HullState) -> dict:
     }
 
 
+UNKNOWN_COVARIANCE = (math.nan,) + (0.0,) * 20  # ODOMETRY's covariances: unknown (first element NaN, per the spec)
+
+
 def encode_odometry(mav: mavlink.MAVLink, state: HullState):
     f = _odometry_fields(state)
-    unknown = [math.nan] + [0.0] * 20  # covariance unknown (first element NaN, per the message spec)
     return mav.odometry_encode(
         time_usec(state.sim_time_s),
         mavlink.MAV_FRAME_LOCAL_NED,
@@ -193,8 +195,8 @@ def encode_odometry(mav: mavlink.MAVLink, state: HullState):
         0.0,
         0.0,
         f["yawspeed"],
-        unknown,
-        unknown,
+        list(UNKNOWN_COVARIANCE),  # lists, as the message's fields are when parsed
+        list(UNKNOWN_COVARIANCE),
     )
 
 
@@ -250,41 +252,19 @@ def quantise_state(state: HullState) -> HullState:
 def encode_actuator_status(mav: mavlink.MAVLink, sim_time_s: float, thrust_n, azimuth_rad, limits: ThrustLimits):
     """ACTUATOR_OUTPUT_STATUS: the applied controls, same scaling as the command."""
     controls = command_controls(thrust_n, azimuth_rad, limits)
-    k = len(thrust_n)
-    return mav.actuator_output_status_encode(time_usec(sim_time_s), (1 << (2 * k)) - 1, controls + [0.0] * 16)
+    return mav.actuator_output_status_encode(
+        time_usec(sim_time_s), active_outputs(len(thrust_n)), controls + [0.0] * 16
+    )
+
+
+def active_outputs(k: int) -> int:
+    """ACTUATOR_OUTPUT_STATUS ``active``: a bit for each of the 2k controls in use (thrust, azimuth)."""
+    return (1 << (2 * k)) - 1
 
 
 def decode_actuator_status(msg, k: int, limits: ThrustLimits) -> tuple[float, np.ndarray, np.ndarray]:
     f, a, _ = _controls_to_command(msg.actuator, k, limits)
     return msg.time_usec / 1e6, f, a
-
-
-class _Frames:
-    """Stands in for a connection's file while :func:`send_together` packs its frames."""
-
-    def __init__(self) -> None:
-        self.chunks: list[bytes] = []
-
-    def write(self, buf) -> None:
-        self.chunks.append(bytes(buf))
-
-
-def send_together(mav: mavlink.MAVLink, messages) -> None:
-    """Send ``messages`` as one write: over UDP, one datagram holding every frame.
-
-    Each frame is packed by ``mav.send`` as usual (its own sequence number, signature and send
-    callback, so the taps record every frame); only the writes are joined. MAVLink over UDP
-    allows several frames in a datagram, and every reader here takes them (bridge.mavlink_input).
-    One datagram instead of two is one wake-up fewer for the reader, which on a virtual machine
-    costs more CPU than the frames' parsing."""
-    real, frames = mav.file, _Frames()
-    mav.file = frames
-    try:
-        for msg in messages:
-            mav.send(msg)
-    finally:
-        mav.file = real
-    real.write(b"".join(frames.chunks))
 
 
 def heartbeat(mav: mavlink.MAVLink, *, hull: bool, armed: bool):

@@ -233,30 +233,23 @@ def test_vessel_state_over_zenoh_loopback():
 
 
 def test_two_frames_sent_together_are_one_write_and_parse_as_sent():
-    from pymavlink.dialects.v20 import common as mavlink
+    from bridge import mavlink_pack
 
-    class Writes:
-        def __init__(self):
-            self.writes = []
-
-        def write(self, buf):
-            self.writes.append(bytes(buf))
-
-    out = Writes()
-    sender = mavlink.MAVLink(out, srcSystem=3, srcComponent=1)
+    out = _Written()
+    sender = mp.mavlink.MAVLink(out, srcSystem=3, srcComponent=1)
     tapped = []
-    sender.set_send_callback(lambda msg: tapped.append(msg.get_type()))
+    sender.set_send_callback(lambda msg: tapped.append(bytes(msg.get_msgbuf())))
     state = mp.HullState(12.3, 4.0, -5.0, 0.25, 0.5, -0.1, 0.02)
     limits = mp.ThrustLimits(-300.0, 500.0)
-    odometry = mp.encode_odometry(sender, state)
-    status = mp.encode_actuator_status(sender, 12.3, np.array([100.0, -50.0]), np.array([0.1, -0.2]), limits)
-    mp.send_together(sender, (odometry, status))
-    assert len(out.writes) == 1 and tapped == ["ODOMETRY", "ACTUATOR_OUTPUT_STATUS"]
+    odometry, status = mavlink_pack.report_frames(
+        sender, state, np.array([100.0, -50.0]), np.array([0.1, -0.2]), limits
+    )
+    mavlink_pack.write(sender, odometry, status)
+    assert out.writes == [odometry + status] and tapped == [odometry, status]
     frames = mp.parse_frames(out.writes[0])
     assert [f.get_type() for f in frames] == ["ODOMETRY", "ACTUATOR_OUTPUT_STATUS"]
     assert [f.get_seq() for f in frames] == [0, 1] and sender.seq == 2  # each frame numbered as mav.send does
     assert mp.decode_odometry(frames[0]) == mp.quantise_state(state)
-    assert sender.file is out  # the connection's file is put back
 
 
 def test_json_of_a_frame_is_the_general_clean_up_of_its_fields():
@@ -378,10 +371,10 @@ def test_packed_frames_are_pymavlinks_byte_for_byte(signed):
             mavlink_pack.write(ours, mavlink_pack.command_frame(ours, cmd, limits))
             theirs.send(mp.encode_command(theirs, cmd, limits))
             mavlink_pack.write(ours, *mavlink_pack.report_frames(ours, state, cmd.thrust_n, cmd.azimuth_rad, limits))
-            mp.send_together(theirs, (mp.encode_odometry(theirs, state),
-                                      mp.encode_actuator_status(theirs, state.sim_time_s, cmd.thrust_n,
-                                                                cmd.azimuth_rad, limits)))  # fmt: skip
-            assert ours.file.writes[-2:] == theirs.file.writes[-2:] and _link_state(ours) == _link_state(theirs)
+            theirs.send(mp.encode_odometry(theirs, state))
+            theirs.send(mp.encode_actuator_status(theirs, state.sim_time_s, cmd.thrust_n, cmd.azimuth_rad, limits))
+            command, odometry, status = theirs.file.writes[-3:]  # pymavlink writes each frame on its own
+            assert ours.file.writes[-2:] == [command, odometry + status] and _link_state(ours) == _link_state(theirs)
     assert our_taps == their_taps and len(our_taps) == 2 * 3 * 300
     # and a reader with the key takes them as it takes pymavlink's
     reader = mp.mavlink.MAVLink(None)
