@@ -659,8 +659,7 @@ def bench_scale(
             if skeleton:
                 bones = bench_skeleton(n, seconds, Path(tmp) / f"up-{n}-{rep}", f"bench{n}r{rep}", Path(tmp),
                                        spread_phases=not aligned)  # fmt: skip
-                skeletons.append((n, cpu, floor["cpu"], bones, by_role, {"late": timing["late_tick_percent"],
-                                                                         "p50": p50, "p99": p99}))  # fmt: skip
+                skeletons.append((n, floor["cpu"], row, bones))  # the same keys: cpu, cpu_<kind>, late, p50, p99
             row["floor_ratio"] = cpu / floor["cpu"] if floor["cpu"] > 0 else float("nan")
             return row
 
@@ -758,14 +757,13 @@ def _skeleton_table(skeletons, out) -> None:
         + " ".join(f"{k:>8}" for k in kinds)
         + f" {'all':>6} {'/floor':>6} {'fleet/it':>8} {'late':>6} {'p50':>7} {'p99':>8}",
     )
-    for n, fleet_cpu, floor_cpu, bones, fleet_roles, fleet_row in skeletons:
-        for label, roles, row in (("fleet", fleet_roles, fleet_row), ("skeleton", bones, bones)):
-            cpu = fleet_cpu if label == "fleet" else bones["cpu"]
-            parts = " ".join(f"{roles.get(k, roles.get(f'cpu_{k}', math.nan)):8.3f}" for k in kinds)
-            ratio = f"{fleet_cpu / bones['cpu']:8.2f}" if label == "skeleton" else f"{'':>8}"
+    for n, floor_cpu, fleet, bones in skeletons:
+        for label, m in (("fleet", fleet), ("skeleton", bones)):
+            parts = " ".join(f"{m.get(f'cpu_{k}', math.nan):8.3f}" for k in kinds)
+            ratio = f"{fleet['cpu'] / bones['cpu']:8.2f}" if label == "skeleton" else f"{'':>8}"
             out(
-                f"{n:7d} {label:>8} {parts} {cpu:6.2f} {cpu / floor_cpu:6.2f} {ratio} {row['late']:5.2f}% "
-                f"{row['p50']:5.1f}ms {row['p99']:6.1f}ms"
+                f"{n:7d} {label:>8} {parts} {m['cpu']:6.2f} {m['cpu'] / floor_cpu:6.2f} {ratio} {m['late']:5.2f}% "
+                f"{m['p50']:5.1f}ms {m['p99']:6.1f}ms"
             )
 
 
