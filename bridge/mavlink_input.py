@@ -19,8 +19,10 @@ The verdict of a datagram without an accepted frame is that of its first bad fra
 datagram from it is accepted: garbage does not make the hull talk to strangers.
 
 Stream endpoints (TCP, serial) have no datagrams; there every frame pymavlink parses gets the
-verdict instead. What the caller then finds wrong with an accepted frame's content (NaN, out of
-range, a stamp from the future) it counts itself (``invalid``).
+verdict instead. A ``tap`` (the agent's MAVLink tap, docs/recordings.md) is handed the bytes of
+the accepted frames of each datagram, joined, once per datagram (per frame on a stream). What
+the caller then finds wrong with an accepted frame's content (NaN, out of range, a stamp from
+the future) it counts itself (``invalid``).
 
 At most one line per verdict every 10 s goes to the log (bridge.process.RateLimitedLog).
 """
@@ -30,6 +32,7 @@ from __future__ import annotations
 import select
 import time
 from collections import Counter
+from collections.abc import Callable
 
 from . import mavlink_profile as mp
 from .process import RateLimitedLog
@@ -51,12 +54,13 @@ REJECTIONS = (
 class MavlinkInput:
     """Accepted frames of the ``wanted`` types from ``conn`` (a pymavlink connection), counting every input."""
 
-    def __init__(self, conn, wanted: set[str], log: RateLimitedLog) -> None:
+    def __init__(self, conn, wanted: set[str], log: RateLimitedLog, tap: Callable[[bytes], None] | None = None) -> None:
         from pymavlink import mavutil
 
         self.conn = conn
         self.wanted = set(wanted)
         self.log = log
+        self.tap = tap
         self.counts: Counter[str] = Counter()
         self.invalid: Counter[str] = Counter()  # accepted frames whose content the caller refused
         self.burst = 0  # datagrams the last poll of a UDP endpoint read: BURST means more may be waiting
@@ -123,7 +127,9 @@ class MavlinkInput:
         if frames:
             self.counts["accepted"] += 1
             for msg in frames:
-                self.conn.post_message(msg)  # pymavlink's bookkeeping and message hooks (the taps)
+                self.conn.post_message(msg)  # pymavlink's bookkeeping and message hooks
+            if self.tap is not None:  # one sample for the datagram, not one per frame
+                self.tap(b"".join([bytes(msg.get_msgbuf()) for msg in frames]))
             return frames
         kind, line = first or ("garbage", f"datagram of {len(data)} bytes with no MAVLink frame in it")
         return self._reject(kind, line)
@@ -165,6 +171,8 @@ class MavlinkInput:
             if verdict is None:
                 self.counts["accepted"] += 1
                 out.append(msg)
+                if self.tap is not None:
+                    self.tap(bytes(msg.get_msgbuf()))
             else:
                 self._reject(verdict, _describe(msg))
 

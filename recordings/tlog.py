@@ -4,7 +4,8 @@ A tlog is what MAVProxy and QGroundControl write: each frame preceded by its rec
 a big-endian unsigned 64-bit count of microseconds since the Unix epoch. pymavlink's
 ``mavutil.mavlink_connection("x.tlog")`` and ``mavlogdump.py`` read it. The frames are the
 raw bytes the agent's tap published (both directions interleaved by receive time); the
-times are the recorder's ``log_time``.
+times are the recorder's ``log_time``. A tap sample may hold several frames (the hull's report
+is one datagram of two); each gets the sample's time, as a tlog reader wants one per frame.
 """
 
 from __future__ import annotations
@@ -33,7 +34,32 @@ def export_tlog(path: str | Path, vessel_id: int, out: str | Path, direction: st
     counts = {"to_hull": 0, "from_hull": 0}
     with open(out, "wb") as f:
         for log_ns, side, data in frames:
-            f.write(struct.pack(">Q", log_ns // 1000))
-            f.write(data)
-            counts[side] += 1
+            stamp = struct.pack(">Q", log_ns // 1000)
+            for frame in split_frames(bytes(data)):
+                f.write(stamp)
+                f.write(frame)
+                counts[side] += 1
     return counts
+
+
+_V1, _V2 = 0xFE, 0xFD
+
+
+def split_frames(data: bytes) -> list[bytes]:
+    """The MAVLink frames one after another in ``data``, by their headers' lengths. Bytes that do
+    not start a whole frame end the split: they stay together as the last piece, as recorded."""
+    pieces, at = [], 0
+    while at < len(data):
+        magic = data[at]
+        if magic == _V2 and at + 3 <= len(data):
+            size = 10 + data[at + 1] + 2 + (13 if data[at + 2] & 1 else 0)
+        elif magic == _V1 and at + 2 <= len(data):
+            size = 6 + data[at + 1] + 2
+        else:
+            size = 0
+        if size == 0 or at + size > len(data):
+            pieces.append(data[at:])
+            break
+        pieces.append(data[at : at + size])
+        at += size
+    return pieces

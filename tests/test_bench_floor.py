@@ -30,14 +30,16 @@ def test_the_skeleton_runs_the_fleets_processes_on_the_bytes_a_fleet_recorded(tm
     from fleet.scenario import load_scenario
     from fleet.studies.bench import _recorded_payloads, bench_skeleton, circle_scenario_toml
     from recordings.mcap_file import iter_messages
+    from recordings.tlog import split_frames
 
     scenario = tmp_path / "circle.toml"
     scenario.write_text(circle_scenario_toml(2, 3.0))
     run_fleet(load_scenario(scenario), RunOptions(), parse_clock("realtime"), tmp_path / "up", fleet="bones")
     payloads = _recorded_payloads(tmp_path / "up" / "run.mcap", "bones")
     report = bytes.fromhex(payloads["report"])
-    odometry, status = (bytes.fromhex(h) for d, h in payloads["taps"] if d == "from_hull")
-    assert report == odometry + status and {"t", "x", "u"} <= set(json.loads(bytes.fromhex(payloads["diag"])))
+    (tapped,) = (bytes.fromhex(h) for d, h in payloads["taps"] if d == "from_hull")  # one sample, as the agent taps it
+    odometry, status = split_frames(tapped)
+    assert report == tapped and {"t", "x", "u"} <= set(json.loads(bytes.fromhex(payloads["diag"])))
     assert [int.from_bytes(f[7:10], "little") for f in (bytes.fromhex(payloads["command"]), odometry, status)] == [
         93,
         331,

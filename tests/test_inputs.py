@@ -312,3 +312,54 @@ def test_a_poll_reads_a_bounded_burst_and_says_when_more_may_wait():
     finally:
         tx.close()
         rx.close()
+
+
+def test_the_tap_gets_each_datagrams_accepted_frames_as_one_sample():
+    """The agent's MAVLink tap: the hull's report (two frames in one datagram) is one sample,
+    a frame of a type nobody takes is left out of it, and a refused datagram is not tapped."""
+    from pymavlink import mavutil
+
+    from bridge import mavlink_pack
+    from bridge import mavlink_profile as mp
+    from recordings.tlog import split_frames
+
+    key = bytes(range(32))
+    rx, port = _udp_pair(key)
+    tapped: list[bytes] = []
+    reader = MavlinkInput(
+        rx, {"ODOMETRY", "ACTUATOR_OUTPUT_STATUS"}, RateLimitedLog(lambda line: None, "test"), tap=tapped.append
+    )
+    hull = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, dialect="common")
+    signing.enable(hull, key)
+    limits = mp.ThrustLimits(-350.0, 500.0)
+    try:
+        state = mp.HullState(0.5, 1.0, 2.0, 0.3, 0.4, 0.0, 0.01)
+        beat = mp.heartbeat(hull.mav, hull=True, armed=True).pack(hull.mav)  # a type this reader does not take
+        odometry, status = mavlink_pack.report_frames(hull.mav, state, [10.0, 20.0], [0.1, -0.2], limits)
+        hull.port.sendto(beat + odometry + status, ("127.0.0.1", port))
+        hull.port.sendto(b"\xfd garbage", ("127.0.0.1", port))
+        deadline = time.monotonic() + 5.0
+        frames = []
+        while reader.counts["datagrams"] < 2:
+            assert time.monotonic() < deadline, "a datagram never arrived"
+            frames += reader.poll(0.05)
+        assert [m.get_type() for m in frames] == ["ODOMETRY", "ACTUATOR_OUTPUT_STATUS"]
+        assert tapped == [odometry + status]
+        assert split_frames(tapped[0]) == [odometry, status]
+        assert reader.counts["accepted"] == 1 and reader.counts["garbage"] == 1
+    finally:
+        hull.close()
+        rx.close()
+
+
+def test_split_frames_cuts_at_the_headers_and_keeps_a_torn_rest():
+    from bridge import mavlink_profile as mp
+    from recordings.tlog import split_frames
+
+    mav = mp.mavlink.MAVLink(None, srcSystem=1)
+    a = mp.heartbeat(mav, hull=True, armed=True).pack(mav)
+    b = mp.encode_odometry(mav, mp.HullState(0.1, 1.0, 2.0, 0.0, 0.0, 0.0, 0.0)).pack(mav)
+    assert split_frames(a + b) == [a, b]
+    assert split_frames(a + b[:-3]) == [a, b[:-3]]  # a torn frame stays as it was recorded
+    assert split_frames(a + b"xyz") == [a, b"xyz"]
+    assert split_frames(b"") == []

@@ -37,7 +37,10 @@ def _tick(sink: SampleWriter, mav, vid: int, k: int) -> None:
     )
     sink.write(now, f"fleet/t/vessel/{vid}/mavlink/to_hull", cmd.pack(mav))
     state = mp.HullState(t, k * 1.0, 2.0, 0.0, 0.5, 0.0, 0.0)
-    sink.write(now, f"fleet/t/vessel/{vid}/mavlink/from_hull", mp.encode_odometry(mav, state).pack(mav))
+    status = mp.encode_actuator_status(mav, t, np.array([10.0, 20.0]), np.array([0.1, 0.2]), LIMITS)
+    # the hull's report is one datagram of two frames, and the agent taps it as one sample
+    report = mp.encode_odometry(mav, state).pack(mav) + status.pack(mav)
+    sink.write(now, f"fleet/t/vessel/{vid}/mavlink/from_hull", report)
 
 
 def _write(path: Path, ticks: int, flush_interval_s: float = 0.0) -> SampleWriter:
@@ -75,9 +78,10 @@ def test_each_kind_of_sample_gets_its_channel_schema_and_times(tmp_path):
         f"{base}/mavlink/to_hull/HIL_ACTUATOR_CONTROLS": 20,
         f"{base}/mavlink/from_hull": 20,
         f"{base}/mavlink/from_hull/ODOMETRY": 20,
+        f"{base}/mavlink/from_hull/ACTUATOR_OUTPUT_STATUS": 20,
         "fleet/t/clock": 1,
     }
-    assert sink.stats.written == 121 and sink.stats.undecodable == 0
+    assert sink.stats.written == 141 and sink.stats.undecodable == 0
     assert read_metadata(path)["run"] == {"scenario": "unit"}
 
 
@@ -124,7 +128,7 @@ def test_a_torn_file_is_readable_to_its_last_chunk_and_recovers(tmp_path):
     counts = Counter(c.topic for c, _s, _m in iter_messages(torn))
     assert counts["fleet/t/vessel/1/state"] == 50 and counts["fleet/t/vessel/1/diag"] == 50
     out = recover(torn)
-    assert out["messages"] == sum(counts.values()) == 300
+    assert out["messages"] == sum(counts.values()) == 350  # 50 ticks of seven channels
     recovered = Path(out["out"])
     assert has_summary(recovered) and read_metadata(recovered)["run"] == {"scenario": "unit"}
     assert subprocess.run([RERUN, "mcap", "check", str(recovered)], capture_output=True).returncode == 0
@@ -136,8 +140,8 @@ def test_tlog_export_is_read_by_mavlogdump(tmp_path):
     path = tmp_path / "r.mcap"
     _write(path, 25).writer.close()
     tlog = tmp_path / "v1.tlog"
-    assert export_tlog(path, 1, tlog) == {"to_hull": 25, "from_hull": 25}
-    assert mavlogdump_types(tlog) == {"HIL_ACTUATOR_CONTROLS": 25, "ODOMETRY": 25}
+    assert export_tlog(path, 1, tlog) == {"to_hull": 25, "from_hull": 50}  # frames: a report sample holds two
+    assert mavlogdump_types(tlog) == {"HIL_ACTUATOR_CONTROLS": 25, "ODOMETRY": 25, "ACTUATOR_OUTPUT_STATUS": 25}
     with pytest.raises(LookupError):
         export_tlog(path, 7, tmp_path / "none.tlog")
 

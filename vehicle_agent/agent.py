@@ -154,7 +154,6 @@ def run_agent(
                 )
                 node.published[f"mavlink/{direction}"] = 0
             mav.set_send_callback(lambda msg: node.publish("mavlink/to_hull", msg.get_msgbuf()))
-            conn.message_hooks.append(lambda _conn, msg: node.publish("mavlink/from_hull", bytes(msg.get_msgbuf())))
         start_sub = session.declare_subscriber(clock_key(cfg.fleet), zenoh.handlers.RingChannel(16))
         node.started = not wait_start  # under fleet up: command only after the fleet-wide start
         held_start = None
@@ -172,6 +171,8 @@ def run_agent(
             conn,
             {"ODOMETRY", "HEARTBEAT", "ACTUATOR_OUTPUT_STATUS"},
             RateLimitedLog(LOGGER, f"vehicle-agent {cfg.id} MAVLink"),
+            # the hull's report (ODOMETRY and ACTUATOR_OUTPUT_STATUS in one datagram) is one tap sample
+            tap=(lambda frames: node.publish("mavlink/from_hull", frames)) if mavlink_tap else None,
         )
         frames: deque = deque()
 

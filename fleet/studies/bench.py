@@ -471,8 +471,10 @@ def _bare_timing(results: list[dict]) -> dict[str, float]:
 def _recorded_payloads(mcap: Path, fleet: str, vid: int = 1) -> dict[str, object]:
     """One tick's bytes of vessel ``vid`` in a recording, as hex for the skeleton (fleet.studies.floor):
     its newest diagnostics record, its newest command frame (HIL_ACTUATOR_CONTROLS) and report frames
-    (ODOMETRY, ACTUATOR_OUTPUT_STATUS) as the taps carried them, and those as the two datagrams."""
+    (ODOMETRY, ACTUATOR_OUTPUT_STATUS) as the taps carried them (the report is one sample, as it is
+    one datagram), and those as the two datagrams."""
     from recordings.mcap_file import iter_messages
+    from recordings.tlog import split_frames
 
     base = f"fleet/{fleet}/vessel/{vid}/"
     newest: dict[str, bytes] = {}
@@ -481,10 +483,13 @@ def _recorded_payloads(mcap: Path, fleet: str, vid: int = 1) -> dict[str, object
         data = bytes(message.data)
         if kind == "diag":
             newest["diag"] = data
-        elif kind in ("mavlink/to_hull", "mavlink/from_hull") and len(data) > 10 and data[0] == 0xFD:
-            msg_id = int.from_bytes(data[7:10], "little")  # MAVLink 2: the id after the header's six bytes
-            if msg_id in (93, 331, 375):  # HIL_ACTUATOR_CONTROLS, ODOMETRY, ACTUATOR_OUTPUT_STATUS
-                newest[str(msg_id)] = data
+        elif kind in ("mavlink/to_hull", "mavlink/from_hull"):
+            for frame in split_frames(data):
+                if len(frame) <= 10 or frame[0] != 0xFD:
+                    continue
+                msg_id = int.from_bytes(frame[7:10], "little")  # MAVLink 2: the id after the header's six bytes
+                if msg_id in (93, 331, 375):  # HIL_ACTUATOR_CONTROLS, ODOMETRY, ACTUATOR_OUTPUT_STATUS
+                    newest[str(msg_id)] = frame
     missing = [k for k in ("diag", "93", "331", "375") if k not in newest]
     if missing:
         raise ValueError(f"{mcap}: no {', '.join(missing)} of vessel {vid} to build the skeleton's payloads from")
@@ -493,8 +498,7 @@ def _recorded_payloads(mcap: Path, fleet: str, vid: int = 1) -> dict[str, object
         "diag": newest["diag"].hex(),
         "taps": [
             ["to_hull", newest["93"].hex()],
-            ["from_hull", newest["331"].hex()],
-            ["from_hull", newest["375"].hex()],
+            ["from_hull", report.hex()],
         ],
         "command": newest["93"].hex(),
         "report": report.hex(),
