@@ -50,4 +50,3 @@ system_id = int_in(1, 255)  # MAVLink system ids
 port = int_in(1, 65535)
 count = int_in(1, 1_000_000)
 seed = int_in(0, 2**63 - 1)
-nice_increment = int_in(0, 19)  # os.nice: how much lower a process's CPU priority goes

@@ -37,7 +37,6 @@ from __future__ import annotations
 import base64
 import json
 import math
-import os
 import platform
 import socket
 import time
@@ -111,7 +110,6 @@ class RecorderStats:
     foxglove_written: int = 0  # messages on the Foxglove channels (recordings.foxglove), within ``written``
     foxglove_errors: int = 0  # records the Foxglove messages could not be made from (the record is kept)
     cpu_s: float = 0.0  # CPU time of the recorder process while it recorded (user and system)
-    nice: int = 0  # the process's niceness: fleet up's recorder yields the CPU to the vessels (fleet record --nice)
 
 
 def run_metadata_base() -> dict[str, str]:
@@ -415,7 +413,6 @@ def record(
             foxglove_live.declare(topic, schema)
     sink = SampleWriter(writer, fleet, on_record, foxglove=channels, foxglove_live=foxglove_live)
     stats = sink.stats
-    stats.nice = os.nice(0)  # os.nice(0) says the niceness without changing it
     started = time.monotonic()
     last_report = started
     link = None

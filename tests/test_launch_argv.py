@@ -73,7 +73,6 @@ def test_router_and_recorder_argv():
     assert rec.zenoh_connect == ["tcp/127.0.0.1:7447"] and rec.zenoh_credentials_file == Path("/c")
     assert rec.rerun_url.startswith("rerun+http") and not rec.rerun and rec.quiet
     assert rec.foxglove == "127.0.0.1:8765" and not rec.no_foxglove_channels
-    assert rec.nice == argv.RECORDER_NICE > 0  # fleet up's recorder yields the CPU to the vessels
 
 
 def test_free_port_never_gives_out_a_port_twice_before_its_child_can_bind_it():

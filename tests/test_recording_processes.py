@@ -23,7 +23,6 @@ from helpers import BIN, leftovers, mavlogdump_types, short_scenario
 
 from bridge import diagnostics
 from bridge.clock import parse_clock
-from fleet.launch.argv import RECORDER_NICE
 from fleet.launch.launcher import free_port, run_fleet, wait_for_tcp
 from fleet.options import RunOptions
 from fleet.results.metrics import summarize
@@ -99,7 +98,6 @@ def test_recording_holds_exactly_what_the_run_sent(recorded):
     stats = meta["recorder"]
     assert stats["dropped"] == "0" and stats["undecodable"] == "0"
     assert int(stats["written"]) == sum(counts.values())
-    assert int(stats["nice"]) == min(19, os.nice(0) + RECORDER_NICE)  # it yielded the CPU to the vessels
     check = subprocess.run([RERUN, "mcap", "check", str(path)], capture_output=True, text=True)
     assert check.returncode == 0, check.stdout + check.stderr
 

@@ -43,14 +43,6 @@ def register(sub) -> None:
         action="store_true",
         help="write only the project's own channels, not Foxglove's LocationFix, FrameTransform and SceneUpdate",
     )
-    rec.add_argument(
-        "--nice",
-        type=arguments.nice_increment,
-        default=0,
-        metavar="N",
-        help="lower this process's CPU priority by N (0-19) so that on a loaded host the vessels' processes are "
-        "served first; Zenoh's queue holds the samples meanwhile (fleet up passes 5)",
-    )
     rec.add_argument("--quiet", action="store_true", help="no progress lines")
 
     replay = sub.add_parser(
@@ -110,10 +102,6 @@ def run_record(args: argparse.Namespace) -> int:
 
     if not args.zenoh_connect and not args.zenoh_listen:
         raise ConfigError("fleet record: give --zenoh-connect ROUTER (or --zenoh-listen for peer mode)")
-    if args.nice:
-        import os
-
-        os.nice(args.nice)  # before Zenoh starts its threads: they inherit it
     try:
         metadata = load_metadata_file(args.metadata_file) if args.metadata_file else {"run": run_metadata_base()}
     except (OSError, ValueError) as exc:

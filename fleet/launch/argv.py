@@ -38,12 +38,6 @@ def router_argv(python: str, listen: str, pid_file: Path, auth_file: Path) -> li
     ]
 
 
-# The recorder is in no vessel's data path, and Zenoh queues its samples (QUEUE_LIMIT) while it
-# waits: on a host with no CPU to spare the agents, hulls and router go first (docs/design.md
-# "The recorder yields the CPU").
-RECORDER_NICE = 5
-
-
 @dataclass(frozen=True)
 class RecorderOptions:
     """What the recorder writes besides the project's channels and what it serves while the run
@@ -93,8 +87,6 @@ def recorder_argv(
         "--exit-with-parent",
         str(os.getpid()),  # the launcher: a child that starts after it died still notices
         "--quiet",
-        "--nice",
-        str(RECORDER_NICE),
         "--zenoh-credentials-file",
         str(credentials_file),
     ]

@@ -513,7 +513,6 @@ def bench_skeleton(n: int, seconds: float, recording_dir: Path, fleet: str, tmp:
     import socket
     import subprocess
 
-    from fleet.launch.argv import RECORDER_NICE
     from fleet.launch.launcher import free_port, tick_phases, wait_for_tcp
     from fleet.studies.floor import PERIOD_S as FLOOR_PERIOD_S
 
@@ -541,8 +540,7 @@ def bench_skeleton(n: int, seconds: float, recording_dir: Path, fleet: str, tmp:
                                       "--out", str(tmp / f"{name}.mcap"),
                                       "--metadata-file", str(recording_dir / "recording-metadata.json"),
                                       "--attach", str(recording_dir / "scenario.toml"), "--ready-file", str(ready),
-                                      "--exit-with-parent", str(os.getpid()), "--quiet",
-                                      "--nice", str(RECORDER_NICE)])  # fmt: skip
+                                      "--exit-with-parent", str(os.getpid()), "--quiet"])  # fmt: skip
         deadline = time.monotonic() + 60
         while not ready.exists():
             if recorder.poll() is not None or time.monotonic() > deadline:
