@@ -86,7 +86,12 @@ JSON_SCHEMA = {
 
 
 def _floats(values) -> list[float]:
-    return [float(v) for v in values]
+    # numpy's tolist makes the Python floats float() would, without a numpy scalar for each
+    return np.asarray(values, dtype=float).tolist()
+
+
+def _bools(values) -> list[bool]:
+    return np.asarray(values, dtype=bool).tolist()
 
 
 def encode_tick(
@@ -123,12 +128,12 @@ def encode_tick(
                 "iterations": a.iterations,
                 "h": _floats(a.h),
                 "slack": _floats(a.slack),
-                "row_active": [bool(v) for v in a.active],
+                "row_active": _bools(a.active),
             }
         )
         if getattr(out, "lost", None) is not None:  # the silent-peer rule runs
             record["holding"] = bool(out.holding)
-            record["lost"] = [bool(v) for v in out.lost]
+            record["lost"] = _bools(out.lost)
     return json.dumps(record).encode()
 
 

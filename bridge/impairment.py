@@ -400,6 +400,8 @@ class ImpairedChannel:
 
     def due(self, now: float) -> list[Any]:
         """Messages whose time has come, in the order they arrive."""
+        if not self._queue:
+            return []
         out = []
         while self._queue and self._queue[0][0] <= now + _EPS_S:
             out.append(heapq.heappop(self._queue)[2])

@@ -120,7 +120,8 @@ def decode_state(payload: bytes | bytearray | memoryview) -> VesselState:
     version, _, vid, seq, stamp, north, east, vn, ve = _LAYOUT.unpack(bytes(payload))
     if version != VERSION:
         raise StateDecodeError("version", f"VesselState version {version}, this build reads {VERSION}")
-    if not all(math.isfinite(v) for v in (stamp, north, east, vn, ve)):
+    finite = math.isfinite
+    if not (finite(stamp) and finite(north) and finite(east) and finite(vn) and finite(ve)):
         raise StateDecodeError("non_finite", "VesselState with a non-finite field")
     if (why := _out_of_range(stamp, north, east, vn, ve)) is not None:
         raise StateDecodeError("out_of_range", f"VesselState {why}")

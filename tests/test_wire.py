@@ -383,3 +383,67 @@ def test_packed_frames_are_pymavlinks_byte_for_byte(signed):
     frames = mp.parse_frames(b"".join(ours.file.writes[-2:]), reader)
     assert [m.get_type() for m in frames] == ["HIL_ACTUATOR_CONTROLS", "ODOMETRY", "ACTUATOR_OUTPUT_STATUS"]
     assert all(getattr(m, "_signed", False) == signed for m in frames)
+
+
+def test_the_diagnostics_lists_are_what_a_float_per_value_made():
+    """encode_tick turns arrays into JSON lists with numpy's tolist; the bytes are those of the
+    float()/bool() per value it used to make, for float64, float32, integer, non-finite and empty
+    arrays, lists and tuples."""
+    import json
+    from types import SimpleNamespace
+
+    from bridge import diagnostics
+
+    def reference(t, x, u, out, peers, ref):
+        a = out.allocation
+        record = {"t": t, "x": [float(v) for v in x], "u": [float(v) for v in u], "done": False, "late": False}
+        record["eta_ref"] = [float(v) for v in ref]
+        record["peers"] = list(peers[0])
+        record["peer_age_s"] = [float(v) for v in peers[1]]
+        record.update(
+            {
+                "tau_d": [float(v) for v in out.tau_d],
+                "status": a.status.value,
+                "active": bool(a.any_active),
+                "min_h": float(np.min(a.h)) if a.h.size else None,
+                "max_slack": float(np.max(a.slack)) if a.slack.size else 0.0,
+                "solver_time_us": a.solver_time_s * 1e6,
+                "iterations": a.iterations,
+                "h": [float(v) for v in a.h],
+                "slack": [float(v) for v in a.slack],
+                "row_active": [bool(v) for v in a.active],
+                "holding": bool(out.holding),
+                "lost": [bool(v) for v in out.lost],
+            }
+        )
+        return json.dumps(record).encode()
+
+    from vehicle_agent.core.allocation import AllocationStatus
+
+    rng = np.random.default_rng(5)
+    kinds = [
+        lambda n: rng.normal(size=n) * 10.0 ** rng.integers(-12, 12),
+        lambda n: rng.normal(size=n).astype(np.float32),
+        lambda n: rng.integers(-5, 5, size=n),
+        lambda n: np.array([np.nan, np.inf, -np.inf, -0.0, 5e-324, 1e308][:n]),
+        lambda n: list(rng.normal(size=n)),
+        lambda n: tuple(rng.normal(size=n)),
+    ]
+    for case in range(600):
+        n = int(rng.integers(0, 7))
+        kind = kinds[case % len(kinds)]
+        alloc = SimpleNamespace(
+            status=list(AllocationStatus)[case % len(AllocationStatus)],
+            any_active=bool(case % 2),
+            h=np.asarray(kind(n), dtype=float),
+            slack=np.abs(np.asarray(kind(n), dtype=float)),
+            solver_time_s=float(rng.random()) * 1e-3,
+            iterations=int(rng.integers(0, 200)),
+            active=rng.random(n) < 0.5,
+        )
+        out = SimpleNamespace(allocation=alloc, tau_d=kind(3), lost=list(rng.random(n) < 0.5), holding=bool(case % 3))
+        x, u, ref = kind(6), kind(4), kind(3)
+        peers = (list(range(n)), kind(n))
+        t = float(rng.random()) * 100.0
+        got = diagnostics.encode_tick(t, x, u, out, peers=peers, reference=ref)
+        assert got == reference(t, x, u, out, peers, ref), case

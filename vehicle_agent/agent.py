@@ -125,7 +125,8 @@ def run_agent(
         # time is taken when the sample arrives, not when the loop gets round to it.
         # one queue per key, so that a peer that floods us pushes out only its own states
         inboxes: dict[str, deque[tuple[float, bytes]]] = {}
-        arrived = threading.Event()  # set by every peer sample: lockstep waits on it, not on a timer
+        arrived = threading.Event()  # set by every peer sample in lockstep, which waits on it, not on a timer
+        lockstep = clock.lockstep
 
         def on_sample(sample) -> None:
             with prof.part("peer callback"):
@@ -143,7 +144,8 @@ def run_agent(
                 box.popleft()
                 node.counters.inbox_overflow += 1
             box.append((time.monotonic(), sample.payload.to_bytes()))
-            arrived.set()
+            if lockstep:  # only the lockstep wait listens for it (an Event's set takes a lock)
+                arrived.set()
 
         # not our own puts (the session would hand them back): one callback fewer per tick
         sub = session.declare_subscriber(all_states_key(cfg.fleet), on_sample, allowed_origin=zenoh.Locality.REMOTE)

@@ -100,6 +100,8 @@ LOGGER = "vehicle_agent"  # the logger of every agent line (bridge.process.setup
 
 # verdicts of the peer table that are worth a (rate-limited) line when a delivered state gets them
 _LOUD_ON_DELIVERY = {Verdict.FUTURE, Verdict.STALE, Verdict.CONFLICT, Verdict.OLDER, Verdict.DUPLICATE}
+_DELIVERED = {v: f"delivered:{v.value}" for v in Verdict}  # each delivered state's tally, made once
+_KEY_CACHE = 1024  # peer keys whose vessel id an agent remembers (the agent queues at most as many keys)
 
 
 class AgentNode:
@@ -152,6 +154,7 @@ class AgentNode:
         # (whose counters tell lost and delivered) and, once delivered, the peer table's verdict
         # as "delivered:<verdict>"
         self.peer_inputs: dict[int, dict[str, int]] = {pid: {"received": 0} for pid in cfg.peers}
+        self._key_ids: dict[str, int | None] = {}  # a sample's key and the vessel id in it
         # at most one line per kind of rejection every 10 s (whichever peer or frame caused it)
         self.rate_limited = RateLimitedLog(LOGGER, f"vehicle-agent {cfg.id}")
         self.latencies: list[float] = []  # realtime: wall seconds from a peer state's stamp to its arrival
@@ -194,15 +197,20 @@ class AgentNode:
     def on_peer_sample(self, key: str, payload: bytes, arrived: float) -> None:
         """One sample under a state key: into the peer's link, or refused and counted."""
         cfg = self.cfg
-        pid = vessel_id_from_key(key)
+        pid = self._key_ids.get(key, -1)
+        if pid == -1:
+            pid = vessel_id_from_key(key)
+            if len(self._key_ids) < _KEY_CACHE:
+                self._key_ids[key] = pid
         if pid == cfg.id:
             self.counters.own_key += 1  # our own states (and whatever else a holder of our credentials says)
             return
-        if pid not in cfg.peers:
+        row = self.peer_inputs.get(pid)  # the expected peers' rows (a dict: no scan of cfg.peers)
+        if row is None:
             self.counters.peer_unknown_id += 1
             self.rate_limited("unknown_id", f"a sample under {key}, not a peer of this vessel")
             return
-        self._tally(pid, "received")
+        row["received"] += 1
         try:
             peer_state = decode_state(payload)
         except StateDecodeError as exc:
@@ -231,7 +239,7 @@ class AgentNode:
         if self.steps is not None and round(peer_state.stamp_s / self.period) >= self.steps:
             self._tally(pid, "after_end")  # the run's last instant: no command follows it (its arrival is a race)
             return
-        self._tally(pid, "offered")
+        row["offered"] = row.get("offered", 0) + 1
         if self.clock.lockstep:
             self.arrivals.add(pid, peer_state.stamp_s)
             self.links[pid].offer(peer_state.stamp_s, peer_state.stamp_s, peer_state)  # sim time
@@ -247,7 +255,7 @@ class AgentNode:
         for link in self.links.values():
             for peer_state in link.due(now_link):
                 verdict = self.peers.add(peer_state, now_s)
-                self._tally(peer_state.id, f"delivered:{verdict.value}")
+                self._tally(peer_state.id, _DELIVERED[verdict])
                 if verdict in _LOUD_ON_DELIVERY:
                     stamp = peer_state.stamp_s
                     self.rate_limited(

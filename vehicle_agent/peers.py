@@ -73,7 +73,11 @@ class PeerCounters:
     restarts: int = 0
 
     def count(self, verdict: Verdict) -> None:
-        setattr(self, verdict.value, getattr(self, verdict.value) + 1)
+        name = _FIELD[verdict]
+        setattr(self, name, getattr(self, name) + 1)
+
+
+_FIELD = {v: v.value for v in Verdict}  # a StrEnum's .value is a property: looked up once here
 
 
 @dataclass
