@@ -363,3 +363,39 @@ def test_split_frames_cuts_at_the_headers_and_keeps_a_torn_rest():
     assert split_frames(a + b[:-3]) == [a, b[:-3]]  # a torn frame stays as it was recorded
     assert split_frames(a + b"xyz") == [a, b"xyz"]
     assert split_frames(b"") == []
+
+
+def test_a_stream_endpoint_taps_and_judges_each_frame():
+    """TCP has no datagrams: each frame pymavlink parses gets its own verdict and tap sample."""
+    from pymavlink import mavutil
+
+    from bridge import mavlink_pack
+    from bridge import mavlink_profile as mp
+
+    probe = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()
+    server = mavutil.mavlink_connection(f"tcpin:127.0.0.1:{port}", source_system=1, dialect="common")
+    client = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=201, dialect="common")
+    tapped: list[bytes] = []
+    reader = MavlinkInput(client, {"ODOMETRY"}, RateLimitedLog(lambda line: None, "test"), tap=tapped.append)
+    limits = mp.ThrustLimits(-350.0, 500.0)
+    try:
+        deadline = time.monotonic() + 5.0
+        while server.port is None:  # pymavlink's TCP server accepts in recv
+            assert time.monotonic() < deadline, "the TCP connection was never accepted"
+            server.recv()
+        state = mp.HullState(0.5, 1.0, 2.0, 0.3, 0.4, 0.0, 0.01)
+        odometry, status = mavlink_pack.report_frames(server.mav, state, [10.0, 20.0], [0.1, -0.2], limits)
+        frames = []
+        server.write(odometry + status)
+        while reader.counts["frames"] < 2:
+            assert time.monotonic() < deadline, "the two frames never came over TCP"
+            frames += reader.poll(0.2)
+        assert [m.get_type() for m in frames] == ["ODOMETRY"]
+        assert tapped == [odometry]  # the status frame is of a type this reader does not take
+        assert reader.counts["accepted"] == 1 and reader.counts["unwanted"] == 1
+    finally:
+        client.close()
+        server.close()
