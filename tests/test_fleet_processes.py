@@ -242,6 +242,10 @@ def test_realtime_fleet_is_safe_and_reports_deadline_misses(tmp_path):
     # fleet up received; the second can fall short only by records that never reached it
     counted = sum(final["counters"]["deadline_misses"] for final in run.final.values())
     assert run.deadline_misses <= counted <= run.deadline_misses + run.carried_ticks
+    # the hulls' clocks start together: each first command went out at its start instant (it is
+    # computed ahead of it), not a controller step later; 0.3-1.8 ms measured with 16 vessels at 1x
+    late_starts = [final["counters"]["start_late_us"] for final in run.final.values()]
+    assert len(late_starts) == 4 and max(late_starts) < 20_000, late_starts
     assert run.carried_ticks < 0.2 * run.result.x.shape[0] * 4
     # what fleet up says of the timing: the same misses, over the records it holds, and every
     # agent measured its peers' states on arrival

@@ -159,6 +159,7 @@ def run_agent(
         start_sub = session.declare_subscriber(clock_key(cfg.fleet), zenoh.handlers.RingChannel(16))
         node.started = not wait_start  # under fleet up: command only after the fleet-wide start
         held_start = None
+        send_at: float | None = None  # realtime: the system time the fleet-wide start's first command goes out
         next_beat = 0.0
 
         def drain() -> None:
@@ -245,11 +246,17 @@ def run_agent(
                             # the fleet starts together, not when each agent notices; a hull whose
                             # t_0 has a phase (plant.config) starts that much later on the same clock
                             phase = 0.0 if held_start is None else clock.period_wall(held_start.sim_time_s)
-                            _sleep_until(start_at + phase)
+                            send_at = start_at + phase
+                            if clock.lockstep or held_start is None:
+                                _sleep_until(send_at)
+                                send_at = None
                             node.started = True
                 if node.started and held_start is not None:
-                    # the fleet-wide start: act at once on the t_0 state already in hand, so every
-                    # hull's clock starts within milliseconds of the others
+                    # the fleet-wide start, on the t_0 state already in hand. In realtime the first
+                    # command is computed now and sent at the start instant: its hull's clock starts
+                    # when it arrives, so the time the controller took would shift that hull's clock
+                    # against the others (by up to 46 ms in a 16-vessel start, docs/results.md).
+                    # The tick counts as taken at the start instant, where the own clock is anchored.
                     hull_state, held_start = held_start, None
                 else:
                     msg = next_frame(wait_s(next_beat))
@@ -269,7 +276,8 @@ def run_agent(
                         node.counters.skipped_states += len(due) - 1
                         hull_state = max(due, key=lambda s: mp.time_usec(s.sim_time_s))
                 with prof.part("own state"):
-                    tick = node.on_own_state(hull_state, time.monotonic())
+                    taken = time.monotonic() if send_at is None else _monotonic_at(send_at)
+                    tick = node.on_own_state(hull_state, taken)
                 if tick is None:
                     continue
                 prof.tick()
@@ -311,7 +319,14 @@ def run_agent(
                     if missing := node.missing_peers(tick.t):
                         node.go_on_without(missing, tick.t)
                     node.deliver(tick.t, tick.t)
-                send(node.act(tick))
+                command = node.act(tick)
+                if send_at is None:
+                    send(command)
+                else:  # the fleet-wide start's first command, computed ahead of its instant
+                    _sleep_until(send_at)
+                    send(command)
+                    node.counters.start_late_us = max(0, round((time.time() - send_at) * 1e6))
+                    send_at = None
         finally:
             sub.undeclare()
             start_sub.undeclare()
@@ -333,6 +348,11 @@ def _start_instant(payload: bytes) -> float | None:
     except ValueError:
         return None
     return at if math.isfinite(at) else None
+
+
+def _monotonic_at(unix_time: float) -> float:
+    """The monotonic clock's reading at ``unix_time`` (system time), as :func:`_sleep_until` bounds it."""
+    return time.monotonic() + min(10.0, max(0.0, unix_time - time.time()))
 
 
 def _sleep_until(unix_time: float) -> None:

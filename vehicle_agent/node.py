@@ -58,6 +58,7 @@ class AgentCounters:
     skipped_states: int = 0  # realtime: states overtaken by a newer one before we could act
     muted_states: int = 0  # own states not published: a silence fault (AgentConfig.silent)
     deaf_dropped: int = 0  # peer samples not listened to: a silence fault with behaviour brake
+    start_late_us: int = 0  # realtime: how long after its instant the fleet-wide start's first command went out
 
 
 class ArrivalLog:
