@@ -279,6 +279,7 @@ def run_agent(
                     taken = time.monotonic() if send_at is None else _monotonic_at(send_at)
                     tick = node.on_own_state(hull_state, taken)
                 if tick is None:
+                    send_at = None  # (never the start's t_0 state, which is always acted on)
                     continue
                 prof.tick()
                 if tick.final:
