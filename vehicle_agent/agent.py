@@ -352,13 +352,13 @@ def _start_instant(payload: bytes) -> float | None:
 
 
 def _monotonic_at(unix_time: float) -> float:
-    """The monotonic clock's reading at ``unix_time`` (system time), as :func:`_sleep_until` bounds it."""
+    """The monotonic clock's reading at ``unix_time`` (system time), at most 10 s ahead, never behind."""
     return time.monotonic() + min(10.0, max(0.0, unix_time - time.time()))
 
 
 def _sleep_until(unix_time: float) -> None:
     """Sleep to within about a millisecond of ``unix_time`` (at most 10 s, whatever the grant says)."""
-    deadline = time.monotonic() + min(10.0, max(0.0, unix_time - time.time()))
+    deadline = _monotonic_at(unix_time)
     while (left := deadline - time.monotonic()) > 0.002:
         time.sleep(left - 0.001)
     while time.monotonic() < deadline:
