@@ -342,24 +342,26 @@ class _ProcSampler:
         if self._thread is not None:
             self._thread.join()
 
-    def cpu_cores_between(self, t0: float, t1: float) -> float:
+    def _used(self, t0: float, t1: float) -> tuple[dict[int, float], float] | None:
+        """CPU seconds of each pid between the first and last samples in [t0, t1], and that span."""
         inside = [(t, s) for t, s in self.samples if t0 <= t <= t1]
         if len(inside) < 2:
-            return float("nan")
+            return None
         (ta, a), (tb, b) = inside[0], inside[-1]
-        used = sum(b[p][0] - a[p][0] for p in b if p in a)
-        return used / (tb - ta)
+        return {p: b[p][0] - a[p][0] for p in b if p in a}, tb - ta
+
+    def cpu_cores_between(self, t0: float, t1: float) -> float:
+        used = self._used(t0, t1)
+        return float("nan") if used is None else sum(used[0].values()) / used[1]
 
     def cpu_cores_by(self, t0: float, t1: float, roles: dict[int, str]) -> dict[str, float]:
         """:meth:`cpu_cores_between`, summed by the role of each pid."""
-        inside = [(t, s) for t, s in self.samples if t0 <= t <= t1]
-        if len(inside) < 2:
+        used = self._used(t0, t1)
+        if used is None:
             return {}
-        (ta, a), (tb, b) = inside[0], inside[-1]
         out: dict[str, float] = {}
-        for pid in b:
-            if pid in a:
-                out[roles[pid]] = out.get(roles[pid], 0.0) + (b[pid][0] - a[pid][0]) / (tb - ta)
+        for pid, seconds in used[0].items():
+            out[roles[pid]] = out.get(roles[pid], 0.0) + seconds / used[1]
         return out
 
     def rss_mb(self) -> list[float]:
