@@ -2,7 +2,24 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+
+# A hull's control instants are t_k = k T + phase with 0 <= phase < T (fleet up spreads the
+# phases over the period, docs/design.md "Tick phases"), so a stamp belongs to the instant at or
+# just before it: floor, not round. The slack, a millionth of a period, keeps a stamp that the
+# arithmetic of k T left a few ulps short of k T in step k; a phase must stay below T less it.
+STEP_SLACK = 1e-6
+
+
+def step_of(t_s: float, period_s: float) -> int:
+    """The control step k of a stamp t_s = k T + phase (0 <= phase < T (1 - STEP_SLACK))."""
+    return math.floor(t_s / period_s + STEP_SLACK)
+
+
+def phase_fits(phase_s: float, period_s: float) -> bool:
+    """Whether a tick phase leaves :func:`step_of` naming its stamps' steps."""
+    return math.isfinite(phase_s) and 0.0 <= phase_s < period_s * (1.0 - 2.0 * STEP_SLACK)
 
 
 @dataclass(frozen=True)

@@ -44,6 +44,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
 
+from .clock import step_of
 from .config import ConfigError, from_mapping
 
 KINDS = ("peer", "to_hull", "from_hull")
@@ -373,7 +374,7 @@ class ImpairedChannel:
 
     def offer(self, stamp_s: float, now: float, item: Any) -> bool:
         """Hand a message to the link; False if it was lost. Receivers drop repeats before this."""
-        step = round(stamp_s / self.period_s)
+        step = step_of(stamp_s, self.period_s)
         self.counters.offered += 1
         spec = self.spec
         if self._null:

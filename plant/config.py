@@ -15,8 +15,8 @@ Example (``fleet plant-config crossing-milliampere --id 2`` prints one):
     east_n = 0.0
 
 ``phase_s`` (default 0) shifts the hull's control instants to t_k = k T + phase_s on the
-fleet's clock: ``fleet up`` in realtime gives each vessel its own phase within the first half of
-the period, so that the hulls and agents of a fleet do not all wake at one instant
+fleet's clock: ``fleet up`` in realtime gives each vessel its own phase within the period, so
+that the hulls and agents of a fleet do not all wake at one instant
 (docs/design.md "Tick phases").
 
 ``[resume]`` (written by ``fleet up`` when it starts a hull again after its SITL died) starts
@@ -39,6 +39,7 @@ from pathlib import Path
 import numpy as np
 import tomli_w
 
+from bridge.clock import phase_fits
 from bridge.config import from_mapping, load_toml
 from vessel_models.loader import load_model
 from vessel_models.model import VesselModel
@@ -94,9 +95,9 @@ class PlantConfig:
         ratio = self.control_period_s / self.physics_step_s
         if abs(ratio - round(ratio)) > 1e-9 or ratio > 1000:
             raise ValueError("physics_step_s must divide control_period_s (into at most 1000 steps)")
-        if not (math.isfinite(self.phase_s) and 0.0 <= self.phase_s < self.control_period_s / 2):
-            # below half a period, round(t / T) still names the instant's step everywhere
-            raise ValueError("phase_s must be >= 0 and less than half of control_period_s")
+        if not phase_fits(self.phase_s, self.control_period_s):
+            # within the period, bridge.clock.step_of names each stamp's step everywhere
+            raise ValueError("phase_s must be >= 0 and less than control_period_s")
 
     def model(self) -> VesselModel:
         return load_model(self.vessel).model

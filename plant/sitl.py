@@ -31,7 +31,7 @@ import numpy as np
 from bridge import arguments, mavlink_pack, options, signing
 from bridge import impairment as impairment_cli
 from bridge import mavlink_profile as mp
-from bridge.clock import Clock, parse_clock
+from bridge.clock import Clock, parse_clock, step_of
 from bridge.impairment import ImpairmentConfig
 from bridge.mavlink_input import BURST, MavlinkInput
 from bridge.process import RateLimitedLog, StopFlag, orphan_check, profiled, setup_logging, stop_flag
@@ -214,7 +214,7 @@ def read_trajectory(path: Path, n_inputs: int, period_s: float) -> dict[int, tup
             continue
         if len(values) != 7 + n_inputs or not all(math.isfinite(v) for v in values):
             continue
-        out[round(values[0] / period_s)] = (np.array(values[1:7]), np.array(values[7:]))
+        out[step_of(values[0], period_s)] = (np.array(values[1:7]), np.array(values[7:]))
     return out
 
 
@@ -233,7 +233,7 @@ def resume(
     nothing while it has no odometry), and return the monotonic instant that period ends (the
     hull then runs on the fleet's clock at once). None: wait for a command, as at the start."""
     hull.x = tuple(float(v) for v in state.state)
-    hull.step = round(state.time_s / hull.period_s)
+    hull.step = step_of(state.time_s, hull.period_s)
     if clock.lockstep or state.fleet_start_unix is None:
         return None
     period_wall = clock.period_wall(hull.period_s)

@@ -32,6 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
+from bridge.clock import step_of
+
 from .mcap_file import iter_payloads, message_count, read_metadata
 
 STATUS_CODE = {"solved": 0, "relaxed": 1, "inaccurate": 2, "failed": 3, "invalid_input": 4, "waiting": 5}
@@ -110,7 +112,7 @@ def state_instant(
     phases of their own) is carried back to k T by its velocity; without it, the stamp in us."""
     if period_s is None:
         return round(t * 1e6), t, (north, east)
-    k = round(t / period_s)
+    k = step_of(t, period_s)
     ahead = t - k * period_s
     if abs(ahead) > 1e-6 and all(isinstance(v, (int, float)) and math.isfinite(v) for v in (v_north, v_east)):
         north, east = north - ahead * v_north, east - ahead * v_east

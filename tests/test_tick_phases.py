@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from bridge.clock import parse_clock
+from bridge.clock import parse_clock, phase_fits, step_of
 from fleet.launch.launcher import on_grid, tick_phases
 from fleet.scenario import load_scenario
 from plant.config import PlantConfig, Resume, StartPose, load_plant_config, plant_config_toml
@@ -18,13 +18,27 @@ def _hull(phase_s=0.0):
     return Hull(load_model("milliampere").model, np.zeros(6), 0.1, 0.05, phase_s=phase_s)
 
 
-def test_the_phases_spread_over_the_first_half_period_in_whole_microseconds():
+def test_the_phases_spread_over_the_whole_period_in_whole_microseconds():
     phases = tick_phases((3, 1, 7, 2), 0.1)
     assert list(phases) == [3, 1, 7, 2]
-    assert list(phases.values()) == [0.0, 0.0125, 0.025, 0.0375]
+    assert list(phases.values()) == [0.0, 0.025, 0.05, 0.075]
     assert all(round(p * 1e6) == p * 1e6 for p in tick_phases(tuple(range(1, 17)), 0.1).values())
-    assert max(tick_phases(tuple(range(1, 33)), 0.1).values()) < 0.05
+    assert max(tick_phases(tuple(range(1, 33)), 0.1).values()) == pytest.approx(0.096875)
+    assert all(phase_fits(p, 0.1) for p in tick_phases(tuple(range(1, 1001)), 0.1).values())
     assert set(tick_phases((1, 2, 3), 0.1, spread=False).values()) == {0.0}
+
+
+@pytest.mark.parametrize("T", [0.1, 0.05, 0.2, 1.0 / 3.0])
+def test_a_stamp_names_its_instants_step_at_any_phase_within_the_period(T):
+    # a stamp k T + phase is step k for every phase in [0, T), also when k T lands a few ulps
+    # short (as a sum of periods does); the phases fleet up hands out are all in that range
+    for k in (0, 1, 7, 599, 10_000, 123_456):
+        for phase in (0.0, 1e-6, 0.3 * T, 0.5 * T, 0.75 * T, T * (1 - 3e-6)):
+            assert step_of(k * T + phase, T) == k, (k, phase)
+        assert step_of(math.fsum([T] * k) if k < 1000 else k * T, T) == k
+        assert step_of(np.nextafter(k * T, -1.0), T) == k  # one ulp short of the instant
+    assert step_of(0.7375, 0.1) == 7 and step_of(0.0375, 0.1) == 0
+    assert not phase_fits(0.1, 0.1) and not phase_fits(-1e-9, 0.1) and not phase_fits(math.nan, 0.1)
 
 
 def test_a_hull_with_a_phase_stamps_every_instant_with_it_and_steps_the_same():
@@ -35,16 +49,21 @@ def test_a_hull_with_a_phase_stamps_every_instant_with_it_and_steps_the_same():
         for _ in range(7):
             hull.advance()
     assert shifted.x == plain.x  # the physics does not depend on where the clock's origin is
-    assert shifted.time_s == pytest.approx(0.7375) and round(shifted.time_s / 0.1) == 7
+    assert shifted.time_s == pytest.approx(0.7375) and step_of(shifted.time_s, 0.1) == 7
+    late = _hull(0.0875)  # a phase past half the period: its stamps still name their own steps
+    for _ in range(7):
+        late.advance()
+    assert late.time_s == pytest.approx(0.7875) and step_of(late.time_s, 0.1) == 7
 
 
-def test_the_plant_config_carries_the_phase_and_refuses_one_of_half_a_period_or_more(tmp_path):
+def test_the_plant_config_carries_the_phase_and_refuses_one_outside_the_period(tmp_path):
     cfg = PlantConfig("milliampere", 2, StartPose(1.0, 2.0), phase_s=0.025)
     path = tmp_path / "hull.toml"
     path.write_text(plant_config_toml(cfg))
     assert load_plant_config(path).phase_s == 0.025
     assert load_scenario("crossing-milliampere").plant_config(1).phase_s == 0.0
-    for bad in (-0.01, 0.05, 0.2, math.nan):
+    assert PlantConfig("milliampere", 2, StartPose(1.0, 2.0), phase_s=0.096875).phase_s == 0.096875
+    for bad in (-0.01, 0.1, 0.2, math.nan):
         with pytest.raises(ValueError, match="phase_s"):
             PlantConfig("milliampere", 2, StartPose(1.0, 2.0), phase_s=bad)
 
@@ -58,6 +77,13 @@ def test_a_resumed_hull_with_a_phase_keeps_it_on_the_fleet_clock():
     next_tick = resume(hull, state, parse_clock("realtime:4"), now_unix=1017.01, now_mono=500.0)
     assert hull.step == 680 and hull.time_s == pytest.approx(68.03)
     assert next_tick == pytest.approx(500.0225)
+    # a phase past half the period: last seen at t = 60.08 s (step 600), and at t = 68.04 s the
+    # present period is step 679 (t = 67.98 s), whose successor is due at unix 1017.02
+    state = Resume(60.08, (10.0, 20.0, 0.5, 1.0, 0.0, 0.0), fleet_start_unix=1000.0, command=(150.0, 150.0, 0.2, 0.2))
+    hull = _hull(0.08)
+    next_tick = resume(hull, state, parse_clock("realtime:4"), now_unix=1017.01, now_mono=500.0)
+    assert hull.step == 679 and hull.time_s == pytest.approx(67.98)
+    assert next_tick == pytest.approx(500.01)
 
 
 def test_states_sampled_with_a_phase_are_carried_to_the_common_instants():
@@ -118,4 +144,8 @@ def test_the_live_separation_joins_the_states_of_one_step_across_phases():
     sep = json.loads(out[-1].data)
     # vessel 2 was at 30.15 m at t = 1.0: 20.15 m from vessel 1
     assert sep["t_s"] == pytest.approx(1.0) and sep["min_distance_m"] == pytest.approx(20.15, abs=1e-9)
+    ch.on_state(1, state(1, 1.1, 10.2, 2.0), 0)
+    sep = json.loads(ch.on_state(2, state(2, 1.1875, 29.5, -4.0), 0)[-1].data)  # 87.5 ms into the period
+    # vessel 2 was at 29.85 m at t = 1.1: 19.65 m from vessel 1
+    assert sep["t_s"] == pytest.approx(1.1) and sep["min_distance_m"] == pytest.approx(19.65, abs=1e-9)
     assert period_from_metadata({}) is None and period_from_metadata({"control_period_s": "nan"}) is None

@@ -30,7 +30,7 @@ import numpy as np
 
 from bridge import diagnostics
 from bridge import mavlink_profile as mp
-from bridge.clock import Clock
+from bridge.clock import Clock, step_of
 from bridge.impairment import ImpairedChannel, ImpairmentConfig, link_name
 from bridge.process import RateLimitedLog
 from bridge.tick_profile import TickProfile
@@ -77,12 +77,12 @@ class ArrivalLog:
     def add(self, pid: int, stamp_s: float) -> None:
         self.absent.discard(pid)
         steps = self.steps[pid]
-        steps.add(round(stamp_s / self.period_s))
+        steps.add(step_of(stamp_s, self.period_s))
         if len(steps) > 16:
             steps.discard(min(steps))
 
     def missing_at(self, t_s: float) -> list[int]:
-        step = round(t_s / self.period_s)
+        step = step_of(t_s, self.period_s)
         return [pid for pid in self.ids if pid not in self.absent and step not in self.steps[pid]]
 
 
@@ -237,7 +237,7 @@ class AgentNode:
                     verdict.value, f"peer {pid}: {verdict.value} state stamped {peer_state.stamp_s:.3f} s"
                 )
             return
-        if self.steps is not None and round(peer_state.stamp_s / self.period) >= self.steps:
+        if self.steps is not None and step_of(peer_state.stamp_s, self.period) >= self.steps:
             self._tally(pid, "after_end")  # the run's last instant: no command follows it (its arrival is a race)
             return
         row["offered"] = row.get("offered", 0) + 1
@@ -283,7 +283,7 @@ class AgentNode:
             return None
         t_new = hull_state.sim_time_s
         if self.clock.lockstep:  # the hull is never more than the step we are about to command ahead
-            ahead = round(t_new / self.period) > self.counters.ticks + 1
+            ahead = step_of(t_new, self.period) > self.counters.ticks + 1
         else:
             ahead = t_new > self.now_sim() + 1.0
         return f"ODOMETRY stamped {t_new:.3f} s, ahead of the hull's clock" if ahead else None
@@ -297,7 +297,7 @@ class AgentNode:
         """
         t = hull_state.sim_time_s
         self.last_odometry = (t, received)
-        step = round(t / self.period)
+        step = step_of(t, self.period)
         if self.state is not None and step < self.counters.ticks:
             return None  # a repeat of a state we already acted on
         x = hull_state.as_array()

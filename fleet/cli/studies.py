@@ -194,7 +194,7 @@ def register(sub) -> None:
         "--aligned-ticks",
         action="store_true",
         help="scale: every hull (and floor process) ticks at the same instants, as before tick phases "
-        "(default: spread over the first half of the period, as fleet up does)",
+        "(default: spread over the period, as fleet up does)",
     )
     bench.add_argument(
         "--skeleton",

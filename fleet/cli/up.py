@@ -41,7 +41,7 @@ def register(sub) -> None:
         "--aligned-ticks",
         action="store_true",
         help="realtime: every hull ticks at the same instants (default: each vessel has its own phase within "
-        "the first half of the control period, so the processes do not all want the CPU at once)",
+        "the control period, so the processes do not all want the CPU at once)",
     )
     up.add_argument(
         "--no-record", action="store_true", help="do not record the run (default: OUT/run.mcap, every message)"

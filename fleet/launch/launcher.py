@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from bridge import diagnostics
-from bridge.clock import Clock
+from bridge.clock import Clock, step_of
 from bridge.process import RateLimitedLog
 from bridge.signing import write_key_file
 from bridge.zenoh_auth import read_credentials, write_fleet_credentials
@@ -674,7 +674,7 @@ def _observe(
                         why = "not an expected vessel" if vid not in records else "not a diagnostics record"
                         refused("diagnostics", f"a sample on {sample.key_expr}: {why}")
                         continue
-                    step = round(record["t"] / scenario.control_period_s)
+                    step = step_of(record["t"], scenario.control_period_s)
                     records[vid][step] = record
                     newest[vid] = max(newest[vid], step)
                     if record.get("done"):
@@ -698,13 +698,14 @@ def _observe(
 
 
 def tick_phases(ids: tuple[int, ...], period_s: float, spread: bool = True) -> dict[int, float]:
-    """Each vessel's tick phase (plant.config.PlantConfig.phase_s), spread evenly over the first
-    half of the control period in the scenario's order (whole microseconds, as the wire stamps
-    time); all 0 without ``spread``. With every hull ticking at one instant, all of a fleet's
-    processes want the CPU at once and the last in the queue publishes late; spread, each
-    vessel's hull and agent run in their own slot (docs/design.md "Tick phases")."""
+    """Each vessel's tick phase (plant.config.PlantConfig.phase_s), spread evenly over the
+    control period in the scenario's order (whole microseconds, as the wire stamps time); all 0
+    without ``spread``. With every hull ticking at one instant, all of a fleet's processes want
+    the CPU at once and the last in the queue publishes late; spread, each vessel's hull and
+    agent run in their own slot, and the fleet's work is spread over the whole period
+    (docs/design.md "Tick phases")."""
     n = len(ids)
-    return {vid: round(i * period_s / (2 * n), 6) if spread else 0.0 for i, vid in enumerate(ids)}
+    return {vid: round(i * period_s / n, 6) if spread else 0.0 for i, vid in enumerate(ids)}
 
 
 def _plant_config(run: ResolvedRun, vid: int, phases: dict[int, float]):
