@@ -16,6 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from . import jsonio
+
 _NUMBERS = {"type": "array", "items": {"type": "number"}}
 _NULLABLE = {"type": ["number", "null"]}
 
@@ -179,7 +181,7 @@ def decode(payload: bytes, inputs: int, end_s: float = math.inf) -> dict | None:
     This is the cheap check an observer makes on every sample; the full schema is for tests and
     for tools that read recordings."""
     try:
-        record = json.loads(payload)
+        record = jsonio.loads(payload)
     except (UnicodeDecodeError, ValueError, RecursionError):
         return None
     if not isinstance(record, dict):

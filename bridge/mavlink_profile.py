@@ -37,6 +37,7 @@ os.environ.setdefault("MAVLINK20", "1")  # pymavlink picks MAVLink 1 otherwise; 
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from . import jsonio
 from .vessel_state import MAX_POSITION_M, MAX_SPEED_M_S
 
 LOCKSTEP_FLAG = 1
@@ -391,12 +392,18 @@ def message_to_json(msg) -> dict:
 
 
 def message_to_json_bytes(msg) -> bytes:
-    """:func:`message_to_json` serialised, with one pass over the fields instead of the recursive
-    clean-up: every ODOMETRY needs it (its covariances say "unknown" with a NaN)."""
+    """:func:`message_to_json` serialised (compact, by orjson: bridge.jsonio). Every ODOMETRY
+    holds NaNs (its covariances say "unknown" so), which orjson writes as null as it goes;
+    what it cannot write (text as bytes) takes the flat clean-up, and anything that one does not
+    know the general one."""
     record = _fields(msg)
     try:
+        return jsonio.dumps(record)
+    except TypeError:
+        pass
+    try:
         return json.dumps(_strict_fields(record), allow_nan=False).encode()
-    except (ValueError, TypeError):  # anything the flat pass does not know: the general clean-up
+    except (ValueError, TypeError):
         return json.dumps(json_safe(record)).encode()
 
 

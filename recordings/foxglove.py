@@ -25,7 +25,6 @@ the simulation time is in the JSON messages (``t_s``) and in each MCAP message's
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass
 
@@ -46,6 +45,8 @@ from foxglove.messages import (
     Timestamp,
     Vector3,
 )
+
+from bridge import jsonio
 
 from .geodesy import DEFAULT_ORIGIN, ned_to_geodetic
 from .mcap_file import Schema
@@ -205,7 +206,7 @@ class FoxgloveChannels:
         record = {"t_s": t, "min_distance_m": best[0], "pair": list(best[1])}
         if self.d_min_m > 0:
             record["min_over_d_min"] = best[0] / self.d_min_m
-        return [Message("foxglove/separation", SEPARATION_SCHEMA, json.dumps(record).encode())]
+        return [Message("foxglove/separation", SEPARATION_SCHEMA, jsonio.dumps(record))]
 
     # --- diagnostics: pose, scene, barrier values ----------------------------------------
 
@@ -232,7 +233,7 @@ class FoxgloveChannels:
             values = {str(p): v for p, v in zip(peers, h, strict=False) if type(v) in (float, int) and math.isfinite(v)}
             t = record.get("t")
             barriers = {"t_s": t, "h": values, "min_h": min(values.values()) if values else None}
-            out.append(Message(f"foxglove/vessel/{vid}/barriers", BARRIERS_SCHEMA, json.dumps(barriers).encode()))
+            out.append(Message(f"foxglove/vessel/{vid}/barriers", BARRIERS_SCHEMA, jsonio.dumps(barriers)))
         return out
 
     def _scene(self, vid: int, record: dict, stamp: Timestamp) -> SceneUpdate:

@@ -43,7 +43,7 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from bridge import diagnostics, vessel_state
+from bridge import diagnostics, jsonio, vessel_state
 from bridge import mavlink_profile as mp
 from bridge.process import StopFlag
 from bridge.zenoh_bus import connected_to_router, fetch_caches, recovering_subscriber
@@ -222,21 +222,24 @@ class SampleWriter:
         self._sequence(self._state_seq, vid, state.seq, None)
         record = state.to_json()
         sim_ns = self._sim_ns(vid, state.stamp_s)
-        self._put(key, STATE_SCHEMA, log_ns, sim_ns, json.dumps(record).encode())
+        self._put(key, STATE_SCHEMA, log_ns, sim_ns, jsonio.dumps(record))
         self._live("state", vid, record)
         if self.foxglove is not None:
             self._derived(self.foxglove.on_state, vid, record, log_ns, sim_ns)
 
     def _diag(self, log_ns, key, vid, payload) -> None:
         try:
-            record = json.loads(payload)
+            record = jsonio.loads(payload)
         except (UnicodeDecodeError, ValueError, RecursionError) as exc:
             raise _Undecodable(f"not JSON: {type(exc).__name__}") from exc
         if not isinstance(record, dict) or not isinstance(record.get("t"), (int, float)):
             raise _Undecodable("diagnostics without a numeric 't'")
         data = payload
         if b"NaN" in payload or b"Infinity" in payload:  # Python's json writes these; JSON has no such tokens
-            data = json.dumps(mp.json_safe(record), allow_nan=False).encode()
+            try:
+                data = jsonio.dumps(record)  # NaN and the infinities as null
+            except TypeError:  # an integer beyond 64 bits, say: the general clean-up
+                data = json.dumps(mp.json_safe(record), allow_nan=False).encode()
         sim_ns = self._sim_ns(vid, float(record["t"]))
         self._put(key, DIAG_SCHEMA, log_ns, sim_ns, data)
         self._live("diag", vid, record)

@@ -93,6 +93,8 @@ def test_bad_payloads_are_kept_counted_and_never_break_the_file(tmp_path):
     sink.write(now, "fleet/t/vessel/1/state", b"\x00garbage")
     sink.write(now, "fleet/t/vessel/1/diag", b"{not json")
     sink.write(now, "fleet/t/vessel/1/diag", json.dumps({"t": 0.3, "x": [math.nan], "u": [], "done": False}).encode())
+    huge = {"t": 0.4, "x": [math.inf], "u": [], "done": False, "n": 2**70}  # beyond what orjson writes
+    sink.write(now, "fleet/t/vessel/1/diag", json.dumps(huge).encode())
     sink.write(now, "fleet/t/vessel/1/mavlink/to_hull", b"\xfe\x01\x02random bytes")
     sink.write(now, "fleet/t/vessel/99999/state", bytes(range(256)) * 10)
     sink.writer.close()
@@ -102,8 +104,8 @@ def test_bad_payloads_are_kept_counted_and_never_break_the_file(tmp_path):
         by_topic.setdefault(channel.topic, []).append(message.data)
     kept = json.loads(by_topic["fleet/t/vessel/1/state/_undecodable"][0])
     assert kept["payload_b64"] and "error" in kept
-    nan_diag = json.loads(by_topic["fleet/t/vessel/1/diag"][-1])  # NaN written as null: strict JSON
-    assert nan_diag["x"] == [None]
+    nan_diag, huge_diag = (json.loads(d) for d in by_topic["fleet/t/vessel/1/diag"][-2:])  # NaN as null: strict JSON
+    assert nan_diag["x"] == [None] and huge_diag["x"] == [None] and huge_diag["n"] == 2**70
     assert len(by_topic["fleet/t/vessel/1/mavlink/to_hull"]) == 4  # the raw bytes are kept as they came
     assert subprocess.run([RERUN, "mcap", "check", str(path)], capture_output=True).returncode == 0
 

@@ -253,9 +253,13 @@ def test_two_frames_sent_together_are_one_write_and_parse_as_sent():
 
 
 def test_json_of_a_frame_is_the_general_clean_up_of_its_fields():
-    """message_to_json_bytes cleans the fields in one flat pass; it must write what json_safe
-    does (non-finite floats as null, text as str), for the messages the fleet sends and for odd ones."""
+    """message_to_json_bytes writes by orjson, or cleans the fields in one flat pass; either must
+    read back as what json_safe writes (non-finite floats as null, text as str, every float the
+    same double), for the messages the fleet sends and for odd ones."""
     import json
+
+    def strict(data: bytes):
+        return json.loads(data, parse_constant=lambda token: pytest.fail(f"{token} is not JSON"))
 
     mav = mp.mavlink.MAVLink(None)
     limits = mp.ThrustLimits(-300.0, 500.0)
@@ -271,9 +275,10 @@ def test_json_of_a_frame_is_the_general_clean_up_of_its_fields():
     for msg in messages:
         frame = _round_trip(msg)
         want = json.dumps(mp.json_safe(mp._fields(frame))).encode()
-        assert mp.message_to_json_bytes(frame) == want, frame.get_type()
-        assert b"NaN" not in want and b"Infinity" not in want
+        assert strict(mp.message_to_json_bytes(frame)) == strict(want), frame.get_type()
     assert b"null" in mp.message_to_json_bytes(_round_trip(messages[0]))
+    # the fleet's own frames take orjson's path: compact
+    assert b", " not in mp.message_to_json_bytes(_round_trip(messages[0]))
 
 
 def _numpy_command_controls(thrust_n, azimuth_rad, limits):
