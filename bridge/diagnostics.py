@@ -136,7 +136,19 @@ def encode_tick(
         if getattr(out, "lost", None) is not None:  # the silent-peer rule runs
             record["holding"] = bool(out.holding)
             record["lost"] = _bools(out.lost)
-    return json.dumps(record).encode()
+    return _dumps(record)
+
+
+def _dumps(record: dict) -> bytes:
+    """The record as JSON: by orjson (about 8 times faster, compact), unless it holds a None or a
+    non-finite number. orjson writes both as null, and a NaN must reach ``fleet up`` as NaN (it
+    fills arrays with what it reads, and None is no float), so those records take json.dumps,
+    which writes Python's NaN token."""
+    try:
+        data = jsonio.dumps(record)
+    except TypeError:
+        return json.dumps(record).encode()
+    return json.dumps(record).encode() if b"null" in data else data
 
 
 def encode_final(

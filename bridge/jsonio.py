@@ -1,4 +1,5 @@
-"""JSON for the observers' hot paths (the recorder, ``fleet up``'s collector, the Foxglove channels), by orjson.
+"""JSON on the hot paths, by orjson: an agent's diagnostics, the recorder, ``fleet up``'s collector
+and the Foxglove channels.
 
 orjson parses and writes JSON several times faster than the standard library: a hull report's
 two MAVLink messages in 11 us instead of 74, a diagnostics record parsed in 8 us instead of 46
@@ -14,8 +15,8 @@ functions hide or that the callers want:
   recording's JSON channels need (JSON has no NaN). Floats are written as their shortest
   round-trip form, so they read back to the same doubles as ``json.dumps``'s would.
 
-Agents keep ``json.dumps``: their diagnostics carry a NaN as NaN to ``fleet up``, which would
-read null as something else.
+An agent's diagnostics carry a NaN as NaN to ``fleet up``, which would read null as something
+else: a record with a NaN (or a None) in it is written by ``json.dumps`` (bridge.diagnostics).
 """
 
 from __future__ import annotations

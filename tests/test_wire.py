@@ -391,9 +391,10 @@ def test_packed_frames_are_pymavlinks_byte_for_byte(signed):
 
 
 def test_the_diagnostics_lists_are_what_a_float_per_value_made():
-    """encode_tick turns arrays into JSON lists with numpy's tolist; the bytes are those of the
-    float()/bool() per value it used to make, for float64, float32, integer, non-finite and empty
-    arrays, lists and tuples."""
+    """encode_tick turns arrays into JSON lists with numpy's tolist and writes them by orjson; the
+    values read back are those of the float()/bool() per value and json.dumps it used to make, to
+    the bit, for float64, float32, integer, non-finite and empty arrays, lists and tuples, and a
+    record with a NaN, an infinity or a None in it is those very bytes (NaN stays NaN)."""
     import json
     from types import SimpleNamespace
 
@@ -451,4 +452,13 @@ def test_the_diagnostics_lists_are_what_a_float_per_value_made():
         peers = (list(range(n)), kind(n))
         t = float(rng.random()) * 100.0
         got = diagnostics.encode_tick(t, x, u, out, peers=peers, reference=ref)
-        assert got == reference(t, x, u, out, peers, ref), case
+        want = reference(t, x, u, out, peers, ref)
+        if any(token in want for token in (b"NaN", b"Infinity", b"null")):
+            assert got == want, case
+            continue
+        assert b", " not in got, case  # orjson's compact JSON
+        read, wanted = json.loads(got), json.loads(want)
+        assert read == wanted, case
+        lists = [k for k in wanted if isinstance(wanted[k], list)]
+        floats = [(a, b) for k in lists for a, b in zip(read[k], wanted[k], strict=True)]
+        assert all(np.signbit(a) == np.signbit(b) for a, b in floats if isinstance(b, float)), case  # -0.0 too
