@@ -22,22 +22,27 @@ else: a record with a NaN (or a None) in it is written by ``json.dumps`` (bridge
 from __future__ import annotations
 
 import json
-import re
 from typing import Any
 
 import orjson
 
-# An integer of 19 digits or more, which orjson might not hold (it holds -2**63 .. 2**64 - 1): a
-# run of digits neither after a digit or a point nor before one, an exponent or a point. (The
-# digits of a float's fraction follow its point: 0.0031249999999999993 has 19.)
-_INTEGER = r"(?<![0-9.])[0-9]{19,}(?![0-9.eE])"
-_LONG_DIGITS = {bytes: re.compile(_INTEGER.encode()), str: re.compile(_INTEGER)}
+# An integer of 19 digits or more, which orjson might not hold (it holds -2**63 .. 2**64 - 1):
+# with every digit made "d", the point kept and every other byte made a space, a run of 19 "d"
+# after a space or at the start. The digits of a float's fraction follow its point
+# (0.0031249999999999993 has 19) and do not count; Python writes no float with 19 digits before
+# its point. A table and a substring search: a regular expression took longer than json.loads.
+_CLASSES = bytes(ord("d") if 0x30 <= b <= 0x39 else ord(".") if b == 0x2E else ord(" ") for b in range(256))
+_RUN = b"d" * 19
+
+
+def _long_integer(payload: bytes) -> bool:
+    classes = payload.translate(_CLASSES)
+    return b" " + _RUN in classes or classes.startswith(_RUN)
 
 
 def loads(payload: bytes | str) -> Any:
-    """``json.loads(payload)``, by orjson whenever orjson reads it the same."""
-    long_digits = _LONG_DIGITS.get(type(payload))
-    if long_digits is None or long_digits.search(payload):
+    """``json.loads(payload)``, by orjson whenever orjson reads it the same (bytes only)."""
+    if type(payload) is not bytes or _long_integer(payload):
         return json.loads(payload)
     try:
         return orjson.loads(payload)

@@ -93,7 +93,7 @@ def test_the_floats_python_writes_take_orjsons_path():
     rng = random.Random(3)
     values = [rng.uniform(-1, 1) * 10.0 ** rng.randrange(-5, 17) for _ in range(500)] + [0.0031249999999999993]
     payload = json.dumps({"h": values, "i": [10**18 - 1, -(10**18) + 1]}).encode()
-    assert not jsonio._LONG_DIGITS[bytes].search(payload)
-    assert jsonio._LONG_DIGITS[bytes].search(b'{"n": 1000000000000000000000}')
-    assert jsonio._LONG_DIGITS[bytes].search(b"[-12345678901234567890]")
-    assert jsonio._LONG_DIGITS[bytes].search(b"[9223372036854775807]")  # 19 digits: json.loads, to be sure
+    assert not jsonio._long_integer(payload)
+    assert jsonio._long_integer(b'{"n": 1000000000000000000000}')
+    assert jsonio._long_integer(b"[-12345678901234567890]")
+    assert jsonio._long_integer(b"[9223372036854775807]")  # 19 digits: json.loads, to be sure
