@@ -556,8 +556,14 @@ DIAG_END_SLACK_S = 60.0
 FINAL_RECORD_WAIT_S = 5.0
 RECORDS_PER_PASS = 256  # diagnostics records read per pass of fleet up's loop, at most
 # how often fleet up asks its children whether they are alive: on every pass of its loop (2-3 ms
-# apart) it polled each child twice, some 0.8 s of CPU over a 400 s lockstep crossing
-LIVENESS_EVERY_S = 0.02
+# apart) it polled each child twice, some 0.8 s of CPU over a 400 s lockstep crossing; every
+# 20 ms, 65 children took 3 250 polls a second
+LIVENESS_EVERY_S = 0.1
+# How long the loop sleeps when no diagnostics record is queued (Zenoh's FIFO holds them
+# meanwhile; a 32-vessel fleet sends 320 a second). At 2 ms, 500 passes a second, fleet up took
+# 0.07 cores of a 32-vessel run's saturated host (docs/results.md); nothing it does is in a
+# vessel's loop, and 20 ms is also what its status line and fault schedule can wait.
+IDLE_WAIT_S = 0.02
 
 
 def _finished_silently(
@@ -654,8 +660,13 @@ def _observe(
                 for vid in _finished_silently(procs, done, exited_at, now, backlog) if alive_checked else ():
                     died.append(f"agent-{vid} exited, but its final record never reached fleet up")
                     done.add(vid)
-                while (st := states.try_recv()) is not None:
+                while states is not None and (st := states.try_recv()) is not None:
                     ready.add(vessel_id_from_key(st.key_expr))
+                if states is not None and any(records.values()):
+                    # the fleet has started: the states were only for that, and every state of
+                    # every vessel routed here would cost the router and this process for nothing
+                    states.undeclare()
+                    states = None
                 if ready >= set(records) and not any(records.values()):
                     # every vessel has published t_0: all start at one instant shortly ahead (system
                     # time, shared across hosts by NTP), so the hulls' clocks agree to about a millisecond
@@ -681,7 +692,7 @@ def _observe(
                         done.add(vid)
                 backlog = taken > 0
                 if not taken:
-                    time.sleep(0.002)
+                    time.sleep(IDLE_WAIT_S)
                     continue
                 slowest = min(newest.values())
                 if progress is not None and slowest * 100 // max(steps, 1) != last_progress:
@@ -692,7 +703,8 @@ def _observe(
         finally:
             shared["unrecovered"] = sub.missed()
             sub.undeclare()
-            states.undeclare()
+            if states is not None:
+                states.undeclare()
             clock_pub.undeclare()
     return died
 
