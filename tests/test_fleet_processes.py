@@ -190,10 +190,12 @@ def test_a_ground_station_nobody_here_wrote_sees_the_boat(tmp_path):
         records = _drive_solo(tmp_path, ("--gcs", f"udpout:127.0.0.1:{gcs_port}"))
     finally:
         mavproxy.send_signal(__import__("signal").SIGINT)
+        killed = False
         try:
             output, _ = mavproxy.communicate(timeout=20)
         except subprocess.TimeoutExpired:
-            mavproxy.kill()
+            mavproxy.kill()  # what it had not written to its log yet is lost
+            killed = True
             output, _ = mavproxy.communicate()
     assert "Detected vehicle 1:1" in output
     dump = subprocess.run(
@@ -214,7 +216,9 @@ def test_a_ground_station_nobody_here_wrote_sees_the_boat(tmp_path):
     messages = [json.loads(line) for line in dump.stdout.splitlines() if line.startswith("{")]
     boats = [m for m in messages if m["meta"]["type"] == "HEARTBEAT" and m["data"]["type"] == 11]
     positions = [m["data"] for m in messages if m["meta"]["type"] == "GLOBAL_POSITION_INT"]
-    assert boats and len(positions) > 20
+    # once (a fresh clone's serial pass) the log held neither; say what MAVProxy said if it happens again
+    said = f"MAVProxy {'killed after 20 s' if killed else 'exited'}, {tlog.stat().st_size} B of log: {output[-1500:]}"
+    assert boats and len(positions) > 20, said
     truth = {round(r["t"] * 1000): r["x"] for r in records}
     matched = 0
     for p in positions:
