@@ -35,6 +35,14 @@ IDLE_WAIT_S = 0.1  # the longest wait for input: how soon a stop is noticed when
 CATCH_UP_LIMIT_S = 600.0  # simulation seconds a late hull steps at once to be on the clock again
 
 
+def log_seconds(t: float) -> str:
+    """A hull time for the log, to the microsecond and at least to the hundredth (61.00, 29.225,
+    28.10625): a tick phase is whole microseconds, and two decimals would round 29.225 up and
+    28.125 down."""
+    whole, _, fraction = f"{t:.6f}".rstrip("0").partition(".")
+    return f"{whole}.{fraction:0<2}"
+
+
 @dataclass
 class HullCounters:
     commands: int = 0
@@ -163,14 +171,14 @@ class HullServer:
         decision = self.hold.decide(t)
         if decision.entered_failsafe:
             self.log.warning(
-                "hull-sitl: fail-safe from t = %.2f s: newest delivered command from t = %.2f s "
+                "hull-sitl: fail-safe from t = %s s: newest delivered command from t = %s s "
                 "(timeout %g s), zero thrust",
-                t,
-                self.hold.newest_stamp_s,
+                log_seconds(t),
+                log_seconds(self.hold.newest_stamp_s),
                 self.command_timeout_s,
             )
         elif decision.left_failsafe:
-            self.log.warning("hull-sitl: commands again from t = %.2f s", t)
+            self.log.warning("hull-sitl: commands again from t = %s s", log_seconds(t))
         cmd = decision.command
         if cmd is None:
             self.hull.apply(None)
