@@ -392,35 +392,19 @@ def message_to_json(msg) -> dict:
 
 
 def message_to_json_bytes(msg) -> bytes:
-    """:func:`message_to_json` serialised (compact, by orjson: bridge.jsonio). Every ODOMETRY
-    holds NaNs (its covariances say "unknown" so), which orjson writes as null as it goes;
-    what it cannot write (text as bytes) takes the flat clean-up, and anything that one does not
-    know the general one."""
-    record = _fields(msg)
+    """:func:`message_to_json` serialised (:func:`strict_json_bytes`). Every ODOMETRY holds NaNs
+    (its covariances say "unknown" so), which orjson writes as null as it goes."""
+    return strict_json_bytes(_fields(msg))
+
+
+def strict_json_bytes(value) -> bytes:
+    """``value`` as strict JSON (non-finite floats as null, bytes as text): compact by orjson
+    (bridge.jsonio), or, for what orjson cannot write (bytes, integers beyond 64 bits), the
+    standard library on :func:`json_safe` of it."""
     try:
-        return jsonio.dumps(record)
+        return jsonio.dumps(value)
     except TypeError:
-        pass
-    try:
-        return json.dumps(_strict_fields(record), allow_nan=False).encode()
-    except (ValueError, TypeError):
-        return json.dumps(json_safe(record)).encode()
-
-
-def _strict_fields(record: dict) -> dict:
-    """:func:`json_safe` of a message's fields, in place, for what a MAVLink message holds: numbers
-    and lists of numbers at the top level, text as bytes or str, and the header's dict of ints."""
-    for name, value in record.items():
-        kind = type(value)
-        if kind is float:
-            if not math.isfinite(value):
-                record[name] = None
-        elif kind is list:
-            if not all(map(math.isfinite, value)):  # a list of anything but numbers raises: the fallback
-                record[name] = [v if math.isfinite(v) else None for v in value]
-        elif kind is bytes:
-            record[name] = value.decode("ascii", errors="replace")
-    return record
+        return json.dumps(json_safe(value)).encode()
 
 
 def frame_parser() -> mavlink.MAVLink:

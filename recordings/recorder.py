@@ -236,10 +236,7 @@ class SampleWriter:
             raise _Undecodable("diagnostics without a numeric 't'")
         data = payload
         if b"NaN" in payload or b"Infinity" in payload:  # Python's json writes these; JSON has no such tokens
-            try:
-                data = jsonio.dumps(record)  # NaN and the infinities as null
-            except TypeError:  # an integer beyond 64 bits, say: the general clean-up
-                data = json.dumps(mp.json_safe(record), allow_nan=False).encode()
+            data = mp.strict_json_bytes(record)  # NaN and the infinities as null
         sim_ns = self._sim_ns(vid, float(record["t"]))
         self._put(key, DIAG_SCHEMA, log_ns, sim_ns, data)
         self._live("diag", vid, record)

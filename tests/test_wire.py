@@ -253,8 +253,8 @@ def test_two_frames_sent_together_are_one_write_and_parse_as_sent():
 
 
 def test_json_of_a_frame_is_the_general_clean_up_of_its_fields():
-    """message_to_json_bytes writes by orjson, or cleans the fields in one flat pass; either must
-    read back as what json_safe writes (non-finite floats as null, text as str, every float the
+    """message_to_json_bytes writes by orjson, or the standard library on json_safe of the fields;
+    either must read back as what json_safe writes (non-finite floats as null, text as str, every float the
     same double), for the messages the fleet sends and for odd ones."""
     import json
 
