@@ -114,10 +114,25 @@ def run_agent(
             "diag": recoverable_publisher(session, vessel_key(cfg.fleet, cfg.id, "diag"), congestion),
         }
         put_parts = {"state": "put state", "diag": "put diagnostics"}
+        # What only observers read (the diagnostics and the MAVLink taps) waits for the tick's next
+        # state put or command: each burst of puts leaves as one batch, two a tick instead of four
+        # or five, for the agent's, the router's and the recorder's threads to carry
+        # (docs/design.md "One batch per burst"). A state is never held: peers want it at once.
+        held: list[tuple[str, bytes]] = []
 
         def put(topic: str, payload: bytes) -> None:
-            with prof.part(put_parts.get(topic, "put MAVLink taps")):
-                publishers[topic].put(payload)
+            if topic != "state":
+                held.append((topic, payload))
+                return
+            flush()  # the report's tap first, as it came
+            with prof.part("put state"):
+                publishers["state"].put(payload)
+
+        def flush() -> None:
+            for topic, payload in held:
+                with prof.part(put_parts.get(topic, "put MAVLink taps")):
+                    publishers[topic].put(payload)
+            held.clear()
 
         node = AgentNode(cfg, clock, put, peer_timeout_s=peer_timeout_s, impairment=impairment, profile=prof)
         # The callback only stamps and queues (never blocks, never calls Zenoh); the loop does the
@@ -222,6 +237,7 @@ def run_agent(
 
         try:
             while not stop.is_set() and not orphaned():
+                flush()  # nothing waits across a wait of the loop
                 now = time.monotonic()
                 if now >= next_beat:
                     with prof.part("MAVLink out"):
@@ -328,7 +344,12 @@ def run_agent(
                     send(command)
                     node.counters.start_late_us = max(0, round((time.time() - send_at) * 1e6))
                     send_at = None
+                flush()  # the tick's diagnostics and its command's tap, together
         finally:
+            try:  # the final record (and whatever else is held) is out before the publishers go
+                flush()
+            except zenoh.ZError as exc:  # a session already broken: say so, without hiding why the loop ended
+                log.warning("vehicle-agent %d: %d held samples not published (%s)", cfg.id, len(held), exc)
             sub.undeclare()
             start_sub.undeclare()
             for pub in publishers.values():
