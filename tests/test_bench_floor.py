@@ -18,6 +18,14 @@ def test_the_floor_exchanges_states_and_measures_them(tmp_path):
     assert math.isfinite(floor["p50"]) and 0.0 < floor["p50"] < 50.0 and floor["p99"] < 100.0
     assert floor["cpu"] > 0.0 and floor["late"] < 5.0
     assert sorted(p.name for p in tmp_path.glob("floor-3-*.json")) == [f"floor-3-{i}.json" for i in (1, 2, 3)]
+    # by thread: the bare processes' main threads and Zenoh's receiving threads did work, and the
+    # threads add up to the processes (the same instants; the processes' clock ticks of 10 ms
+    # make their total coarse over the 1.5 s measured)
+    threads = floor["threads"]
+    assert {kind for kind, _ in threads} == {"floor", "router"}
+    assert threads[("floor", "main")] > 0.0 and threads[("floor", "Zenoh rx")] > 0.0
+    assert threads[("router", "Zenoh rx")] > 0.0
+    assert sum(threads.values()) == pytest.approx(floor["cpu"], abs=0.03)
 
 
 @pytest.mark.serial

@@ -1,6 +1,9 @@
-"""fleet bench scale's verdict: the targets of the scale work, each with what was measured (no process)."""
+"""fleet bench scale's verdict (the targets of the scale work, each with what was measured) and
+its CPU by thread, with no process."""
 
 from __future__ import annotations
+
+import pytest
 
 from fleet.studies.bench import scale_verdicts
 
@@ -47,3 +50,43 @@ def test_repeated_runs_are_judged_on_their_medians_and_a_run_without_a_value_is_
         {16: {"late": 0.0, "p50": _median([4.0, float("nan")]), "p99": 20.0, "min_ratio": 1.2, "floor_ratio": 1.5}},
         11.0,
     )[1][2]
+
+
+def test_threads_are_classed_by_their_names():
+    from fleet.studies.bench import thread_class
+
+    assert thread_class(10, 10, "python") == "main"
+    assert [thread_class(10, 11, n) for n in ("rx-0", "rx-1", "tx-0", "app-12", "net-0", "acc-0")] == [
+        "Zenoh rx", "Zenoh rx", "Zenoh tx", "Zenoh app", "Zenoh other", "Zenoh other",
+    ]  # fmt: skip
+    assert thread_class(10, 12, "python") == thread_class(10, 13, "Watchdog Confir") == "other threads"
+
+
+def test_cpu_by_thread_is_the_difference_of_the_first_and_last_samples_inside():
+    from fleet.studies.bench import _ProcSampler
+
+    sampler = _ProcSampler()
+    sampler.thread_samples = [
+        (0.0, {(1, "main"): 0.0}),  # before the window
+        (1.0, {(1, "main"): 1.0, (1, "Zenoh rx"): 0.5, (2, "main"): 0.2}),
+        (2.0, {(1, "main"): 1.5, (1, "Zenoh rx"): 0.7, (2, "main"): 0.3, (3, "main"): 0.1}),
+        (3.0, {(1, "main"): 2.0, (1, "Zenoh rx"): 0.9, (2, "main"): 0.4, (3, "main"): 0.3}),
+        (9.0, {(1, "main"): 9.0}),  # after it
+    ]
+    got = sampler.cpu_cores_by_thread(0.5, 3.5, {1: "agent", 3: "agent"})  # pid 2 is nobody's
+    assert got == pytest.approx({("agent", "main"): 0.5 + 0.15, ("agent", "Zenoh rx"): 0.2})
+    assert sampler.cpu_cores_by_thread(0.5, 1.5, {1: "agent"}) == {}  # one sample: no span
+
+
+def test_the_thread_table_puts_each_fleet_beside_its_floor():
+    from fleet.studies.bench import THREAD_CLASSES, _thread_table
+
+    fleet = {("agent", "main"): 0.30, ("agent", "Zenoh rx"): 0.21, ("hull", "main"): 0.15}
+    floor = {("floor", "main"): 0.04, ("floor", "Zenoh rx"): 0.15, ("router", "Zenoh tx"): 0.03}
+    lines = []
+    _thread_table({16: fleet}, {16: floor}, lines.append)
+    rows = {" ".join(line.split()[1:-7]): [float(v) for v in line.split()[-7:]] for line in lines[4:]}
+    assert list(rows) == ["agents", "hulls", "floor: bare", "floor: router"]  # no recorder or router measured
+    main, rx = THREAD_CLASSES.index("main"), THREAD_CLASSES.index("Zenoh rx")
+    assert rows["agents"][main] == 0.30 and rows["agents"][rx] == 0.21 and rows["agents"][-1] == 0.51
+    assert rows["floor: bare"][-1] == 0.19 and rows["floor: router"][-1] == 0.03

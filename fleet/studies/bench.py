@@ -297,6 +297,21 @@ def circle_scenario_toml(n: int, seconds: float) -> str:
     return "\n".join(lines) + "\n"
 
 
+THREAD_CLASSES = ("main", "other threads", "Zenoh rx", "Zenoh tx", "Zenoh app", "Zenoh other")
+_ZENOH_THREADS = {"rx": "Zenoh rx", "tx": "Zenoh tx", "app": "Zenoh app", "net": "Zenoh other", "acc": "Zenoh other"}
+
+
+def thread_class(pid: int, tid: int, comm: str) -> str:
+    """What a thread of a fleet's process is, from its name: the main thread; one of Zenoh's
+    runtime threads (named rx-0, tx-0, app-1, ...); else another thread, which keeps the
+    interpreter's name: in a fleet mostly zenoh-python's callback thread, then the exit watchdog
+    and a recorder's writer."""
+    if tid == pid:
+        return "main"
+    prefix = comm.rstrip("0123456789").rstrip("-")
+    return _ZENOH_THREADS.get(prefix, "other threads")
+
+
 class _ProcSampler:
     """CPU time and resident memory of a fleet's processes, from /proc, every ``every_s``."""
 
@@ -305,6 +320,8 @@ class _ProcSampler:
 
         self.every_s = every_s
         self.samples: list[tuple[float, dict[int, tuple[float, float]]]] = []
+        # the same instants, CPU seconds by (pid, thread class): where in a process the time goes
+        self.thread_samples: list[tuple[float, dict[tuple[int, str], float]]] = []
         self._stop = threading.Event()
         self._thread = None
         self.pids: list[int] = []
@@ -333,9 +350,34 @@ class _ProcSampler:
                 pass
         return out
 
+    def _read_threads(self) -> dict[tuple[int, str], float]:
+        """CPU seconds of every thread, from its schedstat (nanoseconds on a CPU; the stat file's
+        clock ticks of 10 ms would lose up to one a thread, a second's worth in a big fleet)."""
+        import os
+
+        out: dict[tuple[int, str], float] = {}
+        for pid in self.pids:
+            try:
+                tids = os.listdir(f"/proc/{pid}/task")
+            except OSError:
+                continue
+            for tid in tids:
+                try:
+                    with open(f"/proc/{pid}/task/{tid}/comm") as f:
+                        comm = f.read().strip()
+                    with open(f"/proc/{pid}/task/{tid}/schedstat") as f:
+                        seconds = int(f.read().split()[0]) * 1e-9
+                except (OSError, IndexError, ValueError):
+                    continue  # a thread that ended between the listing and its read
+                key = (pid, thread_class(pid, int(tid), comm))
+                out[key] = out.get(key, 0.0) + seconds
+        return out
+
     def _run(self) -> None:
         while not self._stop.wait(self.every_s):
-            self.samples.append((time.monotonic(), self._read()))
+            now = time.monotonic()
+            self.samples.append((now, self._read()))
+            self.thread_samples.append((now, self._read_threads()))
 
     def stop(self) -> None:
         self._stop.set()
@@ -362,6 +404,20 @@ class _ProcSampler:
         out: dict[str, float] = {}
         for pid, seconds in used[0].items():
             out[roles[pid]] = out.get(roles[pid], 0.0) + seconds / used[1]
+        return out
+
+    def cpu_cores_by_thread(self, t0: float, t1: float, roles: dict[int, str]) -> dict[tuple[str, str], float]:
+        """Cores by (role of the pid, thread class) between the first and last samples in [t0, t1].
+        A thread that started or ended in between counts from its first or up to its last sample."""
+        inside = [(t, s) for t, s in self.thread_samples if t0 <= t <= t1]
+        if len(inside) < 2:
+            return {}
+        (ta, a), (tb, b) = inside[0], inside[-1]
+        out: dict[tuple[str, str], float] = {}
+        for (pid, klass), seconds in b.items():
+            if pid in roles:
+                key = (roles[pid], klass)
+                out[key] = out.get(key, 0.0) + (seconds - a.get((pid, klass), 0.0)) / (tb - ta)
         return out
 
     def rss_mb(self) -> list[float]:
@@ -431,7 +487,13 @@ def bench_floor(
             results.append(json.loads((tmp / f"floor-{n}-{vid}.json").read_text()))
     finally:
         _end(procs, grace_s=10)
-    return {"cpu": sampler.cpu_cores_between(*_steady(mono0, seconds)), **_bare_timing(results)}
+    roles = {p.pid: "floor" for p in procs[1:]} | {procs[0].pid: "router"}
+    steady = _steady(mono0, seconds)
+    return {
+        "cpu": sampler.cpu_cores_between(*steady),
+        "threads": sampler.cpu_cores_by_thread(*steady, roles),
+        **_bare_timing(results),
+    }
 
 
 def _watch(sampled, awaited, seconds: float, timeout_s: float) -> _ProcSampler:
@@ -606,6 +668,7 @@ def bench_scale(
     floors = []
     skeletons = []
     profiles: dict[int, list[dict]] = {}
+    threads: dict[int, dict[tuple[str, str], float]] = {}  # the last run of each size, by process kind and thread
     with tempfile.TemporaryDirectory(prefix="fleet-bench-") as tmp:
 
         def fleet_run(n: int, rep: int, sc) -> dict[str, float]:
@@ -650,6 +713,7 @@ def bench_scale(
             rss = statistics.median(sampler.rss_mb()) if sampler.samples else float("nan")
             roles = {c.proc.pid: c.name.split("-")[0] for c in children}
             by_role = sampler.cpu_cores_by(marks.get("first", 0.0), marks.get("last", 0.0), roles)
+            threads[n] = sampler.cpu_cores_by_thread(marks.get("first", 0.0), marks.get("last", 0.0), roles)
             row = {
                 "late": timing["late_tick_percent"],
                 "p50": p50,
@@ -704,6 +768,7 @@ def bench_scale(
                 f"{n:7d} {floor['cpu']:9.2f} {ratio:11.2f} {floor['late']:9.2f}% {floor['p50']:7.1f}ms "
                 f"{floor['p99']:7.1f}ms {p50 / floor['p50']:9.1f} {diag_bytes:6d}"
             )
+        _thread_table(threads, {n: floor.get("threads", {}) for n, _, _, floor, _ in floors}, out)
         if skeletons:
             _skeleton_table(skeletons, out)
         for n, reports in profiles.items():
@@ -746,6 +811,25 @@ def bench_scale(
 
 
 PROCESS_KINDS = ("agent", "hull", "recorder", "router")  # a fleet's children by name (agent-3, hull-3, ...)
+
+
+def _thread_table(fleets: dict, floors: dict, out) -> None:
+    """Each size's last fleet run and its floor, cores by process kind and thread class: the
+    floor's threads are what messaging alone costs, the fleet's beyond them is its work."""
+    out("")
+    out("CPU by thread [cores]: main thread, other threads (zenoh-python's callback thread above all), Zenoh's runtime")
+    _table_header(
+        out, f"{'vessels':>7} {'processes':>13} " + " ".join(f"{c:>13}" for c in THREAD_CLASSES) + f" {'all':>6}"
+    )
+    rows = [(f"{kind}s", kind, False) for kind in PROCESS_KINDS] + [
+        ("floor: bare", "floor", True),
+        ("floor: router", "router", True),
+    ]
+    for n, by_thread in fleets.items():
+        for label, kind, of_floor in rows:
+            cells = [(floors.get(n, {}) if of_floor else by_thread).get((kind, c), 0.0) for c in THREAD_CLASSES]
+            if any(cells):
+                out(f"{n:7d} {label:>13} " + " ".join(f"{c:13.3f}" for c in cells) + f" {sum(cells):6.3f}")
 
 
 def _skeleton_table(skeletons, out) -> None:
