@@ -24,7 +24,7 @@ def test_the_floor_exchanges_states_and_measures_them(tmp_path):
     threads = floor["threads"]
     assert {kind for kind, _ in threads} == {"floor", "router"}
     assert threads[("floor", "main")] > 0.0 and threads[("floor", "Zenoh rx")] > 0.0
-    assert threads[("router", "Zenoh rx")] > 0.0
+    assert threads[("router", "Zenoh rx")] > 0.0 and set(floor["queued"]) == set(threads)
     assert sum(threads.values()) == pytest.approx(floor["cpu"], abs=0.03)
 
 

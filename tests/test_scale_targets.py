@@ -66,16 +66,22 @@ def test_cpu_by_thread_is_the_difference_of_the_first_and_last_samples_inside():
     from fleet.studies.bench import _ProcSampler
 
     sampler = _ProcSampler()
+    main, rx = "main", "Zenoh rx"
     sampler.thread_samples = [
-        (0.0, {(1, "main"): 0.0}),  # before the window
-        (1.0, {(1, "main"): 1.0, (1, "Zenoh rx"): 0.5, (2, "main"): 0.2}),
-        (2.0, {(1, "main"): 1.5, (1, "Zenoh rx"): 0.7, (2, "main"): 0.3, (3, "main"): 0.1}),
-        (3.0, {(1, "main"): 2.0, (1, "Zenoh rx"): 0.9, (2, "main"): 0.4, (3, "main"): 0.3}),
-        (9.0, {(1, "main"): 9.0}),  # after it
+        (0.0, {(1, 1): (main, 0.0, 0.0)}),  # before the window
+        (1.0, {(1, 1): (main, 1.0, 0.1), (1, 7): (rx, 0.5, 0.0), (1, 8): (rx, 0.4, 0.0), (2, 2): (main, 0.2, 0.0)}),
+        (2.0, {(1, 1): (main, 1.5, 0.2), (1, 7): (rx, 0.7, 0.0), (2, 2): (main, 0.3, 0.0), (3, 3): (main, 0.1, 0.0)}),
+        # thread 8 ended (lost with its time); thread 9 and process 3 started after the first sample
+        (3.0, {(1, 1): (main, 2.0, 0.4), (1, 7): (rx, 0.9, 0.1), (1, 9): (rx, 0.2, 0.0), (3, 3): (main, 0.3, 0.0)}),
+        (9.0, {(1, 1): (main, 9.0, 0.0)}),  # after it
     ]
-    got = sampler.cpu_cores_by_thread(0.5, 3.5, {1: "agent", 3: "agent"})  # pid 2 is nobody's
-    assert got == pytest.approx({("agent", "main"): 0.5 + 0.15, ("agent", "Zenoh rx"): 0.2})
-    assert sampler.cpu_cores_by_thread(0.5, 1.5, {1: "agent"}) == {}  # one sample: no span
+    roles = {1: "agent", 3: "agent"}  # pid 2 is nobody's
+    got = sampler.cpu_cores_by_thread(0.5, 3.5, roles)
+    assert got == pytest.approx({("agent", "main"): (1.0 + 0.3) / 2, ("agent", "Zenoh rx"): (0.4 + 0.2) / 2})
+    assert sampler.waiting_by_thread(0.5, 3.5, roles) == pytest.approx(
+        {("agent", "main"): 0.15, ("agent", "Zenoh rx"): 0.05}
+    )
+    assert sampler.cpu_cores_by_thread(0.5, 1.5, roles) == {}  # one sample: no span
 
 
 def test_the_thread_table_puts_each_fleet_beside_its_floor():
@@ -83,10 +89,12 @@ def test_the_thread_table_puts_each_fleet_beside_its_floor():
 
     fleet = {("agent", "main"): 0.30, ("agent", "Zenoh rx"): 0.21, ("hull", "main"): 0.15}
     floor = {("floor", "main"): 0.04, ("floor", "Zenoh rx"): 0.15, ("router", "Zenoh tx"): 0.03}
+    queued = {("agent", "main"): 0.4, ("agent", "Zenoh rx"): 0.1, ("recorder", "main"): 0.2}
     lines = []
-    _thread_table({16: fleet}, {16: floor}, lines.append)
-    rows = {" ".join(line.split()[1:-7]): [float(v) for v in line.split()[-7:]] for line in lines[4:]}
+    _thread_table({16: (fleet, queued)}, {16: (floor, {("floor", "main"): 0.05})}, lines.append)
+    rows = {" ".join(line.split()[1:-8]): [float(v) for v in line.split()[-8:]] for line in lines[4:]}
     assert list(rows) == ["agents", "hulls", "floor: bare", "floor: router"]  # no recorder or router measured
     main, rx = THREAD_CLASSES.index("main"), THREAD_CLASSES.index("Zenoh rx")
-    assert rows["agents"][main] == 0.30 and rows["agents"][rx] == 0.21 and rows["agents"][-1] == 0.51
-    assert rows["floor: bare"][-1] == 0.19 and rows["floor: router"][-1] == 0.03
+    assert rows["agents"][main] == 0.30 and rows["agents"][rx] == 0.21 and rows["agents"][-2:] == [0.51, 0.5]
+    assert rows["hulls"][-2:] == [0.15, 0.0] and rows["floor: bare"][-2:] == [0.19, 0.05]
+    assert rows["floor: router"][-2:] == [0.03, 0.0]

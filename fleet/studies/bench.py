@@ -320,8 +320,9 @@ class _ProcSampler:
 
         self.every_s = every_s
         self.samples: list[tuple[float, dict[int, tuple[float, float]]]] = []
-        # the same instants, CPU seconds by (pid, thread class): where in a process the time goes
-        self.thread_samples: list[tuple[float, dict[tuple[int, str], float]]] = []
+        # the same instants, each thread's (class, seconds on a CPU, seconds waiting for one) by
+        # (pid, tid): where in a process the time goes, and how long it queued
+        self.thread_samples: list[tuple[float, dict[tuple[int, int], tuple[str, float, float]]]] = []
         self._stop = threading.Event()
         self._thread = None
         self.pids: list[int] = []
@@ -350,12 +351,13 @@ class _ProcSampler:
                 pass
         return out
 
-    def _read_threads(self) -> dict[tuple[int, str], float]:
-        """CPU seconds of every thread, from its schedstat (nanoseconds on a CPU; the stat file's
-        clock ticks of 10 ms would lose up to one a thread, a second's worth in a big fleet)."""
+    def _read_threads(self) -> dict[tuple[int, int], tuple[str, float, float]]:
+        """Every thread's class, CPU seconds and run-queue seconds, from its schedstat (nanoseconds;
+        the stat file's clock ticks of 10 ms would lose up to one a thread, a second's worth in a
+        big fleet)."""
         import os
 
-        out: dict[tuple[int, str], float] = {}
+        out: dict[tuple[int, int], tuple[str, float, float]] = {}
         for pid in self.pids:
             try:
                 tids = os.listdir(f"/proc/{pid}/task")
@@ -366,11 +368,10 @@ class _ProcSampler:
                     with open(f"/proc/{pid}/task/{tid}/comm") as f:
                         comm = f.read().strip()
                     with open(f"/proc/{pid}/task/{tid}/schedstat") as f:
-                        seconds = int(f.read().split()[0]) * 1e-9
-                except (OSError, IndexError, ValueError):
+                        on_cpu, waiting = (int(v) * 1e-9 for v in f.read().split()[:2])
+                except (OSError, ValueError):
                     continue  # a thread that ended between the listing and its read
-                key = (pid, thread_class(pid, int(tid), comm))
-                out[key] = out.get(key, 0.0) + seconds
+                out[(pid, int(tid))] = (thread_class(pid, int(tid), comm), on_cpu, waiting)
         return out
 
     def _run(self) -> None:
@@ -407,17 +408,26 @@ class _ProcSampler:
         return out
 
     def cpu_cores_by_thread(self, t0: float, t1: float, roles: dict[int, str]) -> dict[tuple[str, str], float]:
-        """Cores by (role of the pid, thread class) between the first and last samples in [t0, t1].
-        A thread that started or ended in between counts from its first or up to its last sample."""
+        """Cores by (role of the pid, thread class) between the first and last samples in [t0, t1]."""
+        return self._by_thread(t0, t1, roles, 1)
+
+    def waiting_by_thread(self, t0: float, t1: float, roles: dict[int, str]) -> dict[tuple[str, str], float]:
+        """Seconds a second that the threads were ready to run but queued for a CPU, by (role, class)."""
+        return self._by_thread(t0, t1, roles, 2)
+
+    def _by_thread(self, t0: float, t1: float, roles: dict[int, str], field: int) -> dict[tuple[str, str], float]:
+        """A thread that started in between counts from its start; one that ended in between is
+        lost with the time it had (a fleet in its steady part starts and ends none)."""
         inside = [(t, s) for t, s in self.thread_samples if t0 <= t <= t1]
         if len(inside) < 2:
             return {}
         (ta, a), (tb, b) = inside[0], inside[-1]
         out: dict[tuple[str, str], float] = {}
-        for (pid, klass), seconds in b.items():
+        for (pid, tid), row in b.items():
             if pid in roles:
-                key = (roles[pid], klass)
-                out[key] = out.get(key, 0.0) + (seconds - a.get((pid, klass), 0.0)) / (tb - ta)
+                key = (roles[pid], row[0])
+                before = a[(pid, tid)][field] if (pid, tid) in a else 0.0
+                out[key] = out.get(key, 0.0) + (row[field] - before) / (tb - ta)
         return out
 
     def rss_mb(self) -> list[float]:
@@ -492,6 +502,7 @@ def bench_floor(
     return {
         "cpu": sampler.cpu_cores_between(*steady),
         "threads": sampler.cpu_cores_by_thread(*steady, roles),
+        "queued": sampler.waiting_by_thread(*steady, roles),
         **_bare_timing(results),
     }
 
@@ -668,7 +679,7 @@ def bench_scale(
     floors = []
     skeletons = []
     profiles: dict[int, list[dict]] = {}
-    threads: dict[int, dict[tuple[str, str], float]] = {}  # the last run of each size, by process kind and thread
+    threads: dict[int, tuple[dict, dict]] = {}  # each size's last run: cores and queueing by process kind and thread
     with tempfile.TemporaryDirectory(prefix="fleet-bench-") as tmp:
 
         def fleet_run(n: int, rep: int, sc) -> dict[str, float]:
@@ -713,7 +724,8 @@ def bench_scale(
             rss = statistics.median(sampler.rss_mb()) if sampler.samples else float("nan")
             roles = {c.proc.pid: c.name.split("-")[0] for c in children}
             by_role = sampler.cpu_cores_by(marks.get("first", 0.0), marks.get("last", 0.0), roles)
-            threads[n] = sampler.cpu_cores_by_thread(marks.get("first", 0.0), marks.get("last", 0.0), roles)
+            span = (marks.get("first", 0.0), marks.get("last", 0.0))
+            threads[n] = (sampler.cpu_cores_by_thread(*span, roles), sampler.waiting_by_thread(*span, roles))
             row = {
                 "late": timing["late_tick_percent"],
                 "p50": p50,
@@ -768,7 +780,7 @@ def bench_scale(
                 f"{n:7d} {floor['cpu']:9.2f} {ratio:11.2f} {floor['late']:9.2f}% {floor['p50']:7.1f}ms "
                 f"{floor['p99']:7.1f}ms {p50 / floor['p50']:9.1f} {diag_bytes:6d}"
             )
-        _thread_table(threads, {n: floor.get("threads", {}) for n, _, _, floor, _ in floors}, out)
+        _thread_table(threads, {n: (floor["threads"], floor["queued"]) for n, _, _, floor, _ in floors}, out)
         if skeletons:
             _skeleton_table(skeletons, out)
         for n, reports in profiles.items():
@@ -814,22 +826,27 @@ PROCESS_KINDS = ("agent", "hull", "recorder", "router")  # a fleet's children by
 
 
 def _thread_table(fleets: dict, floors: dict, out) -> None:
-    """Each size's last fleet run and its floor, cores by process kind and thread class: the
-    floor's threads are what messaging alone costs, the fleet's beyond them is its work."""
+    """Each size's last fleet run and its floor, cores by process kind and thread class, and how
+    long their threads queued for a CPU (seconds a second, all threads): the floor's threads are
+    what messaging alone costs, the fleet's beyond them its work; the queueing, how full the host was."""
     out("")
-    out("CPU by thread [cores]: main thread, other threads (zenoh-python's callback thread above all), Zenoh's runtime")
-    _table_header(
-        out, f"{'vessels':>7} {'processes':>13} " + " ".join(f"{c:>13}" for c in THREAD_CLASSES) + f" {'all':>6}"
+    out(
+        "CPU by thread [cores]: main thread, other threads (zenoh-python's callback thread above all), Zenoh's "
+        "runtime; queued: seconds a second the kind's threads were ready but waited for a CPU"
     )
-    rows = [(f"{kind}s", kind, False) for kind in PROCESS_KINDS] + [
-        ("floor: bare", "floor", True),
-        ("floor: router", "router", True),
-    ]
-    for n, by_thread in fleets.items():
+    classes = " ".join(f"{c:>13}" for c in THREAD_CLASSES)
+    _table_header(out, f"{'vessels':>7} {'processes':>13} {classes} {'all':>6} {'queued':>7}")
+    rows = [(f"{kind}s", kind, False) for kind in PROCESS_KINDS]
+    rows += [("floor: bare", "floor", True), ("floor: router", "router", True)]
+    for n, fleet in fleets.items():
         for label, kind, of_floor in rows:
-            cells = [(floors.get(n, {}) if of_floor else by_thread).get((kind, c), 0.0) for c in THREAD_CLASSES]
+            cpu, queued = floors.get(n, ({}, {})) if of_floor else fleet
+            cells = [cpu.get((kind, c), 0.0) for c in THREAD_CLASSES]
             if any(cells):
-                out(f"{n:7d} {label:>13} " + " ".join(f"{c:13.3f}" for c in cells) + f" {sum(cells):6.3f}")
+                waited = sum(v for (k, _), v in queued.items() if k == kind)
+                out(
+                    f"{n:7d} {label:>13} " + " ".join(f"{c:13.3f}" for c in cells) + f" {sum(cells):6.3f} {waited:7.3f}"
+                )
 
 
 def _skeleton_table(skeletons, out) -> None:
