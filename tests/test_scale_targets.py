@@ -70,14 +70,14 @@ def test_cpu_by_thread_is_the_difference_of_the_first_and_last_samples_inside():
     sampler.thread_samples = [
         (0.0, {(1, 1): (main, 0.0, 0.0)}),  # before the window
         (1.0, {(1, 1): (main, 1.0, 0.1), (1, 7): (rx, 0.5, 0.0), (1, 8): (rx, 0.4, 0.0), (2, 2): (main, 0.2, 0.0)}),
-        (2.0, {(1, 1): (main, 1.5, 0.2), (1, 7): (rx, 0.7, 0.0), (2, 2): (main, 0.3, 0.0), (3, 3): (main, 0.1, 0.0)}),
-        # thread 8 ended (lost with its time); thread 9 and process 3 started after the first sample
+        (2.0, {(1, 1): (main, 1.5, 0.2), (1, 7): (rx, 0.7, 0.0), (1, 8): (rx, 0.6, 0.0), (3, 3): (main, 0.1, 0.0)}),
+        # thread 8 ended (counted up to its last sample); thread 9 and process 3 started after the first
         (3.0, {(1, 1): (main, 2.0, 0.4), (1, 7): (rx, 0.9, 0.1), (1, 9): (rx, 0.2, 0.0), (3, 3): (main, 0.3, 0.0)}),
         (9.0, {(1, 1): (main, 9.0, 0.0)}),  # after it
     ]
     roles = {1: "agent", 3: "agent"}  # pid 2 is nobody's
     got = sampler.cpu_cores_by_thread(0.5, 3.5, roles)
-    assert got == pytest.approx({("agent", "main"): (1.0 + 0.3) / 2, ("agent", "Zenoh rx"): (0.4 + 0.2) / 2})
+    assert got == pytest.approx({("agent", "main"): (1.0 + 0.3) / 2, ("agent", "Zenoh rx"): (0.4 + 0.2 + 0.2) / 2})
     assert sampler.waiting_by_thread(0.5, 3.5, roles) == pytest.approx(
         {("agent", "main"): 0.15, ("agent", "Zenoh rx"): 0.05}
     )

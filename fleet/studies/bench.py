@@ -416,14 +416,18 @@ class _ProcSampler:
         return self._by_thread(t0, t1, roles, 2)
 
     def _by_thread(self, t0: float, t1: float, roles: dict[int, str], field: int) -> dict[tuple[str, str], float]:
-        """A thread that started in between counts from its start; one that ended in between is
-        lost with the time it had (a fleet in its steady part starts and ends none)."""
+        """A thread that started in between counts from its start, one that ended in between up to
+        its last sample (the window can reach into a fleet's end, where the agents' callback
+        threads and sessions close before the processes do)."""
         inside = [(t, s) for t, s in self.thread_samples if t0 <= t <= t1]
         if len(inside) < 2:
             return {}
-        (ta, a), (tb, b) = inside[0], inside[-1]
+        (ta, a), tb = inside[0], inside[-1][0]
+        last: dict[tuple[int, int], tuple[str, float, float]] = {}
+        for _, sample in inside:
+            last.update(sample)
         out: dict[tuple[str, str], float] = {}
-        for (pid, tid), row in b.items():
+        for (pid, tid), row in last.items():
             if pid in roles:
                 key = (roles[pid], row[0])
                 before = a[(pid, tid)][field] if (pid, tid) in a else 0.0
