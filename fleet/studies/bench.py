@@ -315,10 +315,11 @@ def thread_class(pid: int, tid: int, comm: str) -> str:
 class _ProcSampler:
     """CPU time and resident memory of a fleet's processes, from /proc, every ``every_s``."""
 
-    def __init__(self, every_s: float = 2.0) -> None:
+    def __init__(self, every_s: float = 2.0, threads: bool = False) -> None:
         import threading
 
         self.every_s = every_s
+        self.threads = threads  # also sample every thread (a /proc read of each, 26 us apiece)
         self.samples: list[tuple[float, dict[int, tuple[float, float]]]] = []
         # the same instants, each thread's (class, seconds on a CPU, seconds waiting for one) by
         # (pid, tid): where in a process the time goes, and how long it queued
@@ -378,7 +379,8 @@ class _ProcSampler:
         while not self._stop.wait(self.every_s):
             now = time.monotonic()
             self.samples.append((now, self._read()))
-            self.thread_samples.append((now, self._read_threads()))
+            if self.threads:
+                self.thread_samples.append((now, self._read_threads()))
 
     def stop(self) -> None:
         self._stop.set()
@@ -496,7 +498,7 @@ def bench_floor(
                        "--diag-bytes", str(diag_bytes), "--tap-bytes", taps,
                        "--out", str(tmp / f"floor-{n}-{vid}.json")]  # fmt: skip
             procs.append(subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-        sampler = _watch(procs, procs[1:], seconds, seconds + 60 + 0.1 * n)
+        sampler = _watch(procs, procs[1:], seconds, seconds + 60 + 0.1 * n, threads=True)
         for vid in range(1, n + 1):
             results.append(json.loads((tmp / f"floor-{n}-{vid}.json").read_text()))
     finally:
@@ -511,10 +513,10 @@ def bench_floor(
     }
 
 
-def _watch(sampled, awaited, seconds: float, timeout_s: float) -> _ProcSampler:
+def _watch(sampled, awaited, seconds: float, timeout_s: float, threads: bool = False) -> _ProcSampler:
     """CPU of the ``sampled`` processes, sampled often enough for a run of ``seconds``, until every
-    ``awaited`` one has ended (each within ``timeout_s``)."""
-    sampler = _ProcSampler(every_s=min(2.0, seconds / 8))
+    ``awaited`` one has ended (each within ``timeout_s``); with ``threads``, each thread's too."""
+    sampler = _ProcSampler(every_s=min(2.0, seconds / 8), threads=threads)
     sampler.start([p.pid for p in sampled])
     try:
         for proc in awaited:
@@ -687,7 +689,7 @@ def bench_scale(
     with tempfile.TemporaryDirectory(prefix="fleet-bench-") as tmp:
 
         def fleet_run(n: int, rep: int, sc) -> dict[str, float]:
-            sampler = _ProcSampler()
+            sampler = _ProcSampler(threads=True)
             marks: dict[str, float] = {}
 
             children = []
@@ -721,14 +723,14 @@ def bench_scale(
             if tick_profile:
                 profiles.setdefault(n, []).extend(json.loads(f.read_text()) for f in sorted(profile_dir.glob("*.json")))
             s = summarize(run.result)
-            cpu = sampler.cpu_cores_between(marks.get("first", 0.0), marks.get("last", 0.0))
+            span = (marks.get("first", 0.0), marks.get("last", 0.0))
+            cpu = sampler.cpu_cores_between(*span)
             timing = run.timing(parse_clock("realtime"))  # late ticks and peer latency as fleet up reports them
             p50 = timing["peer_latency_p50_ms"] if timing["peer_latency_p50_ms"] is not None else float("nan")
             p99 = timing["peer_latency_p99_ms"] if timing["peer_latency_p99_ms"] is not None else float("nan")
             rss = statistics.median(sampler.rss_mb()) if sampler.samples else float("nan")
             roles = {c.proc.pid: c.name.split("-")[0] for c in children}
-            by_role = sampler.cpu_cores_by(marks.get("first", 0.0), marks.get("last", 0.0), roles)
-            span = (marks.get("first", 0.0), marks.get("last", 0.0))
+            by_role = sampler.cpu_cores_by(*span, roles)
             threads[n] = (sampler.cpu_cores_by_thread(*span, roles), sampler.waiting_by_thread(*span, roles))
             row = {
                 "late": timing["late_tick_percent"],
